@@ -1,0 +1,283 @@
+"""MAVLink 2 framing and decoding on top of pymavlink's generated codec, with no I/O.
+
+`Codec.feed(data)` takes any slice of a byte stream and returns the complete, valid
+messages found so far; `Codec.encode(msg)` packs one message (signed when a key is set).
+
+pymavlink's own `parse_buffer` drops a whole claimed frame when its CRC fails, so one
+stray 0xFD in garbage can swallow the genuine frame that follows. Here the framing is
+ours: a candidate frame that fails is skipped by one byte and the scan resumes, so a
+valid frame is always found again. pymavlink's `MAVLink.decode` still does the CRC,
+payload unpacking and signature check. Every rejected frame or garbage byte is counted
+in `CodecStats` and dropped; nothing raises to the caller.
+
+MAVLink 1 frames (0xFE) are recognised (so they are skipped whole, not rescanned) and
+counted in `mavlink1_frames`, but never returned: this codec speaks MAVLink 2 only.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+#: A decoded pymavlink message. pymavlink is untyped; this alias marks the boundary.
+Message = Any
+
+MAGIC_V2 = 0xFD
+MAGIC_V1 = 0xFE
+_HEADER_LEN_V2 = 10
+_HEADER_LEN_V1 = 6
+_CRC_LEN = 2
+_SIGNATURE_LEN = 13
+_IFLAG_SIGNED = 0x01
+_MAX_PAYLOAD_LEN = 255
+_SIGNING_EPOCH_UNIX_S = 1_420_070_400  # 2015-01-01T00:00:00Z, the MAVLink signing epoch
+
+#: A pymavlink module usable by anyone who builds messages (the mock vehicle, tests).
+dialect: Any = mavlink
+
+
+@dataclass(slots=True)
+class CodecStats:
+    """Counters of what the decoder saw. Mutable: the codec increments them in place."""
+
+    frames_ok: int = 0
+    frames_sent: int = 0
+    bad_crc: int = 0
+    unknown_msgid: int = 0
+    bad_signature: int = 0
+    mavlink1_frames: int = 0
+    bad_payload: int = 0
+    garbage_bytes: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: int(getattr(self, f.name)) for f in fields(self)}
+
+    @property
+    def frames_dropped(self) -> int:
+        return (
+            self.bad_crc
+            + self.unknown_msgid
+            + self.bad_signature
+            + self.mavlink1_frames
+            + self.bad_payload
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class SigningConfig:
+    """MAVLink 2 signing: a 32-byte secret, a link id, and whether unsigned frames pass."""
+
+    secret_key: bytes
+    link_id: int = 0
+    accept_unsigned: bool = False
+    #: Initial outgoing timestamp in the MAVLink signing unit (10 us since 2015-01-01).
+    initial_timestamp_10us: int = 0
+
+    def __post_init__(self) -> None:
+        if len(self.secret_key) != 32:
+            raise ValueError(f"a MAVLink signing key is 32 bytes, got {len(self.secret_key)}")
+        if not 0 <= self.link_id <= 255:
+            raise ValueError(f"link_id must be 0..255, got {self.link_id}")
+
+
+def signing_timestamp_10us(unix_time_s: float) -> int:
+    """The MAVLink signing timestamp (10 us units since 2015-01-01) for a UNIX time."""
+    return max(0, int((unix_time_s - _SIGNING_EPOCH_UNIX_S) * 100_000))
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """Read a signing key file: 32 raw bytes, or 64 hexadecimal characters (whitespace ok)."""
+    raw = Path(path).read_bytes()
+    if len(raw) == 32:
+        return raw
+    text = raw.decode("ascii", errors="strict").strip()
+    key = bytes.fromhex(text)
+    if len(key) != 32:
+        raise ValueError(f"{path}: a signing key is 32 bytes (or 64 hex digits), got {len(key)}")
+    return key
+
+
+class Codec:
+    """One MAVLink 2 endpoint's encoder and stream decoder.
+
+    `system_id`/`component_id` are put on every frame this codec encodes. The same codec
+    decodes frames from anyone; filtering by sender is the link state machine's job.
+    """
+
+    def __init__(
+        self,
+        system_id: int,
+        component_id: int,
+        *,
+        signing: SigningConfig | None = None,
+    ) -> None:
+        self._mav: Any = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._buf = bytearray()
+        self.stats = CodecStats()
+        self.signing = signing
+        if signing is not None:
+            sig = self._mav.signing
+            sig.secret_key = signing.secret_key
+            sig.link_id = signing.link_id
+            sig.sign_outgoing = True
+            sig.timestamp = signing.initial_timestamp_10us
+            if signing.accept_unsigned:
+                sig.allow_unsigned_callback = _accept_any_unsigned
+            else:
+                sig.allow_unsigned_callback = None
+
+    @property
+    def system_id(self) -> int:
+        return int(self._mav.srcSystem)
+
+    @property
+    def component_id(self) -> int:
+        return int(self._mav.srcComponent)
+
+    @property
+    def mav(self) -> Any:
+        """The pymavlink `MAVLink` object, for its `*_encode` message builders only."""
+        return self._mav
+
+    @property
+    def buffered_bytes(self) -> int:
+        return len(self._buf)
+
+    # ------------------------------------------------------------------ encode
+    def encode(self, msg: Message) -> bytes:
+        """Pack one message as a MAVLink 2 frame (signed when signing is on)."""
+        frame: bytes = msg.pack(self._mav)
+        self._mav.seq = (self._mav.seq + 1) % 256
+        self.stats.frames_sent += 1
+        return frame
+
+    # ------------------------------------------------------------------ decode
+    def feed(self, data: bytes | bytearray | memoryview) -> list[Message]:
+        """Add received bytes; return every complete valid message now available."""
+        self._buf += data
+        out: list[Message] = []
+        buf = self._buf
+        pos = 0
+        n = len(buf)
+        while pos < n:
+            magic = buf[pos]
+            if magic != MAGIC_V2 and magic != MAGIC_V1:
+                nxt = _next_magic(buf, pos + 1)
+                self.stats.garbage_bytes += nxt - pos
+                pos = nxt
+                continue
+            step = self._try_frame(buf, pos, n, out)
+            if step == 0:  # incomplete frame: wait for more bytes
+                break
+            pos += step
+        del buf[:pos]
+        return out
+
+    def _try_frame(self, buf: bytearray, pos: int, n: int, out: list[Message]) -> int:
+        """Examine a candidate frame at `pos`; return bytes consumed, 0 if incomplete."""
+        if buf[pos] == MAGIC_V1:
+            return self._try_v1(buf, pos, n)
+        if n - pos < 3:
+            return 0
+        payload_len = buf[pos + 1]
+        incompat = buf[pos + 2]
+        if incompat & ~_IFLAG_SIGNED:
+            return self._garbage(1)
+        frame_len = _HEADER_LEN_V2 + payload_len + _CRC_LEN
+        if incompat & _IFLAG_SIGNED:
+            frame_len += _SIGNATURE_LEN
+        if n - pos < _HEADER_LEN_V2:
+            return 0
+        msgid = buf[pos + 7] | (buf[pos + 8] << 8) | (buf[pos + 9] << 16)
+        msgtype = mavlink.mavlink_map.get(msgid)
+        if msgtype is not None and payload_len > msgtype.unpacker.size:
+            return self._garbage(1)  # longer than the message can be: not a frame
+        if n - pos < frame_len:
+            return 0
+        if msgtype is None:
+            # No CRC_EXTRA to check against: accept it as a frame of a message we do not
+            # know only when a frame start follows it (wait for that byte: such frames
+            # are dropped anyway, so waiting costs nothing and protects what follows).
+            end = pos + frame_len
+            if end == n:
+                return 0
+            if buf[end] == MAGIC_V2 or buf[end] == MAGIC_V1:
+                self.stats.unknown_msgid += 1
+                return frame_len
+            return self._garbage(1)
+        if not _crc_ok(buf, pos, frame_len, payload_len, msgtype.crc_extra):
+            self.stats.bad_crc += 1
+            return self._garbage_after_bad_frame()
+        frame = bytearray(buf[pos : pos + frame_len])
+        try:
+            msg = self._mav.decode(frame)
+        except mavlink.MAVError as exc:
+            if "signature" in str(exc).lower():
+                self.stats.bad_signature += 1
+                return frame_len
+            self.stats.bad_payload += 1
+            return self._garbage_after_bad_frame()
+        except (struct.error, ValueError, TypeError, IndexError):
+            self.stats.bad_payload += 1
+            return self._garbage_after_bad_frame()
+        self.stats.frames_ok += 1
+        out.append(msg)
+        return frame_len
+
+    def _try_v1(self, buf: bytearray, pos: int, n: int) -> int:
+        if n - pos < 2:
+            return 0
+        frame_len = _HEADER_LEN_V1 + buf[pos + 1] + _CRC_LEN
+        if n - pos < _HEADER_LEN_V1:
+            return 0
+        msgtype = mavlink.mavlink_map.get(buf[pos + 5])
+        if msgtype is None:
+            return self._garbage(1)
+        if n - pos < frame_len:
+            return 0
+        if not _crc_ok(buf, pos, frame_len, buf[pos + 1], msgtype.crc_extra, v1=True):
+            return self._garbage(1)
+        self.stats.mavlink1_frames += 1
+        return frame_len
+
+    def _garbage(self, count: int) -> int:
+        self.stats.garbage_bytes += count
+        return count
+
+    def _garbage_after_bad_frame(self) -> int:
+        # The bad frame's bytes are rescanned, one byte on, so that a genuine frame that
+        # began inside it is not lost. They are already counted as one bad frame.
+        return 1
+
+
+def _accept_any_unsigned(_mav: Any, _msgid: int) -> bool:
+    return True
+
+
+def _next_magic(buf: bytearray, start: int) -> int:
+    n = len(buf)
+    i2 = buf.find(MAGIC_V2, start)
+    i1 = buf.find(MAGIC_V1, start)
+    candidates = [i for i in (i1, i2) if i >= 0]
+    return min(candidates) if candidates else n
+
+
+def _crc_ok(
+    buf: bytearray,
+    pos: int,
+    frame_len: int,
+    payload_len: int,
+    crc_extra: int,
+    *,
+    v1: bool = False,
+) -> bool:
+    header_len = _HEADER_LEN_V1 if v1 else _HEADER_LEN_V2
+    body_end = pos + header_len + payload_len
+    crc = mavlink.x25crc(bytes(buf[pos + 1 : body_end]))
+    crc.accumulate(bytes((crc_extra,)))
+    received = buf[body_end] | (buf[body_end + 1] << 8)
+    return bool(int(crc.crc) == received)
