@@ -1,0 +1,69 @@
+"""Distances from points to the fire front (one or several closed rings), batched.
+
+A front is handed over as segments, shape (S, 2, 2) shared by the whole batch or (B, S, 2, 2)
+per batch row: segment s runs from ``seg[..., s, 0, :]`` to ``seg[..., s, 1, :]``, each point
+``(north_m, east_m)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+def ring_segments(rings: Sequence[ArrayLike]) -> FloatArray:
+    """Closed rings (each (K, 2), last point not repeated) -> segments (S, 2, 2)."""
+    parts = []
+    for ring in rings:
+        pts = np.asarray(ring, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 3:
+            raise ValueError(f"a ring needs at least 3 points of 2 coordinates, got {pts.shape}")
+        if np.array_equal(pts[0], pts[-1]):
+            pts = pts[:-1]
+        parts.append(np.stack([pts, np.roll(pts, -1, axis=0)], axis=1))
+    if not parts:
+        raise ValueError("a fire front needs at least one ring")
+    return np.concatenate(parts, axis=0)
+
+
+def distance_to_segments(points: FloatArray, segments: FloatArray) -> FloatArray:
+    """Euclidean distance from each point to the nearest segment.
+
+    points: (B, P, 2); segments: (S, 2, 2) or (B, S, 2, 2). Returns (B, P).
+    """
+    if segments.ndim == 3:
+        a = segments[None, None, :, 0, :]
+        ab = segments[None, None, :, 1, :] - segments[None, None, :, 0, :]
+    else:
+        a = segments[:, None, :, 0, :]
+        ab = segments[:, None, :, 1, :] - segments[:, None, :, 0, :]
+    ap = points[:, :, None, :] - a  # (B, P, S, 2)
+    len2 = np.einsum("...k,...k->...", ab, ab)
+    # A degenerate (zero-length) segment is a point: t = 0.
+    t = np.einsum("...k,...k->...", ap, ab) / np.where(len2 > 0.0, len2, 1.0)
+    t = np.clip(t, 0.0, 1.0)
+    rel = ap - t[..., None] * ab
+    d2 = np.einsum("...k,...k->...", rel, rel)
+    result: FloatArray = np.sqrt(d2.min(axis=-1))
+    return result
+
+
+def points_in_rings(points: FloatArray, segments: FloatArray) -> NDArray[np.bool_]:
+    """Even-odd rule: is each point inside the region bounded by the segments?
+
+    points: (B, P, 2); segments: (S, 2, 2). Returns (B, P) booleans.
+    """
+    x = points[..., 0][..., None]
+    y = points[..., 1][..., None]
+    x0, y0 = segments[:, 0, 0], segments[:, 0, 1]
+    x1, y1 = segments[:, 1, 0], segments[:, 1, 1]
+    straddles = (y0 > y) != (y1 > y)
+    dy = np.where(y1 != y0, y1 - y0, 1.0)
+    x_cross = x0 + (y - y0) * (x1 - x0) / dy
+    crossings = np.count_nonzero(straddles & (x < x_cross), axis=-1)
+    inside: NDArray[np.bool_] = (crossings % 2) == 1
+    return inside

@@ -1,0 +1,150 @@
+"""Q-learning with gamma = 0 and the S1/S2 Markov switch (eqs 6-9, Algorithm 1).
+
+One decision per call for B agents at once. A decision is
+1. finish the previous S2 move: its realised reward (phi at the new cell minus phi at the old
+   one, both on the new observation) updates Q(a) by eq 7; DeltaQ (eq 8) moves p0 by eq 9;
+   then the chain goes to S1 with probability p0 (= 1 - p1);
+2. act in the current phase: S1 evaluates the four moves from the current cell, updates their
+   Q, holds, resets p0 and stays in S1 with probability p0; S2 takes argmax Q (ties: hold, E,
+   W, N, S) and moves one step r.
+The caller supplies two uniforms per agent and decision (``u``): the planner owns no random
+state, reads no clock and does no I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.core.actions import N_ACTIONS, UNIT_MOVES, Action
+from companion.core.geometry import FloatArray
+from companion.core.reward import Observation, RewardParams, potential
+
+EXPLORE = 1  # S1
+EXPLOIT = 2  # S2
+NO_ACTION = -1
+
+IntArray = NDArray[np.int8]
+
+
+@dataclass(frozen=True, slots=True)
+class PlannerParams:
+    """Learning and phase-chain constants; defaults from PAPER_NOTES.md."""
+
+    step_m: float = 1.0  # r
+    alpha: float = 0.5
+    p0: float = 0.2  # P11 at start and after each completed S1; steady-state P(S1)
+    t1: float | None = None  # None: 0.05 * r
+    t2: float | None = None  # None: -0.05 * r
+    dp: float = 0.05
+    adapt_p0: bool = True  # eq 9 on/off (off: the plain chain, for its steady-state test)
+    reward: RewardParams = field(default_factory=RewardParams)
+
+    @property
+    def t1_value(self) -> float:
+        return 0.05 * self.step_m if self.t1 is None else self.t1
+
+    @property
+    def t2_value(self) -> float:
+        return -0.05 * self.step_m if self.t2 is None else self.t2
+
+
+@dataclass(frozen=True, slots=True)
+class PlannerState:
+    """Per-agent learning state. q: (B, 5); phase, pending: (B,); p0: (B,); prev: (B, 2)."""
+
+    q: FloatArray
+    phase: IntArray  # phase of the next decision: EXPLORE or EXPLOIT
+    p0: FloatArray
+    pending: IntArray  # S2 action whose reward is not yet realised, or NO_ACTION
+    prev_position: FloatArray
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    """One decision for B agents. action, phase: (B,); target: (B, 2); q: (B, 5); p0: (B,)."""
+
+    action: IntArray
+    phase: IntArray  # the phase this decision was taken in
+    target: FloatArray
+    q: FloatArray
+    p0: FloatArray
+
+
+def initial_state(params: PlannerParams, position: FloatArray, u: FloatArray) -> PlannerState:
+    """Fresh state for B agents at ``position`` (B, 2); first phase S1 with probability p0.
+
+    u: (B,) uniforms in [0, 1).
+    """
+    b = position.shape[0]
+    phase = np.where(u < params.p0, EXPLORE, EXPLOIT).astype(np.int8)
+    return PlannerState(
+        q=np.zeros((b, N_ACTIONS)),
+        phase=phase,
+        p0=np.full(b, params.p0),
+        pending=np.full(b, NO_ACTION, dtype=np.int8),
+        prev_position=np.array(position, dtype=np.float64, copy=True),
+    )
+
+
+def eq9(p0: FloatArray, delta_q: FloatArray, params: PlannerParams) -> FloatArray:
+    """Eq 9 with its clamp read as [0, 1]: DeltaQ >= T1 lowers p0, DeltaQ <= T2 raises it."""
+    step = np.where(
+        delta_q >= params.t1_value, -params.dp, np.where(delta_q <= params.t2_value, params.dp, 0.0)
+    )
+    out: FloatArray = np.clip(p0 + step, 0.0, 1.0)
+    return out
+
+
+def step(
+    params: PlannerParams, state: PlannerState, obs: Observation, u: FloatArray
+) -> tuple[PlannerState, Decision]:
+    """One decision for every agent. u: (B, 2) uniforms in [0, 1)."""
+    alpha = params.alpha
+    pos = obs.position
+    b = pos.shape[0]
+    rows = np.arange(b)
+    moves = pos[:, None, :] + params.step_m * UNIT_MOVES[None, :, :]  # (B, 5, 2)
+    points = np.concatenate([moves, state.prev_position[:, None, :]], axis=1)  # (B, 6, 2)
+    phi = potential(points, obs, params.reward)  # (B, 6)
+
+    q = state.q.copy()
+    p0 = state.p0.copy()
+    phase = state.phase.copy()
+
+    # 1. The previous S2 move's realised reward, eq 7-9, and the S2 -> S1 draw.
+    pend = state.pending >= 0
+    if pend.any():
+        a = np.where(pend, state.pending, 0).astype(np.intp)
+        q_old = q[rows, a]
+        q_new = (1.0 - alpha) * q_old + alpha * (phi[:, 0] - phi[:, 5])
+        q[rows, a] = np.where(pend, q_new, q_old)
+        if params.adapt_p0:
+            p0 = np.where(pend, eq9(p0, q_new - q_old, params), p0)
+        to_s1 = pend & (u[:, 0] < p0)
+        phase = np.where(to_s1, EXPLORE, phase).astype(np.int8)
+
+    # 2a. S1: sequential exploration of the four moves from the current cell.
+    explore = phase == EXPLORE
+    r_moves = phi[:, 1:5] - phi[:, 0:1]
+    q[:, 1:] = np.where(explore[:, None], (1.0 - alpha) * q[:, 1:] + alpha * r_moves, q[:, 1:])
+    p0 = np.where(explore, params.p0, p0)  # reset after a completed exploration
+    stay_s1 = u[:, 1] < p0
+
+    # 2b. S2: greedy action; argmax returns the first maximum, which is the tie order.
+    greedy = np.argmax(q, axis=1).astype(np.int8)
+    action = np.where(explore, np.int8(Action.HOLD), greedy).astype(np.int8)
+    target = moves[rows, action.astype(np.intp)]
+
+    next_phase = np.where(explore & ~stay_s1, EXPLOIT, phase).astype(np.int8)
+    new_state = PlannerState(
+        q=q,
+        phase=next_phase,
+        p0=p0,
+        pending=np.where(explore, NO_ACTION, action).astype(np.int8),
+        prev_position=np.array(pos, dtype=np.float64, copy=True),
+    )
+    decision = Decision(action=action, phase=phase, target=target, q=q.copy(), p0=p0.copy())
+    return new_state, decision

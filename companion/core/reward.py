@@ -1,0 +1,107 @@
+"""The location reward of eqs 2-5, as PAPER_NOTES.md reads them.
+
+R(s, a) = phi(p') - phi(p) with the potential phi = a1*f1 - a2*f2 - a3*f3, so every reward
+the planner needs is a difference of phi at two points. All functions are batched: points
+(B, P, 2) for B agents (episodes x drones, flattened) and P points per agent.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.core.geometry import FloatArray, distance_to_segments
+
+BoolArray = NDArray[np.bool_]
+
+
+@dataclass(frozen=True, slots=True)
+class Observation:
+    """What B agents perceive at one decision, in the local NED frame (metres).
+
+    position: (B, 2) the agent's own cell, (north_m, east_m).
+    obstacles: (B, M, 2) perceived point obstacles; obstacle_mask (B, M) marks real rows
+        (rows beyond an agent's count are padding).
+    drones: (B, K, 2) perceived other drones (never the agent itself); drone_mask (B, K).
+    front: fire-front segments, (S, 2, 2) shared or (B, S, 2, 2) per agent.
+    front_offset: (B, 2) perception error of the front as a rigid shift, or None.
+    """
+
+    position: FloatArray
+    obstacles: FloatArray
+    obstacle_mask: BoolArray
+    drones: FloatArray
+    drone_mask: BoolArray
+    front: FloatArray
+    front_offset: FloatArray | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class RewardParams:
+    """Reward constants. Defaults are PAPER_NOTES'; every one is a mission parameter."""
+
+    safety_margin_m: float = 2.0  # R_s
+    clearance_m: float = 2.0  # R_o = d_c
+    rate_m: float = 2.0  # r_c, read as R_o (the paper's "d_c = R_o" here is a typo)
+    case: str = "I"  # "I": everything visible; "II": only within sensing_range_m
+    sensing_range_m: float = 2.0  # the paper sets it to d_c
+    weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    n_team: int = 2  # N of eq 5
+
+
+def f1_zone(points: FloatArray, obs: Observation, p: RewardParams) -> FloatArray:
+    """Eq 3 on the safety zone: minus the distance to the band within R_s of the front. (B, P)."""
+    pts = points if obs.front_offset is None else points - obs.front_offset[:, None, :]
+    d_front = distance_to_segments(pts, obs.front)
+    out: FloatArray = -np.maximum(0.0, d_front - p.safety_margin_m)
+    return out
+
+
+def _visible(d: FloatArray, mask: BoolArray, p: RewardParams) -> BoolArray:
+    vis: BoolArray = np.broadcast_to(mask[:, None, :], d.shape)
+    if p.case == "II":
+        vis = vis & (d <= p.sensing_range_m)
+    return vis
+
+
+def _pairwise(points: FloatArray, others: FloatArray) -> FloatArray:
+    diff = points[:, :, None, :] - others[:, None, :, :]
+    out: FloatArray = np.sqrt(np.einsum("...k,...k->...", diff, diff))
+    return out
+
+
+def f2_obstacles(points: FloatArray, obs: Observation, p: RewardParams) -> FloatArray:
+    """Eq 4: mean over the M obstacles visible from each point of exp(d_c - d). 0 if none."""
+    if obs.obstacles.shape[1] == 0:
+        return np.zeros(points.shape[:2])
+    d = _pairwise(points, obs.obstacles)  # (B, P, M)
+    vis = _visible(d, obs.obstacle_mask, p)
+    total = np.where(vis, np.exp(p.clearance_m - d), 0.0).sum(axis=-1)
+    count = vis.sum(axis=-1)
+    out: FloatArray = total / np.maximum(count, 1)
+    return out
+
+
+def f3_drones(points: FloatArray, obs: Observation, p: RewardParams) -> FloatArray:
+    """Eq 5: 2/((N-1) pi) * sum over visible other drones of acot(d / r_c). 0 when N = 1."""
+    if p.n_team <= 1 or obs.drones.shape[1] == 0:
+        return np.zeros(points.shape[:2])
+    d = _pairwise(points, obs.drones)  # (B, P, K)
+    vis = _visible(d, obs.drone_mask, p)
+    # acot(x) = atan2(1, x) for x >= 0: pi/2 at d = 0, finite everywhere.
+    acot = np.arctan2(1.0, d / p.rate_m)
+    out: FloatArray = (2.0 / ((p.n_team - 1) * np.pi)) * np.where(vis, acot, 0.0).sum(axis=-1)
+    return out
+
+
+def potential(points: FloatArray, obs: Observation, p: RewardParams) -> FloatArray:
+    """phi = a1*f1 - a2*f2 - a3*f3 at each point, (B, P); R(p -> p') = phi(p') - phi(p)."""
+    a1, a2, a3 = p.weights
+    out: FloatArray = (
+        a1 * f1_zone(points, obs, p)
+        - a2 * f2_obstacles(points, obs, p)
+        - a3 * f3_drones(points, obs, p)
+    )
+    return out

@@ -1,0 +1,57 @@
+"""Counter-based random streams: the same draws whatever the batch size.
+
+A numpy ``Generator`` per episode cannot be vectorised, and one ``Generator`` for a whole batch
+makes an episode's draws depend on its neighbours. Both break "a batch of 1000 episodes equals
+1000 runs of batch 1". Here a draw is a pure function of a 64-bit key (one per episode and
+drone and purpose) and a counter (the step), hashed with SplitMix64's finaliser, so every
+episode owns its stream and a batch computes them all at once.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+_S30 = np.uint64(30)
+_S27 = np.uint64(27)
+_S31 = np.uint64(31)
+_S11 = np.uint64(11)
+
+
+def mix64(x: NDArray[np.uint64]) -> NDArray[np.uint64]:
+    """SplitMix64 finaliser: a bijective avalanche of 64-bit words."""
+    with np.errstate(over="ignore"):
+        z = x + _GOLDEN
+        z = (z ^ (z >> _S30)) * _M1
+        z = (z ^ (z >> _S27)) * _M2
+        out: NDArray[np.uint64] = z ^ (z >> _S31)
+    return out
+
+
+def derive_keys(seed: int, *indices: ArrayLike) -> NDArray[np.uint64]:
+    """Keys for (seed, i, j, ...): each index array is mixed in turn (broadcast together)."""
+    key = mix64(np.asarray(np.uint64(seed & 0xFFFFFFFFFFFFFFFF)))
+    for idx in indices:
+        arr = np.asarray(idx).astype(np.uint64)
+        key = mix64(key ^ mix64(arr))
+    return key
+
+
+def uniform(keys: NDArray[np.uint64], counter: ArrayLike, slot: int = 0) -> NDArray[np.float64]:
+    """Uniforms in [0, 1) of stream ``keys`` at ``counter`` (broadcast), sub-draw ``slot`` < 8."""
+    ctr = np.asarray(counter).astype(np.uint64) * np.uint64(8) + np.uint64(slot)
+    bits = mix64(keys ^ mix64(ctr))
+    out: NDArray[np.float64] = (bits >> _S11).astype(np.float64) * (1.0 / 9007199254740992.0)
+    return out
+
+
+def normal(keys: NDArray[np.uint64], counter: ArrayLike, slot: int = 0) -> NDArray[np.float64]:
+    """Standard normal draws (Box-Muller over two uniform sub-draws ``2*slot``, ``2*slot+1``)."""
+    u1 = uniform(keys, counter, 2 * slot)
+    u2 = uniform(keys, counter, 2 * slot + 1)
+    r = np.sqrt(-2.0 * np.log1p(-u1))  # log1p(-u1): u1 in [0, 1) keeps it finite
+    out: NDArray[np.float64] = r * np.cos(2.0 * np.pi * u2)
+    return out

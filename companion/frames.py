@@ -1,0 +1,63 @@
+"""Geodetic <-> local NED, with one pyproj Transformer per origin.
+
+The horizontal projection is azimuthal equidistant about the origin, which is what PX4 uses
+for its local frame (its map projection), so a geodetic mission lands where PX4 would put it.
+Down is minus the height above the origin's altitude (AMSL in, AMSL out).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pyproj import CRS, Transformer
+
+
+@dataclass(frozen=True, slots=True)
+class GeoPoint:
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class PositionNed:
+    north_m: float
+    east_m: float
+    down_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class LocalFrame:
+    """The local NED frame whose origin is ``origin``."""
+
+    origin: GeoPoint
+
+    @cached_property
+    def _to_local(self) -> Transformer:
+        aeqd = CRS.from_proj4(
+            f"+proj=aeqd +lat_0={self.origin.lat_deg!r} +lon_0={self.origin.lon_deg!r} "
+            "+x_0=0 +y_0=0 +datum=WGS84 +units=m +no_defs"
+        )
+        return Transformer.from_crs("EPSG:4326", aeqd, always_xy=True)
+
+    def to_ned(self, point: GeoPoint) -> PositionNed:
+        east_m, north_m = self._to_local.transform(point.lon_deg, point.lat_deg)
+        return PositionNed(float(north_m), float(east_m), self.origin.alt_amsl_m - point.alt_amsl_m)
+
+    def to_geo(self, pos: PositionNed) -> GeoPoint:
+        lon, lat = self._to_local.transform(pos.east_m, pos.north_m, direction="INVERSE")
+        return GeoPoint(float(lat), float(lon), self.origin.alt_amsl_m - pos.down_m)
+
+    def latlon_to_ne(self, lat_deg: ArrayLike, lon_deg: ArrayLike) -> NDArray[np.float64]:
+        """Arrays of latitude and longitude -> (..., 2) of (north_m, east_m)."""
+        east, north = self._to_local.transform(np.asarray(lon_deg), np.asarray(lat_deg))
+        return np.stack([np.asarray(north, np.float64), np.asarray(east, np.float64)], -1)
+
+    def ne_to_latlon(self, ne: ArrayLike) -> NDArray[np.float64]:
+        """(..., 2) of (north_m, east_m) -> (..., 2) of (lat_deg, lon_deg)."""
+        arr = np.asarray(ne, dtype=np.float64)
+        lon, lat = self._to_local.transform(arr[..., 1], arr[..., 0], direction="INVERSE")
+        return np.stack([np.asarray(lat, np.float64), np.asarray(lon, np.float64)], -1)

@@ -1,0 +1,666 @@
+"""Mission files (TOML) -> a validated, frozen ``Mission``.
+
+Every problem is a ``MissionError`` that names the file, the line (when it can be found), the
+dotted key and the reason. Unknown keys are errors: a typo must not silently fall back to a
+default. Positions are ``[north_m, east_m]`` in the local frame unless the key ends in ``_geo``
+(``[lat_deg, lon_deg]``, which needs ``[frame] origin``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import tomllib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from shapely.geometry import Polygon
+
+from companion.core import PlannerParams, RewardParams
+from companion.frames import GeoPoint, LocalFrame
+
+T = TypeVar("T")
+Point = tuple[float, float]
+
+
+class MissionError(ValueError):
+    """A mission file problem: ``file:line: key: reason``."""
+
+    def __init__(self, path: str, key: str, reason: str, line: int | None = None) -> None:
+        self.path, self.key, self.reason, self.line = path, key, reason, line
+        where = f"{path}:{line}" if line else path
+        super().__init__(f"{where}: {key}: {reason}")
+
+
+@dataclass(frozen=True, slots=True)
+class FireMotion:
+    kind: str = "static"  # "static" | "drift" | "expand"
+    velocity_m_s: Point = (0.0, 0.0)  # drift, (north, east)
+    rate_m_s: float = 0.0  # expand: outward speed of the front
+    start_s: float = 0.0
+    stop_s: float = math.inf
+
+
+@dataclass(frozen=True, slots=True)
+class Fire:
+    safety_margin_m: float  # R_s
+    rings: tuple[tuple[Point, ...], ...]  # local NED, each ring closed implicitly
+    motion: FireMotion
+    source: str  # "polygon" or the GeoJSON file name
+
+
+@dataclass(frozen=True, slots=True)
+class RandomObstacles:
+    count: int
+    region_min: Point
+    region_max: Point
+
+
+@dataclass(frozen=True, slots=True)
+class Obstacles:
+    clearance_m: float  # R_o = d_c = r_c
+    collision_radius_m: float
+    mobile: bool
+    points: tuple[Point, ...]
+    random: RandomObstacles | None
+
+
+@dataclass(frozen=True, slots=True)
+class Drone:
+    id: str
+    start: Point
+    system_id: int
+
+
+@dataclass(frozen=True, slots=True)
+class Geofence:
+    min_ne: Point
+    max_ne: Point
+    max_alt_m: float
+
+    def contains(self, north_m: float, east_m: float) -> bool:
+        return (
+            self.min_ne[0] <= north_m <= self.max_ne[0]
+            and self.min_ne[1] <= east_m <= self.max_ne[1]
+        )
+
+    def clamp(self, north_m: float, east_m: float) -> Point:
+        return (
+            min(max(north_m, self.min_ne[0]), self.max_ne[0]),
+            min(max(east_m, self.min_ne[1]), self.max_ne[1]),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Companion:
+    """Onboard behaviour around the planner: product decisions the paper leaves open."""
+
+    setpoint_rate_hz: float = 20.0
+    stale_after_s: float = 1.0
+    arrival_tolerance_m: float = 0.5
+    component_id: int = 191
+    link_timeout_s: float = 3.0
+    monitor_s: float = 10.0  # hold over the zone this long once settled, then end_action
+    end_action: str = "land"  # "land" | "return"
+    on_signal: str = "land"  # what SIGINT/SIGTERM does after holding: "land" | "return"
+    retake_control: bool = False  # take the vehicle back after a pilot changed its mode
+    settle_decisions: int = 5  # decisions in the zone (and of its view) before "settled"
+    perception_port_base: int = 15540  # drone i listens on base + i by default
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleSpec:
+    max_speed_m_s: float = 5.0
+    max_accel_m_s2: float = 3.0
+    max_climb_m_s: float = 2.0
+
+
+@dataclass(frozen=True, slots=True)
+class World:
+    perception_rate_hz: float = 10.0
+    sensor_radius_m: float = 5.0  # front coverage: front within this radius of a drone
+
+
+@dataclass(frozen=True, slots=True)
+class Noise:
+    variance_m2: float = 0.0
+    model: str = "static"  # "static" | "per_step"
+
+
+@dataclass(frozen=True, slots=True)
+class Mission:
+    path: str
+    name: str
+    seed: int
+    max_steps: int
+    decision_period_s: float
+    altitude_m: float
+    settle_steps: int
+    origin: GeoPoint | None
+    step_m: float
+    planner: PlannerParams
+    noise: Noise
+    fire: Fire
+    obstacles: Obstacles
+    drones: tuple[Drone, ...]
+    geofence: Geofence
+    companion: Companion
+    vehicle: VehicleSpec
+    world: World
+    comment: str = field(default="")
+
+    def drone(self, drone_id: str) -> Drone:
+        for d in self.drones:
+            if d.id == drone_id:
+                return d
+        ids = [d.id for d in self.drones]
+        raise KeyError(f"{self.path}: no drone {drone_id!r}; drones are {ids}")
+
+    def drone_index(self, drone_id: str) -> int:
+        return self.drones.index(self.drone(drone_id))
+
+    @property
+    def frame(self) -> LocalFrame | None:
+        return None if self.origin is None else LocalFrame(self.origin)
+
+    def fire_segments(self) -> NDArray[np.float64]:
+        from companion.core import ring_segments
+
+        return ring_segments([np.asarray(r) for r in self.fire.rings])
+
+    def summary(self) -> str:
+        obstacles = (
+            f"{self.obstacles.random.count} random" if self.obstacles.random else
+            str(len(self.obstacles.points))
+        )
+        geo = "geodetic" if self.origin else "local"
+        return (
+            f"{self.name}: {len(self.drones)} drones, {obstacles} "
+            f"{'mobile' if self.obstacles.mobile else 'static'} obstacles, "
+            f"fire {self.fire.motion.kind} ({len(self.fire.rings)} ring(s)), "
+            f"case {self.planner.reward.case}, sigma^2 {self.noise.variance_m2:g} m^2, "
+            f"step {self.step_m:g} m, {geo} frame"
+        )
+
+
+# --- parsing helpers ------------------------------------------------------------------------
+
+
+class _Reader:
+    """Reads one table, remembering which keys were consumed so leftovers are errors."""
+
+    def __init__(self, ctx: _Ctx, table: Mapping[str, Any], prefix: str) -> None:
+        self.ctx, self.table, self.prefix = ctx, table, prefix
+        self.used: set[str] = set()
+        self.asked: set[str] = set()  # every key this table accepts, for the error message
+
+    def key(self, name: str) -> str:
+        return f"{self.prefix}.{name}" if self.prefix else name
+
+    def fail(self, name: str, reason: str) -> MissionError:
+        return self.ctx.error(self.key(name), reason)
+
+    def has(self, name: str) -> bool:
+        self.asked.add(name)
+        return name in self.table
+
+    def raw(self, name: str) -> Any:
+        self.used.add(name)
+        self.asked.add(name)
+        return self.table[name]
+
+    def get(self, name: str, conv: Callable[[_Reader, str, Any], T], default: T | None = None) -> T:
+        self.asked.add(name)
+        if name not in self.table:
+            if default is None:
+                raise self.fail(name, "missing (required)")
+            return default
+        self.used.add(name)
+        return conv(self, name, self.table[name])
+
+    def opt(self, name: str, conv: Callable[[_Reader, str, Any], T]) -> T | None:
+        self.asked.add(name)
+        if name not in self.table:
+            return None
+        self.used.add(name)
+        return conv(self, name, self.table[name])
+
+    def sub(self, name: str) -> _Reader:
+        value = self.table.get(name, {})
+        self.used.add(name)
+        self.asked.add(name)
+        if not isinstance(value, dict):
+            raise self.fail(name, f"expected a table, got {type(value).__name__}")
+        return _Reader(self.ctx, value, self.key(name))
+
+    def done(self) -> None:
+        extra = sorted(set(self.table) - self.used)
+        if extra:
+            known = ", ".join(sorted(self.asked)) or "none"
+            raise self.fail(extra[0], f"unknown key (accepted here: {known})")
+
+
+@dataclass
+class _Ctx:
+    path: str
+    text: str
+
+    def error(self, key: str, reason: str) -> MissionError:
+        return MissionError(self.path, key, reason, _locate(self.text, key))
+
+
+def _locate(text: str, key: str) -> int | None:
+    """Best-effort line of a dotted key (``drones[1].start``) in the TOML text."""
+    parts = re.findall(r"[^.\[\]]+|\[\d+\]", key)
+    lines = text.splitlines()
+    section: list[str] = []
+    table_index: dict[str, int] = {}
+    target_tables = [p for p in parts if not p.startswith("[")]
+    wanted_index = {}
+    for i, p in enumerate(parts):
+        if p.startswith("[") and i > 0:
+            wanted_index[parts[i - 1]] = int(p[1:-1])
+    best: int | None = None
+    for lineno, line in enumerate(lines, 1):
+        s = line.strip()
+        m = re.match(r"^\[\[\s*([\w.]+)\s*\]\]", s) or re.match(r"^\[\s*([\w.]+)\s*\]", s)
+        if m:
+            name = m.group(1)
+            section = name.split(".")
+            if s.startswith("[["):
+                table_index[name] = table_index.get(name, -1) + 1
+            ok = section == target_tables[: len(section)] and all(
+                table_index.get(t, 0) == wanted_index.get(t, 0) for t in section
+            )
+            if ok and best is None and len(section) == len(target_tables):
+                best = lineno
+            continue
+        m = re.match(r"^([\w-]+)\s*=", s)
+        if m and section == target_tables[: len(section)]:
+            if not all(table_index.get(t, 0) == wanted_index.get(t, 0) for t in section):
+                continue
+            rest = target_tables[len(section):]
+            if rest and rest[0] == m.group(1):
+                return lineno
+    return best
+
+
+def _num(r: _Reader, name: str, v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise r.fail(name, f"expected a number, got {type(v).__name__} {v!r}")
+    if not math.isfinite(v):
+        raise r.fail(name, f"must be finite, got {v!r}")
+    return float(v)
+
+
+def _pos(r: _Reader, name: str, v: Any) -> float:
+    x = _num(r, name, v)
+    if x <= 0:
+        raise r.fail(name, f"must be > 0, got {x:g}")
+    return x
+
+
+def _nonneg(r: _Reader, name: str, v: Any) -> float:
+    x = _num(r, name, v)
+    if x < 0:
+        raise r.fail(name, f"must be >= 0, got {x:g}")
+    return x
+
+
+def _prob(r: _Reader, name: str, v: Any) -> float:
+    x = _num(r, name, v)
+    if not 0.0 <= x <= 1.0:
+        raise r.fail(name, f"must be in [0, 1], got {x:g}")
+    return x
+
+
+def _int(r: _Reader, name: str, v: Any) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise r.fail(name, f"expected an integer, got {type(v).__name__} {v!r}")
+    return v
+
+
+def _posint(r: _Reader, name: str, v: Any) -> int:
+    x = _int(r, name, v)
+    if x <= 0:
+        raise r.fail(name, f"must be > 0, got {x}")
+    return x
+
+
+def _str(r: _Reader, name: str, v: Any) -> str:
+    if not isinstance(v, str):
+        raise r.fail(name, f"expected a string, got {type(v).__name__} {v!r}")
+    return v
+
+
+def _bool(r: _Reader, name: str, v: Any) -> bool:
+    if not isinstance(v, bool):
+        raise r.fail(name, f"expected true or false, got {v!r}")
+    return v
+
+
+def _choice(*options: str) -> Callable[[_Reader, str, Any], str]:
+    def conv(r: _Reader, name: str, v: Any) -> str:
+        s = _str(r, name, v)
+        if s not in options:
+            raise r.fail(name, f"must be one of {', '.join(map(repr, options))}, got {s!r}")
+        return s
+
+    return conv
+
+
+def _pair(r: _Reader, name: str, v: Any) -> Point:
+    if not isinstance(v, list) or len(v) != 2:
+        raise r.fail(name, f"expected a pair [north_m, east_m], got {v!r}")
+    return (_num(r, name, v[0]), _num(r, name, v[1]))
+
+
+def _pairs(r: _Reader, name: str, v: Any) -> tuple[Point, ...]:
+    if not isinstance(v, list):
+        raise r.fail(name, f"expected a list of [north_m, east_m] pairs, got {v!r}")
+    return tuple(_pair(r, f"{name}[{i}]", p) for i, p in enumerate(v))
+
+
+def _ring(r: _Reader, name: str, pts: tuple[Point, ...]) -> tuple[Point, ...]:
+    if len(pts) >= 2 and pts[0] == pts[-1]:
+        pts = pts[:-1]
+    if len(pts) < 3:
+        raise r.fail(name, f"a polygon needs at least 3 distinct points, got {len(pts)}")
+    poly = Polygon(pts)
+    if not poly.is_valid or not shapely.is_simple(poly.exterior):
+        raise r.fail(name, "polygon is self-intersecting (or degenerate)")
+    return pts
+
+
+def _geo_to_local(r: _Reader, name: str, frame: LocalFrame | None, v: Any) -> Point:
+    if frame is None:
+        raise r.fail(name, "a _geo position needs [frame] origin")
+    lat, lon = _pair(r, name, v)
+    ne = frame.latlon_to_ne(lat, lon)
+    return (float(ne[0]), float(ne[1]))
+
+
+def _geojson_rings(
+    r: _Reader, name: str, path: Path, frame: LocalFrame | None
+) -> list[list[Point]]:
+    if frame is None:
+        raise r.fail(name, "a GeoJSON fire needs [frame] origin")
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise r.fail(name, f"cannot read {path.name}: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise r.fail(name, f"{path.name} is not JSON: {exc}") from None
+    geoms = []
+    features = doc.get("features", [doc]) if isinstance(doc, dict) else []
+    for feat in features:
+        geom = feat.get("geometry", feat) if isinstance(feat, dict) else None
+        if not isinstance(geom, dict):
+            continue
+        if geom.get("type") == "Polygon":
+            geoms.append(geom["coordinates"])
+        elif geom.get("type") == "MultiPolygon":
+            geoms.extend(geom["coordinates"])
+    if not geoms:
+        raise r.fail(name, f"{path.name} holds no Polygon or MultiPolygon")
+    rings = []
+    for poly in geoms:
+        outer = np.asarray(poly[0], dtype=np.float64)  # GeoJSON: [lon, lat]
+        ne = frame.latlon_to_ne(outer[:, 1], outer[:, 0])
+        rings.append([(float(a), float(b)) for a, b in ne])
+    return rings
+
+
+# --- the loader -----------------------------------------------------------------------------
+
+
+def load(path: str | Path) -> Mission:
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise MissionError(str(p), "(file)", f"cannot read: {exc.strerror}") from None
+    return loads(text, str(p), base_dir=p.parent)
+
+
+def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> Mission:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        m = re.search(r"line (\d+)", str(exc))
+        raise MissionError(path, "(syntax)", str(exc), int(m.group(1)) if m else None) from None
+    ctx = _Ctx(path, text)
+    root = _Reader(ctx, data, "")
+    base = base_dir or Path(".")
+
+    m = root.sub("mission")
+    name = m.get("name", _str)
+    seed = m.get("seed", _int, 0)
+    max_steps = m.get("max_steps", _posint, 500)
+    period = m.get("decision_period_s", _pos, 1.0)
+    altitude = m.get("altitude_m", _pos, 10.0)
+    settle = m.get("settle_steps", _posint, 1)
+    comment = m.get("comment", _str, "")
+    m.done()
+
+    fr = root.sub("frame")
+    origin = None
+    if fr.has("origin"):
+        o = fr.sub("origin")
+        lat = o.get("lat_deg", _num)
+        lon = o.get("lon_deg", _num)
+        if not -90 <= lat <= 90:
+            raise o.fail("lat_deg", f"must be in [-90, 90], got {lat:g}")
+        if not -180 <= lon <= 180:
+            raise o.fail("lon_deg", f"must be in [-180, 180], got {lon:g}")
+        origin = GeoPoint(lat, lon, o.get("alt_amsl_m", _num, 0.0))
+        o.done()
+    fr.done()
+    frame = None if origin is None else LocalFrame(origin)
+
+    g = root.sub("grid")
+    step_m = g.get("step_m", _pos, 1.0)
+    g.done()
+
+    ob = root.sub("obstacles")
+    clearance = ob.get("clearance_m", _pos, 2.0)
+    collision_radius = ob.get("collision_radius_m", _pos, clearance / 2.0)
+    mobile = ob.get("mobile", _bool, False)
+    points = ob.get("points", _pairs, ())
+    if ob.has("points_geo"):
+        raw = ob.raw("points_geo")
+        if not isinstance(raw, list):
+            raise ob.fail("points_geo", "expected a list of [lat_deg, lon_deg] pairs")
+        points = points + tuple(
+            _geo_to_local(ob, f"points_geo[{i}]", frame, v) for i, v in enumerate(raw)
+        )
+    rnd = None
+    if ob.has("random"):
+        rr = ob.sub("random")
+        count = rr.get("count", _posint)
+        region = rr.get("region", _pairs)
+        if len(region) != 2 or not all(region[0][k] < region[1][k] for k in (0, 1)):
+            raise rr.fail("region", "expected [[north_min, east_min], [north_max, east_max]]")
+        rnd = RandomObstacles(count, region[0], region[1])
+        rr.done()
+    ob.done()
+    obstacles = Obstacles(clearance, collision_radius, mobile, points, rnd)
+
+    pl = root.sub("planner")
+    case = pl.get("case", _choice("I", "II"), "I")
+    sensing = pl.get("sensing_range_m", _pos, clearance)
+    alpha = pl.get("alpha", _prob, 0.5)
+    p0 = pl.get("p0", _prob, 0.2)
+    t1 = pl.opt("T1", _num)
+    t2 = pl.opt("T2", _num)
+    dp = pl.get("dp", _prob, 0.05)
+    weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    if pl.has("weights"):
+        w = pl.raw("weights")
+        if not isinstance(w, list) or len(w) != 3:
+            raise pl.fail("weights", f"expected three numbers [a1, a2, a3], got {w!r}")
+        weights = (
+            _num(pl, "weights", w[0]), _num(pl, "weights", w[1]), _num(pl, "weights", w[2])
+        )
+    rate = pl.get("rate_m", _pos, clearance)
+    pl.done()
+    if t1 is not None and t1 <= 0:
+        raise ctx.error("planner.T1", f"must be > 0, got {t1:g}")
+    if t2 is not None and t2 >= 0:
+        raise ctx.error("planner.T2", f"must be < 0, got {t2:g}")
+
+    nz = root.sub("noise")
+    noise = Noise(nz.get("variance_m2", _nonneg, 0.0),
+                  nz.get("model", _choice("static", "per_step"), "static"))
+    nz.done()
+
+    fi = root.sub("fire")
+    margin = fi.get("safety_margin_m", _pos, 2.0)
+    rings: list[tuple[Point, ...]] = []
+    source = "polygon"
+    if fi.has("polygon"):
+        raw = fi.raw("polygon")
+        # One ring [[n, e], ...] or several [[[n, e], ...], ...].
+        many = isinstance(raw, list) and raw and isinstance(raw[0], list) and raw[0] and \
+            isinstance(raw[0][0], list)
+        if many:
+            for i, ring in enumerate(raw):
+                rings.append(_ring(fi, f"polygon[{i}]", _pairs(fi, f"polygon[{i}]", ring)))
+        else:
+            rings.append(_ring(fi, "polygon", _pairs(fi, "polygon", raw)))
+    if fi.has("polygon_geo"):
+        raw = fi.raw("polygon_geo")
+        if not isinstance(raw, list):
+            raise fi.fail("polygon_geo", "expected a list of [lat_deg, lon_deg] pairs")
+        pts = tuple(_geo_to_local(fi, f"polygon_geo[{i}]", frame, v) for i, v in enumerate(raw))
+        rings.append(_ring(fi, "polygon_geo", pts))
+    if fi.has("geojson"):
+        fname = fi.get("geojson", _str)
+        source = fname
+        for i, ring in enumerate(_geojson_rings(fi, "geojson", base / fname, frame)):
+            rings.append(_ring(fi, f"geojson ring {i}", tuple(ring)))
+    if not rings:
+        raise fi.fail("polygon", "missing: give polygon, polygon_geo or geojson")
+    motion = FireMotion()
+    if fi.has("motion"):
+        mo = fi.sub("motion")
+        motion = FireMotion(
+            kind=mo.get("kind", _choice("static", "drift", "expand"), "static"),
+            velocity_m_s=mo.get("velocity_m_s", _pair, (0.0, 0.0)),
+            rate_m_s=mo.get("rate_m_s", _num, 0.0),
+            start_s=mo.get("start_s", _nonneg, 0.0),
+            stop_s=mo.get("stop_s", _pos, math.inf),
+        )
+        mo.done()
+    fi.done()
+    fire = Fire(margin, tuple(rings), motion, source)
+
+    raw_drones = data.get("drones")
+    root.used.add("drones")
+    root.asked.add("drones")
+    if not isinstance(raw_drones, list) or not raw_drones:
+        raise ctx.error("drones", "missing: at least one [[drones]] table is required")
+    drones: list[Drone] = []
+    for i, td in enumerate(raw_drones):
+        if not isinstance(td, dict):
+            raise ctx.error(f"drones[{i}]", "expected a table")
+        dr = _Reader(ctx, td, f"drones[{i}]")
+        did = dr.get("id", _str)
+        if dr.has("start_geo"):
+            start = _geo_to_local(dr, "start_geo", frame, dr.raw("start_geo"))
+        else:
+            start = dr.get("start", _pair)
+        sysid = dr.get("system_id", _posint, i + 1)
+        if sysid > 255:
+            raise dr.fail("system_id", f"must be 1..255, got {sysid}")
+        dr.done()
+        if any(d.id == did for d in drones):
+            raise dr.fail("id", f"duplicate drone id {did!r}")
+        if any(d.system_id == sysid for d in drones):
+            raise dr.fail("system_id", f"duplicate system id {sysid}")
+        for j, o in enumerate(points):
+            if math.dist(start, o) < collision_radius:
+                raise dr.fail(
+                    "start",
+                    f"starts inside obstacle {j} at {o} (within collision radius "
+                    f"{collision_radius:g} m)",
+                )
+        drones.append(Drone(did, start, sysid))
+
+    co = root.sub("companion")
+    companion = Companion(
+        setpoint_rate_hz=co.get("setpoint_rate_hz", _pos, 20.0),
+        stale_after_s=co.get("stale_after_s", _pos, 1.0),
+        arrival_tolerance_m=co.get("arrival_tolerance_m", _pos, min(0.5, step_m / 4)),
+        component_id=co.get("component_id", _posint, 191),
+        link_timeout_s=co.get("link_timeout_s", _pos, 3.0),
+        monitor_s=co.get("monitor_s", _nonneg, 10.0),
+        end_action=co.get("end_action", _choice("land", "return"), "land"),
+        on_signal=co.get("on_signal", _choice("land", "return"), "land"),
+        retake_control=co.get("retake_control", _bool, False),
+        settle_decisions=co.get("settle_decisions", _posint, 5),
+        perception_port_base=co.get("perception_port_base", _posint, 15540),
+    )
+    co.done()
+    if companion.setpoint_rate_hz < 5.0:
+        raise ctx.error("companion.setpoint_rate_hz", "must be >= 5 Hz (PX4 needs > 2 Hz)")
+
+    ve = root.sub("vehicle")
+    vehicle = VehicleSpec(
+        max_speed_m_s=ve.get("max_speed_m_s", _pos, 5.0),
+        max_accel_m_s2=ve.get("max_accel_m_s2", _pos, 3.0),
+        max_climb_m_s=ve.get("max_climb_m_s", _pos, 2.0),
+    )
+    ve.done()
+
+    wo = root.sub("world")
+    world = World(
+        perception_rate_hz=wo.get("perception_rate_hz", _pos, 10.0),
+        sensor_radius_m=wo.get("sensor_radius_m", _pos, 5.0),
+    )
+    wo.done()
+
+    # Mission area: everything named in the file, with a margin of 20 steps; the default fence.
+    pts = [p for ring in rings for p in ring] + list(points) + [d.start for d in drones]
+    if rnd:
+        pts += [rnd.region_min, rnd.region_max]
+    arr = np.asarray(pts)
+    pad = max(20.0 * step_m, margin + clearance)
+    gf = root.sub("geofence")
+    fmin = gf.get("min", _pair, (float(arr[:, 0].min() - pad), float(arr[:, 1].min() - pad)))
+    fmax = gf.get("max", _pair, (float(arr[:, 0].max() + pad), float(arr[:, 1].max() + pad)))
+    fence_alt = gf.get("max_alt_m", _pos, max(2.0 * altitude, altitude + 10.0))
+    gf.done()
+    if not (fmin[0] < fmax[0] and fmin[1] < fmax[1]):
+        raise ctx.error("geofence.max", "must be north and east of geofence.min")
+    geofence = Geofence(fmin, fmax, fence_alt)
+    if fence_alt < altitude:
+        raise ctx.error("geofence.max_alt_m", f"below mission.altitude_m {altitude:g}")
+    for i, d in enumerate(drones):
+        if not geofence.contains(*d.start):
+            raise ctx.error(f"drones[{i}].start", f"outside the geofence {fmin}..{fmax}")
+
+    root.done()
+
+    reward = RewardParams(
+        safety_margin_m=margin,
+        clearance_m=clearance,
+        rate_m=rate,
+        case=case,
+        sensing_range_m=sensing,
+        weights=weights,
+        n_team=len(drones),
+    )
+    planner = PlannerParams(step_m=step_m, alpha=alpha, p0=p0, t1=t1, t2=t2, dp=dp, reward=reward)
+    return Mission(
+        path=path, name=name, seed=seed, max_steps=max_steps, decision_period_s=period,
+        altitude_m=altitude, settle_steps=settle, origin=origin, step_m=step_m, planner=planner,
+        noise=noise, fire=fire, obstacles=obstacles, drones=tuple(drones), geofence=geofence,
+        companion=companion, vehicle=vehicle, world=world, comment=comment,
+    )
