@@ -1,0 +1,81 @@
+"""The ``companion`` console script: ``check`` a mission file, ``run`` one drone of it."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+
+def _check(args: argparse.Namespace) -> int:
+    from companion.mission import MissionError, load
+
+    try:
+        mission = load(args.mission)
+    except MissionError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    print(mission.summary())
+    return 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    # Imported here so that `companion check` needs none of the onboard stack.
+    from companion.app import run_from_args
+
+    result = run_from_args(args)
+    return int(result) if isinstance(result, int) else 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="companion",
+        description="Onboard planner for a drone team monitoring a fire front.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    check = sub.add_parser(
+        "check",
+        help="validate a mission file",
+        description="Validate a mission file: exit 0 with a one-line summary, 2 on an error.",
+    )
+    check.add_argument("mission", metavar="MISSION", help="mission file (TOML)")
+    check.set_defaults(handler=_check)
+
+    run = sub.add_parser(
+        "run",
+        help="fly one drone of a mission",
+        description="Fly one drone of a mission through its autopilot.",
+    )
+    run.add_argument("mission", metavar="MISSION", help="mission file (TOML)")
+    run.add_argument("--drone", required=True, metavar="ID", help="drone id in the mission")
+    run.add_argument(
+        "--connect",
+        required=True,
+        metavar="URL",
+        help="autopilot connection (mavutil URL: udpin:0.0.0.0:14540, tcp:127.0.0.1:5760, "
+        "/dev/ttyAMA0,921600)",
+    )
+    run.add_argument(
+        "--backend",
+        choices=("pymavlink", "mavsdk"),
+        default="pymavlink",
+        help="how setpoints reach the autopilot (default: pymavlink)",
+    )
+    run.add_argument(
+        "--perception", metavar="URL", default=None, help="perception feed to listen on"
+    )
+    run.add_argument("--log", metavar="DIR", default=None, help="mission log folder")
+    run.set_defaults(handler=_run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    handler = args.handler
+    code: int = handler(args)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
