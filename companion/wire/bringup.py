@@ -1,0 +1,299 @@
+"""Bring-up of one vehicle, as a sans-I/O state machine. Every transition is in this file.
+
+    WAIT_VEHICLE -> CONFIGURE -> WAIT_POSITION -> PRIME_SETPOINTS -> SET_MODE -> ARM
+                 -> TAKEOFF (ArduPilot only) -> CLIMB -> DONE
+    any state -> FAILED (with `failure_reason`)
+
+Per personality (facts from PX4's offboard documentation and ArduPilot Copter's GUIDED
+mode): PX4 only engages OFFBOARD once setpoints have streamed for more than a second, then
+is armed and climbs by setpoint; ArduPilot is put in GUIDED, armed, sent NAV_TAKEOFF with the
+altitude in param7, and the climb is watched until the altitude is reached.
+
+The owner drives it with `on_event(event, now_s)` (every event of the `Link`), `poll(now_s)`
+and `setpoint_sent(now_s)` (each time its stream sent `setpoint_target`), and streams
+`setpoint_target` whenever it is not None, from PRIME_SETPOINTS on. Commands go through the
+`Link` given at construction. Altitudes are above the local NED origin (down = -altitude).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+from companion.wire.link import (
+    Autopilot,
+    CommandAcked,
+    CommandFailed,
+    Event,
+    Link,
+    LinkLost,
+    ModeChanged,
+    VehicleDetected,
+    arm_command,
+    external_control_mode_command,
+    message_interval_command,
+    request_message_command,
+    takeoff_command,
+)
+
+MSG_SYS_STATUS = 1
+MSG_GPS_GLOBAL_ORIGIN = 49
+MSG_LOCAL_POSITION_NED = 32
+MSG_GLOBAL_POSITION_INT = 33
+MSG_HOME_POSITION = 242
+MSG_EXTENDED_SYS_STATE = 245
+
+
+class BringupState(Enum):
+    WAIT_VEHICLE = "wait_vehicle"
+    CONFIGURE = "configure"
+    WAIT_POSITION = "wait_position"
+    PRIME_SETPOINTS = "prime_setpoints"
+    SET_MODE = "set_mode"
+    ARM = "arm"
+    TAKEOFF = "takeoff"
+    CLIMB = "climb"
+    DONE = "done"
+    FAILED = "failed"
+
+
+@dataclass(frozen=True, slots=True)
+class SetpointTarget:
+    """A position in the vehicle's local NED frame."""
+
+    north_m: float
+    east_m: float
+    down_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class BringupConfig:
+    altitude_m: float
+    vehicle_wait_s: float = 30.0
+    configure_wait_s: float = 10.0
+    position_wait_s: float = 20.0
+    origin_required: bool = False
+    origin_request_period_s: float = 3.0
+    #: PX4 engages OFFBOARD only after more than 1 s of setpoints.
+    prime_s: float = 1.5
+    #: A gap longer than this between setpoints restarts priming.
+    prime_max_gap_s: float = 0.5
+    mode_confirm_s: float = 5.0
+    arm_confirm_s: float = 5.0
+    climb_timeout_s: float = 60.0
+    altitude_tolerance_m: float = 0.5
+    #: message id -> rate in Hz, set with SET_MESSAGE_INTERVAL (refusals are warnings).
+    stream_rates_hz: dict[int, float] = field(
+        default_factory=lambda: {
+            MSG_LOCAL_POSITION_NED: 10.0,
+            MSG_GLOBAL_POSITION_INT: 5.0,
+            MSG_EXTENDED_SYS_STATE: 2.0,
+            MSG_SYS_STATUS: 1.0,
+        }
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class BringupStateChanged:
+    time_s: float
+    previous: BringupState
+    state: BringupState
+
+
+@dataclass(frozen=True, slots=True)
+class BringupFailed:
+    time_s: float
+    state: BringupState
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class BringupComplete:
+    time_s: float
+    autopilot: Autopilot
+    hover: SetpointTarget
+
+
+BringupEvent = BringupStateChanged | BringupFailed | BringupComplete
+
+
+class Bringup:
+    def __init__(self, link: Link, config: BringupConfig) -> None:
+        self.link = link
+        self.config = config
+        self.state = BringupState.WAIT_VEHICLE
+        self.failure_reason: str | None = None
+        self.warnings: list[str] = []
+        self.setpoint_target: SetpointTarget | None = None
+        self._events: list[BringupEvent] = []
+        self._entered_s: float | None = None
+        self._pending: set[int] = set()
+        self._mode_token: int | None = None
+        self._arm_token: int | None = None
+        self._takeoff_token: int | None = None
+        self._acked: set[int] = set()
+        self._prime_start_s: float | None = None
+        self._last_setpoint_s: float | None = None
+        self._origin_requested_s: float | None = None
+
+    @property
+    def finished(self) -> bool:
+        return self.state in (BringupState.DONE, BringupState.FAILED)
+
+    def events(self) -> list[BringupEvent]:
+        out, self._events = self._events, []
+        return out
+
+    # ----------------------------------------------------------------- owner feeds
+    def setpoint_sent(self, now_s: float) -> None:
+        last = self._last_setpoint_s
+        if last is None or now_s - last > self.config.prime_max_gap_s:
+            self._prime_start_s = now_s
+        self._last_setpoint_s = now_s
+
+    def on_event(self, event: Event, now_s: float) -> None:
+        if self.finished:
+            return
+        st = self.state
+        if isinstance(event, LinkLost) and st is not BringupState.WAIT_VEHICLE:
+            self._fail(now_s, f"vehicle heartbeat lost for {event.silent_s:.1f} s")
+        elif isinstance(event, VehicleDetected) and st is BringupState.WAIT_VEHICLE:
+            if event.autopilot is Autopilot.UNKNOWN:
+                self._fail(now_s, f"system {event.system_id} is neither PX4 nor ArduPilot")
+                return
+            self._enter(BringupState.CONFIGURE, now_s)
+            for msg_id, rate_hz in self.config.stream_rates_hz.items():
+                self._pending.add(self.link.send_command(message_interval_command(msg_id, rate_hz),
+                                                         now_s))
+            self._request_origin(now_s)
+        elif isinstance(event, CommandAcked):
+            self._pending.discard(event.token)
+            self._acked.add(event.token)
+        elif isinstance(event, CommandFailed):
+            self._on_command_failed(event, now_s)
+        elif (
+            isinstance(event, ModeChanged)
+            and st in (BringupState.ARM, BringupState.TAKEOFF, BringupState.CLIMB)
+            and not event.mode.is_external_control
+        ):
+            self._fail(now_s, f"mode changed to {event.mode.name} during bring-up")
+
+    def _on_command_failed(self, event: CommandFailed, now_s: float) -> None:
+        if event.token in self._pending:
+            self._pending.discard(event.token)
+            self.warnings.append(event.reason)  # a stream rate or request: not fatal
+        elif event.token in (self._mode_token, self._arm_token, self._takeoff_token):
+            self._fail(now_s, event.reason)
+
+    # ------------------------------------------------------------------------ poll
+    def poll(self, now_s: float) -> None:
+        if self.finished:
+            return
+        if self._entered_s is None:
+            self._entered_s = now_s
+        waited_s = now_s - self._entered_s
+        cfg = self.config
+        v = self.link.vehicle
+        st = self.state
+        if st is BringupState.WAIT_VEHICLE:
+            if waited_s >= cfg.vehicle_wait_s:
+                want = self.link.config.vehicle_system_id
+                who = "any system" if want is None else f"system {want}"
+                self._fail(now_s, f"no autopilot HEARTBEAT from {who} "
+                                  f"within {cfg.vehicle_wait_s:g} s")
+        elif st is BringupState.CONFIGURE:
+            if not self._pending:
+                self._enter(BringupState.WAIT_POSITION, now_s)
+            elif waited_s >= cfg.configure_wait_s:
+                self.warnings.append(f"{len(self._pending)} stream requests unanswered")
+                self._pending.clear()
+                self._enter(BringupState.WAIT_POSITION, now_s)
+        elif st is BringupState.WAIT_POSITION:
+            have_origin = v.local_origin is not None
+            if v.local_position is not None and (have_origin or not cfg.origin_required):
+                lp = v.local_position
+                self.setpoint_target = SetpointTarget(lp.north_m, lp.east_m, lp.down_m)
+                self._prime_start_s = None
+                self._last_setpoint_s = None
+                self._enter(BringupState.PRIME_SETPOINTS, now_s)
+            elif waited_s >= cfg.position_wait_s:
+                missing = "LOCAL_POSITION_NED" if v.local_position is None else (
+                    "GPS_GLOBAL_ORIGIN or HOME_POSITION")
+                self._fail(now_s, f"no {missing} within {cfg.position_wait_s:g} s")
+            elif not have_origin and self._origin_requested_s is not None and (
+                now_s - self._origin_requested_s >= cfg.origin_request_period_s
+            ):
+                self._request_origin(now_s)
+        elif st is BringupState.PRIME_SETPOINTS:
+            start, last = self._prime_start_s, self._last_setpoint_s
+            if start is not None and last is not None and now_s - last <= cfg.prime_max_gap_s and (
+                last - start >= cfg.prime_s
+            ):
+                self._enter(BringupState.SET_MODE, now_s)
+                self._mode_token = self.link.send_command(
+                    external_control_mode_command(v.autopilot), now_s)
+            elif waited_s >= cfg.prime_s + 5.0:
+                self._fail(now_s, "the setpoint stream did not start")
+        elif st is BringupState.SET_MODE:
+            if self._mode_token in self._acked and v.mode is not None and (
+                v.mode.is_external_control
+            ):
+                self._enter(BringupState.ARM, now_s)
+                self._arm_token = self.link.send_command(arm_command(True), now_s)
+            elif self._mode_token in self._acked and waited_s >= cfg.mode_confirm_s:
+                got = v.mode.name if v.mode else "unknown"
+                self._fail(now_s, f"mode change acknowledged but the vehicle reports {got}")
+        elif st is BringupState.ARM:
+            if self._arm_token in self._acked and v.armed:
+                self._start_climb(now_s)
+            elif self._arm_token in self._acked and waited_s >= cfg.arm_confirm_s:
+                self._fail(now_s, "arming acknowledged but the vehicle reports disarmed")
+        elif st is BringupState.TAKEOFF:
+            if self._takeoff_token in self._acked:
+                self._enter(BringupState.CLIMB, now_s)
+        elif st is BringupState.CLIMB:
+            p = v.local_position
+            if p is not None and -p.down_m >= cfg.altitude_m - cfg.altitude_tolerance_m:
+                target = self.setpoint_target
+                assert target is not None
+                self._enter(BringupState.DONE, now_s)
+                self._emit(BringupComplete(now_s, v.autopilot, target))
+            elif not v.armed:
+                self._fail(now_s, "vehicle disarmed during the climb")
+            elif waited_s >= cfg.climb_timeout_s:
+                alt = "unknown" if p is None else f"{-p.down_m:.1f} m"
+                self._fail(now_s, f"altitude {cfg.altitude_m:g} m not reached within "
+                                  f"{cfg.climb_timeout_s:g} s (at {alt})")
+
+    # ------------------------------------------------------------------- internals
+    def _start_climb(self, now_s: float) -> None:
+        hold = self.setpoint_target
+        assert hold is not None
+        self.setpoint_target = SetpointTarget(hold.north_m, hold.east_m, -self.config.altitude_m)
+        if self.link.vehicle.autopilot is Autopilot.ARDUPILOT:
+            self._enter(BringupState.TAKEOFF, now_s)
+            self._takeoff_token = self.link.send_command(
+                takeoff_command(self.config.altitude_m), now_s)
+        else:
+            self._enter(BringupState.CLIMB, now_s)
+
+    def _request_origin(self, now_s: float) -> None:
+        self._origin_requested_s = now_s
+        for msg_id in (MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION):
+            token = self.link.send_command(request_message_command(msg_id), now_s)
+            if self.state is BringupState.CONFIGURE:
+                self._pending.add(token)
+
+    def _enter(self, state: BringupState, now_s: float) -> None:
+        previous, self.state = self.state, state
+        self._entered_s = now_s
+        self._emit(BringupStateChanged(now_s, previous, state))
+
+    def _fail(self, now_s: float, reason: str) -> None:
+        failed_in = self.state
+        self.failure_reason = f"{failed_in.value}: {reason}"
+        self._enter(BringupState.FAILED, now_s)
+        self._emit(BringupFailed(now_s, failed_in, reason))
+
+    def _emit(self, event: BringupEvent) -> None:
+        self._events.append(event)

@@ -1,0 +1,816 @@
+"""The companion's MAVLink link state machine, sans-I/O.
+
+Driven by two calls and read through a third, in the manner of h11 and aioquic:
+
+* `Link.receive(msg, now_s)`: one decoded message from the vehicle side;
+* `Link.poll(now_s) -> list[Message]`: what must be sent now (heartbeat, command
+  (re)transmissions); `Link.next_deadline_s()` says when `poll` next has work;
+* `Link.events() -> list[Event]`: what happened since the last call.
+
+It never reads a clock, opens a socket or imports asyncio. It tracks one vehicle (one
+system id): personality (PX4 or ArduPilot, from its HEARTBEAT), mode, armed state, landed
+state, local position, origin and STATUSTEXT; sends the companion's own HEARTBEAT only while
+the owner reports the planner alive; runs COMMAND_LONG with retries and COMMAND_ACK; and
+declares the link lost after `link_timeout_s` without a vehicle heartbeat.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from enum import Enum, IntEnum
+from typing import Any
+
+from companion.wire.codec import Message, dialect
+
+# ---------------------------------------------------------------- MAVLink constants
+MAV_TYPE_GCS = 6
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_INVALID = 8
+MAV_AUTOPILOT_PX4 = 12
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_STATE_ACTIVE = 4
+MAV_COMP_ID_ONBOARD_COMPUTER = 191
+MAV_FRAME_LOCAL_NED = 1
+
+MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_NAV_TAKEOFF = 22
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
+
+MAV_SEVERITY_WARNING = 4
+
+# SET_POSITION_TARGET_*: bits set = fields ignored. Position only: ignore velocity (3-5),
+# acceleration (6-8), yaw (10) and yaw rate (11); bit 9 (force) stays clear.
+TYPE_MASK_POSITION = 0b0000_1101_1111_1000  # 3576
+TYPE_MASK_POSITION_YAW = 0b0000_1001_1111_1000  # 2552: position + yaw, yaw rate ignored
+
+# PX4 custom_mode: main mode in bits 16-23, sub mode in bits 24-31.
+PX4_MAIN_MANUAL = 1
+PX4_MAIN_ALTCTL = 2
+PX4_MAIN_POSCTL = 3
+PX4_MAIN_AUTO = 4
+PX4_MAIN_ACRO = 5
+PX4_MAIN_OFFBOARD = 6
+PX4_MAIN_STABILIZED = 7
+PX4_SUB_AUTO_READY = 1
+PX4_SUB_AUTO_TAKEOFF = 2
+PX4_SUB_AUTO_LOITER = 3
+PX4_SUB_AUTO_MISSION = 4
+PX4_SUB_AUTO_RTL = 5
+PX4_SUB_AUTO_LAND = 6
+
+_PX4_MAIN_NAMES = {
+    PX4_MAIN_MANUAL: "MANUAL",
+    PX4_MAIN_ALTCTL: "ALTCTL",
+    PX4_MAIN_POSCTL: "POSCTL",
+    PX4_MAIN_ACRO: "ACRO",
+    PX4_MAIN_OFFBOARD: "OFFBOARD",
+    PX4_MAIN_STABILIZED: "STABILIZED",
+}
+_PX4_AUTO_NAMES = {
+    PX4_SUB_AUTO_READY: "AUTO.READY",
+    PX4_SUB_AUTO_TAKEOFF: "AUTO.TAKEOFF",
+    PX4_SUB_AUTO_LOITER: "AUTO.LOITER",
+    PX4_SUB_AUTO_MISSION: "AUTO.MISSION",
+    PX4_SUB_AUTO_RTL: "AUTO.RTL",
+    PX4_SUB_AUTO_LAND: "AUTO.LAND",
+}
+
+# ArduPilot Copter custom modes (as in pymavlink's mavutil mapping).
+COPTER_MODES = {
+    0: "STABILIZE",
+    1: "ACRO",
+    2: "ALT_HOLD",
+    3: "AUTO",
+    4: "GUIDED",
+    5: "LOITER",
+    6: "RTL",
+    7: "CIRCLE",
+    9: "LAND",
+    11: "DRIFT",
+    13: "SPORT",
+    15: "AUTOTUNE",
+    16: "POSHOLD",
+    17: "BRAKE",
+    18: "THROW",
+    20: "GUIDED_NOGPS",
+    21: "SMART_RTL",
+}
+COPTER_GUIDED = 4
+COPTER_LOITER = 5
+COPTER_RTL = 6
+COPTER_LAND = 9
+COPTER_BRAKE = 17
+
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_IN_PROGRESS = 5
+MAV_RESULT_NAMES = {
+    0: "ACCEPTED",
+    1: "TEMPORARILY_REJECTED",
+    2: "DENIED",
+    3: "UNSUPPORTED",
+    4: "FAILED",
+    5: "IN_PROGRESS",
+    6: "CANCELLED",
+}
+
+
+def px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
+    """PX4's 32-bit custom_mode for a main and sub mode."""
+    return ((main_mode & 0xFF) << 16) | ((sub_mode & 0xFF) << 24)
+
+
+class Autopilot(Enum):
+    UNKNOWN = "unknown"
+    PX4 = "px4"
+    ARDUPILOT = "ardupilot"
+
+    @classmethod
+    def from_heartbeat(cls, mav_autopilot: int) -> Autopilot:
+        if mav_autopilot == MAV_AUTOPILOT_PX4:
+            return cls.PX4
+        if mav_autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+            return cls.ARDUPILOT
+        return cls.UNKNOWN
+
+
+class LandedState(IntEnum):
+    """MAV_LANDED_STATE."""
+
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+@dataclass(frozen=True, slots=True)
+class FlightMode:
+    """A vehicle mode as its heartbeat reports it, with a readable name."""
+
+    autopilot: Autopilot
+    custom_mode: int
+    name: str
+
+    @property
+    def is_external_control(self) -> bool:
+        """True in the mode where the companion's setpoints are obeyed (OFFBOARD/GUIDED)."""
+        if self.autopilot is Autopilot.PX4:
+            return (self.custom_mode >> 16) & 0xFF == PX4_MAIN_OFFBOARD
+        if self.autopilot is Autopilot.ARDUPILOT:
+            return self.custom_mode == COPTER_GUIDED
+        return False
+
+
+def decode_mode(autopilot: Autopilot, base_mode: int, custom_mode: int) -> FlightMode:
+    """Name the mode of a HEARTBEAT for a given personality."""
+    if autopilot is Autopilot.PX4:
+        cm = custom_mode & 0xFFFF_0000  # the low 16 bits are reserved
+        main, sub = (cm >> 16) & 0xFF, (cm >> 24) & 0xFF
+        if main == PX4_MAIN_AUTO:
+            name = _PX4_AUTO_NAMES.get(sub, f"AUTO.{sub}")
+        else:
+            name = _PX4_MAIN_NAMES.get(main, f"PX4_{main}.{sub}")
+        return FlightMode(autopilot, cm, name)
+    if autopilot is Autopilot.ARDUPILOT:
+        name = COPTER_MODES.get(custom_mode, f"MODE_{custom_mode}")
+        return FlightMode(autopilot, custom_mode, name)
+    return FlightMode(autopilot, custom_mode, f"base={base_mode} custom={custom_mode}")
+
+
+@dataclass(frozen=True, slots=True)
+class LocalPosition:
+    """LOCAL_POSITION_NED: the autopilot's local frame, origin at its EKF origin."""
+
+    time_boot_ms: int
+    north_m: float
+    east_m: float
+    down_m: float
+    north_m_s: float
+    east_m_s: float
+    down_m_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class GlobalOrigin:
+    """The geodetic point of the vehicle's local NED origin. `source` names the message."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+    source: str
+
+
+# --------------------------------------------------------------------------- events
+@dataclass(frozen=True, slots=True)
+class VehicleDetected:
+    time_s: float
+    system_id: int
+    component_id: int
+    autopilot: Autopilot
+    mav_type: int
+
+
+@dataclass(frozen=True, slots=True)
+class Heartbeat:
+    time_s: float
+    system_id: int
+    autopilot: Autopilot
+    mode: FlightMode
+    armed: bool
+    system_status: int
+
+
+@dataclass(frozen=True, slots=True)
+class LinkLost:
+    time_s: float
+    silent_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class LinkRestored:
+    time_s: float
+    down_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class ModeChanged:
+    time_s: float
+    previous: FlightMode | None
+    mode: FlightMode
+
+
+@dataclass(frozen=True, slots=True)
+class ArmedChanged:
+    time_s: float
+    armed: bool
+
+
+@dataclass(frozen=True, slots=True)
+class LandedStateChanged:
+    time_s: float
+    previous: LandedState
+    landed_state: LandedState
+
+
+@dataclass(frozen=True, slots=True)
+class OriginReceived:
+    time_s: float
+    origin: GlobalOrigin
+
+
+@dataclass(frozen=True, slots=True)
+class StatusText:
+    time_s: float
+    severity: int
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
+class CommandAcked:
+    time_s: float
+    token: int
+    command: int
+    attempts: int
+
+
+@dataclass(frozen=True, slots=True)
+class CommandFailed:
+    """A command refused (`result` set, `reason` the autopilot's STATUSTEXT when it sent one)
+    or never acknowledged (`result` None)."""
+
+    time_s: float
+    token: int
+    command: int
+    result: int | None
+    reason: str
+    attempts: int
+
+
+Event = (
+    VehicleDetected
+    | Heartbeat
+    | LinkLost
+    | LinkRestored
+    | ModeChanged
+    | ArmedChanged
+    | LandedStateChanged
+    | OriginReceived
+    | StatusText
+    | CommandAcked
+    | CommandFailed
+)
+
+
+# ------------------------------------------------------------------------- commands
+@dataclass(frozen=True, slots=True)
+class CommandSpec:
+    """One COMMAND_LONG: its MAV_CMD, seven params, and a name for logs."""
+
+    command: int
+    params: tuple[float, float, float, float, float, float, float]
+    name: str
+
+
+def _spec(command: int, name: str, *params: float) -> CommandSpec:
+    p = (*params, *([0.0] * (7 - len(params))))
+    return CommandSpec(command, (p[0], p[1], p[2], p[3], p[4], p[5], p[6]), name)
+
+
+def set_mode_command(autopilot: Autopilot, custom_mode: int, name: str) -> CommandSpec:
+    """DO_SET_MODE with base_mode CUSTOM_MODE_ENABLED, split per personality."""
+    if autopilot is Autopilot.PX4:
+        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+        return _spec(
+            MAV_CMD_DO_SET_MODE, f"set mode {name}",
+            MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub,
+        )
+    if autopilot is Autopilot.ARDUPILOT:
+        return _spec(
+            MAV_CMD_DO_SET_MODE, f"set mode {name}",
+            MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode,
+        )
+    raise ValueError("set mode needs a known autopilot personality")
+
+
+def external_control_mode_command(autopilot: Autopilot) -> CommandSpec:
+    """PX4 OFFBOARD or ArduPilot GUIDED."""
+    if autopilot is Autopilot.PX4:
+        return set_mode_command(autopilot, px4_custom_mode(PX4_MAIN_OFFBOARD), "OFFBOARD")
+    return set_mode_command(autopilot, COPTER_GUIDED, "GUIDED")
+
+
+def hold_mode_command(autopilot: Autopilot) -> CommandSpec:
+    """PX4 AUTO.LOITER (Hold) or ArduPilot LOITER."""
+    if autopilot is Autopilot.PX4:
+        cm = px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER)
+        return set_mode_command(autopilot, cm, "AUTO.LOITER")
+    return set_mode_command(autopilot, COPTER_LOITER, "LOITER")
+
+
+def land_command(autopilot: Autopilot) -> CommandSpec:
+    """PX4: DO_SET_MODE AUTO.LAND; ArduPilot: NAV_LAND (Copter switches to LAND)."""
+    if autopilot is Autopilot.PX4:
+        cm = px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND)
+        return set_mode_command(autopilot, cm, "AUTO.LAND")
+    return _spec(MAV_CMD_NAV_LAND, "land", 0, 0, 0, math.nan, 0, 0, 0)
+
+
+def return_command() -> CommandSpec:
+    return _spec(MAV_CMD_NAV_RETURN_TO_LAUNCH, "return to launch")
+
+
+def arm_command(arm: bool = True) -> CommandSpec:
+    return _spec(MAV_CMD_COMPONENT_ARM_DISARM, "arm" if arm else "disarm", 1.0 if arm else 0.0)
+
+
+def takeoff_command(altitude_m: float) -> CommandSpec:
+    """NAV_TAKEOFF; ArduPilot Copter reads param7 as altitude above home in metres."""
+    return _spec(MAV_CMD_NAV_TAKEOFF, f"takeoff to {altitude_m:g} m", 0, 0, 0, math.nan, 0, 0,
+                 altitude_m)
+
+
+def message_interval_command(message_id: int, rate_hz: float) -> CommandSpec:
+    """SET_MESSAGE_INTERVAL; rate 0 -> param2 = -1 (stop the stream)."""
+    interval_us = -1.0 if rate_hz <= 0 else 1e6 / rate_hz
+    return _spec(MAV_CMD_SET_MESSAGE_INTERVAL, f"interval of message {message_id}",
+                 message_id, interval_us)
+
+
+def request_message_command(message_id: int) -> CommandSpec:
+    return _spec(MAV_CMD_REQUEST_MESSAGE, f"request message {message_id}", message_id)
+
+
+def position_target_local_ned(
+    time_boot_ms: int,
+    target_system: int,
+    target_component: int,
+    north_m: float,
+    east_m: float,
+    down_m: float,
+    yaw_rad: float | None = None,
+) -> Message:
+    """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED, position (+ yaw) only.
+
+    The same type_mask is understood by PX4 offboard and ArduPilot GUIDED.
+    """
+    mask = TYPE_MASK_POSITION if yaw_rad is None else TYPE_MASK_POSITION_YAW
+    return dialect.MAVLink_set_position_target_local_ned_message(
+        time_boot_ms & 0xFFFF_FFFF, target_system, target_component, MAV_FRAME_LOCAL_NED, mask,
+        north_m, east_m, down_m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        0.0 if yaw_rad is None else yaw_rad, 0.0,
+    )
+
+
+# ---------------------------------------------------------------------------- state
+@dataclass(frozen=True, slots=True)
+class LinkConfig:
+    own_system_id: int
+    own_component_id: int = MAV_COMP_ID_ONBOARD_COMPUTER
+    #: The vehicle's system id; None -> lock onto the first autopilot heartbeat seen.
+    vehicle_system_id: int | None = None
+    heartbeat_period_s: float = 1.0
+    link_timeout_s: float = 3.0
+    #: The companion heartbeat stops when `planner_alive` was last called longer ago.
+    planner_timeout_s: float = 2.0
+    command_timeout_s: float = 1.0
+    command_attempts: int = 3
+    #: After IN_PROGRESS, how long to wait for the final ACK before failing.
+    command_in_progress_timeout_s: float = 10.0
+    #: After a refusal with no STATUSTEXT yet, how long to wait for one.
+    statustext_grace_s: float = 0.3
+
+
+@dataclass(slots=True)
+class LinkStats:
+    messages_accepted: int = 0
+    ignored_other_system: int = 0
+    ignored_before_vehicle: int = 0
+    ignored_own_echo: int = 0
+    ignored_other_acks: int = 0
+    heartbeats_sent: int = 0
+    commands_sent: int = 0
+    command_retries: int = 0
+
+
+@dataclass(slots=True)
+class VehicleState:
+    """What the link knows of its vehicle. Read-only for the owner."""
+
+    system_id: int | None = None
+    component_id: int | None = None
+    autopilot: Autopilot = Autopilot.UNKNOWN
+    mav_type: int | None = None
+    mode: FlightMode | None = None
+    armed: bool = False
+    system_status: int = 0
+    landed_state: LandedState = LandedState.UNDEFINED
+    local_position: LocalPosition | None = None
+    local_position_time_s: float | None = None
+    relative_alt_m: float | None = None
+    origin: GlobalOrigin | None = None
+    home: GlobalOrigin | None = None
+    last_heartbeat_s: float | None = None
+    link_up: bool = False
+    statustexts: deque[StatusText] = field(default_factory=lambda: deque(maxlen=32))
+
+    @property
+    def detected(self) -> bool:
+        return self.system_id is not None
+
+    @property
+    def local_origin(self) -> GlobalOrigin | None:
+        """GPS_GLOBAL_ORIGIN when known, else HOME_POSITION's point as a fallback."""
+        return self.origin if self.origin is not None else self.home
+
+
+@dataclass(slots=True)
+class _Command:
+    token: int
+    spec: CommandSpec
+    timeout_s: float
+    attempts_max: int
+    attempts: int = 0
+    first_sent_s: float = 0.0
+    deadline_s: float = 0.0
+
+
+@dataclass(slots=True)
+class _Refusal:
+    cmd: _Command
+    result: int
+    deadline_s: float
+
+
+class Link:
+    """The link to one vehicle. See the module docstring for how to drive it."""
+
+    def __init__(self, config: LinkConfig) -> None:
+        self.config = config
+        self.vehicle = VehicleState()
+        self.stats = LinkStats()
+        self._events: list[Event] = []
+        self._queue: deque[_Command] = deque()
+        self._inflight: _Command | None = None
+        self._refusals: list[_Refusal] = []
+        self._next_token = 1
+        self._planner_alive_s: float | None = None
+        self._next_heartbeat_s: float | None = None
+        self._boot_s: float | None = None
+        self._lost_at_s: float | None = None
+
+    # ------------------------------------------------------------------ owner feeds
+    def planner_alive(self, now_s: float) -> None:
+        """The owner reports the planner healthy at `now_s`; heartbeats flow while fresh."""
+        self._planner_alive_s = now_s
+
+    def planner_healthy(self, now_s: float) -> bool:
+        t = self._planner_alive_s
+        return t is not None and now_s - t <= self.config.planner_timeout_s
+
+    def send_command(
+        self,
+        spec: CommandSpec,
+        now_s: float,
+        *,
+        timeout_s: float | None = None,
+        attempts: int | None = None,
+    ) -> int:
+        """Queue a COMMAND_LONG; returns the token its CommandAcked/CommandFailed carries.
+
+        Commands go out one at a time, in order; each is retransmitted (confirmation
+        incremented) after `timeout_s` until `attempts` are spent.
+        """
+        self._touch(now_s)
+        cmd = _Command(
+            token=self._next_token,
+            spec=spec,
+            timeout_s=self.config.command_timeout_s if timeout_s is None else timeout_s,
+            attempts_max=self.config.command_attempts if attempts is None else attempts,
+        )
+        self._next_token += 1
+        self._queue.append(cmd)
+        return cmd.token
+
+    @property
+    def commands_pending(self) -> int:
+        return len(self._queue) + (self._inflight is not None) + len(self._refusals)
+
+    def setpoint(
+        self,
+        now_s: float,
+        north_m: float,
+        east_m: float,
+        down_m: float,
+        yaw_rad: float | None = None,
+    ) -> Message:
+        """A position setpoint for the vehicle, stamped with the companion's boot time."""
+        self._touch(now_s)
+        assert self._boot_s is not None
+        sysid = self.vehicle.system_id or 0
+        compid = self.vehicle.component_id or 0
+        boot_ms = int((now_s - self._boot_s) * 1000.0)
+        return position_target_local_ned(boot_ms, sysid, compid, north_m, east_m, down_m, yaw_rad)
+
+    def events(self) -> list[Event]:
+        """Drain the events raised since the last call, oldest first."""
+        out, self._events = self._events, []
+        return out
+
+    # --------------------------------------------------------------------- receive
+    def receive(self, msg: Message, now_s: float) -> None:
+        """Take one decoded message. Messages not from the vehicle are counted and dropped."""
+        self._touch(now_s)
+        src_system = int(msg.get_srcSystem())
+        src_component = int(msg.get_srcComponent())
+        mtype = str(msg.get_type())
+        cfg = self.config
+        v = self.vehicle
+        if src_system == cfg.own_system_id and src_component == cfg.own_component_id:
+            self.stats.ignored_own_echo += 1
+            return
+        if v.system_id is None:
+            if mtype == "HEARTBEAT" and self._is_vehicle_heartbeat(msg, src_system):
+                v.system_id = src_system
+                v.component_id = src_component
+                v.autopilot = Autopilot.from_heartbeat(int(msg.autopilot))
+                v.mav_type = int(msg.type)
+                self._emit(VehicleDetected(now_s, src_system, src_component, v.autopilot,
+                                           v.mav_type))
+            elif cfg.vehicle_system_id is not None and src_system != cfg.vehicle_system_id:
+                self.stats.ignored_other_system += 1
+                return
+            else:
+                self.stats.ignored_before_vehicle += 1
+                return
+        if src_system != v.system_id:
+            self.stats.ignored_other_system += 1
+            return
+        self.stats.messages_accepted += 1
+        handler = _HANDLERS.get(mtype)
+        if handler is not None:
+            handler(self, msg, now_s, src_component)
+
+    def _is_vehicle_heartbeat(self, msg: Message, src_system: int) -> bool:
+        want = self.config.vehicle_system_id
+        if want is not None and src_system != want:
+            return False
+        return int(msg.autopilot) != MAV_AUTOPILOT_INVALID and int(msg.type) not in (
+            MAV_TYPE_GCS,
+            MAV_TYPE_ONBOARD_CONTROLLER,
+        )
+
+    def _on_heartbeat(self, msg: Message, now_s: float, src_component: int) -> None:
+        v = self.vehicle
+        if src_component != v.component_id:
+            return  # a camera, gimbal or another companion of the same system
+        base_mode = int(msg.base_mode)
+        mode = decode_mode(v.autopilot, base_mode, int(msg.custom_mode))
+        armed = bool(base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+        v.system_status = int(msg.system_status)
+        if not v.link_up:
+            v.link_up = True
+            if self._lost_at_s is not None:
+                self._emit(LinkRestored(now_s, now_s - self._lost_at_s))
+                self._lost_at_s = None
+        v.last_heartbeat_s = now_s
+        self._emit(Heartbeat(now_s, v.system_id or 0, v.autopilot, mode, armed, v.system_status))
+        if v.mode != mode:
+            previous, v.mode = v.mode, mode
+            self._emit(ModeChanged(now_s, previous, mode))
+        if v.armed != armed:
+            v.armed = armed
+            self._emit(ArmedChanged(now_s, armed))
+
+    def _on_extended_sys_state(self, msg: Message, now_s: float, _c: int) -> None:
+        try:
+            state = LandedState(int(msg.landed_state))
+        except ValueError:
+            state = LandedState.UNDEFINED
+        v = self.vehicle
+        if state != v.landed_state:
+            previous, v.landed_state = v.landed_state, state
+            self._emit(LandedStateChanged(now_s, previous, state))
+
+    def _on_local_position(self, msg: Message, now_s: float, _c: int) -> None:
+        self.vehicle.local_position = LocalPosition(
+            int(msg.time_boot_ms), float(msg.x), float(msg.y), float(msg.z),
+            float(msg.vx), float(msg.vy), float(msg.vz),
+        )
+        self.vehicle.local_position_time_s = now_s
+
+    def _on_global_position(self, msg: Message, _now_s: float, _c: int) -> None:
+        self.vehicle.relative_alt_m = int(msg.relative_alt) / 1000.0
+
+    def _on_gps_global_origin(self, msg: Message, now_s: float, _c: int) -> None:
+        origin = GlobalOrigin(int(msg.latitude) / 1e7, int(msg.longitude) / 1e7,
+                              int(msg.altitude) / 1000.0, "GPS_GLOBAL_ORIGIN")
+        if origin != self.vehicle.origin:
+            self.vehicle.origin = origin
+            self._emit(OriginReceived(now_s, origin))
+
+    def _on_home_position(self, msg: Message, now_s: float, _c: int) -> None:
+        home = GlobalOrigin(int(msg.latitude) / 1e7, int(msg.longitude) / 1e7,
+                            int(msg.altitude) / 1000.0, "HOME_POSITION")
+        if home != self.vehicle.home:
+            self.vehicle.home = home
+            if self.vehicle.origin is None:
+                self._emit(OriginReceived(now_s, home))
+
+    def _on_statustext(self, msg: Message, now_s: float, _c: int) -> None:
+        raw = msg.text
+        text = raw.decode("utf-8", "replace") if isinstance(raw, bytes | bytearray) else str(raw)
+        st = StatusText(now_s, int(msg.severity), text.rstrip("\x00"))
+        self.vehicle.statustexts.append(st)
+        self._emit(st)
+        if st.severity <= MAV_SEVERITY_WARNING:
+            for refusal in list(self._refusals):
+                self._refusals.remove(refusal)
+                self._fail_refused(refusal, now_s, st.text)
+
+    def _on_command_ack(self, msg: Message, now_s: float, _c: int) -> None:
+        cfg = self.config
+        target_system = int(getattr(msg, "target_system", 0) or 0)
+        target_component = int(getattr(msg, "target_component", 0) or 0)
+        if (target_system and target_system != cfg.own_system_id) or (
+            target_component and target_component != cfg.own_component_id
+        ):
+            self.stats.ignored_other_acks += 1
+            return
+        cmd = self._inflight
+        if cmd is None or int(msg.command) != cmd.spec.command:
+            self.stats.ignored_other_acks += 1
+            return
+        result = int(msg.result)
+        if result == MAV_RESULT_ACCEPTED:
+            self._inflight = None
+            self._emit(CommandAcked(now_s, cmd.token, cmd.spec.command, cmd.attempts))
+        elif result == MAV_RESULT_IN_PROGRESS:
+            cmd.deadline_s = now_s + cfg.command_in_progress_timeout_s
+            cmd.attempts = cmd.attempts_max  # never retransmit a command being executed
+        else:
+            self._inflight = None
+            reason = self._statustext_since(cmd.first_sent_s)
+            refusal = _Refusal(cmd, result, now_s + cfg.statustext_grace_s)
+            if reason is not None:
+                self._fail_refused(refusal, now_s, reason)
+            else:
+                self._refusals.append(refusal)
+
+    def _statustext_since(self, t_s: float) -> str | None:
+        for st in reversed(self.vehicle.statustexts):
+            if st.time_s < t_s:
+                return None
+            if st.severity <= MAV_SEVERITY_WARNING:
+                return st.text
+        return None
+
+    def _fail_refused(self, refusal: _Refusal, now_s: float, text: str | None) -> None:
+        name = MAV_RESULT_NAMES.get(refusal.result, str(refusal.result))
+        reason = f"{refusal.cmd.spec.name}: {name}" + (f": {text}" if text else "")
+        self._emit(CommandFailed(now_s, refusal.cmd.token, refusal.cmd.spec.command,
+                                 refusal.result, reason, refusal.cmd.attempts))
+
+    # ------------------------------------------------------------------------ poll
+    def poll(self, now_s: float) -> list[Message]:
+        """Advance timers to `now_s`; return the messages to send now, in order."""
+        self._touch(now_s)
+        out: list[Message] = []
+        cfg = self.config
+        v = self.vehicle
+        if v.link_up and v.last_heartbeat_s is not None and (
+            now_s - v.last_heartbeat_s >= cfg.link_timeout_s
+        ):
+            v.link_up = False
+            self._lost_at_s = v.last_heartbeat_s
+            self._emit(LinkLost(now_s, now_s - v.last_heartbeat_s))
+        if self.planner_healthy(now_s):
+            due = self._next_heartbeat_s
+            if due is None or now_s >= due:
+                out.append(dialect.MAVLink_heartbeat_message(
+                    MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3,
+                ))
+                self.stats.heartbeats_sent += 1
+                period = cfg.heartbeat_period_s
+                self._next_heartbeat_s = (
+                    due + period if due is not None and now_s - due < period else now_s + period
+                )
+        else:
+            self._next_heartbeat_s = None
+        for refusal in list(self._refusals):
+            if now_s >= refusal.deadline_s:
+                self._refusals.remove(refusal)
+                self._fail_refused(refusal, now_s, None)
+        cmd = self._inflight
+        if cmd is not None and now_s >= cmd.deadline_s:
+            if cmd.attempts < cmd.attempts_max:
+                out.append(self._transmit(cmd, now_s))
+                self.stats.command_retries += 1
+            else:
+                self._inflight = None
+                self._emit(CommandFailed(
+                    now_s, cmd.token, cmd.spec.command, None,
+                    f"{cmd.spec.name}: no COMMAND_ACK after {cmd.attempts} attempts",
+                    cmd.attempts,
+                ))
+        if self._inflight is None and self._queue and v.system_id is not None:
+            cmd = self._queue.popleft()
+            self._inflight = cmd
+            cmd.first_sent_s = now_s
+            out.append(self._transmit(cmd, now_s))
+        return out
+
+    def next_deadline_s(self) -> float | None:
+        """The earliest time at which `poll` has something to do (None: only on input)."""
+        times: list[float] = []
+        v = self.vehicle
+        if v.link_up and v.last_heartbeat_s is not None:
+            times.append(v.last_heartbeat_s + self.config.link_timeout_s)
+        if self._planner_alive_s is not None:
+            if self._next_heartbeat_s is not None:
+                times.append(self._next_heartbeat_s)
+            times.append(self._planner_alive_s + self.config.planner_timeout_s)
+        times.extend(r.deadline_s for r in self._refusals)
+        if self._inflight is not None:
+            times.append(self._inflight.deadline_s)
+        elif self._queue and v.system_id is not None and self._boot_s is not None:
+            times.append(self._boot_s)  # due at once
+        return min(times) if times else None
+
+    def _transmit(self, cmd: _Command, now_s: float) -> Message:
+        v = self.vehicle
+        p = cmd.spec.params
+        msg = dialect.MAVLink_command_long_message(
+            v.system_id or 0, v.component_id or 0, cmd.spec.command, min(cmd.attempts, 255),
+            p[0], p[1], p[2], p[3], p[4], p[5], p[6],
+        )
+        cmd.attempts += 1
+        cmd.deadline_s = now_s + cmd.timeout_s
+        self.stats.commands_sent += 1
+        return msg
+
+    def _touch(self, now_s: float) -> None:
+        if self._boot_s is None:
+            self._boot_s = now_s
+
+    def _emit(self, event: Event) -> None:
+        self._events.append(event)
+
+
+_HANDLERS: dict[str, Any] = {
+    "HEARTBEAT": Link._on_heartbeat,
+    "EXTENDED_SYS_STATE": Link._on_extended_sys_state,
+    "LOCAL_POSITION_NED": Link._on_local_position,
+    "GLOBAL_POSITION_INT": Link._on_global_position,
+    "GPS_GLOBAL_ORIGIN": Link._on_gps_global_origin,
+    "HOME_POSITION": Link._on_home_position,
+    "STATUSTEXT": Link._on_statustext,
+    "COMMAND_ACK": Link._on_command_ack,
+}
