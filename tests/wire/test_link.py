@@ -1,0 +1,234 @@
+"""The Link against the in-test fake autopilot, through bytes and the codec."""
+
+from __future__ import annotations
+
+import pytest
+
+from companion.wire import link as L
+from companion.wire.codec import Codec, SigningConfig, dialect
+from tests.wire.fake_autopilot import FakeAutopilot, Pair, Refusal
+
+
+@pytest.mark.parametrize(
+    ("autopilot", "mode_name"),
+    [(L.Autopilot.PX4, "POSCTL"), (L.Autopilot.ARDUPILOT, "STABILIZE")],
+)
+def test_detects_personality_and_mode(autopilot: L.Autopilot, mode_name: str) -> None:
+    pair = Pair(FakeAutopilot(autopilot))
+    pair.run(1.0)
+    [found] = pair.of_type(L.VehicleDetected)
+    assert found.autopilot is autopilot and found.system_id == 1 and found.component_id == 1
+    assert pair.link.vehicle.autopilot is autopilot
+    assert pair.link.vehicle.mode is not None and pair.link.vehicle.mode.name == mode_name
+    assert pair.link.vehicle.link_up
+    assert pair.link.vehicle.local_position is not None
+
+
+def test_heartbeat_only_while_planner_healthy() -> None:
+    pair = Pair(FakeAutopilot(L.Autopilot.PX4))
+    pair.run(3.0)
+    assert pair.link.stats.heartbeats_sent == 0
+    pair.planner_ok = True
+    pair.run(5.0)
+    heartbeats = [m for m in pair.fake.received if m.get_type() == "HEARTBEAT"]
+    assert len(heartbeats) in (5, 6)  # 1 Hz
+    hb = heartbeats[0]
+    assert hb.type == L.MAV_TYPE_ONBOARD_CONTROLLER and hb.autopilot == L.MAV_AUTOPILOT_INVALID
+    assert hb.get_srcComponent() == 191
+    pair.planner_ok = False  # the decision loop died
+    before = pair.link.stats.heartbeats_sent
+    pair.run(6.0)
+    # at most the heartbeats within planner_timeout_s (2 s) after the last sign of life
+    assert pair.link.stats.heartbeats_sent - before <= 2
+    late = pair.link.stats.heartbeats_sent
+    pair.run(3.0)
+    assert pair.link.stats.heartbeats_sent == late
+
+
+def test_command_retried_then_acked() -> None:
+    fake = FakeAutopilot(L.Autopilot.PX4, drop_commands=2)
+    pair = Pair(fake)
+    pair.run(1.0)
+    token = pair.link.send_command(L.arm_command(True), pair.now_s)
+    pair.run(4.0)
+    [acked] = pair.of_type(L.CommandAcked)
+    assert acked.token == token and acked.attempts == 3
+    confirmations = [m.confirmation for m in fake.commands(L.MAV_CMD_COMPONENT_ARM_DISARM)]
+    assert confirmations == [0, 1, 2]
+    assert fake.armed
+    assert pair.of_type(L.ArmedChanged)[-1].armed
+
+
+def test_command_never_acked_fails_after_attempts() -> None:
+    fake = FakeAutopilot(L.Autopilot.PX4, drop_commands=99)
+    pair = Pair(fake)
+    pair.run(1.0)
+    token = pair.link.send_command(L.arm_command(True), pair.now_s)
+    pair.run(2.9)
+    assert not pair.of_type(L.CommandFailed)
+    pair.run(0.2)
+    [failed] = pair.of_type(L.CommandFailed)
+    assert failed.token == token and failed.result is None and failed.attempts == 3
+    assert "no COMMAND_ACK" in failed.reason
+
+
+@pytest.mark.parametrize("text_after_ack", [False, True])
+def test_refusal_carries_statustext_reason(text_after_ack: bool) -> None:
+    fake = FakeAutopilot(L.Autopilot.PX4, refuse={
+        L.MAV_CMD_COMPONENT_ARM_DISARM: Refusal(2, "Arming denied: no GPS lock", text_after_ack),
+    })
+    pair = Pair(fake)
+    pair.run(1.0)
+    pair.link.send_command(L.arm_command(True), pair.now_s)
+    pair.run(1.0)
+    [failed] = pair.of_type(L.CommandFailed)
+    assert failed.result == 2
+    assert "DENIED" in failed.reason and "Arming denied: no GPS lock" in failed.reason
+    assert len(fake.commands(L.MAV_CMD_COMPONENT_ARM_DISARM)) == 1  # refusals not retried
+    assert not fake.armed
+
+
+def test_refusal_without_statustext_reports_result() -> None:
+    fake = FakeAutopilot(L.Autopilot.ARDUPILOT, refuse={L.MAV_CMD_NAV_TAKEOFF: Refusal(4, None)})
+    pair = Pair(fake)
+    pair.run(1.0)
+    pair.link.send_command(L.takeoff_command(10.0), pair.now_s)
+    pair.run(1.0)
+    [failed] = pair.of_type(L.CommandFailed)
+    assert failed.reason == "takeoff to 10 m: FAILED"
+
+
+def test_commands_go_one_at_a_time_in_order() -> None:
+    fake = FakeAutopilot(L.Autopilot.PX4)
+    pair = Pair(fake)
+    pair.run(1.0)
+    t1 = pair.link.send_command(L.message_interval_command(32, 10.0), pair.now_s)
+    t2 = pair.link.send_command(L.message_interval_command(245, 2.0), pair.now_s)
+    pair.run(1.0)
+    assert [e.token for e in pair.of_type(L.CommandAcked)] == [t1, t2]
+    p1, p2 = (m for m in fake.commands(L.MAV_CMD_SET_MESSAGE_INTERVAL))
+    assert (p1.param1, p1.param2) == (32, 100_000)
+    assert (p2.param1, p2.param2) == (245, 500_000)
+
+
+def test_link_lost_after_3_s_and_restored() -> None:
+    fake = FakeAutopilot(L.Autopilot.PX4)
+    pair = Pair(fake)
+    pair.run(2.0)
+    last_hb = pair.link.vehicle.last_heartbeat_s
+    assert last_hb is not None
+    fake.heartbeats_on = False
+    pair.run(5.0)
+    [lost] = pair.of_type(L.LinkLost)
+    assert lost.time_s == pytest.approx(last_hb + 3.0, abs=0.06)
+    assert not pair.link.vehicle.link_up
+    fake.heartbeats_on = True
+    pair.run(1.5)
+    [restored] = pair.of_type(L.LinkRestored)
+    assert restored.down_s > 4.0
+    assert pair.link.vehicle.link_up
+
+
+def test_mode_change_away_from_offboard_detected() -> None:
+    fake = FakeAutopilot(L.Autopilot.PX4)
+    pair = Pair(fake)
+    pair.run(1.0)
+    pair.link.send_command(L.external_control_mode_command(L.Autopilot.PX4), pair.now_s)
+    pair.run(1.5)
+    assert pair.link.vehicle.mode is not None and pair.link.vehicle.mode.is_external_control
+    fake.set_mode(L.px4_custom_mode(L.PX4_MAIN_POSCTL))  # a pilot takes over
+    pair.run(1.2)
+    change = pair.of_type(L.ModeChanged)[-1]
+    assert change.previous is not None and change.previous.name == "OFFBOARD"
+    assert change.mode.name == "POSCTL" and not change.mode.is_external_control
+
+
+def test_mode_change_away_from_guided_detected() -> None:
+    fake = FakeAutopilot(L.Autopilot.ARDUPILOT)
+    pair = Pair(fake)
+    pair.run(1.0)
+    pair.link.send_command(L.external_control_mode_command(L.Autopilot.ARDUPILOT), pair.now_s)
+    pair.run(1.5)
+    [cmd] = fake.commands(L.MAV_CMD_DO_SET_MODE)
+    assert (cmd.param1, cmd.param2) == (1, L.COPTER_GUIDED)
+    fake.set_mode(L.COPTER_LOITER)
+    pair.run(1.2)
+    assert pair.of_type(L.ModeChanged)[-1].mode.name == "LOITER"
+
+
+def test_other_system_ids_are_ignored() -> None:
+    pair = Pair(FakeAutopilot(L.Autopilot.PX4))
+    pair.run(1.0)
+    intruder = Codec(7, 1)
+    frames = intruder.encode(dialect.MAVLink_heartbeat_message(2, 3, 1, 9, 4, 3))
+    frames += intruder.encode(dialect.MAVLink_statustext_message(2, b"not yours"))
+    frames += intruder.encode(dialect.MAVLink_command_ack_message(400, 0, 0, 0, 1, 191))
+    for msg in pair.codec.feed(frames):
+        pair.link.receive(msg, pair.now_s)
+    assert pair.link.stats.ignored_other_system == 3
+    assert not [e for e in pair.link.events() if not isinstance(e, L.Heartbeat)]
+    assert pair.link.vehicle.autopilot is L.Autopilot.PX4
+    assert pair.link.vehicle.mode is not None and pair.link.vehicle.mode.name == "POSCTL"
+
+
+def test_locks_onto_first_autopilot_when_system_id_not_given() -> None:
+    config = L.LinkConfig(own_system_id=1, vehicle_system_id=None)
+    pair = Pair(FakeAutopilot(L.Autopilot.ARDUPILOT, system_id=4), config=config)
+    gcs = Codec(255, 190)
+    for msg in pair.codec.feed(gcs.encode(dialect.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))):
+        pair.link.receive(msg, 0.0)
+    assert not pair.link.vehicle.detected  # a ground station is not a vehicle
+    pair.run(1.0)
+    assert pair.link.vehicle.system_id == 4
+    assert pair.link.vehicle.autopilot is L.Autopilot.ARDUPILOT
+
+
+def test_statustext_and_origin_and_landed_state() -> None:
+    fake = FakeAutopilot(L.Autopilot.PX4)
+    pair = Pair(fake)
+    pair.run(0.5)
+    fake.statustext("Takeoff detected", severity=6)
+    fake.send(dialect.MAVLink_extended_sys_state_message(0, 2))
+    pair.link.send_command(L.request_message_command(49), pair.now_s)
+    pair.run(0.5)
+    assert [e.text for e in pair.of_type(L.StatusText)] == ["Takeoff detected"]
+    [landed] = pair.of_type(L.LandedStateChanged)
+    assert landed.landed_state is L.LandedState.IN_AIR
+    [origin] = pair.of_type(L.OriginReceived)
+    assert origin.origin == L.GlobalOrigin(38.5, -121.0, 150.0, "GPS_GLOBAL_ORIGIN")
+    assert pair.link.vehicle.local_origin == origin.origin
+
+
+def test_signed_pair_works_and_unsigned_vehicle_is_rejected() -> None:
+    key = bytes(range(32))
+    sig = SigningConfig(key, initial_timestamp_10us=1)
+    good = Pair(FakeAutopilot(L.Autopilot.PX4, signing=sig), signing=sig)
+    good.run(1.0)
+    assert good.link.vehicle.detected
+    unsigned = Pair(FakeAutopilot(L.Autopilot.PX4), signing=sig)
+    unsigned.run(2.0)
+    assert not unsigned.link.vehicle.detected
+    assert unsigned.codec.stats.bad_signature > 0 and unsigned.codec.stats.frames_ok == 0
+
+
+@pytest.mark.parametrize(("yaw", "mask"), [(None, 3576), (0.5, 2552)])
+def test_setpoint_message(yaw: float | None, mask: int) -> None:
+    pair = Pair(FakeAutopilot(L.Autopilot.PX4))
+    pair.run(1.0)
+    msg = pair.link.setpoint(pair.now_s, 10.0, -5.0, -20.0, yaw)
+    [rx] = Codec(1, 1).feed(pair.codec.encode(msg))
+    assert rx.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    assert rx.coordinate_frame == L.MAV_FRAME_LOCAL_NED and rx.type_mask == mask
+    assert (rx.x, rx.y, rx.z) == (10.0, -5.0, -20.0)
+    assert (rx.target_system, rx.target_component) == (1, 1)
+    assert rx.time_boot_ms == 950  # the companion's own clock from its first call
+    assert rx.yaw == pytest.approx(0.0 if yaw is None else yaw)
+
+
+def test_next_deadline_tracks_timers() -> None:
+    pair = Pair(FakeAutopilot(L.Autopilot.PX4))
+    pair.run(1.0)
+    deadline = pair.link.next_deadline_s()
+    assert deadline is not None
+    last_hb = pair.link.vehicle.last_heartbeat_s
+    assert last_hb is not None and deadline == pytest.approx(last_hb + 3.0)
