@@ -176,7 +176,7 @@ class Bringup:
             and st in (BringupState.ARM, BringupState.TAKEOFF, BringupState.CLIMB)
             and not event.mode.is_external_control
         ):
-            self._fail(now_s, f"mode changed to {event.mode.name} during bring-up")
+            self._fail(now_s, f"mode changed to {event.mode.name} by someone else")
 
     def _on_command_failed(self, event: CommandFailed, now_s: float) -> None:
         if event.token in self._pending:
@@ -291,7 +291,7 @@ class Bringup:
 
     def _fail(self, now_s: float, reason: str) -> None:
         failed_in = self.state
-        self.failure_reason = f"{failed_in.value}: {reason}"
+        self.failure_reason = f"{reason} (during {failed_in.value})"
         self._enter(BringupState.FAILED, now_s)
         self._emit(BringupFailed(now_s, failed_in, reason))
 

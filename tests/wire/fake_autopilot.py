@@ -151,6 +151,7 @@ class Pair:
         self.sent: list[Any] = []
         self.planner_ok = False
         self.on_step: list[Any] = []
+        self.listeners: list[Any] = []
 
     def step(self, dt_s: float = 0.05) -> None:
         self.now_s = round(self.now_s + dt_s, 9)
@@ -164,7 +165,10 @@ class Pair:
         for msg in self.link.poll(now):
             self.sent.append(msg)
             self.fake.receive_bytes(self.codec.encode(msg), now)
-        self.events.extend(self.link.events())
+        for event in self.link.events():
+            self.events.append(event)
+            for listener in self.listeners:
+                listener(event, now)
 
     def run(self, duration_s: float, dt_s: float = 0.05) -> None:
         end = self.now_s + duration_s

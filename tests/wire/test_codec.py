@@ -44,11 +44,15 @@ def test_whole_stream() -> None:
     rx = Codec(1, 191)
     msgs = rx.feed(data)
     assert [m.get_type() for m in msgs] == EXPECTED
-    assert msgs[2].x == 1.5 and msgs[2].z == -10.0
+    assert msgs[2].x == 1.5
+    assert msgs[2].z == -10.0
     assert msgs[1].text == "Arming denied: no GPS"
-    assert msgs[0].get_srcSystem() == 1 and msgs[0].get_srcComponent() == 1
-    assert rx.stats.frames_ok == 5 and rx.stats.frames_dropped == 0
-    assert rx.stats.garbage_bytes == 0 and rx.buffered_bytes == 0
+    assert msgs[0].get_srcSystem() == 1
+    assert msgs[0].get_srcComponent() == 1
+    assert rx.stats.frames_ok == 5
+    assert rx.stats.frames_dropped == 0
+    assert rx.stats.garbage_bytes == 0
+    assert rx.buffered_bytes == 0
 
 
 def test_byte_by_byte() -> None:
@@ -145,7 +149,8 @@ def test_fuzz_never_raises() -> None:
     msgs: list[Any] = []
     for _ in range(20):
         msgs += rx.feed(Codec(1, 1).encode(sample_messages()[0]))
-    assert msgs and msgs[-1].get_type() == "HEARTBEAT"
+    assert msgs
+    assert msgs[-1].get_type() == "HEARTBEAT"
 
 
 def test_sequence_numbers_increment() -> None:

@@ -17,9 +17,12 @@ def test_detects_personality_and_mode(autopilot: L.Autopilot, mode_name: str) ->
     pair = Pair(FakeAutopilot(autopilot))
     pair.run(1.0)
     [found] = pair.of_type(L.VehicleDetected)
-    assert found.autopilot is autopilot and found.system_id == 1 and found.component_id == 1
+    assert found.autopilot is autopilot
+    assert found.system_id == 1
+    assert found.component_id == 1
     assert pair.link.vehicle.autopilot is autopilot
-    assert pair.link.vehicle.mode is not None and pair.link.vehicle.mode.name == mode_name
+    assert pair.link.vehicle.mode is not None
+    assert pair.link.vehicle.mode.name == mode_name
     assert pair.link.vehicle.link_up
     assert pair.link.vehicle.local_position is not None
 
@@ -33,7 +36,8 @@ def test_heartbeat_only_while_planner_healthy() -> None:
     heartbeats = [m for m in pair.fake.received if m.get_type() == "HEARTBEAT"]
     assert len(heartbeats) in (5, 6)  # 1 Hz
     hb = heartbeats[0]
-    assert hb.type == L.MAV_TYPE_ONBOARD_CONTROLLER and hb.autopilot == L.MAV_AUTOPILOT_INVALID
+    assert hb.type == L.MAV_TYPE_ONBOARD_CONTROLLER
+    assert hb.autopilot == L.MAV_AUTOPILOT_INVALID
     assert hb.get_srcComponent() == 191
     pair.planner_ok = False  # the decision loop died
     before = pair.link.stats.heartbeats_sent
@@ -52,7 +56,8 @@ def test_command_retried_then_acked() -> None:
     token = pair.link.send_command(L.arm_command(True), pair.now_s)
     pair.run(4.0)
     [acked] = pair.of_type(L.CommandAcked)
-    assert acked.token == token and acked.attempts == 3
+    assert acked.token == token
+    assert acked.attempts == 3
     confirmations = [m.confirmation for m in fake.commands(L.MAV_CMD_COMPONENT_ARM_DISARM)]
     assert confirmations == [0, 1, 2]
     assert fake.armed
@@ -68,7 +73,9 @@ def test_command_never_acked_fails_after_attempts() -> None:
     assert not pair.of_type(L.CommandFailed)
     pair.run(0.2)
     [failed] = pair.of_type(L.CommandFailed)
-    assert failed.token == token and failed.result is None and failed.attempts == 3
+    assert failed.token == token
+    assert failed.result is None
+    assert failed.attempts == 3
     assert "no COMMAND_ACK" in failed.reason
 
 
@@ -83,7 +90,8 @@ def test_refusal_carries_statustext_reason(text_after_ack: bool) -> None:
     pair.run(1.0)
     [failed] = pair.of_type(L.CommandFailed)
     assert failed.result == 2
-    assert "DENIED" in failed.reason and "Arming denied: no GPS lock" in failed.reason
+    assert "DENIED" in failed.reason
+    assert "Arming denied: no GPS lock" in failed.reason
     assert len(fake.commands(L.MAV_CMD_COMPONENT_ARM_DISARM)) == 1  # refusals not retried
     assert not fake.armed
 
@@ -135,12 +143,15 @@ def test_mode_change_away_from_offboard_detected() -> None:
     pair.run(1.0)
     pair.link.send_command(L.external_control_mode_command(L.Autopilot.PX4), pair.now_s)
     pair.run(1.5)
-    assert pair.link.vehicle.mode is not None and pair.link.vehicle.mode.is_external_control
+    assert pair.link.vehicle.mode is not None
+    assert pair.link.vehicle.mode.is_external_control
     fake.set_mode(L.px4_custom_mode(L.PX4_MAIN_POSCTL))  # a pilot takes over
     pair.run(1.2)
     change = pair.of_type(L.ModeChanged)[-1]
-    assert change.previous is not None and change.previous.name == "OFFBOARD"
-    assert change.mode.name == "POSCTL" and not change.mode.is_external_control
+    assert change.previous is not None
+    assert change.previous.name == "OFFBOARD"
+    assert change.mode.name == "POSCTL"
+    assert not change.mode.is_external_control
 
 
 def test_mode_change_away_from_guided_detected() -> None:
@@ -168,7 +179,8 @@ def test_other_system_ids_are_ignored() -> None:
     assert pair.link.stats.ignored_other_system == 3
     assert not [e for e in pair.link.events() if not isinstance(e, L.Heartbeat)]
     assert pair.link.vehicle.autopilot is L.Autopilot.PX4
-    assert pair.link.vehicle.mode is not None and pair.link.vehicle.mode.name == "POSCTL"
+    assert pair.link.vehicle.mode is not None
+    assert pair.link.vehicle.mode.name == "POSCTL"
 
 
 def test_locks_onto_first_autopilot_when_system_id_not_given() -> None:
@@ -208,7 +220,8 @@ def test_signed_pair_works_and_unsigned_vehicle_is_rejected() -> None:
     unsigned = Pair(FakeAutopilot(L.Autopilot.PX4), signing=sig)
     unsigned.run(2.0)
     assert not unsigned.link.vehicle.detected
-    assert unsigned.codec.stats.bad_signature > 0 and unsigned.codec.stats.frames_ok == 0
+    assert unsigned.codec.stats.bad_signature > 0
+    assert unsigned.codec.stats.frames_ok == 0
 
 
 @pytest.mark.parametrize(("yaw", "mask"), [(None, 3576), (0.5, 2552)])
@@ -218,7 +231,8 @@ def test_setpoint_message(yaw: float | None, mask: int) -> None:
     msg = pair.link.setpoint(pair.now_s, 10.0, -5.0, -20.0, yaw)
     [rx] = Codec(1, 1).feed(pair.codec.encode(msg))
     assert rx.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
-    assert rx.coordinate_frame == L.MAV_FRAME_LOCAL_NED and rx.type_mask == mask
+    assert rx.coordinate_frame == L.MAV_FRAME_LOCAL_NED
+    assert rx.type_mask == mask
     assert (rx.x, rx.y, rx.z) == (10.0, -5.0, -20.0)
     assert (rx.target_system, rx.target_component) == (1, 1)
     assert rx.time_boot_ms == 950  # the companion's own clock from its first call
@@ -231,4 +245,5 @@ def test_next_deadline_tracks_timers() -> None:
     deadline = pair.link.next_deadline_s()
     assert deadline is not None
     last_hb = pair.link.vehicle.last_heartbeat_s
-    assert last_hb is not None and deadline == pytest.approx(last_hb + 3.0)
+    assert last_hb is not None
+    assert deadline == pytest.approx(last_hb + 3.0)

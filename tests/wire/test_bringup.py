@@ -1,0 +1,141 @@
+"""Bring-up sequencing per autopilot, against the fake autopilot."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from companion.wire import link as L
+from companion.wire.bringup import (
+    Bringup,
+    BringupComplete,
+    BringupConfig,
+    BringupFailed,
+    BringupState,
+)
+from tests.wire.fake_autopilot import FakeAutopilot, Pair, Refusal
+
+
+def attach(pair: Pair, config: BringupConfig) -> Bringup:
+    """Drive a Bringup from the pair: forward events, stream its setpoint at 20 Hz."""
+    bringup = Bringup(pair.link, config)
+
+    def hook(p: Pair) -> None:
+        bringup.poll(p.now_s)
+        target = bringup.setpoint_target
+        if target is not None:
+            msg = p.link.setpoint(p.now_s, target.north_m, target.east_m, target.down_m)
+            p.fake.receive_bytes(p.codec.encode(msg), p.now_s)
+            bringup.setpoint_sent(p.now_s)
+
+    pair.planner_ok = True
+    pair.on_step.append(hook)
+    pair.listeners.append(bringup.on_event)
+    return bringup
+
+
+def command_order(fake: FakeAutopilot) -> list[int]:
+    order = [L.MAV_CMD_DO_SET_MODE, L.MAV_CMD_COMPONENT_ARM_DISARM, L.MAV_CMD_NAV_TAKEOFF]
+    return [int(m.command) for m in fake.commands() if int(m.command) in order]
+
+
+def first_index(fake: FakeAutopilot, mtype: str, command: int | None = None) -> int:
+    for i, m in enumerate(fake.received):
+        if m.get_type() == mtype and (command is None or m.command == command):
+            return i
+    raise AssertionError(f"no {mtype}")
+
+
+def run_until_finished(pair: Pair, bringup: Bringup, limit_s: float = 60.0) -> None:
+    while not bringup.finished and pair.now_s < limit_s:
+        pair.step(0.05)
+
+
+def test_px4_offboard_arm_then_climb_by_setpoint() -> None:
+    fake = FakeAutopilot(L.Autopilot.PX4)
+    pair = Pair(fake)
+    bringup = attach(pair, BringupConfig(altitude_m=15.0))
+    run_until_finished(pair, bringup)
+    assert bringup.state is BringupState.DONE, bringup.failure_reason
+    [done] = [e for e in bringup.events() if isinstance(e, BringupComplete)]
+    assert done.autopilot is L.Autopilot.PX4
+    assert done.hover.down_m == -15.0
+    assert command_order(fake) == [L.MAV_CMD_DO_SET_MODE, L.MAV_CMD_COMPONENT_ARM_DISARM]
+    [mode] = fake.commands(L.MAV_CMD_DO_SET_MODE)
+    assert (mode.param1, mode.param2, mode.param3) == (1, L.PX4_MAIN_OFFBOARD, 0)
+    # setpoints streamed for more than a second before OFFBOARD was requested
+    setpoints = [
+        m for m in fake.received[: first_index(fake, "COMMAND_LONG", L.MAV_CMD_DO_SET_MODE)]
+        if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    ]
+    assert len(setpoints) >= 20
+    assert all(m.z == 0.0 for m in setpoints)
+    assert setpoints[-1].time_boot_ms - setpoints[0].time_boot_ms > 1000
+    assert -fake.down_m >= 14.5
+    intervals = {int(m.param1) for m in fake.commands(L.MAV_CMD_SET_MESSAGE_INTERVAL)}
+    assert {32, 245} <= intervals
+
+
+def test_ardupilot_guided_arm_takeoff_and_wait_for_altitude() -> None:
+    fake = FakeAutopilot(L.Autopilot.ARDUPILOT)
+    pair = Pair(fake)
+    bringup = attach(pair, BringupConfig(altitude_m=12.0))
+    run_until_finished(pair, bringup)
+    assert bringup.state is BringupState.DONE, bringup.failure_reason
+    assert command_order(fake) == [
+        L.MAV_CMD_DO_SET_MODE, L.MAV_CMD_COMPONENT_ARM_DISARM, L.MAV_CMD_NAV_TAKEOFF,
+    ]
+    [mode] = fake.commands(L.MAV_CMD_DO_SET_MODE)
+    assert (mode.param1, mode.param2) == (1, L.COPTER_GUIDED)
+    [takeoff] = fake.commands(L.MAV_CMD_NAV_TAKEOFF)
+    assert takeoff.param7 == 12.0
+    assert -fake.down_m >= 11.5
+
+
+def test_no_vehicle_fails_with_clear_reason() -> None:
+    fake = FakeAutopilot(L.Autopilot.PX4, heartbeats_on=False)
+    pair = Pair(fake)
+    bringup = attach(pair, BringupConfig(altitude_m=10.0, vehicle_wait_s=5.0))
+    run_until_finished(pair, bringup)
+    assert bringup.state is BringupState.FAILED
+    assert bringup.failure_reason == (
+        "no autopilot HEARTBEAT from system 1 within 5 s (during wait_vehicle)"
+    )
+    assert pair.now_s == pytest.approx(5.05, abs=0.06)
+
+
+def test_arming_refusal_stops_bringup_with_autopilot_reason() -> None:
+    fake = FakeAutopilot(L.Autopilot.PX4, refuse={
+        L.MAV_CMD_COMPONENT_ARM_DISARM: Refusal(2, "Arming denied: no global position"),
+    })
+    pair = Pair(fake)
+    bringup = attach(pair, BringupConfig(altitude_m=10.0))
+    run_until_finished(pair, bringup)
+    assert bringup.state is BringupState.FAILED
+    assert bringup.failure_reason is not None
+    assert bringup.failure_reason == "arm: DENIED: Arming denied: no global position (during arm)"
+    failed: list[Any] = [e for e in bringup.events() if isinstance(e, BringupFailed)]
+    assert failed[0].state is BringupState.ARM
+    assert not fake.armed
+
+
+def test_mode_taken_away_during_climb_fails() -> None:
+    fake = FakeAutopilot(L.Autopilot.PX4, climb_rate_m_s=0.5)
+    pair = Pair(fake)
+    bringup = attach(pair, BringupConfig(altitude_m=30.0))
+    while bringup.state is not BringupState.CLIMB and pair.now_s < 30.0:
+        pair.step(0.05)
+    assert bringup.state is BringupState.CLIMB
+    fake.set_mode(L.px4_custom_mode(L.PX4_MAIN_POSCTL))
+    run_until_finished(pair, bringup)
+    assert bringup.failure_reason == "mode changed to POSCTL by someone else (during climb)"
+
+
+def test_origin_required_waits_for_it() -> None:
+    fake = FakeAutopilot(L.Autopilot.PX4)
+    pair = Pair(fake)
+    bringup = attach(pair, BringupConfig(altitude_m=5.0, origin_required=True))
+    run_until_finished(pair, bringup)
+    assert bringup.state is BringupState.DONE, bringup.failure_reason
+    assert pair.link.vehicle.local_origin is not None
