@@ -1,0 +1,118 @@
+"""The mission log: one folder per drone and run.
+
+    vehicle.tlog       every MAVLink frame, both directions, each preceded by its receive or
+                       send time as an 8-byte big-endian count of microseconds since the UNIX
+                       epoch (the tlog framing read by pymavlink's mavlogdump and MAVProxy)
+    perception.jsonl   every observation as received, with its receive time
+    decisions.jsonl    every decision with its inputs' time, phase, Q, p0, action, target
+
+`MissionLog` is a context manager; every record is flushed to the OS as it is written (a
+crash or SIGKILL loses nothing already written) and `close()` runs on every exit path of the
+`with` block. The app turns SIGINT/SIGTERM into cancellation, so the `with` block's exit
+closes the files; `close()` is idempotent. JSON lines are written by Python's `json` with
+NaN and Infinity allowed (invalid observations are logged as received).
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import time
+from collections.abc import Mapping
+from dataclasses import asdict, is_dataclass
+from enum import Enum
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any
+
+TLOG_NAME = "vehicle.tlog"
+PERCEPTION_NAME = "perception.jsonl"
+DECISIONS_NAME = "decisions.jsonl"
+
+_TIMESTAMP = struct.Struct(">Q")
+
+
+def _jsonable(value: Any) -> Any:
+    if is_dataclass(value) and not isinstance(value, type):
+        return asdict(value)
+    if isinstance(value, Enum):
+        return value.name
+    if isinstance(value, bytes | bytearray):
+        return value.hex()
+    if isinstance(value, Path):
+        return str(value)
+    tolist = getattr(value, "tolist", None)  # numpy arrays and scalars
+    if callable(tolist):
+        return tolist()
+    raise TypeError(f"cannot log a {type(value).__name__}")
+
+
+class MissionLog:
+    def __init__(self, directory: str | Path) -> None:
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self._tlog: IO[bytes] | None = open(self.directory / TLOG_NAME, "ab")  # noqa: SIM115
+        self._perception: IO[str] | None = open(  # noqa: SIM115
+            self.directory / PERCEPTION_NAME, "a", encoding="utf-8")
+        self._decisions: IO[str] | None = open(  # noqa: SIM115
+            self.directory / DECISIONS_NAME, "a", encoding="utf-8")
+        self.frames_logged = 0
+
+    @property
+    def closed(self) -> bool:
+        return self._tlog is None
+
+    def __enter__(self) -> MissionLog:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def frame(self, frame: bytes | bytearray, unix_time_s: float | None = None) -> None:
+        """One MAVLink frame, sent or received, as the wire carried it."""
+        f = self._tlog
+        if f is None:
+            return
+        t = time.time() if unix_time_s is None else unix_time_s
+        f.write(_TIMESTAMP.pack(max(0, round(t * 1e6))) + bytes(frame))
+        f.flush()
+        self.frames_logged += 1
+
+    def perception(self, record: Mapping[str, Any], receive_time_s: float) -> None:
+        self._line(self._perception, {"receive_time_s": receive_time_s, **record})
+
+    def decision(self, record: Mapping[str, Any]) -> None:
+        self._line(self._decisions, dict(record))
+
+    def _line(self, f: IO[str] | None, record: dict[str, Any]) -> None:
+        if f is None:
+            return
+        f.write(json.dumps(record, default=_jsonable, allow_nan=True) + "\n")
+        f.flush()
+
+    def flush(self) -> None:
+        for f in (self._tlog, self._perception, self._decisions):
+            if f is not None:
+                f.flush()
+
+    def close(self) -> None:
+        files = (self._tlog, self._perception, self._decisions)
+        self._tlog = self._perception = self._decisions = None
+        for f in files:
+            if f is not None:
+                f.close()
+
+
+def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
+    """Read back a JSON-lines log (NaN/Infinity accepted as written)."""
+    out: list[dict[str, Any]] = []
+    with open(path, encoding="utf-8") as f:
+        for line in f:
+            if line.strip():
+                out.append(json.loads(line))
+    return out
