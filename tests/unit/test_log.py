@@ -1,0 +1,100 @@
+"""The mission log: tlog framing readable by pymavlink's mavlogdump, JSON lines, exit paths."""
+
+from __future__ import annotations
+
+import math
+import struct
+import subprocess
+import sys
+from enum import IntEnum
+from pathlib import Path
+
+import pytest
+
+from companion.log import MissionLog, read_jsonl
+from companion.wire.codec import Codec, dialect
+
+
+class Action(IntEnum):
+    NORTH = 1
+
+
+def write_flight(directory: Path) -> list[bytes]:
+    vehicle, companion = Codec(1, 1), Codec(1, 191)
+    frames = [
+        vehicle.encode(dialect.MAVLink_heartbeat_message(2, 12, 129, 6 << 16, 4, 3)),
+        companion.encode(dialect.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3)),
+        vehicle.encode(dialect.MAVLink_local_position_ned_message(1000, 1.0, 2.0, -10.0,
+                                                                  0, 0, 0)),
+        companion.encode(dialect.MAVLink_set_position_target_local_ned_message(
+            5, 1, 1, 1, 3576, 3.0, 4.0, -10.0, 0, 0, 0, 0, 0, 0, 0, 0)),
+    ]
+    with MissionLog(directory) as log:
+        for i, frame in enumerate(frames):
+            log.frame(frame, unix_time_s=1_800_000_000.0 + i * 0.25)
+        log.perception({"drone_id": 1, "front": [[0.0, 1.0]], "bad": math.nan}, 1.8e9)
+        log.decision({"step": 0, "action": Action.NORTH, "q": (0.1, 0.2), "target": [3.0, 4.0]})
+    return frames
+
+
+def test_tlog_framing_is_timestamp_then_frame(tmp_path: Path) -> None:
+    frames = write_flight(tmp_path)
+    data = (tmp_path / "vehicle.tlog").read_bytes()
+    pos = 0
+    for i, frame in enumerate(frames):
+        (stamp_us,) = struct.unpack(">Q", data[pos : pos + 8])
+        assert stamp_us == 1_800_000_000_000_000 + i * 250_000
+        assert data[pos + 8 : pos + 8 + len(frame)] == frame
+        pos += 8 + len(frame)
+    assert pos == len(data)
+
+
+def test_mavlogdump_reads_the_tlog(tmp_path: Path) -> None:
+    write_flight(tmp_path)
+    done = subprocess.run(
+        [sys.executable, "-m", "pymavlink.tools.mavlogdump", str(tmp_path / "vehicle.tlog")],
+        capture_output=True, text=True, timeout=60, check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    lines = [line for line in done.stdout.splitlines() if line.strip()]
+    assert len(lines) == 4
+    assert "HEARTBEAT" in lines[0]
+    assert "LOCAL_POSITION_NED" in lines[2]
+    assert "SET_POSITION_TARGET_LOCAL_NED" in lines[3]
+
+
+def test_jsonl_records(tmp_path: Path) -> None:
+    write_flight(tmp_path)
+    [obs] = read_jsonl(tmp_path / "perception.jsonl")
+    assert obs["receive_time_s"] == 1.8e9
+    assert obs["front"] == [[0.0, 1.0]]
+    assert math.isnan(obs["bad"])
+    [decision] = read_jsonl(tmp_path / "decisions.jsonl")
+    assert decision == {"step": 0, "action": 1, "q": [0.1, 0.2], "target": [3.0, 4.0]}
+
+
+def test_records_survive_an_exception_and_close_is_idempotent(tmp_path: Path) -> None:
+    log = MissionLog(tmp_path)
+    with pytest.raises(RuntimeError, match="boom"), log:
+        log.decision({"step": 1})
+        log.frame(Codec(1, 1).encode(dialect.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)))
+        raise RuntimeError("boom")
+    assert log.closed
+    log.close()
+    log.decision({"step": 2})  # after close: dropped, no error
+    assert read_jsonl(tmp_path / "decisions.jsonl") == [{"step": 1}]
+    assert (tmp_path / "vehicle.tlog").stat().st_size == 8 + 21
+
+
+def test_each_record_is_flushed_before_close(tmp_path: Path) -> None:
+    with MissionLog(tmp_path) as log:
+        log.decision({"step": 7})
+        # another reader sees it at once: a crash here would not lose it
+        assert read_jsonl(tmp_path / "decisions.jsonl") == [{"step": 7}]
+        log.frame(b"\xfd" * 12, unix_time_s=1.0)
+        assert (tmp_path / "vehicle.tlog").stat().st_size == 20
+
+
+def test_unloggable_value_is_an_error(tmp_path: Path) -> None:
+    with MissionLog(tmp_path) as log, pytest.raises(TypeError, match="cannot log"):
+        log.decision({"x": object()})
