@@ -75,10 +75,15 @@ def test_jsonl_records(tmp_path: Path) -> None:
 
 def test_records_survive_an_exception_and_close_is_idempotent(tmp_path: Path) -> None:
     log = MissionLog(tmp_path)
-    with pytest.raises(RuntimeError, match="boom"), log:
-        log.decision({"step": 1})
-        log.frame(Codec(1, 1).encode(dialect.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)))
-        raise RuntimeError("boom")
+
+    def fly() -> None:
+        with log:
+            log.decision({"step": 1})
+            log.frame(Codec(1, 1).encode(dialect.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)))
+            raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError, match="boom"):
+        fly()
     assert log.closed
     log.close()
     log.decision({"step": 2})  # after close: dropped, no error
