@@ -35,20 +35,33 @@ def distance_to_segments(points: FloatArray, segments: FloatArray) -> FloatArray
 
     points: (B, P, 2); segments: (S, 2, 2) or (B, S, 2, 2). Returns (B, P).
     """
+    px = np.ascontiguousarray(points[:, :, 0].T)
+    py = np.ascontiguousarray(points[:, :, 1].T)
+    return distance_to_segments_pb(px, py, segments).T
+
+
+def distance_to_segments_pb(px: FloatArray, py: FloatArray, segments: FloatArray) -> FloatArray:
+    """As ``distance_to_segments`` on coordinates laid out (P, B); returns (P, B).
+
+    Temporaries are (S, P, B): the reduced axis first and the batch axis last, because numpy
+    reduces a short trailing axis slowly and runs its inner loops fastest along a long one.
+    """
     if segments.ndim == 3:
-        a = segments[None, None, :, 0, :]
-        ab = segments[None, None, :, 1, :] - segments[None, None, :, 0, :]
+        ax, ay = segments[:, 0, 0, None, None], segments[:, 0, 1, None, None]
+        bx, by = segments[:, 1, 0, None, None], segments[:, 1, 1, None, None]
     else:
-        a = segments[:, None, :, 0, :]
-        ab = segments[:, None, :, 1, :] - segments[:, None, :, 0, :]
-    ap = points[:, :, None, :] - a  # (B, P, S, 2)
-    len2 = np.einsum("...k,...k->...", ab, ab)
+        ax, ay = segments[:, :, 0, 0].T[:, None, :], segments[:, :, 0, 1].T[:, None, :]
+        bx, by = segments[:, :, 1, 0].T[:, None, :], segments[:, :, 1, 1].T[:, None, :]
+    abx, aby = bx - ax, by - ay
+    len2 = abx * abx + aby * aby
     # A degenerate (zero-length) segment is a point: t = 0.
-    t = np.einsum("...k,...k->...", ap, ab) / np.where(len2 > 0.0, len2, 1.0)
-    t = np.clip(t, 0.0, 1.0)
-    rel = ap - t[..., None] * ab
-    d2 = np.einsum("...k,...k->...", rel, rel)
-    result: FloatArray = np.sqrt(d2.min(axis=-1))
+    inv_len2 = np.divide(1.0, len2, out=np.zeros_like(len2), where=len2 > 0.0)
+    apx = px[None] - ax
+    apy = py[None] - ay
+    t = np.clip((apx * abx + apy * aby) * inv_len2, 0.0, 1.0)
+    dx = apx - t * abx
+    dy = apy - t * aby
+    result: FloatArray = np.sqrt((dx * dx + dy * dy).min(axis=0))
     return result
 
 

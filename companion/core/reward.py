@@ -3,6 +3,9 @@
 R(s, a) = phi(p') - phi(p) with the potential phi = a1*f1 - a2*f2 - a3*f3, so every reward
 the planner needs is a difference of phi at two points. All functions are batched: points
 (B, P, 2) for B agents (episodes x drones, flattened) and P points per agent.
+
+Inside, coordinates are laid out (P, B) and pairwise arrays (M, P, B): the reduced axis first,
+the long batch axis last, where numpy's loops are fastest.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.core.geometry import FloatArray, distance_to_segments
+from companion.core.geometry import FloatArray, distance_to_segments_pb
 
 BoolArray = NDArray[np.bool_]
 
@@ -51,57 +54,84 @@ class RewardParams:
     n_team: int = 2  # N of eq 5
 
 
-def f1_zone(points: FloatArray, obs: Observation, p: RewardParams) -> FloatArray:
-    """Eq 3 on the safety zone: minus the distance to the band within R_s of the front. (B, P)."""
-    pts = points if obs.front_offset is None else points - obs.front_offset[:, None, :]
-    d_front = distance_to_segments(pts, obs.front)
+def _split(points: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(B, P, 2) -> x and y, each (P, B) contiguous."""
+    return (
+        np.ascontiguousarray(points[:, :, 0].T),
+        np.ascontiguousarray(points[:, :, 1].T),
+    )
+
+
+def _f1(px: FloatArray, py: FloatArray, obs: Observation, p: RewardParams) -> FloatArray:
+    if obs.front_offset is not None:
+        px = px - obs.front_offset[None, :, 0]
+        py = py - obs.front_offset[None, :, 1]
+    d_front = distance_to_segments_pb(px, py, obs.front)
     out: FloatArray = -np.maximum(0.0, d_front - p.safety_margin_m)
     return out
 
 
+def _distances(px: FloatArray, py: FloatArray, others: FloatArray) -> FloatArray:
+    """(P, B) points, others (B, M, 2) -> (M, P, B)."""
+    dx = px[None] - np.ascontiguousarray(others[:, :, 0].T)[:, None, :]
+    dy = py[None] - np.ascontiguousarray(others[:, :, 1].T)[:, None, :]
+    out: FloatArray = np.sqrt(dx * dx + dy * dy)
+    return out
+
+
 def _visible(d: FloatArray, mask: BoolArray, p: RewardParams) -> BoolArray:
-    vis: BoolArray = np.broadcast_to(mask[:, None, :], d.shape)
+    vis: BoolArray = np.broadcast_to(mask.T[:, None, :], d.shape)
     if p.case == "II":
         vis = vis & (d <= p.sensing_range_m)
     return vis
 
 
-def _pairwise(points: FloatArray, others: FloatArray) -> FloatArray:
-    diff = points[:, :, None, :] - others[:, None, :, :]
-    out: FloatArray = np.sqrt(np.einsum("...k,...k->...", diff, diff))
+def _f2(px: FloatArray, py: FloatArray, obs: Observation, p: RewardParams) -> FloatArray:
+    if obs.obstacles.shape[1] == 0:
+        return np.zeros(px.shape)
+    d = _distances(px, py, obs.obstacles)
+    terms = np.exp(p.clearance_m - d)
+    if p.case == "I" and obs.obstacle_mask.all():
+        # Everything visible: the same sum and divisor as below, without the mask's cost.
+        out: FloatArray = terms.sum(axis=0) / d.shape[0]
+        return out
+    vis = _visible(d, obs.obstacle_mask, p)
+    total = (terms * vis).sum(axis=0)  # a product beats np.where here
+    count = vis.sum(axis=0)
+    out = total / np.maximum(count, 1)
     return out
+
+
+def _f3(px: FloatArray, py: FloatArray, obs: Observation, p: RewardParams) -> FloatArray:
+    if p.n_team <= 1 or obs.drones.shape[1] == 0:
+        return np.zeros(px.shape)
+    d = _distances(px, py, obs.drones)
+    vis = _visible(d, obs.drone_mask, p)
+    # acot(x) = atan2(1, x) for x >= 0: pi/2 at d = 0, finite everywhere.
+    acot = np.arctan2(1.0, d / p.rate_m)
+    out: FloatArray = (2.0 / ((p.n_team - 1) * np.pi)) * (acot * vis).sum(axis=0)
+    return out
+
+
+def f1_zone(points: FloatArray, obs: Observation, p: RewardParams) -> FloatArray:
+    """Eq 3 on the safety zone: minus the distance to the band within R_s of the front. (B, P)."""
+    return _f1(*_split(points), obs, p).T
 
 
 def f2_obstacles(points: FloatArray, obs: Observation, p: RewardParams) -> FloatArray:
     """Eq 4: mean over the M obstacles visible from each point of exp(d_c - d). 0 if none."""
-    if obs.obstacles.shape[1] == 0:
-        return np.zeros(points.shape[:2])
-    d = _pairwise(points, obs.obstacles)  # (B, P, M)
-    vis = _visible(d, obs.obstacle_mask, p)
-    total = np.where(vis, np.exp(p.clearance_m - d), 0.0).sum(axis=-1)
-    count = vis.sum(axis=-1)
-    out: FloatArray = total / np.maximum(count, 1)
-    return out
+    return _f2(*_split(points), obs, p).T
 
 
 def f3_drones(points: FloatArray, obs: Observation, p: RewardParams) -> FloatArray:
     """Eq 5: 2/((N-1) pi) * sum over visible other drones of acot(d / r_c). 0 when N = 1."""
-    if p.n_team <= 1 or obs.drones.shape[1] == 0:
-        return np.zeros(points.shape[:2])
-    d = _pairwise(points, obs.drones)  # (B, P, K)
-    vis = _visible(d, obs.drone_mask, p)
-    # acot(x) = atan2(1, x) for x >= 0: pi/2 at d = 0, finite everywhere.
-    acot = np.arctan2(1.0, d / p.rate_m)
-    out: FloatArray = (2.0 / ((p.n_team - 1) * np.pi)) * np.where(vis, acot, 0.0).sum(axis=-1)
-    return out
+    return _f3(*_split(points), obs, p).T
 
 
 def potential(points: FloatArray, obs: Observation, p: RewardParams) -> FloatArray:
     """phi = a1*f1 - a2*f2 - a3*f3 at each point, (B, P); R(p -> p') = phi(p') - phi(p)."""
+    px, py = _split(points)
     a1, a2, a3 = p.weights
-    out: FloatArray = (
-        a1 * f1_zone(points, obs, p)
-        - a2 * f2_obstacles(points, obs, p)
-        - a3 * f3_drones(points, obs, p)
-    )
+    phi = a1 * _f1(px, py, obs, p) - a2 * _f2(px, py, obs, p) - a3 * _f3(px, py, obs, p)
+    out: FloatArray = phi.T
     return out

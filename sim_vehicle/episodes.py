@@ -1,0 +1,175 @@
+"""Batched episodes of world + planners with ideal moves: the Monte-Carlo engine.
+
+Each decision moves a drone exactly to its target cell (vehicle dynamics are the mock
+vehicle's job). All episodes of a call step together; an episode that has ended is dropped
+from the working arrays, so the cost follows the episodes still flying. The planner is
+``companion.core`` itself, called with B = episodes x drones agents.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from companion.core import EXPLORE, PlannerState, initial_state, step
+from companion.core.streams import uniform
+from companion.mission import Mission
+from sim_vehicle import world
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+
+@dataclass(frozen=True, slots=True)
+class EpisodeResult:
+    """Outcome of E episodes of N drones. Per-drone arrays are (E, N)."""
+
+    episode_ids: NDArray[np.int64]
+    collided: BoolArray  # with an obstacle or another drone, at least once
+    drone_collided: BoolArray  # with another drone, at least once
+    reached: BoolArray  # inside the safety zone at least once
+    success: BoolArray  # reached and never collided
+    time_to_zone_steps: NDArray[np.int64]  # first step inside the zone, -1 if never
+    steps: NDArray[np.int64]  # (E,) decisions taken before the episode ended
+    min_obstacle_distance_m: FloatArray
+    min_drone_distance_m: FloatArray
+    exploration_share: FloatArray
+    final_positions: FloatArray  # (E, N, 2)
+    front_coverage: FloatArray  # (E,) share of the final front within the sensor radius
+    believed_obstacles: FloatArray  # (E, N, M, 2): each drone's first view of the obstacles
+    paths: FloatArray | None  # (T + 1, E, N, 2) when recorded
+    obstacle_paths: FloatArray | None  # (T + 1, E, M, 2) when recorded
+    actions: NDArray[np.int8] | None  # (T, E, N), -1 after the end, when recorded
+
+
+def _take(state: PlannerState, rows: NDArray[np.intp]) -> PlannerState:
+    return PlannerState(
+        q=state.q[rows], phase=state.phase[rows], p0=state.p0[rows],
+        pending=state.pending[rows], prev_position=state.prev_position[rows],
+    )
+
+
+def run(
+    mission: Mission,
+    episode_ids: ArrayLike,
+    variance_m2: ArrayLike | None = None,
+    case: str | None = None,
+    record: bool = False,
+    max_steps: int | None = None,
+) -> EpisodeResult:
+    """Run episodes ``episode_ids`` of ``mission`` (ids fix each episode's random streams).
+
+    variance_m2: noise variance per episode ((E,) or scalar); default the mission's.
+    case: "I" or "II" to override the mission's planner case.
+    """
+    ids = np.asarray(episode_ids, dtype=np.int64).reshape(-1)
+    e_total = ids.shape[0]
+    n = len(mission.drones)
+    var = mission.noise.variance_m2 if variance_m2 is None else variance_m2
+    sigma = np.sqrt(np.broadcast_to(np.asarray(var, dtype=np.float64), (e_total,))).copy()
+    params = mission.planner
+    if case is not None:
+        params = replace(params, reward=replace(params.reward, case=case))
+    limit = mission.max_steps if max_steps is None else max_steps
+    period = mission.decision_period_s
+    r = mission.step_m
+    radius = mission.obstacles.collision_radius_m
+    margin = mission.fire.safety_margin_m
+
+    obstacles = world.obstacle_layout(mission, ids)  # (E, M, 2)
+    m = obstacles.shape[1]
+    starts = np.asarray([d.start for d in mission.drones], dtype=np.float64)
+    pos = np.broadcast_to(starts, (e_total, n, 2)).copy()
+    keys = world.planner_keys(mission.seed, ids, n)  # (E, N)
+    state = initial_state(params, pos.reshape(-1, 2), uniform(keys, 0).reshape(-1))
+
+    # Outputs, indexed by episode.
+    collided = np.zeros((e_total, n), bool)
+    drone_collided = np.zeros((e_total, n), bool)
+    reached = np.zeros((e_total, n), bool)
+    t_zone = np.full((e_total, n), -1, np.int64)
+    steps_out = np.full(e_total, limit, np.int64)
+    min_obs = np.full((e_total, n), np.inf)
+    min_dr = np.full((e_total, n), np.inf)
+    explored = np.zeros((e_total, n), np.int64)
+    final_pos = pos.copy()
+    coverage = np.zeros(e_total)
+    sensor_m = mission.world.sensor_radius_m
+    first_noise = world.noise_draws(mission, ids, m, sigma, 0)
+    believed = obstacles[:, None, :, :] + first_noise.obstacles
+    paths = np.empty((limit + 1, e_total, n, 2)) if record else None
+    obs_paths = np.empty((limit + 1, e_total, m, 2)) if record else None
+    actions = np.full((limit, e_total, n), -1, np.int8) if record else None
+    if paths is not None and obs_paths is not None:
+        paths[0], obs_paths[0] = pos, obstacles
+
+    # A moving fire must have stopped before an episode can end (then it must be re-found).
+    motion = mission.fire.motion
+    moving = motion.kind != "static"
+    end_earliest = int(np.ceil(motion.stop_s / period)) if moving and np.isfinite(motion.stop_s) \
+        else (limit if moving else 0)
+    act = np.arange(e_total)  # episodes still flying, as indices into the outputs
+    settled = np.zeros(e_total, np.int64)  # consecutive steps with every drone in the zone
+    noise = first_noise
+    front = world.fire_segments(mission, 0.0)
+    for t in range(limit):
+        if mission.noise.model == "per_step" and t > 0:
+            noise = world.noise_draws(mission, ids[act], m, sigma[act], t)
+        obs = world.observe(pos, obstacles, front, noise)
+        u = np.stack([uniform(keys[act], t + 1, 0), uniform(keys[act], t + 1, 1)], -1)
+        state, dec = step(params, state, obs, u.reshape(-1, 2))
+        explored[act] += (dec.phase == EXPLORE).reshape(-1, n)
+        pos = dec.target.reshape(-1, n, 2)
+        if mission.obstacles.mobile:
+            obstacles = world.walk_obstacles(obstacles, mission.seed, ids[act], t, r)
+        front = world.fire_segments(mission, (t + 1) * period)
+
+        near_obs, near_dr = world.min_distances(pos, obstacles)
+        min_obs[act] = np.minimum(min_obs[act], near_obs)
+        min_dr[act] = np.minimum(min_dr[act], near_dr)
+        collided[act] |= (near_obs < radius) | (near_dr < radius)
+        drone_collided[act] |= near_dr < radius
+        inside = world.in_zone(pos, front, margin)
+        first = inside & ~reached[act]
+        t_zone[act] = np.where(first, t + 1, t_zone[act])
+        reached[act] |= inside
+        settled[act] = np.where(inside.all(axis=1), settled[act] + 1, 0)
+        final_pos[act] = pos
+        if paths is not None and obs_paths is not None and actions is not None:
+            paths[t + 1:, act], obs_paths[t + 1:, act] = pos[None], obstacles[None]
+            actions[t, act] = dec.action.reshape(-1, n)
+
+        done = (settled[act] >= mission.settle_steps) & (t + 1 >= end_earliest)
+        if t + 1 == limit:
+            coverage[act] = world.front_coverage(pos, front, sensor_m)
+        elif done.any():
+            steps_out[act[done]] = t + 1
+            coverage[act[done]] = world.front_coverage(pos[done], front, sensor_m)
+            keep = ~done
+            act, pos, obstacles = act[keep], pos[keep], obstacles[keep]
+            rows = (np.flatnonzero(keep)[:, None] * n + np.arange(n)[None, :]).reshape(-1)
+            state = _take(state, rows)
+            noise = world.NoiseDraws(noise.obstacles[keep], noise.drones[keep], noise.front[keep])
+            if act.size == 0:
+                break
+
+    return EpisodeResult(
+        episode_ids=ids,
+        collided=collided,
+        drone_collided=drone_collided,
+        reached=reached,
+        success=reached & ~collided,
+        time_to_zone_steps=t_zone,
+        steps=steps_out,
+        min_obstacle_distance_m=min_obs,
+        min_drone_distance_m=min_dr,
+        exploration_share=explored / np.maximum(steps_out, 1)[:, None],
+        final_positions=final_pos,
+        front_coverage=coverage,
+        believed_obstacles=believed,
+        paths=paths,
+        obstacle_paths=obs_paths,
+        actions=actions,
+    )

@@ -1,0 +1,183 @@
+"""The simulated world: fire front evolution, obstacles, noisy per-drone perception, truth.
+
+Batched over episodes (leading axis E) and drones (N). Every random draw comes from a
+counter-based stream (``companion.core.streams``) keyed by (mission seed, episode id, drone,
+purpose), so an episode gives the same world whether it runs alone or in a batch of 10,000.
+Used two ways: ``episodes.py`` steps thousands of episodes with ideal moves for the sweeps;
+``LiveWorld`` runs one episode in sim time around the mock vehicles and feeds each drone's
+companion its perception datagram (docs/perception.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.core import Observation, distance_to_segments, ring_segments
+from companion.core.actions import UNIT_MOVES
+from companion.core.streams import derive_keys, normal, uniform
+from companion.mission import Mission
+
+FloatArray = NDArray[np.float64]
+
+# Stream purposes: one independent stream family each.
+PLANNER, OBSTACLE_NOISE, DRONE_NOISE, FRONT_NOISE, OBSTACLE_WALK, LAYOUT = range(6)
+
+
+def planner_keys(seed: int, episode_ids: NDArray[np.int64], n_drones: int) -> NDArray[np.uint64]:
+    """(E, N) keys of the planners' streams; the onboard companion uses episode 0."""
+    return derive_keys(seed, episode_ids[:, None], np.arange(n_drones)[None, :], PLANNER)
+
+
+def obstacle_layout(mission: Mission, episode_ids: NDArray[np.int64]) -> FloatArray:
+    """True obstacle positions at t = 0, (E, M, 2): the listed points, then the random ones."""
+    e = episode_ids.shape[0]
+    fixed = np.asarray(mission.obstacles.points, dtype=np.float64).reshape(-1, 2)
+    parts = [np.broadcast_to(fixed, (e, *fixed.shape))]
+    rnd = mission.obstacles.random
+    if rnd is not None:
+        idx = np.arange(rnd.count)
+        keys = derive_keys(mission.seed, episode_ids[:, None, None], idx[None, :, None],
+                           np.arange(2)[None, None, :], LAYOUT)
+        lo = np.asarray(rnd.region_min)
+        hi = np.asarray(rnd.region_max)
+        parts.append(lo + uniform(keys, 0) * (hi - lo))
+    return np.ascontiguousarray(np.concatenate(parts, axis=1))
+
+
+def fire_segments(mission: Mission, t_s: float) -> FloatArray:
+    """Fire-front segments at sim time t_s, (S, 2, 2), from the mission's motion model.
+
+    drift: every ring moves at velocity_m_s. expand: every ring grows about its centroid so
+    that its mean vertex distance increases at rate_m_s (a negative rate shrinks it).
+    """
+    motion = mission.fire.motion
+    t_eff = min(max(t_s - motion.start_s, 0.0), motion.stop_s - motion.start_s)
+    rings = [np.asarray(r, dtype=np.float64) for r in mission.fire.rings]
+    if motion.kind == "drift":
+        rings = [r + t_eff * np.asarray(motion.velocity_m_s) for r in rings]
+    elif motion.kind == "expand":
+        grown = []
+        for r in rings:
+            c = r.mean(axis=0)
+            mean_radius = float(np.linalg.norm(r - c, axis=1).mean())
+            k = max(0.0, 1.0 + motion.rate_m_s * t_eff / mean_radius)
+            grown.append(c + (r - c) * k)
+        rings = grown
+    return ring_segments(rings)
+
+
+def walk_obstacles(
+    obstacles: FloatArray, seed: int, episode_ids: NDArray[np.int64], step: int, step_m: float
+) -> FloatArray:
+    """One random-walk step of every obstacle: stay, E, W, N or S with equal probability."""
+    m = obstacles.shape[1]
+    keys = derive_keys(seed, episode_ids[:, None], np.arange(m)[None, :], OBSTACLE_WALK)
+    choice = np.minimum((uniform(keys, step) * 5).astype(np.intp), 4)
+    out: FloatArray = obstacles + step_m * UNIT_MOVES[choice]
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class NoiseDraws:
+    """Perception errors, metres. obstacles (E, N, M, 2); drones (E, N, N, 2); front (E, N, 2)."""
+
+    obstacles: FloatArray
+    drones: FloatArray
+    front: FloatArray
+
+
+def noise_draws(
+    mission: Mission, episode_ids: NDArray[np.int64], n_obstacles: int, sigma_m: FloatArray,
+    step: int,
+) -> NoiseDraws:
+    """Each drone's own errors; ``static`` draws once per episode (counter 0), else per step."""
+    n = len(mission.drones)
+    ctr = 0 if mission.noise.model == "static" else step
+    e_ix = episode_ids[:, None, None, None]
+    d_ix = np.arange(n)[None, :, None, None]
+    xy = np.arange(2)[None, None, None, :]
+    sig = sigma_m[:, None, None, None]
+    ko = derive_keys(mission.seed, e_ix, d_ix, np.arange(n_obstacles)[None, None, :, None], xy,
+                     OBSTACLE_NOISE)
+    kd = derive_keys(mission.seed, e_ix, d_ix, np.arange(n)[None, None, :, None], xy,
+                     DRONE_NOISE)
+    kf = derive_keys(mission.seed, episode_ids[:, None, None], np.arange(n)[None, :, None],
+                     np.arange(2)[None, None, :], FRONT_NOISE)
+    return NoiseDraws(
+        obstacles=sig * normal(ko, ctr),
+        drones=sig * normal(kd, ctr),
+        front=sigma_m[:, None, None] * normal(kf, ctr),
+    )
+
+
+def observe(
+    positions: FloatArray, obstacles: FloatArray, front: FloatArray, noise: NoiseDraws
+) -> Observation:
+    """Each drone's perception as a planner Observation over B = E * N agents.
+
+    positions (E, N, 2) true drone cells; obstacles (E, M, 2) true; front (S, 2, 2) true.
+    """
+    e, n, _ = positions.shape
+    m = obstacles.shape[1]
+    seen_obs = obstacles[:, None, :, :] + noise.obstacles  # (E, N, M, 2)
+    seen_drones = positions[:, None, :, :] + noise.drones  # (E, N, N, 2): row i = drone i's view
+    # Drop each drone's view of itself: (E, N, N-1, 2).
+    idx = np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=np.intp).reshape(
+        n, n - 1
+    )
+    seen_others = seen_drones[:, np.arange(n)[:, None], idx]
+    return Observation(
+        position=positions.reshape(e * n, 2),
+        obstacles=seen_obs.reshape(e * n, m, 2),
+        obstacle_mask=np.ones((e * n, m), dtype=bool),
+        drones=seen_others.reshape(e * n, n - 1, 2),
+        drone_mask=np.ones((e * n, n - 1), dtype=bool),
+        front=front,
+        front_offset=noise.front.reshape(e * n, 2),
+    )
+
+
+def min_distances(positions: FloatArray, obstacles: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """True nearest-obstacle and nearest-other-drone distance of each drone, each (E, N)."""
+    n = positions.shape[1]
+    if obstacles.shape[1]:
+        d_obs = np.linalg.norm(positions[:, :, None, :] - obstacles[:, None, :, :], axis=-1)
+        near_obs = d_obs.min(axis=-1)
+    else:
+        near_obs = np.full(positions.shape[:2], np.inf)
+    if n > 1:
+        d_dr = np.linalg.norm(positions[:, :, None, :] - positions[:, None, :, :], axis=-1)
+        d_dr[:, np.arange(n), np.arange(n)] = np.inf
+        near_dr = d_dr.min(axis=-1)
+    else:
+        near_dr = np.full(positions.shape[:2], np.inf)
+    return near_obs, near_dr
+
+
+def in_zone(positions: FloatArray, front: FloatArray, safety_margin_m: float) -> NDArray[np.bool_]:
+    """True when a drone is within R_s of the true fire front, (E, N)."""
+    e, n, _ = positions.shape
+    d = distance_to_segments(positions.reshape(e * n, 1, 2), front).reshape(e, n)
+    out: NDArray[np.bool_] = d <= safety_margin_m
+    return out
+
+
+def front_coverage(
+    positions: FloatArray, front: FloatArray, radius_m: float, samples_per_m: float = 2.0
+) -> FloatArray:
+    """Share of the front's length within radius_m of some drone, per episode (E,)."""
+    seg_len = np.linalg.norm(front[:, 1] - front[:, 0], axis=1)
+    pts, weights = [], []
+    for s, length in enumerate(seg_len):
+        k = max(1, int(np.ceil(length * samples_per_m)))
+        t = (np.arange(k) + 0.5) / k
+        pts.append(front[s, 0] + t[:, None] * (front[s, 1] - front[s, 0]))
+        weights.append(np.full(k, length / k))
+    p = np.concatenate(pts)  # (Q, 2)
+    w = np.concatenate(weights)
+    d = np.linalg.norm(positions[:, :, None, :] - p[None, None, :, :], axis=-1).min(axis=1)
+    out: FloatArray = ((d <= radius_m) * w).sum(axis=-1) / w.sum()
+    return out
