@@ -88,6 +88,18 @@ def test_slots_counters_and_keys_are_uncorrelated() -> None:
     assert abs(_corr(base, other)) < tol
 
 
+def test_normal_slots_are_independent() -> None:
+    keys = derive_keys(8, np.arange(1000))
+    ctr = np.arange(N // 1000)[None, :]
+    z0 = normal(keys[:, None], ctr, 0)
+    z1 = normal(keys[:, None], ctr, 1)
+    tol = 5 / math.sqrt(N)
+    # Uncorrelated, and so are their squares (shared uniforms would show up there).
+    assert abs(_corr(z0, z1)) < tol
+    assert abs(_corr(z0**2, z1**2)) < tol
+    assert abs(_corr(z0**2, normal(keys[:, None], ctr + 1, 0) ** 2)) < tol
+
+
 def test_slot_pairs_fall_evenly_on_a_grid() -> None:
     # Joint uniformity of two slots: a 10 x 10 grid of cells, each Binomial(n, 1/100).
     keys = derive_keys(5, np.arange(1000))
