@@ -48,7 +48,12 @@ def obstacle_layout(mission: Mission, episode_ids: NDArray[np.int64]) -> FloatAr
 
 
 def fire_segments(mission: Mission, t_s: float) -> FloatArray:
-    """Fire-front segments at sim time t_s, (S, 2, 2), from the mission's motion model.
+    """Fire-front segments at sim time t_s, (S, 2, 2); see ``fire_rings``."""
+    return ring_segments(fire_rings(mission, t_s))
+
+
+def fire_rings(mission: Mission, t_s: float) -> list[FloatArray]:
+    """Fire-front rings at sim time t_s, each (K, 2), from the mission's motion model.
 
     drift: every ring moves at velocity_m_s. expand: every ring grows about its centroid so
     that its mean vertex distance increases at rate_m_s (a negative rate shrinks it).
@@ -66,7 +71,7 @@ def fire_segments(mission: Mission, t_s: float) -> FloatArray:
             k = max(0.0, 1.0 + motion.rate_m_s * t_eff / mean_radius)
             grown.append(c + (r - c) * k)
         rings = grown
-    return ring_segments(rings)
+    return rings
 
 
 def walk_obstacles(
