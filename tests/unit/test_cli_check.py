@@ -1,0 +1,118 @@
+"""The installed ``companion`` console script: ``check`` exit codes and output; ``run`` args."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import types
+from pathlib import Path
+
+import pytest
+
+from companion import cli
+from companion.mission import load
+
+SCRIPT = Path(sys.executable).with_name("companion")
+
+GOOD = """\
+[mission]
+name = "cli"
+
+[fire]
+polygon = [[10.0, 0.0], [10.0, 10.0], [20.0, 10.0], [20.0, 0.0]]
+
+[obstacles]
+points = [[5.0, 5.0]]
+
+[[drones]]
+id = "a"
+start = [0.0, 0.0]
+"""
+
+
+def companion(*args: str) -> subprocess.CompletedProcess[str]:
+    assert SCRIPT.exists(), f"console script not installed next to {sys.executable}"
+    return subprocess.run(
+        [str(SCRIPT), *args], capture_output=True, text=True, timeout=60, check=False
+    )
+
+
+def test_check_good_file_prints_one_line_summary(tmp_path: Path) -> None:
+    path = tmp_path / "good.toml"
+    path.write_text(GOOD, encoding="utf-8")
+    proc = companion("check", str(path))
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert len(lines) == 1
+    # The line is the mission's own summary.
+    assert lines[0] == load(path).summary()
+    assert lines[0].startswith("cli: ")
+    assert proc.stderr == ""
+
+
+def test_check_bad_file_prints_the_error_and_exits_2(tmp_path: Path) -> None:
+    path = tmp_path / "bad.toml"
+    text = GOOD.replace('start = [0.0, 0.0]', 'start = [0.0, 0.0]\nspeed = 3')
+    path.write_text(text, encoding="utf-8")
+    line = text.splitlines().index("speed = 3") + 1
+    proc = companion("check", str(path))
+    assert proc.returncode == 2
+    assert proc.stdout == ""
+    err = proc.stderr.strip().splitlines()
+    assert len(err) == 1
+    assert err[0].startswith(f"{path}:{line}: drones[0].speed: unknown key")
+    assert "Traceback" not in proc.stderr
+
+
+def test_check_syntax_error_and_missing_file(tmp_path: Path) -> None:
+    path = tmp_path / "syntax.toml"
+    text = GOOD.replace('name = "cli"', 'name = "cli')
+    path.write_text(text, encoding="utf-8")
+    proc = companion("check", str(path))
+    assert proc.returncode == 2
+    assert proc.stderr.startswith(f"{path}:2: ")
+    missing = tmp_path / "missing.toml"
+    proc = companion("check", str(missing))
+    assert proc.returncode == 2
+    assert proc.stderr.startswith(f"{missing}: ")
+    assert "Traceback" not in proc.stderr
+
+
+def test_usage_errors_exit_2() -> None:
+    assert companion().returncode == 2  # a subcommand is required
+    assert companion("check").returncode == 2  # MISSION is required
+    proc = companion("run", "m.toml", "--connect", "udpin:0.0.0.0:14540")
+    assert proc.returncode == 2
+    assert "--drone" in proc.stderr
+
+
+def test_run_parses_its_arguments_and_calls_the_app(monkeypatch: pytest.MonkeyPatch) -> None:
+    seen = []
+    fake = types.ModuleType("companion.app")
+
+    def run_from_args(args: object) -> int:
+        seen.append(args)
+        return 0
+
+    fake.run_from_args = run_from_args  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "companion.app", fake)
+    code = cli.main(["run", "m.toml", "--drone", "uav1", "--connect", "tcp:127.0.0.1:5760",
+                     "--backend", "mavsdk", "--perception", "udpin:0.0.0.0:15540",
+                     "--log", "logs/run1"])
+    assert code == 0
+    (args,) = seen
+    assert args.mission == "m.toml"
+    assert args.drone == "uav1"
+    assert args.connect == "tcp:127.0.0.1:5760"
+    assert args.backend == "mavsdk"
+    assert args.perception == "udpin:0.0.0.0:15540"
+    assert args.log == "logs/run1"
+
+
+def test_run_defaults_and_backend_choices() -> None:
+    parser = cli.build_parser()
+    args = parser.parse_args(["run", "m.toml", "--drone", "a", "--connect", "udpin:0.0.0.0:14540"])
+    assert (args.backend, args.perception, args.log) == ("pymavlink", None, None)
+    with pytest.raises(SystemExit) as info:
+        parser.parse_args(["run", "m.toml", "--drone", "a", "--connect", "x", "--backend", "dji"])
+    assert info.value.code == 2
