@@ -567,12 +567,14 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
     if not isinstance(raw_drones, list) or not raw_drones:
         raise ctx.error("drones", "missing: at least one [[drones]] table is required")
     drones: list[Drone] = []
+    start_keys: list[str] = []  # "start" or "start_geo", so that errors name the file's key
     for i, td in enumerate(raw_drones):
         if not isinstance(td, dict):
             raise ctx.error(f"drones[{i}]", "expected a table")
         dr = _Reader(ctx, td, f"drones[{i}]")
         did = dr.get("id", _str)
-        if dr.has("start_geo"):
+        start_key = "start_geo" if dr.has("start_geo") else "start"
+        if start_key == "start_geo":
             start = _geo_to_local(dr, "start_geo", frame, dr.raw("start_geo"))
         else:
             start = dr.get("start", _pair)
@@ -587,11 +589,12 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
         for j, o in enumerate(points):
             if math.dist(start, o) < collision_radius:
                 raise dr.fail(
-                    "start",
+                    start_key,
                     f"starts inside obstacle {j} at {o} (within collision radius "
                     f"{collision_radius:g} m)",
                 )
         drones.append(Drone(did, start, sysid))
+        start_keys.append(start_key)
 
     co = root.sub("companion")
     companion = Companion(
@@ -644,7 +647,7 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
         raise ctx.error("geofence.max_alt_m", f"below mission.altitude_m {altitude:g}")
     for i, d in enumerate(drones):
         if not geofence.contains(*d.start):
-            raise ctx.error(f"drones[{i}].start", f"outside the geofence {fmin}..{fmax}")
+            raise ctx.error(f"drones[{i}].{start_keys[i]}", f"outside the geofence {fmin}..{fmax}")
 
     root.done()
 
