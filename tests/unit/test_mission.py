@@ -278,3 +278,31 @@ def test_start_near_but_outside_an_obstacle_is_fine(tmp_path: Path) -> None:
     text = edit("start = [0.0, 8.0]", "start = [5.0, 9.2]")
     m = load(write(tmp_path, text))
     assert math.dist(m.drone("uav2").start, (5.0, 8.0)) == pytest.approx(1.2)
+
+
+GEO_FRAME = "[frame]\norigin = { lat_deg = 45.0, lon_deg = 6.0 }\n\n[grid]"
+
+
+def test_geodetic_start_inside_an_obstacle_names_start_geo(tmp_path: Path) -> None:
+    # A start_geo about 5 m north and 8 m east of the origin: on the obstacle at (5, 8).
+    lat = 45.0 + 5.0 / 111_132.0  # 5 m of latitude near 45 deg (111.13 km per degree)
+    lon = 6.0 + 8.0 / (111_412.0 * math.cos(math.radians(45.0)))  # 8 m of longitude
+    text = edit("[grid]", GEO_FRAME).replace("start = [0.0, 8.0]", f"start_geo = [{lat}, {lon}]")
+    path = write(tmp_path, text)
+    with pytest.raises(MissionError) as info:
+        load(path)
+    err = info.value
+    assert (err.key, err.line) == ("drones[1].start_geo", line_of(text, "start_geo"))
+    assert "inside obstacle 1" in err.reason
+
+
+def test_geodetic_start_outside_the_geofence_names_start_geo(tmp_path: Path) -> None:
+    text = edit("[grid]", GEO_FRAME).replace(
+        "[obstacles]", "[geofence]\nmin = [-50.0, -50.0]\nmax = [50.0, 50.0]\n\n[obstacles]"
+    ).replace("start = [0.0, 8.0]", "start_geo = [45.01, 6.0]")  # about 1.1 km north
+    path = write(tmp_path, text)
+    with pytest.raises(MissionError) as info:
+        load(path)
+    err = info.value
+    assert (err.key, err.line) == ("drones[1].start_geo", line_of(text, "start_geo"))
+    assert "outside the geofence" in err.reason
