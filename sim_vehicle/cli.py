@@ -1,0 +1,251 @@
+"""``sim-vehicle``: one mock vehicle per drone of a mission, and the world around them.
+
+    sim-vehicle MISSION [--autopilot px4|ardupilot] [--speed K] [--loss P] [--delay-ms D]
+                [--corrupt P] [--seed S] [--log DIR] [--ready-file F]
+    sim-vehicle MISSION --world-only --vehicle ID=URL [--vehicle ID=URL ...]
+
+PX4 vehicles send to 127.0.0.1:14540+i as PX4 SITL does (``udpin:0.0.0.0:14540+i`` finds
+them); ArduPilot vehicles listen on TCP 5760+10i as SITL ``-I i``. The world sends drone i's
+perception datagrams (docs/perception.md) to 127.0.0.1:<perception port base + i>. With
+``--world-only`` no mock vehicle runs: each drone's true position comes from its vehicle's
+own telemetry (SITL or a real drone against a virtual fire), and the vehicle is never
+commanded: the world only asks for position streams.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import signal
+import socket
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from companion.mission import Mission, MissionError, load
+from sim_vehicle.live_world import LiveWorld
+from sim_vehicle.server import Faults, MockVehicleServer, read_signing_key
+from sim_vehicle.vehicle import DEFAULT_ORIGIN, Personality, Vehicle, VehicleLimits
+
+TRUTH_PERIOD_S = 0.5  # sim seconds between truth snapshots in world.jsonl
+
+
+def build_vehicles(mission: Mission, autopilot: str) -> list[Vehicle]:
+    """One mock vehicle per drone, at its start, sharing the mission's local frame."""
+    limits = VehicleLimits(
+        max_speed_h_m_s=mission.vehicle.max_speed_m_s,
+        max_accel_h_m_s2=mission.vehicle.max_accel_m_s2,
+        max_climb_m_s=mission.vehicle.max_climb_m_s,
+    )
+    origin = mission.origin or DEFAULT_ORIGIN
+    return [
+        Vehicle(Personality(autopilot), system_id=d.system_id, origin=origin,
+                start_north_m=d.start[0], start_east_m=d.start[1], limits=limits)
+        for d in mission.drones
+    ]
+
+
+class WorldLog:
+    """world.jsonl: a header, truth snapshots and collision events; flushed per line."""
+
+    def __init__(self, path: Path | None) -> None:
+        self._file: IO[str] | None = None
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = path.open("w", encoding="utf-8")
+
+    def write(self, record: dict[str, Any]) -> None:
+        if self._file is not None:
+            self._file.write(json.dumps(record, separators=(",", ":")) + "\n")
+            self._file.flush()
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+class WorldRunner:
+    """Feeds a LiveWorld with true positions and sends its datagrams over UDP."""
+
+    def __init__(self, world: LiveWorld, ports: list[int], log: WorldLog,
+                 positions: Callable[[], np.ndarray]) -> None:
+        self.world, self.ports, self.log, self.positions = world, ports, log, positions
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self.next_truth_s = 0.0
+        self.sent = 0
+        self.send_errors = 0
+        self._logged_collisions = 0
+        log.write({"event": "header", **world.header()})
+
+    def on_step(self, now_s: float) -> None:
+        pos = self.positions()
+        for i, data in self.world.step(now_s, pos):
+            try:
+                self.sock.sendto(data, ("127.0.0.1", self.ports[i]))
+                self.sent += 1
+            except OSError:  # nobody listening yet, or a full buffer: the feed goes on
+                self.send_errors += 1
+        for c in self.world.collisions[self._logged_collisions:]:
+            self.log.write({"event": "collision", "t_s": round(c.time_s, 3), "drone": c.drone,
+                            "kind": c.kind, "other": c.other,
+                            "distance_m": round(c.distance_m, 3)})
+        self._logged_collisions = len(self.world.collisions)
+        if now_s >= self.next_truth_s:
+            self.next_truth_s = now_s + TRUTH_PERIOD_S
+            self.log.write({"event": "truth", **self.world.truth(now_s, pos)})
+
+    def close(self) -> None:
+        self.log.write({"event": "end", "collisions": len(self.world.collisions),
+                        "min_obstacle_distance_m": _finite(self.world.min_obstacle_m),
+                        "min_drone_distance_m": _finite(self.world.min_drone_m)})
+        self.sock.close()
+
+
+def _finite(a: np.ndarray) -> list[float | None]:
+    return [round(float(x), 3) if np.isfinite(x) else None for x in a]
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="sim-vehicle", description=__doc__.split("\n\n")[0])
+    ap.add_argument("mission")
+    ap.add_argument("--autopilot", choices=["px4", "ardupilot"], default="px4")
+    ap.add_argument("--speed", type=float, default=1.0, help="sim time / wall time")
+    ap.add_argument("--loss", type=float, default=0.0, help="packet loss probability")
+    ap.add_argument("--delay-ms", type=float, default=0.0)
+    ap.add_argument("--corrupt", type=float, default=0.0, help="byte corruption probability")
+    ap.add_argument("--reorder", type=float, default=0.0)
+    ap.add_argument("--seed", type=int, default=0, help="seed of the link faults")
+    ap.add_argument("--episode", type=int, default=0, help="which episode's world to run")
+    ap.add_argument("--signing-key", help="MAVLink 2 signing key file")
+    ap.add_argument("--px4-port-base", type=int, default=14540,
+                    help="PX4 vehicle i sends to 127.0.0.1:BASE+i")
+    ap.add_argument("--tcp-port-base", type=int, default=5760,
+                    help="ArduPilot vehicle i listens on BASE+10*i")
+    ap.add_argument("--perception-port-base", type=int, default=None,
+                    help="drone i's perception goes to 127.0.0.1:BASE+i (default: mission's)")
+    ap.add_argument("--log", type=Path, help="write DIR/world.jsonl (truth and collisions)")
+    ap.add_argument("--ready-file", type=Path, help="write the vehicles' URLs here as JSON")
+    ap.add_argument("--duration", type=float, default=None, help="stop after this sim time")
+    ap.add_argument("--world-only", action="store_true")
+    ap.add_argument("--vehicle", action="append", default=[], metavar="ID=URL")
+    return ap.parse_args(argv)
+
+
+async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event) -> int:
+    vehicles = build_vehicles(mission, args.autopilot)
+    n = len(vehicles)
+    if args.autopilot == "px4":
+        ports: list[int] = [0] * n
+        remote: list[int | None] | None = [args.px4_port_base + i for i in range(n)]
+    else:
+        ports = [args.tcp_port_base + 10 * i for i in range(n)]
+        remote = None
+    faults = Faults(loss_p=args.loss, delay_ms=args.delay_ms, corrupt_p=args.corrupt,
+                    reorder_p=args.reorder)
+    key = read_signing_key(args.signing_key) if args.signing_key else None
+    pbase = args.perception_port_base or mission.companion.perception_port_base
+    log = WorldLog(args.log / "world.jsonl" if args.log else None)
+    async with MockVehicleServer(vehicles, ports=ports, remote_ports=remote, speed=args.speed,
+                                 faults=faults, seed=args.seed, signing_key=key) as server:
+        world = LiveWorld(mission, args.episode)
+        runner = WorldRunner(world, [pbase + i for i in range(n)], log,
+                             lambda: np.array([server.true_position(i) for i in range(n)]))
+        server.add_step_hook(runner.on_step)
+        ready = {
+            "vehicles": [{"id": d.id, "system_id": d.system_id, "url": server.client_url(i),
+                          "address": list(server.address(i))}
+                         for i, d in enumerate(mission.drones)],
+            "perception_ports": [pbase + i for i in range(n)],
+            "autopilot": args.autopilot,
+            "speed": args.speed,
+        }
+        if args.ready_file:
+            tmp = args.ready_file.with_suffix(".tmp")
+            tmp.write_text(json.dumps(ready))
+            tmp.replace(args.ready_file)  # atomic: a reader never sees half a file
+        for v in ready["vehicles"]:
+            print(f"{v['id']}: system {v['system_id']} at {v['url']}", flush=True)
+        try:
+            while not stop.is_set():
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(0.2):
+                        await stop.wait()
+                if args.duration is not None and server.now_s() >= args.duration:
+                    break
+        finally:
+            runner.close()
+            log.close()
+            print(f"world: {len(world.collisions)} collision(s), {runner.sent} datagrams sent",
+                  flush=True)
+    return 0
+
+
+async def _world_only(args: argparse.Namespace, mission: Mission, stop: asyncio.Event) -> int:
+    from sim_vehicle.telemetry import TelemetryPositions
+
+    urls: dict[str, str] = {}
+    for spec in args.vehicle:
+        vid, sep, url = spec.partition("=")
+        if not sep:
+            raise SystemExit(f"sim-vehicle: --vehicle wants ID=URL, got {spec!r}")
+        mission.drone(vid)
+        urls[vid] = url
+    missing = [d.id for d in mission.drones if d.id not in urls]
+    if missing:
+        raise SystemExit(f"sim-vehicle: --world-only needs --vehicle for {', '.join(missing)}")
+    pbase = args.perception_port_base or mission.companion.perception_port_base
+    log = WorldLog(args.log / "world.jsonl" if args.log else None)
+    world = LiveWorld(mission, args.episode)
+    async with TelemetryPositions(mission, urls) as source:
+        runner = WorldRunner(world, [pbase + i for i in range(len(mission.drones))], log,
+                             source.positions)
+        t0 = time.monotonic()
+        try:
+            while not stop.is_set():
+                now_s = time.monotonic() - t0
+                if args.duration is not None and now_s >= args.duration:
+                    break
+                runner.on_step(now_s)
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(0.02):
+                        await stop.wait()
+        finally:
+            runner.close()
+            log.close()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        mission = load(args.mission)
+    except MissionError as exc:
+        print(f"sim-vehicle: {exc}", file=sys.stderr)
+        return 2
+
+    async def run() -> int:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        if args.world_only:
+            return await _world_only(args, mission, stop)
+        return await _serve(args, mission, stop)
+
+    try:
+        return asyncio.run(run())
+    except OSError as exc:
+        print(f"sim-vehicle: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
