@@ -411,6 +411,9 @@ class MockVehicleServer:
         """Call ``hook(now_s)`` after every physics step (the world runs in this loop)."""
         self._hooks.append(hook)
 
+    def remove_step_hook(self, hook: StepHook) -> None:
+        self._hooks.remove(hook)
+
     def set_message_interval(self, index: int, msg_id: int, interval_s: float) -> None:
         stream = self._slots[index].streams.setdefault(msg_id, _Stream(0.0))
         stream.interval_s = interval_s
@@ -424,7 +427,7 @@ class MockVehicleServer:
             next_s = now_s + self.step_s
             for slot in self._slots:
                 slot.vehicle.advance(now_s)
-            for hook in self._hooks:
+            for hook in list(self._hooks):
                 hook(now_s)
             for slot in self._slots:
                 self._flush_statustext(slot)

@@ -1,0 +1,135 @@
+"""Pure tests of the mock vehicle: no sockets, no clock."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from sim_vehicle.vehicle import (
+    CopterMode,
+    LandedState,
+    Personality,
+    Px4Mode,
+    Result,
+    Vehicle,
+    VehicleLimits,
+)
+
+POS_ONLY = 0b0000_1101_1111_1000
+VEL_ONLY = 0b0000_1101_1100_0111
+
+
+def _stream(v: Vehicle, t0: float, t1: float, xyz=(0.0, 0.0, -3.0), hz: float = 10.0) -> float:
+    t = t0
+    while t < t1:
+        v.position_target(t, frame=1, type_mask=POS_ONLY, xyz=xyz, vxyz=(0, 0, 0))
+        t += 1.0 / hz
+    return t
+
+
+def test_px4_offboard_needs_more_than_one_second_of_setpoints() -> None:
+    v = Vehicle(Personality.PX4)
+    assert v.arm(0.0).result is Result.ACCEPTED
+    t = _stream(v, 0.0, 0.5)
+    outcome = v.set_mode(Px4Mode.OFFBOARD, t)
+    assert outcome.result is Result.DENIED
+    assert outcome.text == "Offboard rejected: no setpoints"
+    t = _stream(v, t, 1.3)
+    assert v.set_mode(Px4Mode.OFFBOARD, t).result is Result.ACCEPTED
+
+
+def test_px4_slow_setpoints_do_not_count_as_a_stream() -> None:
+    v = Vehicle(Personality.PX4)
+    v.arm(0.0)
+    t = _stream(v, 0.0, 3.0, hz=1.5)  # below 2 Hz
+    assert v.set_mode(Px4Mode.OFFBOARD, t).result is Result.DENIED
+
+
+def test_limits_bound_speed_and_climb() -> None:
+    limits = VehicleLimits(max_speed_h_m_s=3.0, max_climb_m_s=1.0)
+    v = Vehicle(Personality.PX4, limits=limits)
+    v.arm(0.0)
+    t = _stream(v, 0.0, 1.2, xyz=(100.0, 0.0, -20.0))
+    v.set_mode(Px4Mode.OFFBOARD, t)
+    peak_h = peak_climb = 0.0
+    while t < 20.0:
+        t = _stream(v, t, t + 0.5, xyz=(100.0, 0.0, -20.0))
+        peak_h = max(peak_h, math.hypot(v.state.vn_m_s, v.state.ve_m_s))
+        peak_climb = max(peak_climb, -v.state.vd_m_s)
+    assert peak_h <= 3.0 + 1e-9
+    assert peak_climb <= 1.0 + 1e-9
+
+
+def test_ardupilot_takeoff_only_in_guided_and_velocity_times_out() -> None:
+    v = Vehicle(Personality.ARDUPILOT)
+    v.arm(0.0)
+    assert v.takeoff(5.0, 0.1).result is Result.FAILED  # STABILIZE
+    v.set_mode(CopterMode.GUIDED, 0.2)
+    assert v.takeoff(5.0, 0.3).result is Result.ACCEPTED
+    v.advance(10.0)
+    assert v.altitude_m == pytest.approx(5.0, abs=0.15)
+    assert v.landed_state is LandedState.IN_AIR
+    v.position_target(10.0, frame=1, type_mask=VEL_ONLY, xyz=(0, 0, 0), vxyz=(2.0, 0, 0))
+    v.advance(12.0)
+    assert v.state.vn_m_s == pytest.approx(2.0, abs=0.05)
+    v.advance(16.0)  # GUID_TIMEOUT 3 s after the last target
+    assert abs(v.state.vn_m_s) < 0.05
+
+
+def test_ardupilot_ignores_a_position_group_with_any_bit_set() -> None:
+    v = Vehicle(Personality.ARDUPILOT)
+    v.set_mode(CopterMode.GUIDED, 0.0)
+    v.arm(0.0)
+    v.takeoff(3.0, 0.0)
+    v.advance(5.0)
+    mask = POS_ONLY | 0b100  # z ignored: ArduPilot drops the whole position
+    v.position_target(5.0, frame=1, type_mask=mask, xyz=(10, 0, -3), vxyz=(0, 0, 0))
+    v.advance(10.0)
+    assert abs(v.state.north_m) < 0.1
+
+
+def test_fence_breach_returns_home_and_lands() -> None:
+    v = Vehicle(Personality.PX4, params={"GF_MAX_HOR_DIST": 10.0, "GF_ACTION": 3})
+    v.arm(0.0)
+    t = _stream(v, 0.0, 1.2, xyz=(30.0, 0.0, -5.0))
+    v.set_mode(Px4Mode.OFFBOARD, t)
+    t = _stream(v, t, 12.0, xyz=(30.0, 0.0, -5.0))
+    assert v.mode == Px4Mode.AUTO_RTL
+    v.advance(120.0)
+    assert not v.armed
+    assert math.hypot(v.state.north_m, v.state.east_m) < 0.6
+
+
+def test_gps_loss_denies_arming_and_lands_a_flying_vehicle() -> None:
+    v = Vehicle(Personality.ARDUPILOT, gps_outages=[(0.0, 1.0), (10.0, 100.0)])
+    assert v.arm(0.5).result is Result.DENIED
+    v.advance(1.5)
+    v.set_mode(CopterMode.GUIDED, 1.5)
+    v.arm(1.5)
+    v.takeoff(5.0, 1.5)
+    v.advance(10.5)
+    assert v.mode == CopterMode.LAND
+    assert any("GPS lost" in s.text for s in v.drain_statustext())
+
+
+def test_battery_drains_while_armed() -> None:
+    v = Vehicle(Personality.PX4, limits=VehicleLimits(battery_drain_pct_s=1.0))
+    v.advance(5.0)
+    assert v.battery_pct == 100.0
+    v.arm(5.0)
+    v.takeoff(math.nan, 5.0)
+    v.advance(15.0)
+    assert v.battery_pct == pytest.approx(90.0, abs=0.05)
+
+
+def test_two_runs_are_identical() -> None:
+    def run() -> tuple[float, float, float]:
+        v = Vehicle(Personality.PX4)
+        v.arm(0.0)
+        t = _stream(v, 0.0, 1.2, xyz=(7.0, -3.0, -4.0))
+        v.set_mode(Px4Mode.OFFBOARD, t)
+        _stream(v, t, 8.0, xyz=(7.0, -3.0, -4.0))
+        return v.position_ned
+
+    assert run() == run()
