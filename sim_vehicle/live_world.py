@@ -86,7 +86,7 @@ class LiveWorld:
                 self.min_obstacle_m[i] = min(self.min_obstacle_m[i], float(d_obs.min()))
             others = [(j, float(np.linalg.norm(ne[j] - ne[i])))
                       for j in range(self.n) if j != i and airborne[j]]
-            for j, dj in others:
+            for _, dj in others:
                 self.min_drone_m[i] = min(self.min_drone_m[i], dj)
             hits = [("obstacle", j, float(d)) for j, d in enumerate(d_obs) if d < radius]
             hits += [("drone", j, dj) for j, dj in others if dj < radius]

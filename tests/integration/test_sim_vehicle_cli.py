@@ -1,0 +1,154 @@
+"""The `sim-vehicle` console script as a real process: vehicles, world feed, world-only mode."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from companion.mission import load
+from sim_vehicle.cli import build_vehicles
+from sim_vehicle.server import MockVehicleServer
+
+pytestmark = pytest.mark.integration
+BIN = Path(sys.executable).parent
+
+
+def _udp_block(n: int) -> list[socket.socket]:
+    """n UDP sockets on consecutive free loopback ports (the world sends to base + i)."""
+    for _ in range(50):
+        first = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        first.bind(("127.0.0.1", 0))
+        socks = [first]
+        try:
+            for i in range(1, n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", first.getsockname()[1] + i))
+            return socks
+        except OSError:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no block of free UDP ports")
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _stop(proc: subprocess.Popen) -> int:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            return proc.wait(10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            return proc.wait(5)
+    return proc.returncode
+
+
+def test_cli_serves_px4_vehicles_and_perception(tmp_path):
+    socks = _udp_block(2)
+    for s in socks:
+        s.settimeout(5.0)
+    mav_port = _free_port()
+    ready = tmp_path / "ready.json"
+    proc = subprocess.Popen(
+        [str(BIN / "sim-vehicle"), "missions/fig2.toml", "--speed", "2",
+         "--px4-port-base", str(mav_port), "--perception-port-base",
+         str(socks[0].getsockname()[1]), "--ready-file", str(ready), "--log", str(tmp_path)],
+        start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )
+    conn = None
+    try:
+        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{mav_port}", source_system=255)
+        hb = conn.wait_heartbeat(timeout=10)
+        assert hb is not None
+        assert hb.get_srcSystem() == 1
+        assert hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_PX4
+        for i, s in enumerate(socks):
+            rec = json.loads(s.recvfrom(65536)[0])
+            assert rec["schema"] == 1
+            assert rec["drone_id"] == f"uav{i + 1}"
+        deadline = time.monotonic() + 5
+        while not ready.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        info = json.loads(ready.read_text())
+        assert [v["system_id"] for v in info["vehicles"]] == [1, 2]
+        assert info["vehicles"][0]["url"] == f"udpin:0.0.0.0:{mav_port}"
+    finally:
+        if conn is not None:
+            conn.close()
+        rc = _stop(proc)
+        for s in socks:
+            s.close()
+    assert rc == 0
+    lines = [json.loads(x) for x in (tmp_path / "world.jsonl").read_text().splitlines()]
+    assert lines[0]["event"] == "header"
+    assert lines[-1]["event"] == "end"
+    assert any(x["event"] == "truth" for x in lines)
+
+
+def test_cli_rejects_a_bad_mission_with_exit_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[mission]\nname = "x"\nbogus = 1\n')
+    proc = subprocess.run([str(BIN / "sim-vehicle"), str(bad)], capture_output=True, text=True,
+                          timeout=30, check=False)
+    assert proc.returncode == 2
+    assert "mission.bogus" in proc.stderr
+    assert ":3:" in proc.stderr
+
+
+@pytest.mark.asyncio
+async def test_world_only_takes_positions_from_vehicle_telemetry(tmp_path):
+    mission = load("missions/fig2.toml")
+    vehicles = build_vehicles(mission, "ardupilot")
+    socks = _udp_block(2)
+    for s in socks:
+        s.setblocking(False)
+    async with MockVehicleServer(vehicles, ports=0) as server:
+        urls = [f"--vehicle={d.id}={server.client_url(i)}" for i, d in enumerate(mission.drones)]
+        proc = await asyncio.create_subprocess_exec(
+            str(BIN / "sim-vehicle"), "missions/fig2.toml", "--world-only", *urls,
+            "--perception-port-base", str(socks[0].getsockname()[1]), "--log", str(tmp_path),
+            start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )
+        try:
+            # Move vehicle 0 in the mock (as if it flew): the world must see it there.
+            vehicles[0].state = replace(vehicles[0].state, north_m=11.0, east_m=-1.0)
+            loop = asyncio.get_running_loop()
+            seen = None
+            async with asyncio.timeout(15):
+                while seen is None:
+                    data = await loop.sock_recv(socks[1], 65536)
+                    rec = json.loads(data)
+                    if rec["drones"] and abs(rec["drones"][0][0] - 11.0) < 0.5:
+                        seen = rec
+            assert seen["drone_id"] == "uav2"
+            assert abs(seen["drones"][0][1] - (-1.0)) < 0.5
+            assert vehicles[0].armed is False  # the world never commands
+        finally:
+            if proc.returncode is None:
+                os.killpg(proc.pid, signal.SIGTERM)
+                try:
+                    async with asyncio.timeout(10):
+                        await proc.wait()
+                except TimeoutError:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                    await proc.wait()
+            for s in socks:
+                s.close()
+    assert proc.returncode == 0
+    assert (tmp_path / "world.jsonl").read_text().splitlines()[-1].startswith('{"event":"end"')
