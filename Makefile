@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/mypy companion/core
+	$(BIN)/mypy companion/core companion/wire companion/transport.py companion/log.py
 
 test: lint
 	$(BIN)/python -m pytest -q
