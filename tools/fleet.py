@@ -1,0 +1,272 @@
+"""The whole system on one machine: `sim-vehicle` plus one `companion run` per drone.
+
+    python -m tools.fleet MISSION --out DIR [--autopilot px4|ardupilot]
+        [--backend pymavlink|mavsdk] [--speed K] [--loss P] [--delay-ms D] [--timeout S]
+
+Real separate processes talking MAVLink 2 and perception datagrams over loopback, on ports
+found free at run time. Waits until every companion has ended its mission (or the time
+limit), stops everything (process groups, whatever happens), and writes DIR/summary.json,
+DIR/paths.png and each drone's mission log in DIR/<drone id>/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from companion.core import distance_to_segments, ring_segments
+from companion.mission import Mission, MissionError, load
+from sim_vehicle import world
+from tools._ports import free_block
+
+BIN = Path(sys.executable).parent
+
+
+@dataclass
+class Proc:
+    name: str
+    popen: subprocess.Popen[bytes]
+    log_path: Path
+    log_file: Any = field(repr=False, default=None)
+
+
+def _spawn(name: str, argv: list[str], log_path: Path) -> Proc:
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    f = log_path.open("wb")
+    # A new session per child: the whole group is signalled on the way out.
+    p = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                         start_new_session=True)
+    return Proc(name, p, log_path, f)
+
+
+def _stop(proc: Proc, sig: int = signal.SIGTERM, grace_s: float = 10.0) -> int:
+    try:
+        if proc.popen.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.popen.pid, sig)
+            try:
+                proc.popen.wait(grace_s)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.popen.pid, signal.SIGKILL)
+                proc.popen.wait(5)
+        return proc.popen.returncode
+    finally:
+        if proc.log_file is not None:
+            proc.log_file.close()
+
+
+def _read_jsonl(path: Path) -> list[dict[str, Any]]:
+    out = []
+    if not path.exists():
+        return out
+    for line in path.read_text(encoding="utf-8").splitlines():
+        with contextlib.suppress(json.JSONDecodeError):  # a last line cut by a kill
+            out.append(json.loads(line))
+    return out
+
+
+def _count_lines(path: Path) -> int:
+    try:
+        with path.open("rb") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return 0
+
+
+def summarise(mission: Mission, out: Path, exit_codes: dict[str, int]) -> dict[str, Any]:
+    """summary.json from the world's truth log and each companion's decisions log."""
+    records = _read_jsonl(out / "world.jsonl")
+    header = next((r for r in records if r.get("event") == "header"), {})
+    truths = [r for r in records if r.get("event") == "truth"]
+    collisions = [r for r in records if r.get("event") == "collision"]
+    margin = mission.fire.safety_margin_m
+    ids = [d.id for d in mission.drones]
+    n = len(ids)
+    reached_t: list[float | None] = [None] * n
+    airborne_from: list[float | None] = [None] * n
+    min_obs = np.full(n, np.inf)
+    min_dr = np.full(n, np.inf)
+    for rec in truths:
+        t = rec["t_s"]
+        pos = np.asarray(rec["drones"], dtype=np.float64)
+        rings = rec.get("front") or header.get("front_t0")
+        seg = ring_segments([np.asarray(r) for r in rings])
+        d_front = distance_to_segments(pos[:, None, :2], seg)[:, 0]
+        obst = np.asarray(rec["obstacles"], dtype=np.float64).reshape(-1, 2)
+        for i in range(n):
+            if pos[i, 2] >= -0.5:  # on the ground
+                continue
+            if airborne_from[i] is None:
+                airborne_from[i] = t
+            if reached_t[i] is None and d_front[i] <= margin:
+                reached_t[i] = t
+            if obst.size:
+                min_obs[i] = min(min_obs[i], float(np.linalg.norm(obst - pos[i, :2], axis=1).min()))
+            others = [j for j in range(n) if j != i and pos[j, 2] < -0.5]
+            if others:
+                min_dr[i] = min(min_dr[i], float(
+                    np.linalg.norm(pos[others, :2] - pos[i, :2], axis=1).min()))
+    drones: dict[str, Any] = {}
+    for i, did in enumerate(ids):
+        decisions = _read_jsonl(out / did / "decisions.jsonl")
+        made = [d for d in decisions if "action" in d]
+        explored = sum(1 for d in made if d.get("phase") in (1, "S1", "explore"))
+        failsafes = [d for d in decisions if d.get("event") in ("failsafe", "hold")]
+        events = _read_jsonl(out / did / "events.jsonl")
+        failsafes += [e for e in events if e.get("kind") == "failsafe" or e.get("failsafe")]
+        t0 = airborne_from[i]
+        drones[did] = {
+            "reached_zone": reached_t[i] is not None,
+            "time_to_zone_s": None if reached_t[i] is None or t0 is None
+            else round(reached_t[i] - t0, 2),
+            "collisions": sum(1 for c in collisions if c["drone"] == did),
+            "min_obstacle_distance_m": None if not math.isfinite(min_obs[i])
+            else round(float(min_obs[i]), 3),
+            "min_drone_distance_m": None if not math.isfinite(min_dr[i])
+            else round(float(min_dr[i]), 3),
+            "failsafes": len(failsafes),
+            "decisions": len(made),
+            "exploration_share": round(explored / len(made), 3) if made else 0.0,
+            "exit_code": exit_codes.get(did),
+        }
+    coverage = 0.0
+    if truths:
+        last = truths[-1]
+        pos = np.asarray(last["drones"], dtype=np.float64)[:, :2]
+        rings = last.get("front") or header.get("front_t0")
+        seg = ring_segments([np.asarray(r) for r in rings])
+        coverage = float(world.front_coverage(pos[None], seg, mission.world.sensor_radius_m)[0])
+    return {
+        "mission": mission.name,
+        "drones": drones,
+        "success": all(d["reached_zone"] and d["collisions"] == 0 for d in drones.values()),
+        "front_coverage": round(coverage, 3),
+        "sensor_radius_m": mission.world.sensor_radius_m,
+        "sim_duration_s": truths[-1]["t_s"] if truths else 0.0,
+    }
+
+
+def _table(summary: dict[str, Any]) -> str:
+    cols = ["reached_zone", "time_to_zone_s", "collisions", "min_obstacle_distance_m",
+            "min_drone_distance_m", "failsafes", "decisions", "exploration_share"]
+    head = ["drone", "zone", "t_zone_s", "coll", "min_obs_m", "min_drone_m", "failsafes",
+            "decisions", "explore"]
+    rows = [[did] + [str(v[c]) for c in cols] for did, v in summary["drones"].items()]
+    widths = [max(len(h), *(len(r[k]) for r in rows)) for k, h in enumerate(head)]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths, strict=True))]
+    lines += ["  ".join(x.ljust(w) for x, w in zip(r, widths, strict=True)) for r in rows]
+    lines.append(f"success: {summary['success']}   front coverage: {summary['front_coverage']:.0%}"
+                 f" (sensor radius {summary['sensor_radius_m']:g} m)")
+    return "\n".join(lines)
+
+
+def run_fleet(args: argparse.Namespace) -> int:
+    mission = load(args.mission)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    n = len(mission.drones)
+    perception_base = free_block(n)
+    px4_base = free_block(n)
+    tcp_base = free_block(n, socket.SOCK_STREAM, step=10)
+    ready = out / "ready.json"
+    ready.unlink(missing_ok=True)
+    sim_argv = [str(BIN / "sim-vehicle"), args.mission, "--autopilot", args.autopilot,
+                "--speed", str(args.speed), "--loss", str(args.loss),
+                "--delay-ms", str(args.delay_ms), "--px4-port-base", str(px4_base),
+                "--tcp-port-base", str(tcp_base), "--perception-port-base", str(perception_base),
+                "--ready-file", str(ready), "--log", str(out)]
+    procs: list[Proc] = []
+    exit_codes: dict[str, int] = {}
+    interrupted = False
+    try:
+        sim = _spawn("sim-vehicle", sim_argv, out / "sim-vehicle.log")
+        procs.append(sim)
+        deadline = time.monotonic() + 30.0
+        while not ready.exists():
+            if sim.popen.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"sim-vehicle did not start; see {sim.log_path}")
+            time.sleep(0.05)
+        info = json.loads(ready.read_text())
+        companions: dict[str, Proc] = {}
+        for i, v in enumerate(info["vehicles"]):
+            argv = [str(BIN / "companion"), "run", args.mission, "--drone", v["id"],
+                    "--connect", v["url"], "--backend", args.backend,
+                    "--perception", f"udpin:127.0.0.1:{perception_base + i}",
+                    "--log", str(out / v["id"])]
+            companions[v["id"]] = _spawn(v["id"], argv, out / v["id"] / "stdout.log")
+            procs.append(companions[v["id"]])
+        t_end = time.monotonic() + args.timeout
+        with tqdm(total=n, desc=f"fleet {mission.name}", unit="drone", file=sys.stderr,
+                  disable=args.quiet) as bar:
+            while time.monotonic() < t_end:
+                done = [k for k, p in companions.items() if p.popen.poll() is not None]
+                bar.n = len(done)
+                decided = sum(_count_lines(out / k / "decisions.jsonl") for k in companions)
+                bar.set_postfix_str(f"{decided} decisions")
+                bar.refresh()
+                if len(done) == n:
+                    break
+                if sim.popen.poll() is not None:
+                    raise RuntimeError(f"sim-vehicle exited early; see {sim.log_path}")
+                time.sleep(0.25)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        for p in reversed(procs):  # companions first (they land), the world last
+            code = _stop(p)
+            if p.name != "sim-vehicle":
+                exit_codes[p.name] = code
+    summary = summarise(mission, out, exit_codes)
+    summary["timed_out"] = any(code not in (0,) for code in exit_codes.values())
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    try:
+        from tools.plot import draw_fleet
+
+        draw_fleet(mission, out, out / "paths.png")
+    except ImportError as exc:  # plotting from logs not available: the summary still stands
+        print(f"fleet: no paths.png ({exc})", file=sys.stderr)
+    if not args.quiet:
+        print(_table(summary))
+        print(f"outputs: {out}/summary.json, {out}/paths.png, {out}/<drone>/")
+    return 130 if interrupted else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tools.fleet", description=__doc__.split("\n")[0])
+    ap.add_argument("mission")
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--autopilot", choices=["px4", "ardupilot"], default="px4")
+    ap.add_argument("--backend", choices=["pymavlink", "mavsdk"], default="pymavlink")
+    ap.add_argument("--speed", type=float, default=1.0)
+    ap.add_argument("--loss", type=float, default=0.0)
+    ap.add_argument("--delay-ms", type=float, default=0.0)
+    ap.add_argument("--timeout", type=float, default=300.0, help="wall seconds")
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args(argv)
+    try:
+        return run_fleet(args)
+    except MissionError as exc:
+        print(f"fleet: {exc}", file=sys.stderr)
+        return 2
+    except RuntimeError as exc:
+        print(f"fleet: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
