@@ -55,3 +55,17 @@ def normal(keys: NDArray[np.uint64], counter: ArrayLike, slot: int = 0) -> NDArr
     r = np.sqrt(-2.0 * np.log1p(-u1))  # log1p(-u1): u1 in [0, 1) keeps it finite
     out: NDArray[np.float64] = r * np.cos(2.0 * np.pi * u2)
     return out
+
+
+#: Stream purpose of the planners' draws (the first of sim_vehicle.world's purposes).
+PLANNER_PURPOSE = 0
+
+
+def planner_keys(seed: int, episode_ids: ArrayLike, n_drones: int) -> NDArray[np.uint64]:
+    """(E, N) keys of the planners' streams; the onboard companion uses episode 0.
+
+    Initial phase: ``uniform(key, 0)``; decision k (k = 0, 1, ...): ``uniform(key, k + 1, 0)``
+    and ``uniform(key, k + 1, 1)``. One definition for the sweep engine and the live drone.
+    """
+    ids = np.asarray(episode_ids).reshape(-1)
+    return derive_keys(seed, ids[:, None], np.arange(n_drones)[None, :], PLANNER_PURPOSE)

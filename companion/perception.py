@@ -1,0 +1,204 @@
+"""The perception feed (docs/perception.md, schema 1): decoding, validation, staleness.
+
+Sans-I/O: `PerceptionFeed.receive(datagram, now_s)` takes the bytes of one datagram and the
+companion's clock at receipt, and returns a `Percept` (accepted) or a `Rejection` (counted,
+never a setpoint). `fresh(now_s)` says whether the newest accepted observation is younger
+than the staleness limit, measured from its receipt on our clock (the sender's `stamp_s`
+is logged, never trusted for staleness: its clock may be sim time or skewed).
+
+Positions are `(north_m, east_m)` in the vehicle's local NED frame. `Area` is the box in
+that frame outside which a position is "far outside the mission area": a sign of a frame
+mix-up or a corrupted sender, not of a real obstacle.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.core import ring_segments
+
+SCHEMA_VERSION = 1
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class Area:
+    """An axis-aligned box in the local frame, (north_m, east_m) corners."""
+
+    min_ne: tuple[float, float]
+    max_ne: tuple[float, float]
+
+    def contains_all(self, points: FloatArray) -> bool:
+        """points: (..., 2)."""
+        if points.size == 0:
+            return True
+        lo = np.asarray(self.min_ne)
+        hi = np.asarray(self.max_ne)
+        return bool(np.all((points >= lo) & (points <= hi)))
+
+
+@dataclass(frozen=True, slots=True)
+class Percept:
+    """One accepted observation.
+
+    obstacles: (M, 2); drones: (K, 2); rings: tuple of (R_i, 2); front: segments (S, 2, 2).
+    """
+
+    drone_id: str
+    seq: int
+    stamp_s: float
+    receive_time_s: float
+    obstacles: FloatArray
+    drones: FloatArray
+    rings: tuple[FloatArray, ...]
+    front: FloatArray
+
+
+@dataclass(frozen=True, slots=True)
+class Rejection:
+    """A datagram dropped, with the reason (a short code) and a readable detail."""
+
+    receive_time_s: float
+    reason: str  # json | schema | key | type | non_finite | drone_id | area | seq
+    detail: str
+    seq: int | None = None
+
+
+class _Invalid(Exception):
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(detail)
+        self.reason, self.detail = reason, detail
+
+
+def _points(doc: dict[str, Any], key: str) -> FloatArray:
+    raw = doc[key]
+    if not isinstance(raw, list):
+        raise _Invalid("type", f"{key}: expected a list of [north_m, east_m]")
+    return _pairs(raw, key)
+
+
+def _pairs(raw: list[Any], key: str) -> FloatArray:
+    out = np.empty((len(raw), 2))
+    for i, p in enumerate(raw):
+        if not isinstance(p, list) or len(p) != 2:
+            raise _Invalid("type", f"{key}[{i}]: expected [north_m, east_m]")
+        for j, x in enumerate(p):
+            if isinstance(x, bool) or not isinstance(x, int | float):
+                raise _Invalid("type", f"{key}[{i}][{j}]: expected a number, got {x!r}")
+            out[i, j] = x
+    if not np.all(np.isfinite(out)):
+        raise _Invalid("non_finite", f"{key}: non-finite coordinate")
+    return out
+
+
+def decode(data: bytes, drone_id: str, area: Area | None, now_s: float) -> Percept:
+    """Validate one datagram; raise `_Invalid` with a reason code. `seq` order is the feed's."""
+    try:
+        # NaN and Infinity parse (Python's json accepts them) and are then rejected by name.
+        doc = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise _Invalid("json", f"not UTF-8 JSON: {exc}") from None
+    if not isinstance(doc, dict):
+        raise _Invalid("json", "not a JSON object")
+    for key in ("schema", "drone_id", "seq", "stamp_s", "obstacles", "drones", "front"):
+        if key not in doc:
+            raise _Invalid("key", f"missing key {key!r}")
+    schema = doc["schema"]
+    if isinstance(schema, bool) or schema != SCHEMA_VERSION:
+        raise _Invalid("schema", f"schema {schema!r}, expected {SCHEMA_VERSION}")
+    if doc["drone_id"] != drone_id:
+        raise _Invalid("drone_id", f"for drone {doc['drone_id']!r}, we are {drone_id!r}")
+    seq = doc["seq"]
+    if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
+        raise _Invalid("type", f"seq must be an integer >= 0, got {seq!r}")
+    stamp = doc["stamp_s"]
+    if isinstance(stamp, bool) or not isinstance(stamp, int | float):
+        raise _Invalid("type", f"stamp_s must be a number, got {stamp!r}")
+    if not math.isfinite(stamp):
+        raise _Invalid("non_finite", "stamp_s is not finite")
+    obstacles = _points(doc, "obstacles")
+    drones = _points(doc, "drones")
+    front_raw = doc["front"]
+    if not isinstance(front_raw, list) or not front_raw:
+        raise _Invalid("type", "front: expected a non-empty list of rings")
+    rings = []
+    for i, ring in enumerate(front_raw):
+        if not isinstance(ring, list) or len(ring) < 3:
+            raise _Invalid("type", f"front[{i}]: a ring needs >= 3 points")
+        rings.append(_pairs(ring, f"front[{i}]"))
+    if area is not None:
+        for name, arr in (("obstacles", obstacles), ("drones", drones),
+                          *((f"front[{i}]", r) for i, r in enumerate(rings))):
+            if not area.contains_all(arr):
+                raise _Invalid("area", f"{name}: a position far outside the mission area")
+    return Percept(
+        drone_id=drone_id, seq=seq, stamp_s=float(stamp), receive_time_s=now_s,
+        obstacles=obstacles, drones=drones, rings=tuple(rings), front=ring_segments(rings),
+    )
+
+
+@dataclass
+class PerceptionFeed:
+    """The feed of one drone. Mutable: it keeps the newest accepted percept and counters."""
+
+    drone_id: str
+    stale_after_s: float = 1.0
+    area: Area | None = None
+    latest: Percept | None = None
+    accepted: int = 0
+    rejected: Counter[str] = field(default_factory=Counter)
+    last_rejection: Rejection | None = None
+
+    def receive(self, data: bytes, now_s: float) -> Percept | Rejection:
+        try:
+            percept = decode(data, self.drone_id, self.area, now_s)
+        except _Invalid as exc:
+            return self._reject(Rejection(now_s, exc.reason, exc.detail))
+        last = self.latest
+        if last is not None and percept.seq <= last.seq:
+            return self._reject(Rejection(
+                now_s, "seq", f"seq {percept.seq} not above {last.seq}", percept.seq))
+        self.latest = percept
+        self.accepted += 1
+        return percept
+
+    def _reject(self, rejection: Rejection) -> Rejection:
+        self.rejected[rejection.reason] += 1
+        self.last_rejection = rejection
+        return rejection
+
+    def age_s(self, now_s: float) -> float:
+        return math.inf if self.latest is None else now_s - self.latest.receive_time_s
+
+    def fresh(self, now_s: float) -> bool:
+        return self.age_s(now_s) <= self.stale_after_s
+
+
+def datagram(
+    drone_id: str,
+    seq: int,
+    stamp_s: float,
+    obstacles: Any,
+    drones: Any,
+    front: Any,
+    schema: int = SCHEMA_VERSION,
+) -> bytes:
+    """Encode one schema-1 datagram (for senders: tests, tools, the live world)."""
+
+    def tolist(x: Any) -> Any:
+        return np.asarray(x, dtype=np.float64).tolist()
+
+    doc = {
+        "schema": schema, "drone_id": drone_id, "seq": seq, "stamp_s": stamp_s,
+        "obstacles": tolist(obstacles) if len(obstacles) else [],
+        "drones": tolist(drones) if len(drones) else [],
+        "front": [tolist(r) for r in front],
+    }
+    return json.dumps(doc, allow_nan=True).encode("utf-8")

@@ -1,0 +1,456 @@
+"""The decision logic of one drone, sans-I/O: when to decide, what to stream, when to end.
+
+`Pilot` is driven by its owner (the app, a test, a replay) with the companion's clock:
+
+    pilot.start(now_s, north_m, east_m)      bring-up done, hovering there
+    pilot.on_perception(percept_or_rejection, now_s)
+    pilot.on_position(north_m, east_m, down_m, now_s)   LOCAL_POSITION_NED
+    pilot.set_link_up(up, now_s); pilot.release(now_s, why); pilot.regain(now_s)
+    pilot.poll(now_s) -> PilotDecision | None            at most one decision per call
+    pilot.setpoint(now_s) -> PositionNed | None          what the stream sends now (None: nothing)
+    pilot.end_action                                     "land" / "return" once monitoring is over
+
+It reads no clock and does no I/O. Positions are in the vehicle's local NED frame; the mission's
+geofence is in the mission frame, reached through `FrameMap`.
+
+When a decision is taken. Decision 0 becomes due at `start`; decision k > 0 becomes due when
+the vehicle is within `arrival_tolerance_m` (horizontal) of the current target cell, or when
+`decision_period_s` has passed since decision k-1; after a hold action (an S1 exploration or a
+greedy hold) only the period counts, because S1 costs one period of hover (PAPER_NOTES). A due
+decision is taken on the first accepted observation *received at or after* the moment it
+became due, so the observation is always taken from the new cell (as in the sweep engine).
+No decision is taken while holding: perception stale (older than `stale_after_s` since its
+receipt), the newest datagram invalid (until the next valid one), vehicle link down, or
+control released to a pilot.
+
+What the planner is given. `Observation.position` is the current *cell* (the last target,
+after the geofence clamp; the hover point at start), not the measured position: the lattice
+stays exact and the inputs are the sweep engine's. The measured position is logged beside it.
+The uniforms are `companion.core.streams.planner_keys(seed, [0], n)[0, i]` at counters 0
+(initial phase) and k + 1 (decision k, slots 0 and 1): episode 0 of the Monte-Carlo engine.
+
+The end. Before each planner step the pilot checks whether its own cell and every drone of its
+view are within R_s of the observed front. After `settle_decisions` consecutive such checks it
+stops deciding, holds over its cell for `monitor_s`, then asks for `end_action`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.core import (
+    Action,
+    Observation,
+    PlannerState,
+    distance_to_segments,
+    initial_state,
+    step,
+)
+from companion.core.streams import planner_keys, uniform
+from companion.frames import LocalFrame, PositionNed
+from companion.mission import Mission
+from companion.perception import Percept, Rejection
+
+FloatArray = NDArray[np.float64]
+
+
+class FrameMap:
+    """Mission local frame <-> vehicle local frame, through geodetic coordinates.
+
+    Identity when the mission is in local metres (no [frame] origin: its frame is the
+    vehicle's) or when the vehicle's origin is unknown or the same point.
+    """
+
+    def __init__(self, mission_frame: LocalFrame | None, vehicle_frame: LocalFrame | None) -> None:
+        self.mission_frame = mission_frame
+        self.vehicle_frame = vehicle_frame
+        same = (
+            mission_frame is None or vehicle_frame is None
+            or (mission_frame.origin.lat_deg, mission_frame.origin.lon_deg)
+            == (vehicle_frame.origin.lat_deg, vehicle_frame.origin.lon_deg)
+        )
+        self.identity = same
+
+    def to_vehicle(self, ne: Any) -> FloatArray:
+        arr = np.asarray(ne, dtype=np.float64)
+        if self.identity:
+            return arr.copy()
+        assert self.mission_frame is not None
+        assert self.vehicle_frame is not None
+        ll = self.mission_frame.ne_to_latlon(arr)
+        return self.vehicle_frame.latlon_to_ne(ll[..., 0], ll[..., 1])
+
+    def to_mission(self, ne: Any) -> FloatArray:
+        arr = np.asarray(ne, dtype=np.float64)
+        if self.identity:
+            return arr.copy()
+        assert self.mission_frame is not None
+        assert self.vehicle_frame is not None
+        ll = self.vehicle_frame.ne_to_latlon(arr)
+        return self.mission_frame.latlon_to_ne(ll[..., 0], ll[..., 1])
+
+
+class PilotPhase(Enum):
+    WAITING = "waiting"  # bring-up not finished
+    FLYING = "flying"
+    MONITORING = "monitoring"  # settled: holding over the zone for monitor_s
+    ENDING = "ending"  # end action requested
+    RELEASED = "released"  # a pilot or ground station took the vehicle
+
+
+@dataclass(frozen=True, slots=True)
+class PilotDecision:
+    """One planner decision and everything needed to replay it (see `record`)."""
+
+    index: int  # k
+    time_s: float
+    trigger: str  # "start" | "arrived" | "period"
+    due_s: float
+    percept: Percept
+    position: FloatArray  # (2,) the cell given to the planner, vehicle frame
+    measured: tuple[float, float, float] | None
+    u: FloatArray  # (2,)
+    phase: int
+    action: int
+    q: FloatArray  # (5,)
+    p0: float
+    target_raw: FloatArray  # (2,) the planner's target
+    target: FloatArray  # (2,) after the geofence clamp
+    clamped: bool
+    down_m: float
+    in_zone: bool
+    settled_count: int
+
+    def record(self) -> dict[str, Any]:
+        p = self.percept
+        return {
+            "record": "decision",
+            "k": self.index,
+            "time_s": self.time_s,
+            "trigger": self.trigger,
+            "due_s": self.due_s,
+            "perception": {"seq": p.seq, "stamp_s": p.stamp_s,
+                           "receive_time_s": p.receive_time_s},
+            "observation": {
+                "position": self.position,
+                "obstacles": p.obstacles,
+                "drones": p.drones,
+                "front": p.front,
+            },
+            "measured_ned": self.measured,
+            "u": self.u,
+            "phase": self.phase,
+            "action": Action(self.action).name,
+            "action_index": self.action,
+            "q": self.q,
+            "p0": self.p0,
+            "target_raw": self.target_raw,
+            "target": self.target,
+            "clamped": self.clamped,
+            "down_m": self.down_m,
+            "in_zone": self.in_zone,
+            "settled_count": self.settled_count,
+        }
+
+
+@dataclass(frozen=True, slots=True)
+class PilotEvent:
+    time_s: float
+    kind: str  # hold | resume | clamp | settled | monitor_done | released | regained | ...
+    detail: str = ""
+
+
+@dataclass(slots=True)
+class PilotCounters:
+    decisions: int = 0
+    holds_stale: int = 0
+    holds_invalid: int = 0
+    holds_link: int = 0
+    clamps: int = 0
+    rejections: int = 0
+
+
+@dataclass(slots=True)
+class _Hold:
+    reasons: set[str] = field(default_factory=set)
+    at: tuple[float, float] | None = None
+
+
+class Pilot:
+    """See the module docstring."""
+
+    def __init__(self, mission: Mission, drone_id: str, frame_map: FrameMap | None = None) -> None:
+        self.mission = mission
+        self.drone_id = drone_id
+        self.drone_index = mission.drone_index(drone_id)
+        self.frame_map = frame_map or FrameMap(None, None)
+        self.params = mission.planner
+        self.companion = mission.companion
+        self.key = planner_keys(mission.seed, [0], len(mission.drones))[0, self.drone_index]
+        self.down_m = -mission.altitude_m
+        self.phase = PilotPhase.WAITING
+        self.counters = PilotCounters()
+        self.state: PlannerState | None = None
+        self.cell: FloatArray | None = None  # current target cell (vehicle frame)
+        self.k = 0
+        self.settled_count = 0
+        self.end_action: str | None = None
+        self.start_record: dict[str, Any] | None = None
+        self._events: list[PilotEvent] = []
+        self._hold = _Hold()
+        self._due_s: float | None = None
+        self._due_trigger = "start"
+        self._last_decision_s: float | None = None
+        self._last_action = int(Action.HOLD)
+        self._latest: Percept | None = None
+        self._invalid = False
+        self._link_up = True
+        self._measured: tuple[float, float, float] | None = None
+        self._monitor_start_s: float | None = None
+        self._released_from: PilotPhase | None = None
+
+    # ---------------------------------------------------------------- owner feeds
+    def start(self, now_s: float, north_m: float, east_m: float) -> None:
+        """Bring-up is done and the vehicle hovers at (north_m, east_m): the first cell."""
+        cell = np.array([north_m, east_m], dtype=np.float64)
+        u0 = uniform(np.asarray([self.key]), 0)
+        self.state = initial_state(self.params, cell[None, :], u0)
+        self.cell = cell
+        self.phase = PilotPhase.FLYING
+        self._due_s = now_s
+        self._due_trigger = "start"
+        self.start_record = {
+            "record": "start",
+            "time_s": now_s,
+            "mission": self.mission.name,
+            "seed": self.mission.seed,
+            "drone_id": self.drone_id,
+            "drone_index": self.drone_index,
+            "n_drones": len(self.mission.drones),
+            "key": int(self.key),
+            "initial_position": cell,
+            "initial_u": float(u0[0]),
+            "initial_phase": int(self.state.phase[0]),
+            "down_m": self.down_m,
+            "frame_identity": self.frame_map.identity,
+        }
+
+    def on_perception(self, item: Percept | Rejection, now_s: float) -> None:
+        if isinstance(item, Rejection):
+            if item.reason != "seq":  # a late or replayed datagram is dropped, not alarming
+                self.counters.rejections += 1
+                self._invalid = True
+            return
+        self._latest = item
+        self._invalid = False
+
+    def on_position(self, north_m: float, east_m: float, down_m: float, now_s: float) -> None:
+        self._measured = (north_m, east_m, down_m)
+
+    def set_link_up(self, up: bool, now_s: float) -> None:
+        self._link_up = up
+
+    def release(self, now_s: float, why: str) -> None:
+        """Someone else commands the vehicle: stop at once, stream nothing."""
+        if self.phase is PilotPhase.RELEASED:
+            return
+        self._released_from = self.phase
+        self.phase = PilotPhase.RELEASED
+        self._emit(now_s, "released", why)
+
+    def regain(self, now_s: float) -> None:
+        """Control is back (only when the mission allows retaking it)."""
+        if self.phase is not PilotPhase.RELEASED or self._released_from is None:
+            return
+        self.phase = self._released_from
+        self._released_from = None
+        self._due_s = now_s
+        self._due_trigger = "period"
+        self._emit(now_s, "regained")
+
+    def request_end(self, now_s: float, action: str, why: str) -> None:
+        """End now (a signal, a failure): hold, then `action`."""
+        if self.phase in (PilotPhase.ENDING, PilotPhase.RELEASED):
+            return
+        self._freeze_hold()
+        self.phase = PilotPhase.ENDING
+        self.end_action = action
+        self._emit(now_s, "end", f"{action}: {why}")
+
+    def events(self) -> list[PilotEvent]:
+        out, self._events = self._events, []
+        return out
+
+    # ---------------------------------------------------------------- queries
+    @property
+    def holding(self) -> bool:
+        return bool(self._hold.reasons)
+
+    @property
+    def hold_reasons(self) -> frozenset[str]:
+        return frozenset(self._hold.reasons)
+
+    def fresh(self, now_s: float) -> bool:
+        p = self._latest
+        return p is not None and now_s - p.receive_time_s <= self.companion.stale_after_s
+
+    def setpoint(self, now_s: float) -> PositionNed | None:
+        """The position the stream sends now (vehicle frame), or None for nothing."""
+        if self.phase in (PilotPhase.WAITING, PilotPhase.RELEASED) or self.cell is None:
+            return None
+        if self._hold.at is not None:
+            n, e = self._hold.at
+        else:
+            n, e = float(self.cell[0]), float(self.cell[1])
+        return PositionNed(n, e, self.down_m)
+
+    def next_deadline_s(self) -> float | None:
+        """When `poll` may next have something to do without new input."""
+        times = []
+        if self._latest is not None:
+            times.append(self._latest.receive_time_s + self.companion.stale_after_s)
+        if self._last_decision_s is not None:
+            times.append(self._last_decision_s + self.mission.decision_period_s)
+        if self._monitor_start_s is not None:
+            times.append(self._monitor_start_s + self.companion.monitor_s)
+        return min(times) if times else None
+
+    # ---------------------------------------------------------------- poll
+    def poll(self, now_s: float) -> PilotDecision | None:
+        if self.phase is PilotPhase.MONITORING:
+            assert self._monitor_start_s is not None
+            if now_s - self._monitor_start_s >= self.companion.monitor_s:
+                self.phase = PilotPhase.ENDING
+                self.end_action = self.companion.end_action
+                self._emit(now_s, "monitor_done", self.companion.end_action)
+            return None
+        if self.phase is not PilotPhase.FLYING:
+            return None
+        self._update_hold(now_s)
+        if self.holding:
+            return None
+        if self._due_s is None:
+            self._check_due(now_s)
+        p = self._latest
+        if self._due_s is None or p is None or p.receive_time_s < self._due_s:
+            return None
+        return self._decide(now_s, p)
+
+    # ---------------------------------------------------------------- internals
+    def _update_hold(self, now_s: float) -> None:
+        want: set[str] = set()
+        if not self.fresh(now_s):
+            want.add("stale")
+        if self._invalid:
+            want.add("invalid")
+        if not self._link_up:
+            want.add("link")
+        new = want - self._hold.reasons
+        gone = self._hold.reasons - want
+        if new:
+            if not self._hold.reasons:
+                self._freeze_hold()
+            for reason in sorted(new):
+                if reason == "stale":
+                    self.counters.holds_stale += 1
+                elif reason == "invalid":
+                    self.counters.holds_invalid += 1
+                else:
+                    self.counters.holds_link += 1
+                self._emit(now_s, "hold", reason)
+        self._hold.reasons = want
+        if gone and not want:
+            self._hold.at = None
+            # The next decision waits for an observation received after the hold ended.
+            self._due_s = now_s
+            self._due_trigger = "resume"
+            self._emit(now_s, "resume", ",".join(sorted(gone)))
+
+    def _freeze_hold(self) -> None:
+        """Hold where the vehicle is now (horizontally), else at the current cell."""
+        if self._measured is not None:
+            self._hold.at = (self._measured[0], self._measured[1])
+        elif self.cell is not None:
+            self._hold.at = (float(self.cell[0]), float(self.cell[1]))
+
+    def _check_due(self, now_s: float) -> None:
+        last = self._last_decision_s
+        assert last is not None
+        assert self.cell is not None
+        if now_s - last >= self.mission.decision_period_s:
+            self._due_s, self._due_trigger = now_s, "period"
+            return
+        if self._last_action == Action.HOLD:
+            return  # S1 (or a greedy hold) costs one period of hover
+        m = self._measured
+        if m is not None and math.hypot(m[0] - self.cell[0], m[1] - self.cell[1]) <= (
+            self.companion.arrival_tolerance_m
+        ):
+            self._due_s, self._due_trigger = now_s, "arrived"
+
+    def _in_zone(self, p: Percept, cell: FloatArray) -> bool:
+        pts = np.concatenate([cell[None, :], p.drones.reshape(-1, 2)], axis=0)[None]
+        d = distance_to_segments(pts, p.front)
+        return bool(np.all(d <= self.mission.fire.safety_margin_m))
+
+    def _decide(self, now_s: float, p: Percept) -> PilotDecision | None:
+        assert self.state is not None
+        assert self.cell is not None
+        cell = self.cell
+        in_zone = self._in_zone(p, cell)
+        self.settled_count = self.settled_count + 1 if in_zone else 0
+        due_s, trigger = self._due_s, self._due_trigger
+        assert due_s is not None
+        self._due_s = None
+        self._last_decision_s = now_s
+        if self.settled_count >= self.companion.settle_decisions:
+            self.phase = PilotPhase.MONITORING
+            self._monitor_start_s = now_s
+            self._emit(now_s, "settled", f"after {self.settled_count} decisions in the zone")
+            return None
+        obs = Observation(
+            position=cell[None, :],
+            obstacles=p.obstacles.reshape(1, -1, 2),
+            obstacle_mask=np.ones((1, p.obstacles.shape[0]), dtype=bool),
+            drones=p.drones.reshape(1, -1, 2),
+            drone_mask=np.ones((1, p.drones.shape[0]), dtype=bool),
+            front=p.front,
+        )
+        keys = np.asarray([self.key])
+        u = np.stack([uniform(keys, self.k + 1, 0), uniform(keys, self.k + 1, 1)], -1)
+        self.state, dec = step(self.params, self.state, obs, u)
+        raw = dec.target[0].copy()
+        target, clamped = self._clamp(raw)
+        if clamped:
+            self.counters.clamps += 1
+            self._emit(now_s, "clamp", f"target {raw.tolist()} clamped to {target.tolist()}")
+        decision = PilotDecision(
+            index=self.k, time_s=now_s, trigger=trigger, due_s=due_s, percept=p,
+            position=cell.copy(), measured=self._measured, u=u[0], phase=int(dec.phase[0]),
+            action=int(dec.action[0]), q=dec.q[0], p0=float(dec.p0[0]), target_raw=raw,
+            target=target, clamped=clamped, down_m=self.down_m, in_zone=in_zone,
+            settled_count=self.settled_count,
+        )
+        self.k += 1
+        self.counters.decisions += 1
+        self.cell = target
+        self._last_action = decision.action
+        return decision
+
+    def _clamp(self, target: FloatArray) -> tuple[FloatArray, bool]:
+        fence = self.mission.geofence
+        in_mission = self.frame_map.to_mission(target)
+        n, e = float(in_mission[0]), float(in_mission[1])
+        if fence.contains(n, e):
+            return target.copy(), False
+        cn, ce = fence.clamp(n, e)
+        return self.frame_map.to_vehicle(np.array([cn, ce])), True
+
+    def _emit(self, now_s: float, kind: str, detail: str = "") -> None:
+        self._events.append(PilotEvent(now_s, kind, detail))

@@ -1,0 +1,280 @@
+"""The sans-I/O Pilot: decision timing, holds, clamp, settle/monitor/end, and determinism."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from companion.core import Action
+from companion.mission import Mission, load, loads
+from companion.perception import Percept, PerceptionFeed, Rejection, datagram
+from companion.pilot import FrameMap, Pilot, PilotDecision, PilotPhase
+from sim_vehicle import episodes
+
+FIG2 = "missions/fig2.toml"
+
+
+def _percept(feed: PerceptionFeed, mission: Mission, now_s: float, seq: int,
+             drones: object = ()) -> Percept | Rejection:
+    obstacles = np.asarray(mission.obstacles.points)
+    rings = [np.asarray(r) for r in mission.fire.rings]
+    return feed.receive(datagram(feed.drone_id, seq, now_s, obstacles, drones, rings), now_s)
+
+
+def _fly(mission: Mission, pilot: Pilot, steps: int, others: list[np.ndarray] | None = None,
+         dt_s: float | None = None) -> list[PilotDecision]:
+    """Ideal moves: the vehicle is at every target at once; one observation per period."""
+    feed = PerceptionFeed(pilot.drone_id, mission.companion.stale_after_s)
+    dt = mission.decision_period_s if dt_s is None else dt_s
+    now = 0.0
+    pilot.start(now, *mission.drone(pilot.drone_id).start)
+    out: list[PilotDecision] = []
+    for k in range(steps):
+        drones = [] if others is None else others[len(out)]
+        pilot.on_perception(_percept(feed, mission, now, k, drones), now)
+        dec = pilot.poll(now)
+        if dec is not None:
+            out.append(dec)
+            pilot.on_position(float(dec.target[0]), float(dec.target[1]), dec.down_m, now)
+        if pilot.phase is not PilotPhase.FLYING:
+            break
+        now += dt
+    return out
+
+
+def test_same_decisions_as_episode_zero_of_the_sweep_engine() -> None:
+    mission = load(FIG2)
+    mission = dataclasses.replace(
+        mission, companion=dataclasses.replace(mission.companion, settle_decisions=10_000))
+    run = episodes.run(mission, [0], record=True)
+    assert run.paths is not None
+    assert run.actions is not None
+    n = int(run.steps[0])
+    others = [run.paths[t, 0, 1][None, :] for t in range(n)]  # uav2's position at step t
+    decisions = _fly(mission, Pilot(mission, "uav1"), n, others)
+    assert len(decisions) == n
+    assert [d.action for d in decisions] == run.actions[:n, 0, 0].tolist()
+    np.testing.assert_allclose(decisions[-1].target, run.paths[n, 0, 0])
+    assert [d.index for d in decisions] == list(range(n))
+
+
+def test_two_runs_are_identical() -> None:
+    mission = load(FIG2)
+    a = _fly(mission, Pilot(mission, "uav2"), 40)
+    b = _fly(mission, Pilot(mission, "uav2"), 40)
+    assert [d.record()["action"] for d in a] == [d.record()["action"] for d in b]
+    assert all(np.array_equal(x.q, y.q) for x, y in zip(a, b, strict=True))
+
+
+def test_decision_waits_for_an_observation_received_after_arrival() -> None:
+    mission = load(FIG2)
+    pilot = Pilot(mission, "uav1")
+    feed = PerceptionFeed("uav1")
+    pilot.on_perception(_percept(feed, mission, 0.0, 0), 0.0)
+    pilot.start(0.1, 0.0, -4.0)
+    assert pilot.poll(0.1) is None  # the observation predates the start
+    pilot.on_perception(_percept(feed, mission, 0.2, 1), 0.2)
+    first = pilot.poll(0.2)
+    assert first is not None
+    assert first.trigger == "start"
+    assert pilot.poll(0.25) is None  # at most one decision per due moment
+
+
+def test_arrival_triggers_a_decision_before_the_period() -> None:
+    mission = load(FIG2)
+    pilot = Pilot(mission, "uav1")
+    feed = PerceptionFeed("uav1")
+    pilot.start(0.0, 0.0, -4.0)
+    now, dec = 0.0, None
+    # Walk until a move action is decided.
+    for k in range(50):
+        pilot.on_perception(_percept(feed, mission, now, k), now)
+        dec = pilot.poll(now)
+        if dec is not None and dec.action != Action.HOLD:
+            break
+        now += mission.decision_period_s
+    assert dec is not None
+    assert dec.action != Action.HOLD
+    t0 = now
+    pilot.on_position(0.0, -4.0, -10.0, t0 + 0.1)  # not there yet
+    pilot.on_perception(_percept(feed, mission, t0 + 0.1, 100), t0 + 0.1)
+    assert pilot.poll(t0 + 0.1) is None
+    tx, ty = dec.target
+    pilot.on_position(float(tx) + 0.1, float(ty), -10.0, t0 + 0.2)
+    assert pilot.poll(t0 + 0.2) is None  # arrived: due, waits for a newer observation
+    pilot.on_perception(_percept(feed, mission, t0 + 0.25, 101), t0 + 0.25)
+    nxt = pilot.poll(t0 + 0.25)
+    assert nxt is not None
+    assert nxt.trigger == "arrived"
+    np.testing.assert_array_equal(nxt.position, dec.target)
+
+
+def test_stale_perception_holds_position_and_resumes() -> None:
+    mission = load(FIG2)
+    pilot = Pilot(mission, "uav1")
+    feed = PerceptionFeed("uav1")
+    pilot.start(0.0, 0.0, -4.0)
+    pilot.on_perception(_percept(feed, mission, 0.0, 0), 0.0)
+    assert pilot.poll(0.0) is not None
+    pilot.on_position(0.4, -4.0, -10.0, 0.5)
+    assert pilot.poll(1.5) is None  # 1.5 s after the last observation: stale
+    assert pilot.hold_reasons == {"stale"}
+    sp = pilot.setpoint(1.5)
+    assert sp is not None
+    assert (sp.north_m, sp.east_m) == (0.4, -4.0)
+    assert pilot.counters.holds_stale == 1
+    for t in (2.0, 5.0):  # periods pass, but no decision while stale
+        assert pilot.poll(t) is None
+    pilot.on_perception(_percept(feed, mission, 5.1, 1), 5.1)
+    dec = pilot.poll(5.1)
+    assert not pilot.holding
+    assert dec is not None
+    assert dec.trigger == "resume"
+    kinds = [e.kind for e in pilot.events()]
+    assert kinds.count("hold") == 1
+    assert kinds.count("resume") == 1
+
+
+def test_invalid_perception_holds_until_the_next_valid_one() -> None:
+    mission = load(FIG2)
+    pilot = Pilot(mission, "uav1")
+    feed = PerceptionFeed("uav1")
+    pilot.start(0.0, 0.0, -4.0)
+    pilot.on_perception(_percept(feed, mission, 0.0, 0), 0.0)
+    assert pilot.poll(0.0) is not None
+    bad = feed.receive(datagram("uav1", 1, 0.5, [[float("nan"), 0.0]], [], [[[30, 0], [30, 1],
+                                                                             [31, 1]]]), 0.5)
+    assert isinstance(bad, Rejection)
+    pilot.on_perception(bad, 0.5)
+    assert pilot.poll(0.8) is None
+    assert pilot.hold_reasons == {"invalid"}
+    assert pilot.counters.holds_invalid == 1
+    assert pilot.counters.rejections == 1
+    pilot.on_perception(_percept(feed, mission, 0.9, 2), 0.9)
+    assert pilot.poll(0.9) is not None
+    assert not pilot.holding
+
+
+def test_replayed_seq_is_dropped_without_holding() -> None:
+    mission = load(FIG2)
+    pilot = Pilot(mission, "uav1")
+    feed = PerceptionFeed("uav1")
+    pilot.start(0.0, 0.0, -4.0)
+    pilot.on_perception(_percept(feed, mission, 0.0, 3), 0.0)
+    pilot.on_perception(_percept(feed, mission, 0.1, 3), 0.1)
+    assert pilot.poll(0.1) is not None
+    assert not pilot.holding
+
+
+def test_link_loss_stops_decisions() -> None:
+    mission = load(FIG2)
+    pilot = Pilot(mission, "uav1")
+    feed = PerceptionFeed("uav1")
+    pilot.start(0.0, 0.0, -4.0)
+    pilot.set_link_up(False, 0.0)
+    pilot.on_perception(_percept(feed, mission, 0.0, 0), 0.0)
+    assert pilot.poll(0.0) is None
+    assert pilot.hold_reasons == {"link"}
+    pilot.set_link_up(True, 0.5)
+    pilot.on_perception(_percept(feed, mission, 0.6, 1), 0.6)
+    assert pilot.poll(0.6) is not None
+
+
+def test_release_streams_nothing_and_regain_resumes() -> None:
+    mission = load(FIG2)
+    pilot = Pilot(mission, "uav1")
+    feed = PerceptionFeed("uav1")
+    pilot.start(0.0, 0.0, -4.0)
+    pilot.release(0.1, "mode POSCTL")
+    assert pilot.setpoint(0.1) is None
+    pilot.on_perception(_percept(feed, mission, 0.2, 0), 0.2)
+    assert pilot.poll(0.2) is None
+    pilot.regain(0.3)
+    pilot.on_perception(_percept(feed, mission, 0.4, 1), 0.4)
+    assert pilot.poll(0.4) is not None
+
+
+FENCED = """
+[mission]
+name = "fenced"
+seed = 1
+decision_period_s = 1.0
+altitude_m = 5.0
+[grid]
+step_m = 2.0
+[fire]
+safety_margin_m = 2.0
+polygon = [[0.0, 20.0], [0.0, 30.0], [10.0, 30.0], [10.0, 20.0]]
+[geofence]
+min = [-1.0, -1.0]
+max = [1.0, 1.0]
+[companion]
+settle_decisions = 2
+monitor_s = 3.0
+end_action = "return"
+[[drones]]
+id = "a"
+start = [0.0, 0.0]
+"""
+
+
+def test_targets_outside_the_geofence_are_clamped_and_logged() -> None:
+    mission = loads(FENCED)
+    decisions = _fly(mission, Pilot(mission, "a"), 30)
+    moved = [d for d in decisions if d.action != Action.HOLD]
+    assert moved, "the planner never moved"
+    assert all(d.clamped for d in moved)
+    for d in decisions:
+        assert -1.0 <= d.target[0] <= 1.0
+        assert -1.0 <= d.target[1] <= 1.0
+        assert d.record()["clamped"] is d.clamped
+
+
+def test_settle_then_monitor_then_end_action() -> None:
+    far = "polygon = [[0.0, 20.0], [0.0, 30.0], [10.0, 30.0], [10.0, 20.0]]"
+    near = "polygon = [[1.0, -5.0], [1.0, 5.0], [10.0, 5.0], [10.0, -5.0]]"
+    mission = loads(FENCED.replace(far, near))
+    pilot = Pilot(mission, "a")
+    decisions = _fly(mission, pilot, 10)
+    assert pilot.phase is PilotPhase.MONITORING
+    assert len(decisions) == 1  # in the zone at once: one decision, then the second check settles
+    assert pilot.settled_count == 2
+    sp = pilot.setpoint(0.0)
+    assert sp is not None
+    assert sp.down_m == -5.0
+    t_settled = pilot._monitor_start_s
+    assert t_settled is not None
+    assert pilot.poll(t_settled + 2.9) is None
+    assert pilot.end_action is None
+    pilot.poll(t_settled + 3.0)
+    assert pilot.phase is PilotPhase.ENDING
+    assert pilot.end_action == "return"
+
+
+def test_request_end_holds_where_the_vehicle_is() -> None:
+    mission = load(FIG2)
+    pilot = Pilot(mission, "uav1")
+    pilot.start(0.0, 0.0, -4.0)
+    pilot.on_position(0.3, -4.2, -9.0, 0.1)
+    pilot.request_end(0.2, "land", "SIGTERM")
+    sp = pilot.setpoint(0.2)
+    assert sp is not None
+    assert (sp.north_m, sp.east_m) == (0.3, -4.2)
+    assert pilot.end_action == "land"
+    assert pilot.poll(0.3) is None
+
+
+def test_frame_map_round_trip_between_two_origins() -> None:
+    from companion.frames import GeoPoint, LocalFrame
+
+    fm = FrameMap(LocalFrame(GeoPoint(43.5, -116.7)), LocalFrame(GeoPoint(43.501, -116.699)))
+    assert not fm.identity
+    ne = np.array([[100.0, -50.0], [3000.0, 1200.0]])
+    back = fm.to_mission(fm.to_vehicle(ne))
+    np.testing.assert_allclose(back, ne, atol=1e-6)
+    # The mission origin is ~111 m south and ~81 m west of the vehicle origin.
+    v0 = fm.to_vehicle(np.zeros(2))
+    assert v0[0] == pytest.approx(-111.1, abs=0.5)
+    assert v0[1] == pytest.approx(-80.7, abs=0.5)

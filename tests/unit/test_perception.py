@@ -1,0 +1,116 @@
+"""The perception feed: good datagrams, every kind of bad one, ordering and staleness."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from companion.perception import Area, Percept, PerceptionFeed, Rejection, datagram
+
+RING = [[30.0, -20.0], [30.0, 20.0], [60.0, 20.0], [60.0, -20.0]]
+AREA = Area((-500.0, -500.0), (500.0, 500.0))
+
+
+def _doc(**over: object) -> dict[str, object]:
+    doc: dict[str, object] = {
+        "schema": 1, "drone_id": "uav1", "seq": 1, "stamp_s": 0.5,
+        "obstacles": [[10.0, 4.5], [12.0, -3.0]], "drones": [[20.0, 1.0]], "front": [RING],
+    }
+    doc.update(over)
+    return doc
+
+
+def _bytes(doc: dict[str, object]) -> bytes:
+    return json.dumps(doc, allow_nan=True).encode()
+
+
+def test_good_datagram_becomes_a_percept() -> None:
+    feed = PerceptionFeed("uav1", area=AREA)
+    got = feed.receive(_bytes(_doc()), 10.0)
+    assert isinstance(got, Percept)
+    assert got.seq == 1
+    assert got.receive_time_s == 10.0
+    assert got.stamp_s == 0.5
+    assert got.obstacles.shape == (2, 2)
+    assert got.drones.shape == (1, 2)
+    assert got.front.shape == (4, 2, 2)
+    np.testing.assert_array_equal(got.front[0], [[30.0, -20.0], [30.0, 20.0]])
+    assert feed.accepted == 1
+    assert feed.latest is got
+
+
+def test_empty_lists_are_fine() -> None:
+    feed = PerceptionFeed("uav1")
+    got = feed.receive(datagram("uav1", 0, 0.0, [], [], [RING]), 0.0)
+    assert isinstance(got, Percept)
+    assert got.obstacles.shape == (0, 2)
+    assert got.drones.shape == (0, 2)
+
+
+@pytest.mark.parametrize(
+    ("data", "reason"),
+    [
+        (b"{not json", "json"),
+        (b"\xff\xfe", "json"),
+        (b"[1, 2]", "json"),
+        (_bytes(_doc(schema=2)), "schema"),
+        (_bytes(_doc(schema=True)), "schema"),
+        (_bytes({k: v for k, v in _doc().items() if k != "front"}), "key"),
+        (_bytes(_doc(drone_id="uav2")), "drone_id"),
+        (_bytes(_doc(seq=-1)), "type"),
+        (_bytes(_doc(seq=1.5)), "type"),
+        (_bytes(_doc(stamp_s="now")), "type"),
+        (_bytes(_doc(stamp_s=float("nan"))), "non_finite"),
+        (_bytes(_doc(obstacles=[[float("nan"), 0.0]])), "non_finite"),
+        (_bytes(_doc(drones=[[float("inf"), 0.0]])), "non_finite"),
+        (_bytes(_doc(obstacles=[[1.0]])), "type"),
+        (_bytes(_doc(obstacles=[["a", 1.0]])), "type"),
+        (_bytes(_doc(front=[])), "type"),
+        (_bytes(_doc(front=[[[0.0, 0.0], [1.0, 1.0]]])), "type"),
+        (_bytes(_doc(obstacles=[[1.0e6, 0.0]])), "area"),
+        (_bytes(_doc(front=[[[0.0, 0.0], [0.0, 9e5], [1.0, 1.0]]])), "area"),
+    ],
+)
+def test_bad_datagrams_are_counted_and_dropped(data: bytes, reason: str) -> None:
+    feed = PerceptionFeed("uav1", area=AREA)
+    got = feed.receive(data, 3.0)
+    assert isinstance(got, Rejection)
+    assert got.reason == reason, got.detail
+    assert feed.rejected[reason] == 1
+    assert feed.latest is None
+    assert feed.accepted == 0
+
+
+def test_seq_must_increase() -> None:
+    feed = PerceptionFeed("uav1")
+    assert isinstance(feed.receive(_bytes(_doc(seq=5)), 0.0), Percept)
+    dup = feed.receive(_bytes(_doc(seq=5)), 0.1)
+    old = feed.receive(_bytes(_doc(seq=4)), 0.2)
+    assert isinstance(dup, Rejection)
+    assert dup.reason == "seq"
+    assert isinstance(old, Rejection)
+    assert old.reason == "seq"
+    assert feed.latest is not None
+    assert feed.latest.seq == 5
+    assert isinstance(feed.receive(_bytes(_doc(seq=9)), 0.3), Percept)
+
+
+def test_staleness_on_our_clock_from_receipt() -> None:
+    feed = PerceptionFeed("uav1", stale_after_s=1.0)
+    assert not feed.fresh(0.0)
+    # The sender's stamp is far in the past: freshness is measured from our receipt.
+    feed.receive(_bytes(_doc(stamp_s=-1000.0)), 5.0)
+    assert feed.fresh(5.0)
+    assert feed.fresh(6.0)
+    assert not feed.fresh(6.01)
+    assert feed.age_s(6.5) == pytest.approx(1.5)
+
+
+def test_datagram_round_trip() -> None:
+    feed = PerceptionFeed("uav1")
+    data = datagram("uav1", 3, 1.25, np.array([[1.0, 2.0]]), np.zeros((0, 2)), [np.array(RING)])
+    got = feed.receive(data, 0.0)
+    assert isinstance(got, Percept)
+    np.testing.assert_array_equal(got.obstacles, [[1.0, 2.0]])
