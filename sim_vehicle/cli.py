@@ -113,6 +113,19 @@ def _finite(a: np.ndarray) -> list[float | None]:
     return [round(float(x), 3) if np.isfinite(x) else None for x in a]
 
 
+def _window(text: str) -> tuple[float, float]:
+    start, sep, duration = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError
+        window = (float(start), float(duration))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected START_S:DURATION_S, got {text!r}") from None
+    if window[0] < 0 or window[1] <= 0:
+        raise argparse.ArgumentTypeError(f"start must be >= 0 and duration > 0, got {text!r}")
+    return window
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="sim-vehicle", description=__doc__.split("\n\n")[0])
     ap.add_argument("mission")
@@ -122,6 +135,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--delay-ms", type=float, default=0.0)
     ap.add_argument("--corrupt", type=float, default=0.0, help="byte corruption probability")
     ap.add_argument("--reorder", type=float, default=0.0)
+    ap.add_argument("--silent", type=_window, default=None, metavar="START_S:DURATION_S",
+                    help="the link carries nothing in either direction for this sim window")
+    ap.add_argument("--unacked-command", type=int, action="append", default=[], metavar="CMD",
+                    help="execute MAV_CMD CMD but never send its COMMAND_ACK (repeatable)")
+    ap.add_argument("--gps-loss", type=_window, action="append", default=[],
+                    metavar="START_S:DURATION_S", help="GPS outage on every vehicle")
     ap.add_argument("--seed", type=int, default=0, help="seed of the link faults")
     ap.add_argument("--episode", type=int, default=0, help="which episode's world to run")
     ap.add_argument("--signing-key", help="MAVLink 2 signing key file")
@@ -148,8 +167,13 @@ async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event
     else:
         ports = [args.tcp_port_base + 10 * i for i in range(n)]
         remote = None
-    faults = Faults(loss_p=args.loss, delay_ms=args.delay_ms, corrupt_p=args.corrupt,
-                    reorder_p=args.reorder)
+    faults = Faults(
+        loss_p=args.loss, delay_ms=args.delay_ms, corrupt_p=args.corrupt, reorder_p=args.reorder,
+        silent_start_s=args.silent[0] if args.silent else None,
+        silent_duration_s=args.silent[1] if args.silent else 0.0,
+        unacked_commands=frozenset(args.unacked_command),
+        gps_outages=tuple(args.gps_loss),
+    )
     key = read_signing_key(args.signing_key) if args.signing_key else None
     pbase = args.perception_port_base or mission.companion.perception_port_base
     log = WorldLog(args.log / "world.jsonl" if args.log else None)

@@ -1,0 +1,25 @@
+"""sim-vehicle's fault flags reach the server's Faults."""
+
+from __future__ import annotations
+
+import pytest
+
+from sim_vehicle.cli import parse_args
+
+
+def test_fault_flags_parse():
+    a = parse_args(["m.toml", "--silent", "3:2.5", "--gps-loss", "1:1", "--gps-loss", "9:0.5",
+                    "--unacked-command", "400", "--loss", "0.1", "--corrupt", "0.01"])
+    assert a.silent == (3.0, 2.5)
+    assert a.gps_loss == [(1.0, 1.0), (9.0, 0.5)]
+    assert a.unacked_command == [400]
+    assert (a.loss, a.corrupt) == (0.1, 0.01)
+
+
+@pytest.mark.parametrize("bad", ["3", "a:b", "-1:2", "1:0"])
+def test_bad_window_is_a_usage_error(bad, capsys):
+    with pytest.raises(SystemExit) as exc:
+        parse_args(["m.toml", "--silent", bad])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "START_S:DURATION_S" in err or "start must be" in err
