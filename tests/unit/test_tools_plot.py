@@ -1,0 +1,67 @@
+"""tools.plot: a mission's episode 0 becomes a real picture; draw_scene takes plain arrays."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib.image as mpimg
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+
+from tools import plot
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize("name", ["fig3", "fig8"])
+def test_plot_writes_a_non_empty_png(
+    name: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert plot.main([str(ROOT / "missions" / f"{name}.toml"), "--out", str(tmp_path)]) == 0
+    out = tmp_path / f"{name}.png"
+    assert capsys.readouterr().out.strip() == str(out)
+    img = mpimg.imread(out)
+    assert img.ndim == 3
+    assert img.shape[0] >= 400
+    assert img.shape[1] >= 400
+    assert img[..., :3].std() > 0.05  # lines drawn, not a blank canvas
+    # Red (paths and believed obstacles) is present: some pixels are strongly red.
+    rgb = img[..., :3]
+    assert np.count_nonzero((rgb[..., 0] > 0.8) & (rgb[..., 1] < 0.3) & (rgb[..., 2] < 0.3)) > 50
+
+
+def test_scene_from_mission_contents() -> None:
+    name, scene = plot.scene_from_mission(ROOT / "missions" / "fig8.toml")
+    assert name == "fig8"
+    assert len(scene.fronts) == 2  # a moving fire: initial and final
+    assert not np.array_equal(scene.fronts[0][0], scene.fronts[1][0])
+    assert scene.obstacle_tracks is not None  # mobile obstacles
+    assert all(b is None for b in scene.obstacles_believed)  # no noise in fig8
+
+
+def test_scene_believed_obstacles_only_with_noise() -> None:
+    _, quiet = plot.scene_from_mission(ROOT / "missions" / "fig2.toml")
+    _, noisy = plot.scene_from_mission(ROOT / "missions" / "fig4.toml")
+    assert all(b is None for b in quiet.obstacles_believed)
+    assert all(b is not None and b.shape == (6, 2) for b in noisy.obstacles_believed)
+    assert len(quiet.fronts) == 1
+    assert quiet.obstacle_tracks is None
+
+
+def test_draw_scene_from_plain_arrays() -> None:
+    fig, ax = plt.subplots()
+    square = np.array([[10.0, -5.0], [10.0, 5.0], [20.0, 5.0], [20.0, -5.0]])
+    paths = [np.array([[0.0, -3.0], [5.0, -3.0], [9.0, -3.0]]),
+             np.array([[0.0, 3.0], [9.0, 3.0]]), np.array([[0.0, 0.0], [8.0, 0.0]])]
+    plot.draw_scene(ax, [[square]], np.array([[5.0, 0.5]]), [None, np.array([[5.5, 1.0]]), None],
+                    paths, safety_margin_m=2.0)
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "UAV-3" in labels
+    assert "obstacles as UAV-2 believed" in labels
+    plt.close(fig)
+
+
+def test_logdir_mode_is_not_there_yet(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert plot.main([str(tmp_path), "--out", str(tmp_path / "o")]) == 2
+    assert "not implemented" in capsys.readouterr().err
