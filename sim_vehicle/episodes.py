@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from companion.core import EXPLORE, PlannerState, initial_state, step
-from companion.core.streams import uniform
+from companion.core.streams import planner_keys, uniform
 from companion.mission import Mission
 from sim_vehicle import world
 
@@ -82,7 +82,7 @@ def run(
     m = obstacles.shape[1]
     starts = np.asarray([d.start for d in mission.drones], dtype=np.float64)
     pos = np.broadcast_to(starts, (e_total, n, 2)).copy()
-    keys = world.planner_keys(mission.seed, ids, n)  # (E, N)
+    keys = planner_keys(mission.seed, ids, n)  # (E, N)
     state = initial_state(params, pos.reshape(-1, 2), uniform(keys, 0).reshape(-1))
 
     # Outputs, indexed by episode.

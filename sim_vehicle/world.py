@@ -17,18 +17,15 @@ from numpy.typing import NDArray
 
 from companion.core import Observation, distance_to_segments, ring_segments
 from companion.core.actions import UNIT_MOVES
-from companion.core.streams import derive_keys, normal, uniform
+from companion.core.streams import PLANNER_PURPOSE, derive_keys, normal, uniform
 from companion.mission import Mission
 
 FloatArray = NDArray[np.float64]
 
-# Stream purposes: one independent stream family each.
+# Stream purposes: one independent stream family each. The planner's is defined in
+# companion.core.streams, shared with the onboard companion.
 PLANNER, OBSTACLE_NOISE, DRONE_NOISE, FRONT_NOISE, OBSTACLE_WALK, LAYOUT = range(6)
-
-
-def planner_keys(seed: int, episode_ids: NDArray[np.int64], n_drones: int) -> NDArray[np.uint64]:
-    """(E, N) keys of the planners' streams; the onboard companion uses episode 0."""
-    return derive_keys(seed, episode_ids[:, None], np.arange(n_drones)[None, :], PLANNER)
+assert PLANNER == PLANNER_PURPOSE
 
 
 def obstacle_layout(mission: Mission, episode_ids: NDArray[np.int64]) -> FloatArray:
