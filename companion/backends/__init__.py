@@ -1,0 +1,102 @@
+"""How bring-up, setpoints and end actions reach the autopilot.
+
+Both back ends share the app's wire (transport -> codec -> `Link`, every frame in the tlog):
+the `Link` watches the vehicle (heartbeat loss, mode, position) whichever back end commands it.
+
+* `mavlink_direct` (`--backend pymavlink`, the default): our own codec and the sans-I/O
+  `Bringup` sequencer; PX4 and ArduPilot.
+* `mavsdk_backend` (`--backend mavsdk`, PX4 only): MAVSDK's in-process library on a
+  `raw://` connection fed from the app's wire, so its frames are logged and filtered too.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from companion.frames import PositionNed
+from companion.wire.link import Event, Link
+
+if TYPE_CHECKING:
+    from companion.wire.codec import Message
+
+
+class BringupError(RuntimeError):
+    """Bring-up stopped; the message carries the reason (the autopilot's STATUSTEXT if any)."""
+
+
+class CommandError(RuntimeError):
+    """An end action (land, return) was refused or never acknowledged."""
+
+
+@dataclass(frozen=True, slots=True)
+class Wire:
+    """What a back end may use of the app: the link, the clock and the two ways out."""
+
+    link: Link
+    now_s: Callable[[], float]
+    send: Callable[[Message], None]  # encode, log, write
+    send_frame: Callable[[bytes], None]  # log, write an already encoded frame
+    wake: Callable[[], None]  # poll the link now (a command was queued)
+
+
+class Backend(ABC):
+    name: str = "?"
+
+    def __init__(
+        self, wire: Wire, altitude_m: float, origin_required: bool, vehicle_wait_s: float = 30.0
+    ) -> None:
+        self.wire = wire
+        self.vehicle_wait_s = vehicle_wait_s
+        self.altitude_m = altitude_m
+        self.origin_required = origin_required
+        self.commanding = True  # False once released: nothing more goes out from us
+
+    def on_frame(self, msg: Any) -> None:  # noqa: B027 - optional hook
+        """Every decoded frame from the vehicle's system (after the link accepted it)."""
+
+    def on_event(self, event: Event, now_s: float) -> None:  # noqa: B027 - optional hook
+        """Every `Link` event."""
+
+    def tick(self, now_s: float) -> None:  # noqa: B027 - optional hook
+        """Called by the link task at least every 50 ms."""
+
+    @abstractmethod
+    async def bring_up(self) -> PositionNed:
+        """Vehicle found, streams set, origin known, mode, armed, at altitude: the hover point.
+
+        Raises BringupError with the reason."""
+
+    @abstractmethod
+    def bringup_target(self) -> PositionNed | None:
+        """The setpoint to stream during bring-up (None: nothing yet)."""
+
+    @abstractmethod
+    async def send_setpoint(self, target: PositionNed, now_s: float) -> None: ...
+
+    @abstractmethod
+    async def end(self, action: str) -> None:
+        """Command "land" or "return"; return once accepted. Raises CommandError."""
+
+    def release(self) -> None:
+        """Stop commanding at once (a pilot took the vehicle)."""
+        self.commanding = False
+
+    async def close(self) -> None:  # noqa: B027 - optional hook
+        """Free what `bring_up` opened."""
+
+
+def make_backend(
+    name: str, wire: Wire, altitude_m: float, origin_required: bool, vehicle_wait_s: float = 30.0
+) -> Backend:
+    if name == "pymavlink":
+        from companion.backends.mavlink_direct import MavlinkDirect
+
+        return MavlinkDirect(wire, altitude_m, origin_required, vehicle_wait_s)
+    if name == "mavsdk":
+        from companion.backends.mavsdk_backend import MavsdkBackend
+
+        return MavsdkBackend(wire, altitude_m, origin_required, vehicle_wait_s)
+    raise ValueError(f"unknown back end {name!r} (pymavlink or mavsdk)")

@@ -1,0 +1,147 @@
+"""Shared pieces of the companion's integration tests: a quick mission, a perception sender."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import socket
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+
+from companion.app import Companion, RunConfig
+from companion.mission import Mission, load
+from companion.perception import datagram
+from sim_vehicle.server import MockVehicleServer
+
+SPEED = 5.0  # sim seconds per wall second; 20 Hz setpoints are then 0.25 s of sim apart
+
+FLIGHT_TOML = """
+[mission]
+name = "flight"
+seed = {seed}
+decision_period_s = 0.4
+altitude_m = 4.0
+
+[grid]
+step_m = 2.0
+
+[fire]
+safety_margin_m = 3.0
+polygon = [[10.0, -10.0], [10.0, 10.0], [30.0, 10.0], [30.0, -10.0]]
+
+[obstacles]
+clearance_m = 2.0
+points = [[4.3, 5.1]]
+
+[companion]
+setpoint_rate_hz = {rate}
+stale_after_s = 0.5
+arrival_tolerance_m = 0.4
+settle_decisions = 2
+monitor_s = 0.5
+{extra}
+
+[[drones]]
+id = "uav1"
+start = [0.0, 0.0]
+system_id = 1
+"""
+
+
+def flight_mission(tmp_path: Path, seed: int = 1, rate: float = 20.0, extra: str = "") -> Mission:
+    path = tmp_path / "flight.toml"
+    path.write_text(FLIGHT_TOML.format(seed=seed, rate=rate, extra=extra), encoding="utf-8")
+    return load(path)
+
+
+def run_config(mission: Mission, server: MockVehicleServer, log_dir: Path | None,
+               **over: object) -> RunConfig:
+    cfg = RunConfig(mission=mission, drone_id=mission.drones[0].id, connect=server.client_url(0),
+                    perception_url="udpin:127.0.0.1:0", log_dir=log_dir,
+                    install_signal_handlers=False, vehicle_wait_s=10.0)
+    return dataclasses.replace(cfg, **over)  # type: ignore[arg-type]
+
+
+class PerceptionSender:
+    """Sends each drone's schema-1 datagram at rate_hz (wall), from the mock's true positions.
+
+    `to_vehicle(i, ne)` maps mission-frame points into vehicle i's frame (identity default).
+    `enabled` off = silence (stale perception); `mutate` rewrites a datagram's dict.
+    """
+
+    def __init__(self, server: MockVehicleServer, mission: Mission,
+                 addresses: Callable[[int], tuple[str, int] | None], rate_hz: float = 20.0,
+                 to_vehicle: Callable[[int, np.ndarray], np.ndarray] | None = None,
+                 to_mission: Callable[[int, np.ndarray], np.ndarray] | None = None) -> None:
+        self.server, self.mission, self.addresses = server, mission, addresses
+        self.rate_hz = rate_hz
+        self.to_vehicle = to_vehicle or (lambda _i, ne: ne)
+        self.to_mission = to_mission or (lambda _i, ne: ne)
+        self.enabled = True
+        self.bad: bytes | None = None  # when set, sent instead of the good datagram
+        self.seq = 0
+        self.sent = 0
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def positions_mission_frame(self) -> np.ndarray:
+        out = []
+        for i in range(len(self.mission.drones)):
+            n, e, _ = self.server.true_position(i)
+            out.append(self.to_mission(i, np.array([n, e])))
+        return np.array(out).reshape(-1, 2)
+
+    def send_once(self) -> None:
+        m = self.mission
+        pos = self.positions_mission_frame()
+        obstacles = np.asarray(m.obstacles.points, dtype=np.float64).reshape(-1, 2)
+        rings = [np.asarray(r) for r in m.fire.rings]
+        self.seq += 1
+        for i, d in enumerate(m.drones):
+            addr = self.addresses(i)
+            if addr is None:
+                continue
+            others = np.delete(pos, i, axis=0)
+            data = self.bad if self.bad is not None else datagram(
+                d.id, self.seq, self.server.now_s(), self.to_vehicle(i, obstacles),
+                self.to_vehicle(i, others), [self.to_vehicle(i, r) for r in rings])
+            self._sock.sendto(data, addr)
+            self.sent += 1
+
+    async def run(self) -> None:
+        try:
+            while True:
+                if self.enabled:
+                    self.send_once()
+                await asyncio.sleep(1.0 / self.rate_hz)
+        finally:
+            self._sock.close()
+
+
+@contextlib.contextmanager
+def no_leftover_tasks() -> Iterator[None]:
+    yield
+
+
+async def run_companion_with_sender(
+    companion: Companion, server: MockVehicleServer, mission: Mission, timeout_s: float,
+    rate_hz: float = 20.0, during: Callable[[PerceptionSender], object] | None = None,
+) -> int:
+    """Run the companion to its end with a perception sender; everything cancelled after."""
+    sender = PerceptionSender(server, mission, lambda _i: companion.perception_address,
+                              rate_hz=rate_hz)
+    async with asyncio.TaskGroup() as tg:
+        send_task = tg.create_task(sender.run(), name="test-perception")
+        extra = None
+        if during is not None:
+            extra = tg.create_task(during(sender), name="test-during")  # type: ignore[arg-type]
+        try:
+            async with asyncio.timeout(timeout_s):
+                code = await companion.run()
+        finally:
+            send_task.cancel()
+            if extra is not None:
+                extra.cancel()
+    return code
