@@ -27,6 +27,13 @@ key, outgoing frames are signed and incoming commands, setpoints, mode, paramete
 writes that are unsigned or wrongly signed are rejected and counted; other messages (heartbeats,
 requests) are accepted unsigned so a ground station can still watch.
 
+MAVLink FTP (FILE_TRANSFER_PROTOCOL) is not offered (AUTOPILOT_VERSION lacks the FTP
+capability), but every FTP request is answered at once with a NAK, so a ground station that
+tries FTP anyway (MAVProxy's parameter download, QGC, MAVSDK) falls back to the parameter
+protocol instead of waiting for its timeout: FileNotFound for an opcode that names a path,
+UnknownCommand for the rest. The reply echoes the session and the request opcode and carries
+the request's sequence number plus one, so a resent request gets the same reply.
+
 Decoding uses pymavlink's generated codec directly (``parse_buffer``, ``pack``).
 """
 
@@ -65,6 +72,18 @@ AUTOPILOT_COMPONENT = 1
 PEER_TIMEOUT_WALL_S = 10.0
 TCP_WRITE_BUFFER_LIMIT = 1 << 20
 UNIX_2015_S = 1420070400  # MAVLink signing timestamps count 10 us units from 2015-01-01
+
+# MAVLink FTP payload: a 12-byte little-endian header (seq_number u16, session, opcode, size,
+# req_opcode, burst_complete, padding, offset u32), then up to 239 bytes of data.
+FTP_HEADER = struct.Struct("<HBBBBBBI")
+FTP_PAYLOAD_LEN = 251
+FTP_OP_NAK = 129
+FTP_OP_RESPONSES = frozenset({128, FTP_OP_NAK})  # ACK and NAK: answers, never answered
+FTP_ERR_UNKNOWN_COMMAND = 7
+FTP_ERR_FILE_NOT_FOUND = 10
+# Opcodes whose data is a path: ListDirectory, OpenFileRO, CreateFile, RemoveFile,
+# CreateDirectory, RemoveDirectory, OpenFileWO, TruncateFile, Rename, CalcFileCRC32.
+FTP_PATH_OPCODES = frozenset({3, 4, 6, 8, 9, 10, 11, 12, 13, 14})
 
 # Messages that change the vehicle: with signing on, these must be signed with our key.
 PROTECTED_MSG_IDS = frozenset({
@@ -195,6 +214,7 @@ class Counters:
     dropped_out: int = 0
     corrupted_out: int = 0
     acks_withheld: int = 0
+    ftp_naks: int = 0
 
 
 @dataclass(slots=True)
@@ -703,6 +723,23 @@ class MockVehicleServer:
                 interval = 1.0 / rate_hz if msg.start_stop and rate_hz > 0 else 0.0
                 self.set_message_interval(slot.index, msg_id, interval)
 
+    def _on_ftp(self, slot: _Slot, msg: Any) -> None:
+        if msg.target_network != 0 or not self._for_us(slot, msg):
+            return
+        payload = bytes(msg.payload)
+        if len(payload) < FTP_HEADER.size:
+            payload = payload.ljust(FTP_HEADER.size, b"\0")
+        seq, session, opcode, _size, _req, _burst, _pad, _offset = FTP_HEADER.unpack_from(payload)
+        if opcode in FTP_OP_RESPONSES:
+            return
+        error = FTP_ERR_FILE_NOT_FOUND if opcode in FTP_PATH_OPCODES else FTP_ERR_UNKNOWN_COMMAND
+        slot.counters.ftp_naks += 1
+        reply = FTP_HEADER.pack((seq + 1) & 0xFFFF, session, FTP_OP_NAK, 1, opcode, 0, 0, 0)
+        reply += bytes([error])
+        self._emit(slot, mavlink.MAVLink_file_transfer_protocol_message(
+            0, msg.get_srcSystem(), msg.get_srcComponent(),
+            list(reply.ljust(FTP_PAYLOAD_LEN, b"\0"))))
+
     # --- parameters
     def _param_names(self, slot: _Slot) -> list[str]:
         return sorted(slot.vehicle.params)
@@ -1019,6 +1056,7 @@ _HANDLERS: dict[str, Callable[[MockVehicleServer, _Slot, Any], None]] = {
     "MISSION_ITEM": MockVehicleServer._on_mission_item,
     "MISSION_CLEAR_ALL": MockVehicleServer._on_mission_clear,
     "MISSION_ACK": MockVehicleServer._on_mission_ack,
+    "FILE_TRANSFER_PROTOCOL": MockVehicleServer._on_ftp,
 }
 
 _BUILDERS: dict[int, Callable[[MockVehicleServer, _Slot], Any]] = {

@@ -41,20 +41,26 @@ async def test_mavproxy_connects_lists_params_arms_and_reports_mode(tmp_path: Pa
     vehicle = Vehicle(Personality.ARDUPILOT, system_id=1, params={"DISARM_DELAY": 0})
     async with MockVehicleServer([vehicle], ports=0, speed=4.0) as server:
         proc = await asyncio.create_subprocess_exec(
-            str(MAVPROXY), f"--master={server.client_url(0)}",
-            # The mock has no MAVLink FTP: fetch parameters the classic way at once.
-            "--cmd=set param_ftp 0", f"--state-basedir={tmp_path}",
+            # MAVProxy tries MAVLink FTP for parameters first (param_ftp on by default); the
+            # mock NAKs every FTP request, so MAVProxy falls back to PARAM_REQUEST_LIST.
+            str(MAVPROXY), f"--master={server.client_url(0)}", f"--state-basedir={tmp_path}",
             f"--logfile={tmp_path / 'mav.tlog'}",
             stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE,
             stderr=asyncio.subprocess.STDOUT, cwd=tmp_path, start_new_session=True,
             env={**os.environ, "TERM": "dumb"},
         )
         log: list[str] = []
+        loop = asyncio.get_running_loop()
+        started = loop.time()
         try:
             assert proc.stdin is not None
             assert proc.stdout is not None
             count = await _read_until(proc.stdout, r"Received (\d+) parameters", log, 30.0)
+            listed_s = loop.time() - started
             assert int(count.group(1)) == len(vehicle.params)
+            # The FTP attempt was answered (NAKed), not timed out, and cost no time.
+            assert server.counters(0).ftp_naks >= 1
+            assert listed_s < 4.0, f"parameters took {listed_s:.1f} s:\n" + "".join(log)
 
             proc.stdin.write(b"param show GUID_TIMEOUT\n")
             await _read_until(proc.stdout, r"GUID_TIMEOUT\s+3", log, 10.0)
