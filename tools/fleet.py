@@ -237,8 +237,8 @@ def run_fleet(args: argparse.Namespace) -> int:
     try:
         from tools.plot import draw_fleet
 
-        draw_fleet(mission, out, out / "paths.png")
-    except ImportError as exc:  # plotting from logs not available: the summary still stands
+        draw_fleet(out, out / "paths.png")
+    except (ValueError, KeyError, OSError) as exc:  # no truth to draw: the summary still stands
         print(f"fleet: no paths.png ({exc})", file=sys.stderr)
     if not args.quiet:
         print(_table(summary))

@@ -1,6 +1,7 @@
 """Draw a run like the paper's Figs 2-4, 7 and 8.
 
     python -m tools.plot MISSION --out DIR      # episode 0 of the mission, simulated
+    python -m tools.plot LOGDIR --out DIR       # a fleet run (world.jsonl) or one drone's log
 
 Writes ``DIR/<mission name>.png`` and prints its path. The picture: the fire front and the
 safety zone (the band within R_s of the front: its outer and inner boundary), the true
@@ -11,13 +12,15 @@ moving fire the initial front (thin) and the final one (bold).
 
 The drawing is split from the data: ``draw_scene`` takes plain arrays, and each source of
 data builds a ``Scene``: ``scene_from_mission`` simulates the mission's episode 0. A fleet
-run's logs become another source (``scene_from_logdir``, not written yet), with the same
+run's logs are another source (``scene_from_logdir``: the truth log of a fleet run, or one
+drone's decisions and perception), drawn by the same
 ``draw_scene``. Plots are east (horizontal) against north (vertical), as on a map.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -74,7 +77,7 @@ def _draw_ring(ax: Axes, ring: Sequence[Sequence[float]] | FloatArray, **style: 
     pts = np.asarray(ring, dtype=np.float64).reshape(-1, 2)
     closed = np.vstack([pts, pts[:1]])
     e, n = _en(closed)
-    ax.plot(e, n, **style)  # type: ignore[arg-type]
+    ax.plot(e, n, **style)
 
 
 def _boundary_rings(geom: object) -> list[FloatArray]:
@@ -231,16 +234,119 @@ def scene_from_mission(mission_path: str | Path, episode: int = 0) -> tuple[str,
     return mission.name, scene
 
 
-def scene_from_logdir(logdir: Path) -> tuple[str, Scene]:
-    """A fleet run's logs (one folder per drone) -> Scene. Not written yet: the place for it."""
-    raise NotImplementedError(
-        f"{logdir}: drawing a fleet run from its logs is not implemented yet"
+def _jsonl(path: Path) -> list[dict[str, object]]:
+    out = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:  # a last line cut by a kill: draw what is there
+            continue
+        if isinstance(rec, dict):
+            out.append(rec)
+    return out
+
+
+def scene_from_fleet(out_dir: Path) -> tuple[str, Scene]:
+    """A fleet run's folder (its ``world.jsonl``: the truth) -> Scene of the flown paths."""
+    records = _jsonl(out_dir / "world.jsonl")
+    header = next((r for r in records if r.get("event") == "header"), None)
+    if header is None:
+        raise ValueError(f"{out_dir}/world.jsonl: no header record")
+    truths = [r for r in records if r.get("event") == "truth"]
+    ids = [str(x) for x in header["drones"]]
+    n = len(ids)
+    paths: list[list[list[float]]] = [[] for _ in range(n)]
+    tracks = []
+    for rec in truths:
+        pos = np.asarray(rec["drones"], dtype=np.float64)
+        for i in range(n):
+            if pos[i, 2] < -0.5:  # airborne: the flown path, not the pad
+                paths[i].append(pos[i, :2].tolist())
+        tracks.append(np.asarray(rec["obstacles"], dtype=np.float64).reshape(-1, 2))
+    front0 = [np.asarray(r, dtype=np.float64) for r in header["front_t0"]]
+    fronts = [front0]
+    if truths and "front" in truths[-1]:
+        fronts.append([np.asarray(r, dtype=np.float64) for r in truths[-1]["front"]])
+    true0 = np.asarray(header["obstacles_t0"], dtype=np.float64).reshape(-1, 2)
+    believed_all = np.asarray(header["believed_obstacles_t0"], dtype=np.float64)
+    believed: list[FloatArray | None] = [
+        None if np.array_equal(believed_all[i], true0) else believed_all[i] for i in range(n)
+    ]
+    mobile = len(tracks) > 1 and any(not np.array_equal(t, tracks[0]) for t in tracks)
+    collisions = [r for r in records if r.get("event") == "collision"]
+    hit = {str(c["drone"]) for c in collisions}
+    status = ", ".join(f"{d} {'collided' if d in hit else 'no collision'}" for d in ids)
+    t_end = truths[-1]["t_s"] if truths else 0.0
+    scene = Scene(
+        fronts=fronts,
+        obstacles_true=true0,
+        obstacles_believed=believed,
+        paths=[np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in paths],
+        safety_margin_m=float(header["safety_margin_m"]),
+        drone_labels=ids,
+        obstacle_tracks=np.stack(tracks) if mobile else None,
+        collision_radius_m=float(header["collision_radius_m"]),
+        title=f"{header['mission']}: fleet flight, {t_end:.0f} s sim\n{status}",
     )
+    return str(header["mission"]), scene
+
+
+def scene_from_drone_log(logdir: Path) -> tuple[str, Scene]:
+    """One drone's mission log -> Scene: its cells as decided, what it perceived."""
+    decisions = [d for d in _jsonl(logdir / "decisions.jsonl") if "k" in d]
+    if not decisions:
+        raise ValueError(f"{logdir}/decisions.jsonl: no decision records")
+    cells = [decisions[0]["observation"]["position"]] + [d["target"] for d in decisions]
+    first, last = decisions[0]["observation"], decisions[-1]["observation"]
+    rings0 = [np.asarray(r, dtype=np.float64) for r in first["front"]]
+    rings1 = [np.asarray(r, dtype=np.float64) for r in last["front"]]
+    moved = len(rings0) != len(rings1) or any(
+        not np.array_equal(a, b) for a, b in zip(rings0, rings1, strict=False))
+    seen = np.asarray(first["obstacles"], dtype=np.float64).reshape(-1, 2)
+    name = logdir.name
+    meta_path = logdir / "meta.json"
+    margin, label = 0.0, name
+    if meta_path.exists():
+        meta = json.loads(meta_path.read_text())
+        label = str(meta.get("drone_id", name))
+        try:
+            from companion.mission import load
+
+            margin = load(meta["mission_path"]).fire.safety_margin_m
+        except (KeyError, OSError, ValueError):
+            margin = 0.0
+    scene = Scene(
+        fronts=[rings0, rings1] if moved else [rings1],
+        obstacles_true=np.zeros((0, 2)),
+        obstacles_believed=[seen],
+        paths=[np.asarray(cells, dtype=np.float64).reshape(-1, 2)],
+        safety_margin_m=margin,
+        drone_labels=[label],
+        title=f"{label}: {len(decisions)} decisions (cells as decided; obstacles as perceived)",
+    )
+    return label, scene
+
+
+def scene_from_logdir(logdir: Path) -> tuple[str, Scene]:
+    """A fleet run's folder (with world.jsonl) or one drone's mission log -> Scene."""
+    if (logdir / "world.jsonl").exists():
+        return scene_from_fleet(logdir)
+    if (logdir / "decisions.jsonl").exists():
+        return scene_from_drone_log(logdir)
+    raise ValueError(f"{logdir}: neither a fleet run (world.jsonl) nor a drone log "
+                     "(decisions.jsonl)")
+
+
+def draw_fleet(out_dir: Path, png: Path) -> Path:
+    """The fleet tool's paths.png."""
+    _, scene = scene_from_fleet(out_dir)
+    return render(scene, png)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m tools.plot", description=__doc__.split("\n")[0])
-    p.add_argument("source", type=Path, help="a mission file (TOML); a LOGDIR mode will follow")
+    p.add_argument("source", type=Path,
+                   help="a mission file (TOML), a fleet run's folder, or one drone's log folder")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--episode", type=int, default=0, help="episode id to simulate")
     args = p.parse_args(argv)
@@ -249,7 +355,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             name, scene = scene_from_logdir(args.source)
         else:
             name, scene = scene_from_mission(args.source, args.episode)
-    except NotImplementedError as exc:
+    except (ValueError, KeyError, OSError) as exc:
         print(f"plot: {exc}", file=sys.stderr)
         return 2
     print(render(scene, args.out / f"{name}.png"))
