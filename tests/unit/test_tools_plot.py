@@ -62,6 +62,36 @@ def test_draw_scene_from_plain_arrays() -> None:
     plt.close(fig)
 
 
-def test_logdir_mode_is_not_there_yet(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_folder_without_logs_is_a_clear_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert plot.main([str(tmp_path), "--out", str(tmp_path / "o")]) == 2
-    assert "not implemented" in capsys.readouterr().err
+    assert "neither a fleet run" in capsys.readouterr().err
+
+
+def test_fleet_logdir_draws_the_flown_paths(tmp_path: Path) -> None:
+    import json
+
+    from companion.mission import load
+    from sim_vehicle.live_world import LiveWorld
+
+    mission = load("missions/fig8.toml")  # mobile obstacles and a moving fire
+    world = LiveWorld(mission)
+    lines = [{"event": "header", **world.header()}]
+    for k in range(60):
+        t = k * 1.5
+        pos = np.array([[min(t, 28.0), -4.0, -10.0], [min(t, 28.0), 4.0, -10.0]])
+        world.step(t, pos)
+        lines.append({"event": "truth", **world.truth(t, pos)})
+    (tmp_path / "world.jsonl").write_text("\n".join(json.dumps(x) for x in lines) + "\n")
+    name, scene = plot.scene_from_logdir(tmp_path)
+    assert name == "fig8"
+    assert len(scene.paths) == 2
+    assert scene.paths[0].shape == (60, 2)
+    assert scene.paths[0][-1, 0] == pytest.approx(28.0)
+    assert scene.obstacle_tracks is not None  # they walked
+    assert len(scene.fronts) == 2  # the fire drifted: initial and final fronts
+    png = plot.draw_fleet(tmp_path, tmp_path / "paths.png")
+    img = mpimg.imread(png)
+    assert img.shape[0] > 300
+    assert img.shape[1] > 300
