@@ -66,6 +66,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--perception", metavar="URL", default=None, help="perception feed to listen on"
     )
     run.add_argument("--log", metavar="DIR", default=None, help="mission log folder")
+    run.add_argument(
+        "--signing-key", metavar="FILE", default=None,
+        help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits); pymavlink back end",
+    )
+    run.add_argument(
+        "--vehicle-wait-s", metavar="S", type=float, default=30.0,
+        help="how long to wait for the autopilot's first HEARTBEAT (default 30)",
+    )
     run.set_defaults(handler=_run)
     return parser
 

@@ -325,7 +325,8 @@ class Pilot:
     def poll(self, now_s: float) -> PilotDecision | None:
         if self.phase is PilotPhase.MONITORING:
             assert self._monitor_start_s is not None
-            if now_s - self._monitor_start_s >= self.companion.monitor_s:
+            # The end command needs the link: with the vehicle silent, keep holding.
+            if self._link_up and now_s - self._monitor_start_s >= self.companion.monitor_s:
                 self.phase = PilotPhase.ENDING
                 self.end_action = self.companion.end_action
                 self._emit(now_s, "monitor_done", self.companion.end_action)

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import dataclasses
 import socket
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +29,7 @@ step_m = 2.0
 
 [fire]
 safety_margin_m = 3.0
-polygon = [[10.0, -10.0], [10.0, 10.0], [30.0, 10.0], [30.0, -10.0]]
+polygon = [[{south}, -10.0], [{south}, 10.0], [{north}, 10.0], [{north}, -10.0]]
 
 [obstacles]
 clearance_m = 2.0
@@ -51,9 +50,13 @@ system_id = 1
 """
 
 
-def flight_mission(tmp_path: Path, seed: int = 1, rate: float = 20.0, extra: str = "") -> Mission:
+def flight_mission(tmp_path: Path, seed: int = 1, rate: float = 20.0, extra: str = "",
+                   fire_south_m: float = 10.0) -> Mission:
+    """One drone at (0, 0); the fire's southern edge fire_south_m north of it, R_s = 3 m."""
     path = tmp_path / "flight.toml"
-    path.write_text(FLIGHT_TOML.format(seed=seed, rate=rate, extra=extra), encoding="utf-8")
+    text = FLIGHT_TOML.format(seed=seed, rate=rate, extra=extra, south=fire_south_m,
+                              north=fire_south_m + 20.0)
+    path.write_text(text, encoding="utf-8")
     return load(path)
 
 
@@ -118,11 +121,6 @@ class PerceptionSender:
                 await asyncio.sleep(1.0 / self.rate_hz)
         finally:
             self._sock.close()
-
-
-@contextlib.contextmanager
-def no_leftover_tasks() -> Iterator[None]:
-    yield
 
 
 async def run_companion_with_sender(

@@ -1,0 +1,199 @@
+"""Failsafes in flight: stale and invalid perception, link loss, mode change, signing."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+from pathlib import Path
+
+import pytest
+
+from companion.app import EXIT_RELEASED, Companion
+from companion.log import read_jsonl
+from companion.perception import datagram
+from companion.pilot import PilotPhase
+from companion.wire import link as L
+from companion.wire.codec import Codec
+from sim_vehicle.server import Faults, MockVehicleServer
+from sim_vehicle.vehicle import Personality, Px4Mode, Vehicle
+from tests.integration.companion_support import (
+    SPEED,
+    PerceptionSender,
+    flight_mission,
+    run_companion_with_sender,
+    run_config,
+)
+
+pytestmark = pytest.mark.integration
+
+
+async def _until(predicate, timeout_s: float, what: str) -> None:
+    try:
+        async with asyncio.timeout(timeout_s):
+            while not predicate():  # noqa: ASYNC110 - polls the mock's and the app's state
+                await asyncio.sleep(0.02)
+    except TimeoutError:
+        raise AssertionError(f"timed out waiting for {what}") from None
+
+
+def _decisions(log_dir: Path) -> list[dict]:
+    return [r for r in read_jsonl(log_dir / "decisions.jsonl") if r["record"] == "decision"]
+
+
+@pytest.mark.asyncio
+async def test_stale_perception_holds_position(tmp_path: Path) -> None:
+    mission = flight_mission(tmp_path, seed=3)
+    vehicle = Vehicle(Personality.PX4, system_id=1)
+    window: dict[str, float] = {}
+
+    async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
+        companion = Companion(run_config(mission, server, tmp_path / "log"))
+
+        async def silence(sender: PerceptionSender) -> None:
+            await _until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
+                         "the first decision")
+            sender.enabled = False
+            window["off"] = companion.clock()
+            await asyncio.sleep(0.5 + 0.4)  # stale after 0.5 s, then the vehicle settles
+            here = server.true_position(0)
+            assert companion.pilot is not None
+            assert "stale" in companion.pilot.hold_reasons
+            await asyncio.sleep(0.8)
+            moved = max(abs(a - b) for a, b in zip(here, server.true_position(0), strict=True))
+            window["moved_m"] = moved
+            window["on"] = companion.clock()
+            sender.enabled = True
+
+        code = await run_companion_with_sender(companion, server, mission, 40.0, during=silence)
+        assert code == 0
+        assert companion.pilot is not None
+        assert companion.pilot.counters.holds_stale >= 1
+    assert window["moved_m"] < 0.3  # held position
+    for d in _decisions(tmp_path / "log"):
+        assert not window["off"] + 0.5 < d["time_s"] < window["on"], "decided while stale"
+    events = read_jsonl(tmp_path / "log" / "decisions.jsonl")
+    assert any(r.get("kind") == "hold" and r.get("detail") == "stale" for r in events)
+
+
+@pytest.mark.asyncio
+async def test_invalid_perception_holds_and_is_counted(tmp_path: Path) -> None:
+    mission = flight_mission(tmp_path, seed=3)
+    vehicle = Vehicle(Personality.PX4, system_id=1)
+    async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
+        companion = Companion(run_config(mission, server, tmp_path / "log"))
+
+        async def corrupt(sender: PerceptionSender) -> None:
+            await _until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
+                         "the first decision")
+            for bad in (
+                datagram("uav1", 10**6, 0.0, [], [], [[[1, 1], [2, 2], [1, 3]]], schema=2),
+                datagram("uav2", 10**6 + 1, 0.0, [], [], [[[1, 1], [2, 2], [1, 3]]]),
+                b'{"schema": 1, "drone_id": "uav1", "seq": 5, "stamp_s": NaN, "obstacles": [],'
+                b' "drones": [], "front": [[[1, 1], [2, 2], [1, 3]]]}',
+                datagram("uav1", 10**6 + 2, 0.0, [[1e7, 0.0]], [], [[[1, 1], [2, 2], [1, 3]]]),
+            ):
+                sender.bad = bad
+                await asyncio.sleep(0.15)
+                assert companion.pilot is not None
+                assert "invalid" in companion.pilot.hold_reasons
+            sender.bad = None
+            sender.seq = 10**6 + 10  # above anything accepted so far
+
+        code = await run_companion_with_sender(companion, server, mission, 40.0, during=corrupt)
+        assert code == 0
+        rejected = companion.feed.rejected
+        for reason in ("schema", "drone_id", "non_finite", "area"):
+            assert rejected[reason] >= 1, reason
+        assert companion.pilot is not None
+        assert companion.pilot.counters.holds_invalid >= 1
+    perception = read_jsonl(tmp_path / "log" / "perception.jsonl")
+    assert {r.get("reason") for r in perception if not r["accepted"]} >= {
+        "schema", "drone_id", "non_finite", "area"}
+
+
+@pytest.mark.asyncio
+async def test_link_drop_of_3_s_then_resume(tmp_path: Path) -> None:
+    mission = flight_mission(tmp_path, seed=3, fire_south_m=30.0)  # long enough to lose it
+    # A long offboard-loss timeout: PX4 stays in OFFBOARD through the silence, so we resume.
+    vehicle = Vehicle(Personality.PX4, system_id=1, params={"COM_OF_LOSS_T": 120.0})
+    seen: dict[str, object] = {}
+    async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
+        companion = Companion(run_config(mission, server, tmp_path / "log"))
+
+        async def drop(sender: PerceptionSender) -> None:
+            await _until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
+                         "the first decision")
+            server.faults = Faults(silent_start_s=server.now_s(), silent_duration_s=3.6 * SPEED)
+            await _until(lambda: not companion.link.vehicle.link_up, 5.0, "link loss")
+            assert companion.pilot is not None
+            k = companion.pilot.k
+            assert "link" in companion.pilot.hold_reasons
+            await _until(lambda: companion.link.vehicle.link_up, 5.0, "link back")
+            seen["k_during"] = companion.pilot.k - k
+
+        code = await run_companion_with_sender(companion, server, mission, 40.0, during=drop)
+        assert code == 0  # resumed and finished the mission
+        assert companion.pilot is not None
+        assert companion.pilot.counters.holds_link == 1
+    assert seen["k_during"] == 0
+    kinds = [r.get("kind") for r in read_jsonl(tmp_path / "log" / "decisions.jsonl")]
+    assert "link_lost" in kinds
+    assert "link_restored" in kinds
+
+
+@pytest.mark.asyncio
+async def test_mode_change_by_a_second_client_lets_go(tmp_path: Path) -> None:
+    mission = flight_mission(tmp_path, seed=3)
+    vehicle = Vehicle(Personality.PX4, system_id=1)
+    async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
+        companion = Companion(run_config(mission, server, tmp_path / "log"))
+        gcs = Codec(255, 190)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        addr = server.address(0)
+
+        def command(spec: L.CommandSpec) -> None:
+            msg = L.dialect.MAVLink_command_long_message(1, 1, spec.command, 0, *spec.params)
+            sock.sendto(gcs.encode(msg), addr)
+
+        async def take_over(sender: PerceptionSender) -> None:
+            await _until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
+                         "the first decision")
+            loiter = L.set_mode_command(
+                L.Autopilot.PX4, L.px4_custom_mode(L.PX4_MAIN_AUTO, L.PX4_SUB_AUTO_LOITER),
+                "AUTO.LOITER")
+            command(loiter)
+            await _until(lambda: vehicle.mode == Px4Mode.AUTO_LOITER, 3.0, "the pilot's mode")
+            await _until(lambda: companion.pilot is not None
+                         and companion.pilot.phase is PilotPhase.RELEASED, 3.0, "the release")
+            sends = len(companion.stats.sends)
+            last = vehicle.setpoint.received_s if vehicle.setpoint else 0.0
+            await asyncio.sleep(0.5)
+            assert len(companion.stats.sends) == sends  # nothing streamed after the release
+            assert vehicle.setpoint is None or vehicle.setpoint.received_s <= last + 1e-9
+            assert vehicle.mode == Px4Mode.AUTO_LOITER  # not taken back
+            command(L.land_command(L.Autopilot.PX4))
+
+        try:
+            code = await run_companion_with_sender(companion, server, mission, 40.0,
+                                                   during=take_over)
+        finally:
+            sock.close()
+        assert code == EXIT_RELEASED
+        assert not vehicle.armed
+    kinds = [r.get("kind") for r in read_jsonl(tmp_path / "log" / "decisions.jsonl")]
+    assert "released" in kinds
+
+
+@pytest.mark.asyncio
+async def test_signed_link_flies(tmp_path: Path) -> None:
+    key = bytes(range(32))
+    mission = flight_mission(tmp_path, seed=3)
+    vehicle = Vehicle(Personality.PX4, system_id=1)
+    async with MockVehicleServer([vehicle], ports=0, speed=SPEED, signing_key=key) as server:
+        companion = Companion(run_config(mission, server, tmp_path / "log", signing_key=key))
+        code = await run_companion_with_sender(companion, server, mission, 40.0)
+        assert code == 0
+        assert server.counters(0).unsigned_rejected == 0
+        assert server.counters(0).bad_signature == 0
+        assert companion.codec.stats.bad_signature == 0
+    assert not vehicle.armed
