@@ -175,6 +175,37 @@ def _table(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _wait(companions: dict[str, Proc], sim: Proc, out: Path, t_end: float, name: str,
+          quiet: bool) -> None:
+    """Until every companion has exited or the time is up; progress on stderr.
+
+    A terminal gets a live bar; a log (CI, a pipe) gets one plain line every 5 s.
+    """
+    tty = sys.stderr.isatty()
+    n = len(companions)
+    bar = tqdm(total=n, desc=f"fleet {name}", unit="drone", file=sys.stderr,
+               disable=quiet or not tty, mininterval=0.5)
+    next_line = 0.0
+    t0 = time.monotonic()
+    try:
+        while time.monotonic() < t_end:
+            done = [k for k, p in companions.items() if p.popen.poll() is not None]
+            decided = sum(_count_lines(out / k / "decisions.jsonl") for k in companions)
+            bar.n = len(done)
+            bar.set_postfix_str(f"{decided} log lines", refresh=True)
+            if not tty and not quiet and time.monotonic() >= next_line:
+                print(f"fleet {name}: {time.monotonic() - t0:5.1f} s, {len(done)}/{n} drones "
+                      f"done, {decided} decision-log lines", file=sys.stderr, flush=True)
+                next_line = time.monotonic() + 5.0
+            if len(done) == n:
+                return
+            if sim.popen.poll() is not None:
+                raise RuntimeError(f"sim-vehicle exited early; see {sim.log_path}")
+            time.sleep(0.25)
+    finally:
+        bar.close()
+
+
 def run_fleet(args: argparse.Namespace) -> int:
     mission = load(args.mission)
     out: Path = args.out
@@ -211,19 +242,7 @@ def run_fleet(args: argparse.Namespace) -> int:
             companions[v["id"]] = _spawn(v["id"], argv, out / v["id"] / "stdout.log")
             procs.append(companions[v["id"]])
         t_end = time.monotonic() + args.timeout
-        with tqdm(total=n, desc=f"fleet {mission.name}", unit="drone", file=sys.stderr,
-                  disable=args.quiet) as bar:
-            while time.monotonic() < t_end:
-                done = [k for k, p in companions.items() if p.popen.poll() is not None]
-                bar.n = len(done)
-                decided = sum(_count_lines(out / k / "decisions.jsonl") for k in companions)
-                bar.set_postfix_str(f"{decided} decisions")
-                bar.refresh()
-                if len(done) == n:
-                    break
-                if sim.popen.poll() is not None:
-                    raise RuntimeError(f"sim-vehicle exited early; see {sim.log_path}")
-                time.sleep(0.25)
+        _wait(companions, sim, out, t_end, mission.name, quiet=args.quiet)
     except KeyboardInterrupt:
         interrupted = True
     finally:
