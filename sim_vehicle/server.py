@@ -337,6 +337,7 @@ class MockVehicleServer:
         self._slots = [_Slot(i, v, self) for i, v in enumerate(self.vehicles)]
         self._hooks: list[StepHook] = []
         self._task: asyncio.Task[None] | None = None
+        self._delayed: set[asyncio.TimerHandle] = set()  # frames held back by delay/reorder
         self._wake = asyncio.Event()
         self._epoch_unix_s = time.time()
         n = len(self.vehicles)
@@ -388,6 +389,9 @@ class MockVehicleServer:
             with contextlib.suppress(asyncio.CancelledError):
                 await self._task
             self._task = None
+        for handle in self._delayed:
+            handle.cancel()
+        self._delayed.clear()
         for slot in self._slots:
             if slot.udp_transport is not None:
                 slot.udp_transport.close()
@@ -559,6 +563,9 @@ class MockVehicleServer:
         except Exception:
             slot.counters.malformed += 1
             return
+        # pack() stamps the codec's sequence number but only MAVLink.send() advances it;
+        # clients use it to count loss, so every frame of this vehicle takes the next one.
+        slot.packer.seq = (slot.packer.seq + 1) % 256
         now_s = self.clock.now_s()
         wall = time.monotonic()
         for key, peer in list(slot.peers.items()):
@@ -582,9 +589,20 @@ class MockVehicleServer:
             delay_s += max(delay_s, 0.01) * float(self._rng.integers(1, 4))
         slot.counters.frames_out += 1
         if delay_s > 0.0:
-            asyncio.get_running_loop().call_later(self.clock.wall_s(delay_s), peer.send, data)
+            self._send_later(self.clock.wall_s(delay_s), peer, data)
         else:
             peer.send(data)
+
+    def _send_later(self, wall_s: float, peer: _Peer, data: bytes) -> None:
+        """Send after wall_s, unless the server closes first (close() cancels the timer)."""
+        handle: asyncio.TimerHandle
+
+        def fire() -> None:
+            self._delayed.discard(handle)
+            peer.send(data)
+
+        handle = asyncio.get_running_loop().call_later(wall_s, fire)
+        self._delayed.add(handle)
 
     # ------------------------------------------------------------------ protocol
     def _for_us(self, slot: _Slot, msg: Any, broadcast_ok: bool = True) -> bool:
