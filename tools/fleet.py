@@ -28,12 +28,13 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from companion.core import distance_to_segments, ring_segments
+from companion.core import EXPLORE, distance_to_segments, ring_segments
 from companion.mission import Mission, MissionError, load
 from sim_vehicle import world
 from tools._ports import free_block
 
 BIN = Path(sys.executable).parent
+FAILSAFE_KINDS = frozenset({"hold", "link_lost", "released"})
 
 
 @dataclass
@@ -124,11 +125,12 @@ def summarise(mission: Mission, out: Path, exit_codes: dict[str, int]) -> dict[s
     drones: dict[str, Any] = {}
     for i, did in enumerate(ids):
         decisions = _read_jsonl(out / did / "decisions.jsonl")
-        made = [d for d in decisions if "action" in d]
-        explored = sum(1 for d in made if d.get("phase") in (1, "S1", "explore"))
-        failsafes = [d for d in decisions if d.get("event") in ("failsafe", "hold")]
-        events = _read_jsonl(out / did / "events.jsonl")
-        failsafes += [e for e in events if e.get("kind") == "failsafe" or e.get("failsafe")]
+        made = [d for d in decisions if d.get("record") == "decision"]
+        explored = sum(1 for d in made if d.get("phase") == EXPLORE)
+        # Each time the companion stopped flying the plan: a hold (stale or invalid
+        # perception, link down), the link lost, or control taken by someone else.
+        failsafes = [d for d in decisions if d.get("record") == "event"
+                     and d.get("kind") in FAILSAFE_KINDS]
         t0 = airborne_from[i]
         drones[did] = {
             "reached_zone": reached_t[i] is not None,
