@@ -38,7 +38,7 @@ def _request(client: RawClient, seq: int, opcode: int, data: bytes = b"", sessio
 async def _replies(client: RawClient, wall_s: float) -> list[tuple[int, ...]]:
     """(seq, session, opcode, size, req_opcode, data0) of every FTP frame seen in wall_s."""
     await asyncio.sleep(wall_s)
-    out = []
+    out: list[tuple[int, ...]] = []
     for m in client.drain():
         if m.get_type() != "FILE_TRANSFER_PROTOCOL":
             continue
