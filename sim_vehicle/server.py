@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import hashlib
 import math
 import struct
@@ -370,7 +371,7 @@ class MockVehicleServer:
             slot.udp_parser = slot.new_parser()
             if slot.vehicle.is_px4:
                 transport, _ = await loop.create_datagram_endpoint(
-                    lambda s=slot: _UdpProtocol(self, s), local_addr=(self.host, port))
+                    functools.partial(_UdpProtocol, self, slot), local_addr=(self.host, port))
                 slot.udp_transport = transport
                 slot.bound = transport.get_extra_info("sockname")[:2]
                 if remote is not None:
@@ -378,7 +379,7 @@ class MockVehicleServer:
                     slot.peers[slot.remote] = self._udp_peer(slot, slot.remote, permanent=True)
             else:
                 srv = await asyncio.start_server(
-                    lambda r, w, s=slot: self._tcp_client(s, r, w), host=self.host, port=port)
+                    functools.partial(self._tcp_client, slot), host=self.host, port=port)
                 slot.tcp_server = srv
                 slot.bound = srv.sockets[0].getsockname()[:2]
         self._task = asyncio.create_task(self._run(), name="sim-vehicle-server")
@@ -527,7 +528,7 @@ class MockVehicleServer:
 
     def _parse(self, slot: _Slot, parser: Any, data: bytes) -> list[Any]:
         """Decode, count every kind of bad input, and return the good messages."""
-        good = []
+        good: list[Any] = []
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises a variety on hostile input; never let it out
@@ -685,8 +686,9 @@ class MockVehicleServer:
             return Outcome(Result.ACCEPTED)
         if command == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
             msg_id = int(p[0])
-            stream = slot.streams.get(msg_id)
-            interval_us = int(stream.interval_s * 1e6) if stream and stream.interval_s > 0 else -1
+            current = slot.streams.get(msg_id)
+            interval_us = (int(current.interval_s * 1e6)
+                           if current is not None and current.interval_s > 0 else -1)
             self._emit(slot, mavlink.MAVLink_message_interval_message(msg_id, interval_us))
             return Outcome(Result.ACCEPTED)
         if command == mavlink.MAV_CMD_GET_HOME_POSITION:

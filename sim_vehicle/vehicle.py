@@ -295,6 +295,11 @@ def _wrap_pi(angle_rad: float) -> float:
     return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def _or_zero(x: float) -> float:
+    """NaN (a setpoint field to ignore) as 0.0."""
+    return 0.0 if math.isnan(x) else x
+
+
 class Vehicle:
     """One mock vehicle. Not thread-safe; drive it from one event loop."""
 
@@ -822,7 +827,7 @@ class Vehicle:
                 te = s.east_m if math.isnan(sp.east_m) else sp.east_m
                 td = s.down_m if math.isnan(sp.down_m) else sp.down_m
                 target = (tn, te, td)
-                ff = tuple(0.0 if math.isnan(v) else v for v in (sp.vn_m_s, sp.ve_m_s, sp.vd_m_s))
+                ff = (_or_zero(sp.vn_m_s), _or_zero(sp.ve_m_s), _or_zero(sp.vd_m_s))
                 yaw_target = sp.yaw_rad
                 # Velocity-only axes: follow the velocity, not the frozen position.
                 if math.isnan(sp.north_m) and math.isnan(sp.east_m) and sp.has_velocity:
