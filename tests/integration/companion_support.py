@@ -16,6 +16,9 @@ from companion.perception import datagram
 from sim_vehicle.server import MockVehicleServer
 
 SPEED = 5.0  # sim seconds per wall second; 20 Hz setpoints are then 0.25 s of sim apart
+# PX4's offboard-loss timeout in sim seconds. Our timers are wall-clock: a 100 ms stall of a
+# loaded test machine is 0.5 s of sim at SPEED, so the 1 s default would flake under load.
+PX4_TEST_PARAMS = {"COM_OF_LOSS_T": 3.0}
 
 FLIGHT_TOML = """
 [mission]

@@ -13,6 +13,7 @@ from companion.log import read_jsonl
 from sim_vehicle.server import MockVehicleServer
 from sim_vehicle.vehicle import Personality, Vehicle
 from tests.integration.companion_support import (
+    PX4_TEST_PARAMS,
     SPEED,
     flight_mission,
     run_companion_with_sender,
@@ -55,7 +56,8 @@ def _check_log(log_dir: Path, zone_north_m: float) -> list[dict]:
 ])
 async def test_full_flight(tmp_path: Path, personality: Personality, backend: str) -> None:
     mission = flight_mission(tmp_path)
-    vehicle = Vehicle(personality, system_id=1)
+    vehicle = Vehicle(personality, system_id=1,
+                      params=PX4_TEST_PARAMS if personality is Personality.PX4 else None)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
         companion = Companion(run_config(mission, server, tmp_path / "log", backend=backend))
         code = await run_companion_with_sender(companion, server, mission, timeout_s=40.0)

@@ -17,6 +17,7 @@ from companion.wire.codec import Codec
 from sim_vehicle.server import Faults, MockVehicleServer
 from sim_vehicle.vehicle import Personality, Px4Mode, Vehicle
 from tests.integration.companion_support import (
+    PX4_TEST_PARAMS,
     SPEED,
     PerceptionSender,
     flight_mission,
@@ -43,7 +44,7 @@ def _decisions(log_dir: Path) -> list[dict]:
 @pytest.mark.asyncio
 async def test_stale_perception_holds_position(tmp_path: Path) -> None:
     mission = flight_mission(tmp_path, seed=3)
-    vehicle = Vehicle(Personality.PX4, system_id=1)
+    vehicle = Vehicle(Personality.PX4, system_id=1, params=PX4_TEST_PARAMS)
     window: dict[str, float] = {}
 
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
@@ -78,7 +79,7 @@ async def test_stale_perception_holds_position(tmp_path: Path) -> None:
 @pytest.mark.asyncio
 async def test_invalid_perception_holds_and_is_counted(tmp_path: Path) -> None:
     mission = flight_mission(tmp_path, seed=3)
-    vehicle = Vehicle(Personality.PX4, system_id=1)
+    vehicle = Vehicle(Personality.PX4, system_id=1, params=PX4_TEST_PARAMS)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
         companion = Companion(run_config(mission, server, tmp_path / "log"))
 
@@ -144,7 +145,7 @@ async def test_link_drop_of_3_s_then_resume(tmp_path: Path) -> None:
 @pytest.mark.asyncio
 async def test_mode_change_by_a_second_client_lets_go(tmp_path: Path) -> None:
     mission = flight_mission(tmp_path, seed=3)
-    vehicle = Vehicle(Personality.PX4, system_id=1)
+    vehicle = Vehicle(Personality.PX4, system_id=1, params=PX4_TEST_PARAMS)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
         companion = Companion(run_config(mission, server, tmp_path / "log"))
         gcs = Codec(255, 190)
@@ -188,7 +189,7 @@ async def test_mode_change_by_a_second_client_lets_go(tmp_path: Path) -> None:
 async def test_signed_link_flies(tmp_path: Path) -> None:
     key = bytes(range(32))
     mission = flight_mission(tmp_path, seed=3)
-    vehicle = Vehicle(Personality.PX4, system_id=1)
+    vehicle = Vehicle(Personality.PX4, system_id=1, params=PX4_TEST_PARAMS)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED, signing_key=key) as server:
         companion = Companion(run_config(mission, server, tmp_path / "log", signing_key=key))
         code = await run_companion_with_sender(companion, server, mission, 40.0)

@@ -17,18 +17,29 @@ from companion.app import EXIT_SIGNAL
 from companion.log import read_jsonl
 from sim_vehicle.server import MockVehicleServer
 from sim_vehicle.vehicle import Personality, Vehicle
-from tests.integration.companion_support import SPEED, PerceptionSender, flight_mission
+from tests.integration.companion_support import (
+    PX4_TEST_PARAMS,
+    SPEED,
+    PerceptionSender,
+    flight_mission,
+)
 
 pytestmark = pytest.mark.integration
 
 COMPANION = Path(sys.executable).parent / "companion"
 
 
+def _mavlogdump(tlog: Path, types: str) -> str:
+    out = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types", types,
+                          str(tlog)], capture_output=True, text=True, timeout=60, check=True)
+    return out.stdout
+
+
 @pytest.mark.asyncio
 async def test_sigterm_mid_flight_lands_with_an_intact_log(tmp_path: Path) -> None:
     mission = flight_mission(tmp_path, seed=3, fire_south_m=40.0)  # still flying at the signal
     log_dir = tmp_path / "log"
-    vehicle = Vehicle(Personality.PX4, system_id=1)
+    vehicle = Vehicle(Personality.PX4, system_id=1, params=PX4_TEST_PARAMS)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
         proc = await asyncio.create_subprocess_exec(
             str(COMPANION), "run", mission.path, "--drone", "uav1",
@@ -91,8 +102,6 @@ async def test_sigterm_mid_flight_lands_with_an_intact_log(tmp_path: Path) -> No
     for name in ("perception.jsonl", "decisions.jsonl"):  # every line whole
         for line in (log_dir / name).read_text(encoding="utf-8").splitlines():
             json.loads(line)
-    out = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types",
-                          "COMMAND_LONG", str(log_dir / "vehicle.tlog")],
-                         capture_output=True, text=True, timeout=60, check=True)
-    assert "command : 176" in out.stdout  # DO_SET_MODE (AUTO.LAND) after the signal
+    # DO_SET_MODE (AUTO.LAND) went out after the signal
+    assert "command : 176" in _mavlogdump(log_dir / "vehicle.tlog", "COMMAND_LONG")
     assert "SIGTERM" in (log_dir / "companion.log").read_text(encoding="utf-8")
