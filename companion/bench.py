@@ -1,0 +1,174 @@
+"""Companion benchmarks: `run() -> [(name, value, unit)]`, aggregated by `tools/bench.py`.
+
+One companion (pymavlink back end) flies a long approach against a mock PX4 that runs in a
+child process (so the mock's work is neither in the measured CPU nor in the event loop whose
+timing is measured). Perception datagrams are sent from this process at 20 Hz, computed from
+the vehicle's reported LOCAL_POSITION_NED.
+
+* latency: receipt of the perception datagram that a decision was taken on -> the first
+  setpoint sent with that decision's target (the setpoint task is woken by the decision);
+* jitter: |interval - period| between consecutive periodic sends while flying (intervals that
+  end in a send woken by a new decision are excluded: those are deliberately early);
+* CPU: user + system time of this process (companion and the small perception sender) over
+  the flying window, as a share of one core.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import math
+import multiprocessing as mp
+import resource
+import socket
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.app import Companion, RunConfig, percentile
+from companion.mission import Mission, loads
+from companion.perception import datagram
+
+SPEED = 3.0
+FLY_S = 8.0
+
+BENCH_TOML = """
+[mission]
+name = "bench"
+seed = 3
+decision_period_s = 0.3
+altitude_m = 4.0
+[grid]
+step_m = 2.0
+[fire]
+safety_margin_m = 3.0
+polygon = [[400.0, -10.0], [400.0, 10.0], [420.0, 10.0], [420.0, -10.0]]
+[obstacles]
+clearance_m = 2.0
+points = [[4.3, 5.1], [9.7, -3.2]]
+[companion]
+setpoint_rate_hz = {rate}
+stale_after_s = 0.5
+arrival_tolerance_m = 0.4
+[[drones]]
+id = "uav1"
+start = [0.0, 0.0]
+system_id = 1
+"""
+
+
+def _mock_process(conn: Any, speed: float) -> None:
+    from sim_vehicle.server import MockVehicleServer
+    from sim_vehicle.vehicle import Personality, Vehicle
+
+    async def main() -> None:
+        vehicle = Vehicle(Personality.PX4, system_id=1)
+        async with MockVehicleServer([vehicle], ports=0, speed=speed) as server:
+            conn.send(server.client_url(0))
+            loop = asyncio.get_running_loop()
+            await loop.run_in_executor(None, conn.recv)  # until the parent says stop
+
+    asyncio.run(main())
+
+
+async def _fly(mission: Mission, url: str) -> dict[str, float]:
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = RunConfig(mission=mission, drone_id="uav1", connect=url,
+                        perception_url="udpin:127.0.0.1:0", log_dir=Path(tmp),
+                        install_signal_handlers=False, vehicle_wait_s=10.0)
+        comp = Companion(cfg)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        obstacles = np.asarray(mission.obstacles.points)
+        rings = [np.asarray(r) for r in mission.fire.rings]
+        out: dict[str, float] = {}
+
+        async def sender() -> None:
+            seq = 0
+            while True:
+                addr = comp.perception_address
+                if addr is not None:
+                    seq += 1
+                    sock.sendto(datagram("uav1", seq, time.monotonic(), obstacles, [], rings),
+                                addr)
+                await asyncio.sleep(0.05)
+
+        async def measure() -> None:
+            while comp.pilot is None:  # noqa: ASYNC110 - bring-up has no event to offer
+                await asyncio.sleep(0.05)
+            n0, lat0 = len(comp.stats.sends), len(comp.stats.latencies_s)
+            r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
+            await asyncio.sleep(FLY_S)
+            r1, t1 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
+            cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+            out["cpu_share"] = cpu / (t1 - t0)
+            sends = list(comp.stats.sends)[n0:]
+            period = 1.0 / mission.companion.setpoint_rate_hz
+            jit = []
+            for (ta, _), (tb, woken) in itertools.pairwise(sends):
+                if not woken:
+                    jit.append(abs((tb - ta) - period))
+            out["jitter_p99_s"] = percentile(jit, 0.99)
+            out["jitter_max_s"] = max(jit, default=math.nan)
+            out["jitter_p50_s"] = percentile(jit, 0.50)
+            lat = comp.stats.latencies_s[lat0:]
+            out["latency_p50_s"] = percentile(lat, 0.50)
+            out["latency_p99_s"] = percentile(lat, 0.99)
+            out["decisions"] = float(len(lat))
+            comp.pilot.request_end(comp.clock(), "land", "benchmark over")
+            comp._decision_wake.set()
+
+        try:
+            async with asyncio.TaskGroup() as tg:
+                s = tg.create_task(sender())
+                m = tg.create_task(measure())
+                async with asyncio.timeout(FLY_S + 60.0):
+                    await comp.run()
+                s.cancel()
+                m.cancel()
+        finally:
+            sock.close()
+        return out
+
+
+def _one(rate_hz: float) -> dict[str, float]:
+    ctx = mp.get_context("spawn")
+    parent, child = ctx.Pipe()
+    proc = ctx.Process(target=_mock_process, args=(child, SPEED), daemon=True)
+    proc.start()
+    try:
+        if not parent.poll(20.0):
+            raise RuntimeError("the mock vehicle did not start")
+        url = parent.recv()
+        mission = loads(BENCH_TOML.format(rate=rate_hz), "bench.toml")
+        return asyncio.run(_fly(mission, url))
+    finally:
+        parent.send("stop")
+        proc.join(5.0)
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
+
+
+def run() -> list[tuple[str, float, str]]:
+    results: list[tuple[str, float, str]] = []
+    r20 = _one(20.0)
+    r50 = _one(50.0)
+    lat = r20
+    results.append(("companion perception->setpoint latency p50", lat["latency_p50_s"] * 1e3, "ms"))
+    results.append(("companion perception->setpoint latency p99", lat["latency_p99_s"] * 1e3, "ms"))
+    results.append(("companion decisions measured (20 Hz run)", lat["decisions"], "count"))
+    results.append(("companion setpoint jitter p99 at 20 Hz", r20["jitter_p99_s"] * 1e3, "ms"))
+    results.append(("companion setpoint jitter p50 at 20 Hz", r20["jitter_p50_s"] * 1e3, "ms"))
+    results.append(("companion setpoint jitter p99 at 50 Hz", r50["jitter_p99_s"] * 1e3, "ms"))
+    results.append(("companion setpoint jitter max at 20 Hz", r20["jitter_max_s"] * 1e3, "ms"))
+    results.append(("companion CPU while flying at 20 Hz", r20["cpu_share"] * 100.0, "% of a core"))
+    results.append(("companion CPU while flying at 50 Hz", r50["cpu_share"] * 100.0, "% of a core"))
+    return results
+
+
+if __name__ == "__main__":
+    for name, value, unit in run():
+        print(f"{name}: {value:.3f} {unit}")
