@@ -1,0 +1,147 @@
+"""Scale benchmark: the largest fleet this machine flies in real time.
+
+    python -m tools.fleet_bench [--sizes 5,10,20,30,40,50] [--seconds 25]
+
+For each size N, a generated mission of N drones (line abreast, 6 m apart, the fire 60 m
+north so that nobody finishes early) is flown by `tools.fleet` at speed 1 (real time) on
+PX4 mock vehicles, for a fixed wall time. A size passes when every vehicle stayed in OFFBOARD
+from its first OFFBOARD heartbeat to the end (no offboard-loss failsafe, no release) and
+every companion's setpoint stream kept at least 90 % of its nominal rate, both read from the
+companions' own tlogs (the frames they really sent and the heartbeats they really got).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from tools.replay import LogError, read_tlog
+
+PX4_OFFBOARD = 6 << 16
+SETPOINT_HZ = 20.0
+END_COMMANDS = frozenset({20, 21, 176})  # NAV_RETURN_TO_LAUNCH, NAV_LAND, DO_SET_MODE
+
+
+def mission_text(n: int) -> str:
+    drones = "\n".join(
+        f'[[drones]]\nid = "d{i:02d}"\nstart = [0.0, {6.0 * (i - (n - 1) / 2):.1f}]\n'
+        f"system_id = {i + 1}\n"
+        for i in range(n)
+    )
+    half = 3.0 * n + 20.0
+    return f"""[mission]
+name = "scale{n}"
+seed = 1
+max_steps = 1000
+decision_period_s = 2.0
+altitude_m = 10.0
+
+[grid]
+step_m = 2.0
+
+[fire]
+safety_margin_m = 3.0
+polygon = [[60.0, {-half}], [60.0, {half}], [90.0, {half}], [90.0, {-half}]]
+
+[obstacles]
+clearance_m = 2.0
+
+[companion]
+setpoint_rate_hz = {SETPOINT_HZ}
+
+[vehicle]
+max_speed_m_s = 1.0
+
+{drones}"""
+
+
+def check_drone(logdir: Path) -> tuple[bool, float, str]:
+    """(kept OFFBOARD, setpoint rate while in OFFBOARD as a share of nominal, why not)."""
+    try:
+        frames = read_tlog(logdir / "vehicle.tlog")
+    except LogError as exc:
+        return False, 0.0, str(exc)
+    sp_times = [t for t, m in frames if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    modes = [(t, m.custom_mode) for t, m in frames
+             if m.get_type() == "HEARTBEAT" and m.autopilot == 12]
+    offboard = [t for t, mode in modes if mode & 0xFF0000 == PX4_OFFBOARD]
+    if not offboard or not sp_times:
+        return False, 0.0, "never in OFFBOARD"
+    t_on = offboard[0]
+    # The run ends with SIGTERM: the companion then commands hold and land itself. The window
+    # closes at its first command after OFFBOARD, so only losses it did not ask for count.
+    ends = [t for t, m in frames if t > t_on and m.get_type() == "COMMAND_LONG"
+            and m.command in END_COMMANDS]
+    t_off = ends[0] if ends else frames[-1][0]
+    lost = [t for t, mode in modes if t_on < t < t_off and mode & 0xFF0000 != PX4_OFFBOARD]
+    window = [t for t in sp_times if t_on <= t <= t_off]
+    span = window[-1] - window[0] if len(window) > 1 else 0.0
+    rate = (len(window) - 1) / span / SETPOINT_HZ if span > 0 else 0.0
+    if lost:
+        return False, rate, f"left OFFBOARD at {lost[0] - t_on:.1f} s"
+    return True, rate, ""
+
+
+def fly(n: int, seconds: float, root: Path) -> dict[str, object]:
+    mission = root / f"scale{n}.toml"
+    mission.write_text(mission_text(n))
+    out = root / f"scale{n}"
+    t0 = time.monotonic()
+    subprocess.run([sys.executable, "-m", "tools.fleet", str(mission), "--out", str(out),
+                    "--speed", "1", "--timeout", str(seconds), "--quiet"],
+                   capture_output=True, text=True, timeout=seconds + 180, check=False)
+    results = [check_drone(out / f"d{i:02d}") for i in range(n)]
+    kept = sum(1 for ok, _, _ in results if ok)
+    rates = np.array([r for _, r, _ in results])
+    passed = kept == n and bool((rates >= 0.9).all())
+    why = next((w for ok, _, w in results if not ok), "")
+    return {"drones": n, "kept_offboard": kept, "min_rate_share": float(rates.min()),
+            "median_rate_share": float(np.median(rates)), "passed": passed, "why": why,
+            "wall_s": round(time.monotonic() - t0, 1)}
+
+
+def run(sizes: tuple[int, ...] = (5, 10, 20, 30, 40, 50), seconds: float = 25.0
+        ) -> list[tuple[str, str, str]]:
+    rows: list[tuple[str, str, str]] = []
+    best = 0
+    with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
+        for n in sizes:
+            r = fly(n, seconds, Path(tmp))
+            rows.append((f"fleet of {n}: vehicles kept OFFBOARD", f"{r['kept_offboard']}/{n}",
+                         "vehicles"))
+            rows.append((f"fleet of {n}: setpoint rate, worst / median drone",
+                         f"{r['min_rate_share']:.0%} / {r['median_rate_share']:.0%}",
+                         f"of {SETPOINT_HZ:g} Hz"))
+            if r["passed"]:
+                best = n
+            else:
+                rows.append((f"fleet of {n}: first failure", str(r["why"]) or "rate < 90 %", ""))
+                break
+    rows.append(("largest fleet flown in real time (OFFBOARD kept, >= 90 % setpoint rate)",
+                 str(best), "drones"))
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tools.fleet_bench")
+    ap.add_argument("--sizes", default="5,10,20,30,40,50")
+    ap.add_argument("--seconds", type=float, default=25.0)
+    args = ap.parse_args(argv)
+    sizes = tuple(int(x) for x in args.sizes.split(","))
+    rows = run(sizes, args.seconds)
+    width = max(len(r[0]) for r in rows)
+    for name, value, unit in rows:
+        print(f"{name:<{width}}  {value:>10}  {unit}")
+    print(json.dumps({"rows": rows}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
