@@ -40,6 +40,7 @@ Decoding uses pymavlink's generated codec directly (``parse_buffer``, ``pack``).
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import functools
 import hashlib
@@ -216,6 +217,7 @@ class Counters:
     corrupted_out: int = 0
     acks_withheld: int = 0
     ftp_naks: int = 0
+    frames_out_by_msg: collections.Counter[int] = field(default_factory=collections.Counter)
 
 
 @dataclass(slots=True)
@@ -567,15 +569,17 @@ class MockVehicleServer:
         # pack() stamps the codec's sequence number but only MAVLink.send() advances it;
         # clients use it to count loss, so every frame of this vehicle takes the next one.
         slot.packer.seq = (slot.packer.seq + 1) % 256
+        msg_id = msg.get_msgId()
         now_s = self.clock.now_s()
         wall = time.monotonic()
         for key, peer in list(slot.peers.items()):
             if not peer.permanent and wall - peer.last_heard_wall_s > PEER_TIMEOUT_WALL_S:
                 del slot.peers[key]
                 continue
-            self._deliver(slot, peer, data, now_s)
+            self._deliver(slot, peer, data, now_s, msg_id)
 
-    def _deliver(self, slot: _Slot, peer: _Peer, data: bytes, now_s: float) -> None:
+    def _deliver(self, slot: _Slot, peer: _Peer, data: bytes, now_s: float,
+                 msg_id: int) -> None:
         f = self.faults
         if f.silent(now_s) or self._chance(f.loss_p):
             slot.counters.dropped_out += 1
@@ -589,6 +593,7 @@ class MockVehicleServer:
         if self._chance(f.reorder_p):
             delay_s += max(delay_s, 0.01) * float(self._rng.integers(1, 4))
         slot.counters.frames_out += 1
+        slot.counters.frames_out_by_msg[msg_id] += 1
         if delay_s > 0.0:
             self._send_later(self.clock.wall_s(delay_s), peer, data)
         else:
