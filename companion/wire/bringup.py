@@ -79,6 +79,10 @@ class BringupConfig:
     #: A gap longer than this between setpoints restarts priming.
     prime_max_gap_s: float = 0.5
     mode_confirm_s: float = 5.0
+    #: Refusals of the mode request tolerated (each followed by a fresh priming) before
+    #: bring-up fails: PX4 refuses OFFBOARD after any stream gap over 0.5 s, and a loaded
+    #: companion computer (or a sped-up simulation) can stall that long once.
+    mode_attempts: int = 3
     arm_confirm_s: float = 5.0
     climb_timeout_s: float = 60.0
     altitude_tolerance_m: float = 0.5
@@ -135,6 +139,7 @@ class Bringup:
         self._prime_start_s: float | None = None
         self._last_setpoint_s: float | None = None
         self._origin_requested_s: float | None = None
+        self._mode_refusals = 0
 
     @property
     def finished(self) -> bool:
@@ -147,7 +152,8 @@ class Bringup:
     # ----------------------------------------------------------------- owner feeds
     def setpoint_sent(self, now_s: float) -> None:
         last = self._last_setpoint_s
-        if last is None or now_s - last > self.config.prime_max_gap_s:
+        if (last is None or self._prime_start_s is None
+                or now_s - last > self.config.prime_max_gap_s):
             self._prime_start_s = now_s
         self._last_setpoint_s = now_s
 
@@ -182,6 +188,13 @@ class Bringup:
         if event.token in self._pending:
             self._pending.discard(event.token)
             self.warnings.append(event.reason)  # a stream rate or request: not fatal
+        elif (event.token == self._mode_token
+              and self._mode_refusals + 1 < self.config.mode_attempts):
+            self._mode_refusals += 1
+            self.warnings.append(f"{event.reason} (attempt {self._mode_refusals}: priming again)")
+            self._mode_token = None
+            self._prime_start_s = None
+            self._enter(BringupState.PRIME_SETPOINTS, now_s)
         elif event.token in (self._mode_token, self._arm_token, self._takeoff_token):
             self._fail(now_s, event.reason)
 

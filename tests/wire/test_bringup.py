@@ -139,3 +139,44 @@ def test_origin_required_waits_for_it() -> None:
     run_until_finished(pair, bringup)
     assert bringup.state is BringupState.DONE, bringup.failure_reason
     assert pair.link.vehicle.local_origin is not None
+
+
+def _mode_requests(fake: FakeAutopilot) -> int:
+    return sum(1 for m in fake.commands() if int(m.command) == L.MAV_CMD_DO_SET_MODE)
+
+
+def test_offboard_refused_once_is_primed_again_and_retried() -> None:
+    fake = FakeAutopilot(L.Autopilot.PX4, refuse={
+        L.MAV_CMD_DO_SET_MODE: Refusal(2, "Offboard rejected: no setpoints"),
+    })
+    pair = Pair(fake)
+    bringup = attach(pair, BringupConfig(altitude_m=10.0, prime_s=1.5))
+    times: list[float] = []
+
+    def lift_refusal(p: Pair) -> None:
+        n = _mode_requests(p.fake)
+        if n > len(times):
+            times.append(p.now_s)
+        if n >= 1:
+            p.fake.refuse.pop(L.MAV_CMD_DO_SET_MODE, None)  # a transient refusal
+
+    pair.on_step.append(lift_refusal)
+    run_until_finished(pair, bringup)
+    assert bringup.state is BringupState.DONE
+    assert _mode_requests(fake) == 2
+    assert times[1] - times[0] >= 1.5  # a whole new priming between the two requests
+    assert any("Offboard rejected: no setpoints" in w for w in bringup.warnings)
+
+
+def test_offboard_refused_every_time_fails_after_the_attempts() -> None:
+    fake = FakeAutopilot(L.Autopilot.PX4, refuse={
+        L.MAV_CMD_DO_SET_MODE: Refusal(2, "Offboard rejected: no setpoints"),
+    })
+    pair = Pair(fake)
+    bringup = attach(pair, BringupConfig(altitude_m=10.0, mode_attempts=3))
+    run_until_finished(pair, bringup)
+    assert bringup.state is BringupState.FAILED
+    assert _mode_requests(fake) == 3
+    assert bringup.failure_reason is not None
+    assert "Offboard rejected: no setpoints" in bringup.failure_reason
+    assert not fake.armed
