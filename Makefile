@@ -21,8 +21,11 @@ lint: $(STAMP)
 test: lint
 	$(BIN)/python -m pytest -q
 
+# 4x sim speed; the companions' timers are wall-clock, so PX4's offboard-loss timeout (1 s of
+# sim = 0.25 s of wall at 4x) is raised to 2 s: a loaded host can stall a process that long.
 demo: $(STAMP)
-	$(BIN)/python -m tools.fleet missions/default.toml --out out/demo --speed 4
+	$(BIN)/python -m tools.fleet missions/default.toml --out out/demo --speed 4 \
+		--param COM_OF_LOSS_T=2 --timeout 110
 
 bench: $(STAMP)
 	$(BIN)/python -m tools.bench

@@ -36,19 +36,38 @@ from sim_vehicle.vehicle import DEFAULT_ORIGIN, Personality, Vehicle, VehicleLim
 TRUTH_PERIOD_S = 0.5  # sim seconds between truth snapshots in world.jsonl
 
 
-def build_vehicles(mission: Mission, autopilot: str) -> list[Vehicle]:
-    """One mock vehicle per drone, at its start, sharing the mission's local frame."""
+def build_vehicles(mission: Mission, autopilot: str,
+                   params: dict[str, float] | None = None) -> list[Vehicle]:
+    """One mock vehicle per drone, at its start, sharing the mission's local frame.
+
+    ``params`` overrides autopilot parameters by name; an unknown name is an error.
+    """
     limits = VehicleLimits(
         max_speed_h_m_s=mission.vehicle.max_speed_m_s,
         max_accel_h_m_s2=mission.vehicle.max_accel_m_s2,
         max_climb_m_s=mission.vehicle.max_climb_m_s,
     )
     origin = mission.origin or DEFAULT_ORIGIN
-    return [
+    vehicles = [
         Vehicle(Personality(autopilot), system_id=d.system_id, origin=origin,
                 start_north_m=d.start[0], start_east_m=d.start[1], limits=limits)
         for d in mission.drones
     ]
+    for name, value in (params or {}).items():
+        for v in vehicles:
+            if not v.set_param(name, value):
+                raise ValueError(f"{autopilot} has no parameter {name!r}")
+    return vehicles
+
+
+def _param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    try:
+        if not sep or not name:
+            raise ValueError
+        return name.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}") from None
 
 
 class WorldLog:
@@ -141,6 +160,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help="execute MAV_CMD CMD but never send its COMMAND_ACK (repeatable)")
     ap.add_argument("--gps-loss", type=_window, action="append", default=[],
                     metavar="START_S:DURATION_S", help="GPS outage on every vehicle")
+    ap.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
+                    help="set an autopilot parameter on every vehicle (e.g. COM_OF_LOSS_T=2)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the link faults")
     ap.add_argument("--episode", type=int, default=0, help="which episode's world to run")
     ap.add_argument("--signing-key", help="MAVLink 2 signing key file")
@@ -159,7 +180,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event) -> int:
-    vehicles = build_vehicles(mission, args.autopilot)
+    vehicles = build_vehicles(mission, args.autopilot, dict(args.param))
     n = len(vehicles)
     if args.autopilot == "px4":
         ports: list[int] = [0] * n
@@ -266,7 +287,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         return asyncio.run(run())
-    except OSError as exc:
+    except (OSError, ValueError) as exc:
         print(f"sim-vehicle: {exc}", file=sys.stderr)
         return 1
 

@@ -223,6 +223,8 @@ def run_fleet(args: argparse.Namespace) -> int:
                 "--delay-ms", str(args.delay_ms), "--px4-port-base", str(px4_base),
                 "--tcp-port-base", str(tcp_base), "--perception-port-base", str(perception_base),
                 "--ready-file", str(ready), "--log", str(out)]
+    for param in args.param:
+        sim_argv += ["--param", param]
     procs: list[Proc] = []
     exit_codes: dict[str, int] = {}
     interrupted = False
@@ -276,6 +278,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speed", type=float, default=1.0)
     ap.add_argument("--loss", type=float, default=0.0)
     ap.add_argument("--delay-ms", type=float, default=0.0)
+    ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                    help="autopilot parameter for every mock vehicle (passed to sim-vehicle)")
     ap.add_argument("--timeout", type=float, default=300.0, help="wall seconds")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)

@@ -29,7 +29,7 @@ def fleet_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("fleet")
     proc = subprocess.run(
         [sys.executable, "-m", "tools.fleet", MISSION, "--out", str(out), "--speed", "4",
-         "--timeout", "90", "--quiet"],
+         "--param", "COM_OF_LOSS_T=3", "--timeout", "90", "--quiet"],
         capture_output=True, text=True, timeout=150, check=False,
     )
     assert proc.returncode == 0, proc.stderr

@@ -23,3 +23,15 @@ def test_bad_window_is_a_usage_error(bad, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert "START_S:DURATION_S" in err or "start must be" in err
+
+
+def test_param_flag_sets_the_vehicles_parameters():
+    from companion.mission import load
+    from sim_vehicle.cli import build_vehicles
+
+    a = parse_args(["m.toml", "--param", "COM_OF_LOSS_T=2.5", "--param", "COM_OBL_RC_ACT=4"])
+    vehicles = build_vehicles(load("missions/fig2.toml"), "px4", dict(a.param))
+    assert [v.params["COM_OF_LOSS_T"] for v in vehicles] == [2.5, 2.5]
+    assert vehicles[1].params["COM_OBL_RC_ACT"] == 4.0
+    with pytest.raises(ValueError, match="NO_SUCH"):
+        build_vehicles(load("missions/fig2.toml"), "px4", {"NO_SUCH": 1.0})
