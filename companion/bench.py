@@ -152,8 +152,32 @@ def _one(rate_hz: float) -> dict[str, float]:
             proc.join()
 
 
+def idle_loop_lateness(rate_hz: float = 20.0, seconds: float = 5.0) -> dict[str, float]:
+    """How late an otherwise idle asyncio loop wakes for a periodic timer: the floor the
+    setpoint jitter cannot go below on this machine (a VM's scheduling shows up here)."""
+
+    async def measure() -> list[float]:
+        late: list[float] = []
+        period = 1.0 / rate_hz
+        next_t = time.monotonic() + period
+        end = time.monotonic() + seconds
+        while next_t < end:
+            await asyncio.sleep(max(0.0, next_t - time.monotonic()))
+            late.append(time.monotonic() - next_t)
+            next_t += period
+        return late
+
+    late = np.array(asyncio.run(measure()))
+    return {"p99_s": float(np.percentile(late, 99)), "max_s": float(late.max())}
+
+
 def run() -> list[tuple[str, float, str]]:
     results: list[tuple[str, float, str]] = []
+    floor = idle_loop_lateness()
+    results.append(("idle asyncio loop: timer lateness p99 (machine floor)",
+                    floor["p99_s"] * 1e3, "ms"))
+    results.append(("idle asyncio loop: timer lateness max (machine floor)",
+                    floor["max_s"] * 1e3, "ms"))
     r20 = _one(20.0)
     r50 = _one(50.0)
     lat = r20
