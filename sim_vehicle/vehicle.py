@@ -11,9 +11,11 @@ Personalities follow the real autopilots where a client can tell the difference:
 
 PX4
     custom_mode = main_mode << 16 | sub_mode << 24 (OFFBOARD = 6 << 16, Hold = AUTO/LOITER).
-    OFFBOARD is accepted only after more than ``OFFBOARD_STREAM_MIN_S`` of setpoints with no
-    gap over ``OFFBOARD_STREAM_MAX_GAP_S`` (that is, > 2 Hz); when setpoints then stop for
-    COM_OF_LOSS_T the vehicle runs COM_OBL_RC_ACT (3 Return, 4 Land, anything else Hold:
+    OFFBOARD is accepted (and arming in it) only after more than ``OFFBOARD_STREAM_MIN_S`` of
+    setpoints with no gap over COM_OF_LOSS_T, as PX4's offboard check counts a signal recent
+    while its last setpoint is younger than COM_OF_LOSS_T (1 s by default, so "> 1 Hz";
+    the docs ask for 2 Hz); when setpoints then stop for COM_OF_LOSS_T the vehicle runs
+    COM_OBL_RC_ACT (3 Return, 4 Land, anything else Hold:
     there is no RC, so Position/Altitude/Manual fall back to Hold as PX4 does without sticks).
     NAV_TAKEOFF param7 is AMSL (NaN: MIS_TAKEOFF_ALT above home). BODY_NED positions are read
     as LOCAL_NED (the MAVLink definition), BODY_NED velocities are rotated by yaw. Each
@@ -43,7 +45,6 @@ GRAVITY_M_S2 = 9.80665
 FORCE_ARM_MAGIC = 21196.0  # param2 of COMPONENT_ARM_DISARM that skips checks
 
 OFFBOARD_STREAM_MIN_S = 1.0
-OFFBOARD_STREAM_MAX_GAP_S = 0.5  # a gap this long breaks "more than 2 Hz"
 LANDED_ALT_M = 0.05
 INTEGRATION_STEP_S = 0.01
 
@@ -397,11 +398,14 @@ class Vehicle:
         texts, self._texts = self._texts, []
         return texts
 
+    def _offboard_gap_s(self) -> float:
+        return self.params.get("COM_OF_LOSS_T", 1.0)
+
     def offboard_stream_ok(self, now_s: float) -> bool:
-        """True while setpoints have streamed at > 2 Hz for more than 1 s."""
+        """True while setpoints have streamed, none older than COM_OF_LOSS_T, for over 1 s."""
         if self._sp_last_s is None or self._sp_stream_start_s is None:
             return False
-        fresh = now_s - self._sp_last_s <= OFFBOARD_STREAM_MAX_GAP_S
+        fresh = now_s - self._sp_last_s <= self._offboard_gap_s()
         return fresh and (now_s - self._sp_stream_start_s) > OFFBOARD_STREAM_MIN_S
 
     # ----------------------------------------------------------------- helpers
@@ -655,7 +659,7 @@ class Vehicle:
         yaw = math.nan if type_mask & MASK_YAW else yaw_rad
         yaw_rate = math.nan if type_mask & MASK_YAW_RATE else yaw_rate_rad_s
         self.setpoint = Setpoint(px, py, pz, vx, vy, vz, yaw, yaw_rate, type_mask, frame, now_s)
-        if self._sp_last_s is None or now_s - self._sp_last_s > OFFBOARD_STREAM_MAX_GAP_S:
+        if self._sp_last_s is None or now_s - self._sp_last_s > self._offboard_gap_s():
             self._sp_stream_start_s = now_s
         self._sp_last_s = now_s
         if not self.is_px4 and self.guidance in (Guidance.HOLD, Guidance.TAKEOFF, Guidance.TRACK):

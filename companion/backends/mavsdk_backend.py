@@ -26,6 +26,7 @@ MAVLINK_MSG_ID_HEARTBEAT = 0
 VEHICLE_WAIT_MIN_S = 1.0
 STEP_TIMEOUT_S = 10.0
 PRIME_S = 1.5  # PX4 engages OFFBOARD only after more than 1 s of setpoints
+MODE_ATTEMPTS = 3  # OFFBOARD start tries before bring-up fails
 ALTITUDE_TOLERANCE_M = 0.5
 CLIMB_TIMEOUT_S = 60.0
 
@@ -117,16 +118,28 @@ class MavsdkBackend(Backend):
         assert lp is not None
         await self._set(PositionNed(lp.north_m, lp.east_m, lp.down_m))
         await asyncio.sleep(PRIME_S)  # the stream (ours and MAVSDK's) primes OFFBOARD
+        # A refused start is primed again and retried, as the pymavlink bring-up does
+        # (companion/wire/bringup.py, mode_attempts): one stall of the stream refuses it.
+        for attempt in range(1, MODE_ATTEMPTS + 1):
+            try:
+                async with asyncio.timeout(STEP_TIMEOUT_S):
+                    await self._offboard.start()
+                break
+            except OffboardError as exc:
+                if attempt == MODE_ATTEMPTS:
+                    raise BringupError(f"{exc}{self._statustext()}") from None
+                await asyncio.sleep(PRIME_S)
+            except TimeoutError:
+                raise BringupError("offboard start unanswered") from None
         try:
             async with asyncio.timeout(STEP_TIMEOUT_S):
-                await self._offboard.start()
                 await self._action.arm()
                 # Our link learns it from the next HEARTBEAT; the climb check needs it.
                 await self._until(lambda: link.vehicle.armed)
         except (OffboardError, ActionError) as exc:
             raise BringupError(f"{exc}{self._statustext()}") from None
         except TimeoutError:
-            raise BringupError("offboard start or arm unanswered") from None
+            raise BringupError("arm unanswered") from None
         hover = PositionNed(lp.north_m, lp.east_m, -self.altitude_m)
         await self._set(hover)
 

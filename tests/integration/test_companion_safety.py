@@ -126,20 +126,23 @@ async def test_link_drop_of_3_s_then_resume(tmp_path: Path) -> None:
                          "the first decision")
             server.faults = Faults(silent_start_s=server.now_s(), silent_duration_s=3.6 * SPEED)
             await _until(lambda: not companion.link.vehicle.link_up, 5.0, "link loss")
-            assert companion.pilot is not None
-            k = companion.pilot.k
-            assert "link" in companion.pilot.hold_reasons
+            await _until(lambda: companion.pilot is not None
+                         and "link" in companion.pilot.hold_reasons, 2.0, "the hold")
+            seen["held"] = True
             await _until(lambda: companion.link.vehicle.link_up, 5.0, "link back")
-            seen["k_during"] = companion.pilot.k - k
 
         code = await run_companion_with_sender(companion, server, mission, 40.0, during=drop)
         assert code == 0  # resumed and finished the mission
         assert companion.pilot is not None
         assert companion.pilot.counters.holds_link == 1
-    assert seen["k_during"] == 0
-    kinds = [r.get("kind") for r in read_jsonl(tmp_path / "log" / "decisions.jsonl")]
-    assert "link_lost" in kinds
-    assert "link_restored" in kinds
+    assert seen["held"]
+    records = read_jsonl(tmp_path / "log" / "decisions.jsonl")
+    lost = next(r["time_s"] for r in records if r.get("kind") == "link_lost")
+    back = next(r["time_s"] for r in records if r.get("kind") == "link_restored")
+    assert back - lost > 0.5  # the silence was noticed and lasted
+    decided = [r["time_s"] for r in records if r.get("record") == "decision"]
+    assert not [t for t in decided if lost < t < back]  # no decision while the link was down
+    assert [t for t in decided if t > back]  # and decisions again after it came back
 
 
 @pytest.mark.asyncio

@@ -40,10 +40,21 @@ def test_px4_offboard_needs_more_than_one_second_of_setpoints() -> None:
 
 
 def test_px4_slow_setpoints_do_not_count_as_a_stream() -> None:
-    v = Vehicle(Personality.PX4)
+    v = Vehicle(Personality.PX4)  # COM_OF_LOSS_T = 1 s: setpoints must come within 1 s
     v.arm(0.0)
-    t = _stream(v, 0.0, 3.0, hz=1.5)  # below 2 Hz
+    t = _stream(v, 0.0, 4.0, hz=0.8)  # 1.25 s apart: each one is a lost signal
     assert v.set_mode(Px4Mode.OFFBOARD, t).result is Result.DENIED
+
+
+def test_px4_stream_freshness_follows_com_of_loss_t() -> None:
+    strict = Vehicle(Personality.PX4, params={"COM_OF_LOSS_T": 0.3})
+    strict.arm(0.0)
+    t = _stream(strict, 0.0, 3.0, hz=2.5)  # 0.4 s apart: over the 0.3 s limit
+    assert strict.set_mode(Px4Mode.OFFBOARD, t).result is Result.DENIED
+    lax = Vehicle(Personality.PX4, params={"COM_OF_LOSS_T": 3.0})
+    lax.arm(0.0)
+    t = _stream(lax, 0.0, 3.0, hz=1.0)
+    assert lax.set_mode(Px4Mode.OFFBOARD, t).result is Result.ACCEPTED
 
 
 def test_limits_bound_speed_and_climb() -> None:
