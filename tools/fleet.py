@@ -54,21 +54,30 @@ def _spawn(name: str, argv: list[str], log_path: Path) -> Proc:
     return Proc(name, p, log_path, f)
 
 
-def _stop(proc: Proc, sig: int = signal.SIGTERM, grace_s: float = 10.0) -> int:
-    try:
-        if proc.popen.poll() is None:
+def _stop_all(procs: list[Proc], grace_s: float = 30.0) -> dict[str, int]:
+    """SIGTERM every process group at once (companions then hold and land, in parallel),
+    wait for all until one deadline, SIGKILL the groups still there. Returns exit codes."""
+    for p in procs:
+        if p.popen.poll() is None:
             with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.popen.pid, sig)
-            try:
-                proc.popen.wait(grace_s)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(proc.popen.pid, signal.SIGKILL)
-                proc.popen.wait(5)
-        return proc.popen.returncode
-    finally:
-        if proc.log_file is not None:
-            proc.log_file.close()
+                os.killpg(p.popen.pid, signal.SIGTERM)
+    deadline = time.monotonic() + grace_s
+    for p in procs:
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            p.popen.wait(max(0.0, deadline - time.monotonic()))
+    for p in procs:
+        # The group too: a child the process started must not outlive it.
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(p.popen.pid, signal.SIGKILL)
+        if p.popen.poll() is None:
+            p.popen.wait(5)
+        if p.log_file is not None:
+            p.log_file.close()
+    return {p.name: p.popen.returncode for p in procs}
+
+
+def _raise_interrupt(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
 
 
 def _read_jsonl(path: Path) -> list[dict[str, Any]]:
@@ -250,10 +259,14 @@ def run_fleet(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        for p in reversed(procs):  # companions first (they land), the world last
-            code = _stop(p)
-            if p.name != "sim-vehicle":
-                exit_codes[p.name] = code
+        # Companions first (they hold and land while the world still flies them), the world
+        # last; a second signal meanwhile must not cut this short.
+        with contextlib.suppress(ValueError):  # not the main thread: no handlers to change
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        companions_only = [p for p in procs if p.name != "sim-vehicle"]
+        exit_codes.update(_stop_all(companions_only))
+        _stop_all([p for p in procs if p.name == "sim-vehicle"])
     summary = summarise(mission, out, exit_codes)
     summary["timed_out"] = any(code not in (0,) for code in exit_codes.values())
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -283,6 +296,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout", type=float, default=300.0, help="wall seconds")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
+    signal.signal(signal.SIGTERM, _raise_interrupt)  # clean up the children on SIGTERM too
     try:
         return run_fleet(args)
     except MissionError as exc:

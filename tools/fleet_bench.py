@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import subprocess
 import sys
 import tempfile
@@ -94,9 +95,18 @@ def fly(n: int, seconds: float, root: Path) -> dict[str, object]:
     mission.write_text(mission_text(n))
     out = root / f"scale{n}"
     t0 = time.monotonic()
-    subprocess.run([sys.executable, "-m", "tools.fleet", str(mission), "--out", str(out),
-                    "--speed", "1", "--timeout", str(seconds), "--quiet"],
-                   capture_output=True, text=True, timeout=seconds + 180, check=False)
+    fleet = subprocess.Popen([sys.executable, "-m", "tools.fleet", str(mission), "--out",
+                              str(out), "--speed", "1", "--timeout", str(seconds), "--quiet"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        fleet.wait(seconds + 240)
+    except subprocess.TimeoutExpired:
+        fleet.send_signal(signal.SIGTERM)  # the fleet ends its own children on SIGTERM
+        try:
+            fleet.wait(60)
+        except subprocess.TimeoutExpired:
+            fleet.kill()
+            fleet.wait()
     results = [check_drone(out / f"d{i:02d}") for i in range(n)]
     kept = sum(1 for ok, _, _ in results if ok)
     rates = np.array([r for _, r, _ in results])
@@ -114,6 +124,7 @@ def run(sizes: tuple[int, ...] = (5, 10, 20, 30, 40, 50), seconds: float = 25.0
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
         for n in sizes:
             r = fly(n, seconds, Path(tmp))
+            print(f"fleet_bench: {r}", file=sys.stderr, flush=True)
             rows.append((f"fleet of {n}: vehicles kept OFFBOARD", f"{r['kept_offboard']}/{n}",
                          "vehicles"))
             rows.append((f"fleet of {n}: setpoint rate, worst / median drone",
