@@ -75,26 +75,31 @@ class LiveWorld:
             self.walk_steps += 1
 
     def _check_collisions(self, now_s: float, pos: FloatArray) -> None:
+        """Truth, every physics step: one vectorised pass, Python only for the contacts."""
         radius = self.mission.obstacles.collision_radius_m
         airborne = pos[:, 2] < AIRBORNE_DOWN_M
         ne = pos[:, :2]
-        for i, drone in enumerate(self.mission.drones):
-            if not airborne[i]:
-                continue
-            d_obs = np.linalg.norm(self.obstacles[0] - ne[i], axis=1) if self.m else np.empty(0)
-            if d_obs.size:
-                self.min_obstacle_m[i] = min(self.min_obstacle_m[i], float(d_obs.min()))
-            others = [(j, float(np.linalg.norm(ne[j] - ne[i])))
-                      for j in range(self.n) if j != i and airborne[j]]
-            for _, dj in others:
-                self.min_drone_m[i] = min(self.min_drone_m[i], dj)
-            hits = [("obstacle", j, float(d)) for j, d in enumerate(d_obs) if d < radius]
-            hits += [("drone", j, dj) for j, dj in others if dj < radius]
-            touching = {(i, kind, j) for kind, j, _ in hits}
-            for kind, j, dist in hits:
-                if (i, kind, j) not in self._in_contact:  # one event per contact
-                    self.collisions.append(Collision(now_s, drone.id, kind, j, dist))
-            self._in_contact = {c for c in self._in_contact if c[0] != i} | touching
+        if self.m:
+            d_obs = np.linalg.norm(ne[:, None, :] - self.obstacles[0][None, :, :], axis=-1)
+            d_obs[~airborne] = np.inf
+            self.min_obstacle_m = np.minimum(self.min_obstacle_m, d_obs.min(axis=1))
+        else:
+            d_obs = np.full((self.n, 0), np.inf)
+        d_dr = np.linalg.norm(ne[:, None, :] - ne[None, :, :], axis=-1)
+        d_dr[~airborne, :] = np.inf
+        d_dr[:, ~airborne] = np.inf
+        np.fill_diagonal(d_dr, np.inf)
+        if self.n > 1:
+            self.min_drone_m = np.minimum(self.min_drone_m, d_dr.min(axis=1))
+        touching: set[tuple[int, str, int]] = set()
+        for kind, d in (("obstacle", d_obs), ("drone", d_dr)):
+            for i, j in zip(*np.nonzero(d < radius), strict=True):
+                key = (int(i), kind, int(j))
+                touching.add(key)
+                if key not in self._in_contact:  # one event per contact
+                    self.collisions.append(Collision(
+                        now_s, self.mission.drones[int(i)].id, kind, int(j), float(d[i, j])))
+        self._in_contact = touching
 
     def step(self, now_s: float, positions_ned: FloatArray) -> list[tuple[int, bytes]]:
         """Advance to ``now_s``; positions_ned (N, 3) true. Returns due (drone index, datagram)."""

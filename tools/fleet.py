@@ -254,6 +254,10 @@ def run_fleet(args: argparse.Namespace) -> int:
                     "--log", str(out / v["id"])]
             companions[v["id"]] = _spawn(v["id"], argv, out / v["id"] / "stdout.log")
             procs.append(companions[v["id"]])
+            if args.stagger_s > 0:
+                # On one machine, N companions importing at once starve the mock vehicles:
+                # a real fleet has a computer per drone, so start them one after another.
+                time.sleep(args.stagger_s)
         t_end = time.monotonic() + args.timeout
         _wait(companions, sim, out, t_end, mission.name, quiet=args.quiet)
     except KeyboardInterrupt:
@@ -294,6 +298,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                     help="autopilot parameter for every mock vehicle (passed to sim-vehicle)")
     ap.add_argument("--timeout", type=float, default=300.0, help="wall seconds")
+    ap.add_argument("--stagger-s", type=float, default=0.0,
+                    help="wall seconds between companion starts (large fleets on one machine)")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     signal.signal(signal.SIGTERM, _raise_interrupt)  # clean up the children on SIGTERM too

@@ -3,8 +3,9 @@
     python -m tools.fleet_bench [--sizes 5,10,20,30,40,50] [--seconds 25]
 
 For each size N, a generated mission of N drones (line abreast, 6 m apart, the fire 60 m
-north so that nobody finishes early) is flown by `tools.fleet` at speed 1 (real time) on
-PX4 mock vehicles, for a fixed wall time. A size passes when every vehicle stayed in OFFBOARD
+north, vehicles limited to 1 m/s so that nobody finishes early) is flown by `tools.fleet` at
+speed 1 (real time) on PX4 mock vehicles, the companions started 0.4 s apart, for a fixed
+wall time after the last start. A size passes when every vehicle stayed in OFFBOARD
 from its first OFFBOARD heartbeat to the end (no offboard-loss failsafe, no release) and
 every companion's setpoint stream kept at least 90 % of its nominal rate, both read from the
 companions' own tlogs (the frames they really sent and the heartbeats they really got).
@@ -13,6 +14,7 @@ companions' own tlogs (the frames they really sent and the heartbeats they reall
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import signal
 import subprocess
@@ -23,11 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
-from tools.replay import LogError, read_tlog
+from tools.replay import LogError, read_jsonl, read_tlog
 
 PX4_OFFBOARD = 6 << 16
 SETPOINT_HZ = 20.0
 END_COMMANDS = frozenset({20, 21, 176})  # NAV_RETURN_TO_LAUNCH, NAV_LAND, DO_SET_MODE
+STAGGER_S = 0.4  # between companion starts: 50 interpreters importing at once starve the mock
 
 
 def mission_text(n: int) -> str:
@@ -63,31 +66,55 @@ max_speed_m_s = 1.0
 {drones}"""
 
 
-def check_drone(logdir: Path) -> tuple[bool, float, str]:
-    """(kept OFFBOARD, setpoint rate while in OFFBOARD as a share of nominal, why not)."""
+def _signal_time_unix(logdir: Path) -> float | None:
+    """When the companion got the run's SIGTERM, on the tlog's UNIX clock (from its log)."""
+    try:
+        records = read_jsonl(logdir / "decisions.jsonl")
+    except LogError:
+        return None
+    start = next((r for r in records if r.get("record") == "start"), None)
+    end = next((r for r in records if r.get("kind") == "end"
+                and "SIG" in str(r.get("detail", ""))), None)
+    if start is None or end is None or "unix_time_s" not in start:
+        return None
+    return float(start["unix_time_s"]) + float(end["time_s"]) - float(start["time_s"])
+
+
+def check_drone(logdir: Path) -> tuple[bool, float, str, float]:
+    """(kept OFFBOARD, setpoint rate while in OFFBOARD as a share of nominal, why not,
+    seconds in OFFBOARD before the run's end)."""
     try:
         frames = read_tlog(logdir / "vehicle.tlog")
     except LogError as exc:
-        return False, 0.0, str(exc)
+        return False, 0.0, str(exc), 0.0
     sp_times = [t for t, m in frames if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     modes = [(t, m.custom_mode) for t, m in frames
              if m.get_type() == "HEARTBEAT" and m.autopilot == 12]
     offboard = [t for t, mode in modes if mode & 0xFF0000 == PX4_OFFBOARD]
     if not offboard or not sp_times:
-        return False, 0.0, "never in OFFBOARD"
+        return False, 0.0, "never in OFFBOARD", 0.0
+    with contextlib.suppress(LogError):
+        records = read_jsonl(logdir / "decisions.jsonl")
+        if not any(r.get("record") == "decision" for r in records):
+            end = next((r for r in records if r.get("record") == "end"), {})
+            return False, 0.0, str(end.get("reason", "no decision taken")), 0.0
     t_on = offboard[0]
-    # The run ends with SIGTERM: the companion then commands hold and land itself. The window
-    # closes at its first command after OFFBOARD, so only losses it did not ask for count.
+    # The run ends with SIGTERM: the companion then holds and lands. The window closes when
+    # it got the signal (or at its first end command), so only losses before that count.
     ends = [t for t, m in frames if t > t_on and m.get_type() == "COMMAND_LONG"
-            and m.command in END_COMMANDS]
-    t_off = ends[0] if ends else frames[-1][0]
+            and m.command in END_COMMANDS
+            and not (m.command == 176 and int(m.param2) == PX4_OFFBOARD >> 16)]  # a retry
+    signalled = _signal_time_unix(logdir)
+    if signalled is not None:
+        ends.append(signalled)
+    t_off = min(ends) if ends else frames[-1][0]
     lost = [t for t, mode in modes if t_on < t < t_off and mode & 0xFF0000 != PX4_OFFBOARD]
     window = [t for t in sp_times if t_on <= t <= t_off]
     span = window[-1] - window[0] if len(window) > 1 else 0.0
     rate = (len(window) - 1) / span / SETPOINT_HZ if span > 0 else 0.0
     if lost:
-        return False, rate, f"left OFFBOARD at {lost[0] - t_on:.1f} s"
-    return True, rate, ""
+        return False, rate, f"left OFFBOARD at {lost[0] - t_on:.1f} s", lost[0] - t_on
+    return True, rate, "", t_off - t_on
 
 
 def fly(n: int, seconds: float, root: Path) -> dict[str, object]:
@@ -96,10 +123,11 @@ def fly(n: int, seconds: float, root: Path) -> dict[str, object]:
     out = root / f"scale{n}"
     t0 = time.monotonic()
     fleet = subprocess.Popen([sys.executable, "-m", "tools.fleet", str(mission), "--out",
-                              str(out), "--speed", "1", "--timeout", str(seconds), "--quiet"],
+                              str(out), "--speed", "1", "--timeout", str(seconds + STAGGER_S * n),
+                              "--stagger-s", str(STAGGER_S), "--quiet"],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        fleet.wait(seconds + 240)
+        fleet.wait(seconds + STAGGER_S * n + 240)
     except subprocess.TimeoutExpired:
         fleet.send_signal(signal.SIGTERM)  # the fleet ends its own children on SIGTERM
         try:
@@ -108,12 +136,14 @@ def fly(n: int, seconds: float, root: Path) -> dict[str, object]:
             fleet.kill()
             fleet.wait()
     results = [check_drone(out / f"d{i:02d}") for i in range(n)]
-    kept = sum(1 for ok, _, _ in results if ok)
-    rates = np.array([r for _, r, _ in results])
+    kept = sum(1 for ok, _, _, _ in results if ok)
+    rates = np.array([r for _, r, _, _ in results])
+    windows = np.array([w for _, _, _, w in results])
     passed = kept == n and bool((rates >= 0.9).all())
-    why = next((w for ok, _, w in results if not ok), "")
+    why = next((w for ok, _, w, _ in results if not ok), "")
     return {"drones": n, "kept_offboard": kept, "min_rate_share": float(rates.min()),
             "median_rate_share": float(np.median(rates)), "passed": passed, "why": why,
+            "min_offboard_s": float(windows.min()), "median_offboard_s": float(np.median(windows)),
             "wall_s": round(time.monotonic() - t0, 1)}
 
 
@@ -130,6 +160,8 @@ def run(sizes: tuple[int, ...] = (5, 10, 20, 30, 40, 50), seconds: float = 25.0
             rows.append((f"fleet of {n}: setpoint rate, worst / median drone",
                          f"{r['min_rate_share']:.0%} / {r['median_rate_share']:.0%}",
                          f"of {SETPOINT_HZ:g} Hz"))
+            rows.append((f"fleet of {n}: time in OFFBOARD judged, shortest / median drone",
+                         f"{r['min_offboard_s']:.1f} / {r['median_offboard_s']:.1f}", "s"))
             if r["passed"]:
                 best = n
             else:
