@@ -22,6 +22,7 @@ import json
 import math
 import struct
 import sys
+import time
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -231,6 +232,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("logdir", type=Path)
     ap.add_argument("--mission", type=Path, help="default: the mission named in the log")
     args = ap.parse_args(argv)
+    t_start = time.perf_counter()
     logdir: Path = args.logdir
     try:
         meta_path = logdir / "meta.json"
@@ -256,6 +258,9 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     summary = flight_summary(frames, decisions, mission.drone(drone_id).system_id)
+    replay_s = time.perf_counter() - t_start
+    summary["replay_s"] = round(replay_s, 3)
+    summary["speed_vs_real_time"] = round(summary["duration_s"] / replay_s, 1) if replay_s else 0
     print(json.dumps({"drone": drone_id, **summary}, indent=2))
     if div is not None:
         print(f"replay: decision {div.k} at t={div.time_s:.3f} s diverges in {div.field}: "
