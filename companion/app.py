@@ -54,7 +54,6 @@ import contextlib
 import logging
 import math
 import signal
-import statistics
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
@@ -627,12 +626,7 @@ def run_from_args(args: argparse.Namespace) -> int:
 
 def percentile(values: list[float], q: float) -> float:
     """The q-quantile (0..1) by linear interpolation; NaN when empty."""
-    if not values:
-        return math.nan
-    if len(values) == 1:
-        return values[0]
-    return statistics.quantiles(values, n=1000, method="inclusive")[
-        min(998, max(0, round(q * 1000) - 1))]
+    return float(np.quantile(values, q)) if values else math.nan
 
 
 __all__ = ["Companion", "RunConfig", "percentile", "run_from_args"]
