@@ -51,6 +51,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import json
 import logging
 import math
 import signal
@@ -310,8 +311,6 @@ class Companion:
         if self.mlog is not None:
             rec: dict[str, Any]
             try:
-                import json
-
                 rec = {"datagram": json.loads(data.decode("utf-8"))}
             except (UnicodeDecodeError, ValueError):
                 rec = {"raw": data.decode("utf-8", "replace")}
