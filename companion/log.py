@@ -108,11 +108,30 @@ class MissionLog:
                 f.close()
 
 
-def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
-    """Read back a JSON-lines log (NaN/Infinity accepted as written)."""
+def read_jsonl(path: str | Path, *, skip_bad: bool = False) -> list[dict[str, Any]]:
+    """Read back a JSON-lines log (NaN/Infinity accepted as written).
+
+    A line that is not a JSON object raises ValueError naming the file, the line and whether
+    it is a cut last line (a process killed mid-write) or corruption; with ``skip_bad`` such
+    lines are skipped instead (for tools that draw or summarise what is there).
+    """
+    text = Path(path).read_text(encoding="utf-8")
+    lines = text.split("\n")
     out: list[dict[str, Any]] = []
-    with open(path, encoding="utf-8") as f:
-        for line in f:
-            if line.strip():
-                out.append(json.loads(line))
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError as exc:
+            if skip_bad:
+                continue
+            cut = n == len(lines) and not text.endswith("\n")
+            what = "truncated last line" if cut else "corrupt line"
+            raise ValueError(f"{path}:{n}: {what} ({exc.msg})") from None
+        if not isinstance(rec, dict):
+            if skip_bad:
+                continue
+            raise ValueError(f"{path}:{n}: not a JSON object")
+        out.append(rec)
     return out

@@ -29,6 +29,7 @@ import numpy as np
 from tqdm import tqdm
 
 from companion.core import EXPLORE, distance_to_segments, ring_segments
+from companion.log import read_jsonl
 from companion.mission import Mission, MissionError, load
 from sim_vehicle import world
 from tools._ports import free_block
@@ -81,13 +82,8 @@ def _raise_interrupt(signum: int, _frame: object) -> None:
 
 
 def _read_jsonl(path: Path) -> list[dict[str, Any]]:
-    out = []
-    if not path.exists():
-        return out
-    for line in path.read_text(encoding="utf-8").splitlines():
-        with contextlib.suppress(json.JSONDecodeError):  # a last line cut by a kill
-            out.append(json.loads(line))
-    return out
+    """What a log holds so far; a line cut by a kill is skipped, a missing log is empty."""
+    return read_jsonl(path, skip_bad=True) if path.exists() else []
 
 
 def _count_lines(path: Path) -> int:

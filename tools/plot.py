@@ -36,6 +36,8 @@ from matplotlib.axes import Axes
 from numpy.typing import NDArray
 from shapely.geometry import Polygon
 
+from companion.log import read_jsonl
+
 FloatArray = NDArray[np.float64]
 
 # UAV-1 red and UAV-2 yellow as in the paper; further drones continue the cycle.
@@ -234,21 +236,9 @@ def scene_from_mission(mission_path: str | Path, episode: int = 0) -> tuple[str,
     return mission.name, scene
 
 
-def _jsonl(path: Path) -> list[dict[str, object]]:
-    out = []
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:  # a last line cut by a kill: draw what is there
-            continue
-        if isinstance(rec, dict):
-            out.append(rec)
-    return out
-
-
 def scene_from_fleet(out_dir: Path) -> tuple[str, Scene]:
     """A fleet run's folder (its ``world.jsonl``: the truth) -> Scene of the flown paths."""
-    records = _jsonl(out_dir / "world.jsonl")
+    records = read_jsonl(out_dir / "world.jsonl", skip_bad=True)
     header = next((r for r in records if r.get("event") == "header"), None)
     if header is None:
         raise ValueError(f"{out_dir}/world.jsonl: no header record")
@@ -293,7 +283,7 @@ def scene_from_fleet(out_dir: Path) -> tuple[str, Scene]:
 
 def scene_from_drone_log(logdir: Path) -> tuple[str, Scene]:
     """One drone's mission log -> Scene: its cells as decided, what it perceived."""
-    decisions = [d for d in _jsonl(logdir / "decisions.jsonl") if "k" in d]
+    decisions = [d for d in read_jsonl(logdir / "decisions.jsonl", skip_bad=True) if "k" in d]
     if not decisions:
         raise ValueError(f"{logdir}/decisions.jsonl: no decision records")
     cells = [decisions[0]["observation"]["position"]] + [d["target"] for d in decisions]

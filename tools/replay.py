@@ -33,6 +33,7 @@ import numpy as np
 from companion.core import EXPLORE, Observation, initial_state, ring_segments, step
 from companion.core.actions import Action
 from companion.core.streams import planner_keys, uniform
+from companion.log import read_jsonl as log_jsonl
 from companion.mission import Mission, MissionError, load
 from companion.wire.codec import Codec
 
@@ -53,24 +54,13 @@ class Divergence:
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
+    """The log's records; LogError names the file and line of a missing or broken log."""
     if not path.exists():
         raise LogError(f"{path}: missing")
-    out = []
-    text = path.read_text(encoding="utf-8", errors="strict")
-    lines = text.split("\n")
-    for n, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError as exc:
-            last = n == len(lines) or (n == len(lines) - 1 and lines[-1] == "")
-            what = "truncated last line" if last and not text.endswith("\n") else "corrupt line"
-            raise LogError(f"{path}:{n}: {what} ({exc.msg})") from None
-        if not isinstance(rec, dict):
-            raise LogError(f"{path}:{n}: not a JSON object")
-        out.append(rec)
-    return out
+    try:
+        return log_jsonl(path)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise LogError(str(exc)) from None
 
 
 def _arr(x: Any, shape_tail: tuple[int, ...]) -> np.ndarray:

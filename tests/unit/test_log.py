@@ -103,3 +103,19 @@ def test_each_record_is_flushed_before_close(tmp_path: Path) -> None:
 def test_unloggable_value_is_an_error(tmp_path: Path) -> None:
     with MissionLog(tmp_path) as log, pytest.raises(TypeError, match="cannot log"):
         log.decision({"x": object()})
+
+
+def test_read_jsonl_names_a_cut_line_or_skips_it(tmp_path):
+    from companion.log import read_jsonl
+
+    path = tmp_path / "x.jsonl"
+    path.write_text('{"a": 1}\n{"b": 2}\n{"c": ')
+    with pytest.raises(ValueError, match=r"x.jsonl:3: truncated last line"):
+        read_jsonl(path)
+    assert read_jsonl(path, skip_bad=True) == [{"a": 1}, {"b": 2}]
+    path.write_text('{"a": 1}\nnot json\n{"b": 2}\n')
+    with pytest.raises(ValueError, match=r"x.jsonl:2: corrupt line"):
+        read_jsonl(path)
+    path.write_text('[1, 2]\n')
+    with pytest.raises(ValueError, match="not a JSON object"):
+        read_jsonl(path)
