@@ -124,7 +124,8 @@ def run(
         pos = dec.target.reshape(-1, n, 2)
         if mission.obstacles.mobile:
             obstacles = world.walk_obstacles(obstacles, mission.seed, ids[act], t, r)
-        front = world.fire_segments(mission, (t + 1) * period)
+        if moving:  # a static fire's segments stay those of t = 0
+            front = world.fire_segments(mission, (t + 1) * period)
 
         near_obs, near_dr = world.min_distances(pos, obstacles)
         min_obs[act] = np.minimum(min_obs[act], near_obs)

@@ -107,11 +107,12 @@ def summarise(mission: Mission, out: Path, exit_codes: dict[str, int]) -> dict[s
     airborne_from: list[float | None] = [None] * n
     min_obs = np.full(n, np.inf)
     min_dr = np.full(n, np.inf)
+    seg0 = ring_segments([np.asarray(r) for r in header["front_t0"]]) if header else None
     for rec in truths:
         t = rec["t_s"]
         pos = np.asarray(rec["drones"], dtype=np.float64)
-        rings = rec.get("front") or header.get("front_t0")
-        seg = ring_segments([np.asarray(r) for r in rings])
+        # A static fire is only in the header; a moving one is in every snapshot.
+        seg = ring_segments([np.asarray(r) for r in rec["front"]]) if "front" in rec else seg0
         d_front = distance_to_segments(pos[:, None, :2], seg)[:, 0]
         obst = np.asarray(rec["obstacles"], dtype=np.float64).reshape(-1, 2)
         for i in range(n):

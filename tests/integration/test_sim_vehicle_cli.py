@@ -19,6 +19,7 @@ from pymavlink import mavutil
 from companion.mission import load
 from sim_vehicle.cli import build_vehicles
 from sim_vehicle.server import MockVehicleServer
+from tools._ports import free_block
 
 pytestmark = pytest.mark.integration
 BIN = Path(sys.executable).parent
@@ -42,12 +43,6 @@ def _udp_block(n: int) -> list[socket.socket]:
     raise RuntimeError("no block of free UDP ports")
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _stop(proc: subprocess.Popen) -> int:
     if proc.poll() is None:
         os.killpg(proc.pid, signal.SIGTERM)
@@ -63,7 +58,7 @@ def test_cli_serves_px4_vehicles_and_perception(tmp_path):
     socks = _udp_block(2)
     for s in socks:
         s.settimeout(5.0)
-    mav_port = _free_port()
+    mav_port = free_block(1)
     ready = tmp_path / "ready.json"
     proc = subprocess.Popen(
         [str(BIN / "sim-vehicle"), "missions/fig2.toml", "--speed", "2",
