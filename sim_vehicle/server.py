@@ -19,6 +19,7 @@ Use from tests and from the world (one event loop, no threads)::
 127.0.0.1:p before it hears anyone (``None``: only learn). Time: one ``SimClock`` turns the
 injected wall clock (``time.monotonic`` by default) into sim seconds at ``speed`` times wall
 time; vehicles, streams, faults and step hooks all read it, so ``--speed K`` is consistent.
+A host stall longer than 0.1 s pauses sim time instead of skipping it (see ``SimClock``).
 Stream intervals, fault periods and delays are sim time.
 
 Faults (``Faults``) apply per frame on the way out and per datagram on the way in (UDP),
@@ -165,17 +166,39 @@ def read_signing_key(path: str | Path) -> bytes:
 
 
 class SimClock:
-    """Sim seconds since start, ``speed`` times faster than the injected wall clock."""
+    """Sim seconds since start, ``speed`` times the injected wall clock, pausing over stalls.
 
-    def __init__(self, speed: float = 1.0, wall: Callable[[], float] = time.monotonic) -> None:
+    A gap longer than ``max_gap_wall_s`` between two readings advances sim time by only
+    ``max_gap_wall_s``: like PX4 SITL in lockstep, a host that stalls (a loaded CI runner, a
+    VM descheduled for half a second) slows the simulation down instead of jumping it ahead,
+    so the vehicle never sees a setpoint gap its client did not make. The time given up is
+    kept in ``paused_wall_s``. The server reads the clock every physics step, so in normal
+    running no gap comes near the limit.
+    """
+
+    def __init__(self, speed: float = 1.0, wall: Callable[[], float] = time.monotonic,
+                 max_gap_wall_s: float = 0.1) -> None:
         if speed <= 0.0:
             raise ValueError("speed must be positive")
+        if max_gap_wall_s <= 0.0:
+            raise ValueError("max_gap_wall_s must be positive")
         self.speed = speed
+        self.max_gap_wall_s = max_gap_wall_s
+        self.paused_wall_s = 0.0
         self._wall = wall
-        self._t0 = wall()
+        self._last_wall_s = wall()
+        self._sim_s = 0.0
 
     def now_s(self) -> float:
-        return (self._wall() - self._t0) * self.speed
+        wall_s = self._wall()
+        gap_s = wall_s - self._last_wall_s
+        if gap_s > self.max_gap_wall_s:
+            self.paused_wall_s += gap_s - self.max_gap_wall_s
+            gap_s = self.max_gap_wall_s
+        if gap_s > 0.0:
+            self._sim_s += gap_s * self.speed
+            self._last_wall_s = wall_s
+        return self._sim_s
 
     def wall_s(self, sim_s: float) -> float:
         return sim_s / self.speed

@@ -99,11 +99,14 @@ async def test_fuzz_does_not_crash_and_good_client_keeps_flying() -> None:
                 fuzzer.sendto(b"".join(frames[i : i + FRAMES_PER_DATAGRAM]), server.address(0))
                 await asyncio.sleep(0)  # let the server read, as a paced attacker would
 
-            arrived = asyncio.Event()
+            # Wait for arrival, or for the vehicle leaving OFFBOARD, which fails at once below.
+            settled = asyncio.Event()
             server.add_step_hook(
-                lambda _now_s: arrived.set()
-                if math.dist(vehicle.position_ned, TARGET) < 0.3 else None)
-            await asyncio.wait_for(arrived.wait(), 20.0)
+                lambda _now_s: settled.set()
+                if math.dist(vehicle.position_ned, TARGET) < 0.3
+                or vehicle.mode != Px4Mode.OFFBOARD else None)
+            await asyncio.wait_for(settled.wait(), 20.0)
+            assert vehicle.mode == Px4Mode.OFFBOARD, vehicle.events
             counters = server.counters(0)
             rejected = (counters.bad_crc + counters.unknown_msg + counters.malformed
                         + counters.garbage_bytes_events)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import socket
+import time
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -96,5 +97,33 @@ async def test_offboard_loss_triggers_configured_action(action: int, expected: P
             switched_s = next(t for t, e in reversed(vehicle.events) if e.startswith("failsafe"))
             assert vehicle.mode == expected
             assert abs((switched_s - last_setpoint_s) - 1.0) <= 0.2
+        finally:
+            client.close()
+
+
+@pytest.mark.asyncio
+async def test_a_host_stall_pauses_sim_time_instead_of_failing_offboard() -> None:
+    """The event loop blocked for 0.6 s wall (2.4 s of sim at speed 4, past COM_OF_LOSS_T)
+    while the client streams from the same loop: the vehicle stays in OFFBOARD."""
+    vehicle = Vehicle(Personality.PX4, params={"COM_OF_LOSS_T": 1.0})
+    async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
+        client = RawClient(server.address(0))
+        try:
+            client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            start_s = server.now_s()
+            while server.now_s() - start_s < 1.5:
+                client.setpoint(3.0, 0.0, -3.0)
+                await asyncio.sleep(0.1 / SPEED)
+            client.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+            await _wait(server, lambda: vehicle.mode == Px4Mode.OFFBOARD, 2.0)
+
+            time.sleep(0.6)  # noqa: ASYNC251 -- the stall under test: the whole loop descheduled
+            stalled_s = server.now_s()
+            for _ in range(10):
+                client.setpoint(3.0, 0.0, -3.0)
+                await asyncio.sleep(0.1 / SPEED)
+            assert vehicle.mode == Px4Mode.OFFBOARD, vehicle.events
+            assert server.clock.paused_wall_s >= 0.45
+            assert stalled_s - start_s < 1.5 + 1.0  # sim did not jump the 2.4 s of the stall
         finally:
             client.close()
