@@ -51,7 +51,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import json
 import logging
 import math
 import signal
@@ -261,6 +260,7 @@ class Companion:
         assert self.pilot is not None
         if self.mission.companion.retake_control:
             self.log.warning("%s: taking control back (retake_control)", why)
+            self._record("event", kind="retake", why=why)
             self.link.send_command(external_control_mode_command(self.link.vehicle.autopilot),
                                    now)
             self._link_wake.set()
@@ -309,11 +309,9 @@ class Companion:
         now = self.clock()
         item = self.feed.receive(data, now)
         if self.mlog is not None:
-            rec: dict[str, Any]
-            try:
-                rec = {"datagram": json.loads(data.decode("utf-8"))}
-            except (UnicodeDecodeError, ValueError):
-                rec = {"raw": data.decode("utf-8", "replace")}
+            doc = self.feed.last_document
+            rec: dict[str, Any] = ({"datagram": doc} if doc is not None
+                                   else {"raw": data.decode("utf-8", "replace")})
             if isinstance(item, Rejection):
                 rec.update(accepted=False, reason=item.reason, detail=item.detail)
             else:

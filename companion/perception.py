@@ -98,8 +98,7 @@ def _pairs(raw: list[Any], key: str) -> FloatArray:
     return out
 
 
-def decode(data: bytes, drone_id: str, area: Area | None, now_s: float) -> Percept:
-    """Validate one datagram; raise `_Invalid` with a reason code. `seq` order is the feed's."""
+def _parse(data: bytes) -> dict[str, Any]:
     try:
         # NaN and Infinity parse (Python's json accepts them) and are then rejected by name.
         doc = json.loads(data.decode("utf-8"))
@@ -107,6 +106,15 @@ def decode(data: bytes, drone_id: str, area: Area | None, now_s: float) -> Perce
         raise _Invalid("json", f"not UTF-8 JSON: {exc}") from None
     if not isinstance(doc, dict):
         raise _Invalid("json", "not a JSON object")
+    return doc
+
+
+def decode(data: bytes, drone_id: str, area: Area | None, now_s: float) -> Percept:
+    """Validate one datagram; raise `_Invalid` with a reason code. `seq` order is the feed's."""
+    return _validate(_parse(data), drone_id, area, now_s)
+
+
+def _validate(doc: dict[str, Any], drone_id: str, area: Area | None, now_s: float) -> Percept:
     for key in ("schema", "drone_id", "seq", "stamp_s", "obstacles", "drones", "front"):
         if key not in doc:
             raise _Invalid("key", f"missing key {key!r}")
@@ -155,10 +163,15 @@ class PerceptionFeed:
     accepted: int = 0
     rejected: Counter[str] = field(default_factory=Counter)
     last_rejection: Rejection | None = None
+    # The JSON object of the last datagram, accepted or not; None when it did not parse.
+    # Kept so that the mission log records it without parsing the datagram a second time.
+    last_document: dict[str, Any] | None = None
 
     def receive(self, data: bytes, now_s: float) -> Percept | Rejection:
+        self.last_document = None
         try:
-            percept = decode(data, self.drone_id, self.area, now_s)
+            self.last_document = _parse(data)
+            percept = _validate(self.last_document, self.drone_id, self.area, now_s)
         except _Invalid as exc:
             return self._reject(Rejection(now_s, exc.reason, exc.detail))
         last = self.latest

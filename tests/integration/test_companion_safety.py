@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.app import EXIT_RELEASED, Companion
+from companion.app import EXIT_BRINGUP, EXIT_RELEASED, Companion
 from companion.log import read_jsonl
 from companion.perception import datagram
 from companion.pilot import PilotPhase
@@ -201,3 +201,91 @@ async def test_signed_link_flies(tmp_path: Path) -> None:
         assert server.counters(0).bad_signature == 0
         assert companion.codec.stats.bad_signature == 0
     assert not vehicle.armed
+
+
+class _GroundStation:
+    """A second client on the vehicle's UDP port that sends COMMAND_LONGs, as a pilot's GCS."""
+
+    def __init__(self, server: MockVehicleServer) -> None:
+        self.codec = Codec(255, 190)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.addr = server.address(0)
+
+    def command(self, spec: L.CommandSpec) -> None:
+        msg = L.dialect.MAVLink_command_long_message(1, 1, spec.command, 0, *spec.params)
+        self.sock.sendto(self.codec.encode(msg), self.addr)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.mark.asyncio
+async def test_retake_control_takes_the_vehicle_back_and_finishes(tmp_path: Path) -> None:
+    mission = flight_mission(tmp_path, seed=3, extra="retake_control = true")
+    vehicle = Vehicle(Personality.PX4, system_id=1, params=PX4_TEST_PARAMS)
+    async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
+        companion = Companion(run_config(mission, server, tmp_path / "log"))
+        gcs = _GroundStation(server)
+        seen_loiter = []
+
+        async def take_over(_sender: PerceptionSender) -> None:
+            await _until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
+                         "the first decision")
+            gcs.command(L.set_mode_command(
+                L.Autopilot.PX4, L.px4_custom_mode(L.PX4_MAIN_AUTO, L.PX4_SUB_AUTO_LOITER),
+                "AUTO.LOITER"))
+            await _until(lambda: vehicle.mode == Px4Mode.AUTO_LOITER, 3.0, "the pilot's mode")
+            seen_loiter.append(True)
+            await _until(lambda: vehicle.mode == Px4Mode.OFFBOARD, 5.0, "OFFBOARD again")
+
+        try:
+            code = await run_companion_with_sender(companion, server, mission, 40.0,
+                                                   during=take_over)
+        finally:
+            gcs.close()
+        assert seen_loiter
+        assert code == 0
+        assert not vehicle.armed
+        assert server.true_position(0)[0] >= 7.0 - 0.5  # it still reached the zone
+    records = read_jsonl(tmp_path / "log" / "decisions.jsonl")
+    kinds = [r.get("kind") for r in records]
+    assert "retake" in kinds
+    assert "released" not in kinds
+
+
+@pytest.mark.asyncio
+@pytest.mark.parametrize("personality", [Personality.PX4, Personality.ARDUPILOT])
+async def test_end_action_return_flies_home_and_disarms(tmp_path: Path,
+                                                        personality: Personality) -> None:
+    mission = flight_mission(tmp_path, seed=3, extra='end_action = "return"')
+    vehicle = Vehicle(personality, system_id=1,
+                      params=PX4_TEST_PARAMS if personality is Personality.PX4 else None)
+    async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
+        companion = Companion(run_config(mission, server, tmp_path / "log"))
+        code = await run_companion_with_sender(companion, server, mission, 60.0)
+        assert code == 0
+        assert not vehicle.armed
+        north_m, east_m, _ = server.true_position(0)
+        assert abs(north_m) < 1.0  # back over the launch point, not in the zone
+        assert abs(east_m) < 1.0
+        assert vehicle.altitude_m < 0.1
+    ends = [r for r in read_jsonl(tmp_path / "log" / "decisions.jsonl") if r["record"] == "end"]
+    assert ends
+    assert ends[-1]["action"] == "return"
+    assert ends[-1]["disarmed"] is True
+
+
+@pytest.mark.asyncio
+async def test_a_wrong_signing_key_never_brings_the_vehicle_up(tmp_path: Path) -> None:
+    """Vehicle and companion with different keys: each drops the other's frames, nothing arms."""
+    mission = flight_mission(tmp_path, seed=3)
+    vehicle = Vehicle(Personality.PX4, system_id=1, params=PX4_TEST_PARAMS)
+    async with MockVehicleServer([vehicle], ports=0, speed=SPEED,
+                                 signing_key=bytes(range(32))) as server:
+        companion = Companion(run_config(mission, server, tmp_path / "log",
+                                         signing_key=bytes(range(1, 33)), vehicle_wait_s=2.0))
+        code = await run_companion_with_sender(companion, server, mission, 20.0)
+        assert code == EXIT_BRINGUP
+        assert companion.codec.stats.bad_signature > 0
+        assert not vehicle.armed
+        assert vehicle.setpoint is None

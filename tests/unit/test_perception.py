@@ -114,3 +114,14 @@ def test_datagram_round_trip() -> None:
     got = feed.receive(data, 0.0)
     assert isinstance(got, Percept)
     np.testing.assert_array_equal(got.obstacles, [[1.0, 2.0]])
+
+
+def test_the_last_document_is_kept_for_the_log_accepted_or_not() -> None:
+    feed = PerceptionFeed("uav1", area=AREA)
+    feed.receive(_bytes(_doc(seq=4)), 1.0)
+    assert feed.last_document == _doc(seq=4)
+    feed.receive(_bytes(_doc(seq=5, drone_id="uav2")), 1.1)  # parsed, then rejected
+    assert feed.last_document is not None
+    assert feed.last_document["drone_id"] == "uav2"
+    feed.receive(b"{not json", 1.2)
+    assert feed.last_document is None
