@@ -178,7 +178,11 @@ def _table(summary: dict[str, Any]) -> str:
     widths = [max(len(h), *(len(r[k]) for r in rows)) for k, h in enumerate(head)]
     lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths, strict=True))]
     lines += ["  ".join(x.ljust(w) for x, w in zip(r, widths, strict=True)) for r in rows]
-    lines.append(f"success: {summary['success']}   front coverage: {summary['front_coverage']:.0%}"
+    # Say why a run is not a success: success needs every drone in the zone with no collision.
+    why = [f"{did} {'collided' if v['collisions'] else 'never reached the zone'}"
+           for did, v in summary["drones"].items() if v["collisions"] or not v["reached_zone"]]
+    lines.append(f"success: {summary['success']}{' (' + ', '.join(why) + ')' if why else ''}"
+                 f"   front coverage: {summary['front_coverage']:.0%}"
                  f" (sensor radius {summary['sensor_radius_m']:g} m)")
     return "\n".join(lines)
 
