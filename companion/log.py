@@ -29,6 +29,11 @@ TLOG_NAME = "vehicle.tlog"
 PERCEPTION_NAME = "perception.jsonl"
 DECISIONS_NAME = "decisions.jsonl"
 
+#: The decisions-log event kinds that count as a failsafe: each time the companion stopped
+#: flying the plan (a hold on stale or invalid perception or a link down, the link lost,
+#: control taken by someone else). tools.fleet and tools.replay count the same ones.
+FAILSAFE_EVENT_KINDS = frozenset({"hold", "link_lost", "released"})
+
 _TIMESTAMP = struct.Struct(">Q")
 
 

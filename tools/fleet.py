@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import ctypes
 import json
 import math
 import os
@@ -29,13 +30,12 @@ import numpy as np
 from tqdm import tqdm
 
 from companion.core import EXPLORE, distance_to_segments, ring_segments
-from companion.log import read_jsonl
+from companion.log import FAILSAFE_EVENT_KINDS, read_jsonl
 from companion.mission import Mission, MissionError, load
 from sim_vehicle import world
 from tools._ports import free_block
 
 BIN = Path(sys.executable).parent
-FAILSAFE_KINDS = frozenset({"hold", "link_lost", "released"})
 
 
 @dataclass
@@ -46,12 +46,24 @@ class Proc:
     log_file: Any = field(repr=False, default=None)
 
 
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM it when the fleet process dies, even by SIGKILL,
+    so that no sim-vehicle or companion is left flying with nobody to stop it (Linux only;
+    elsewhere the fleet's own signal handling is all there is)."""
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+
+
 def _spawn(name: str, argv: list[str], log_path: Path) -> Proc:
     log_path.parent.mkdir(parents=True, exist_ok=True)
     f = log_path.open("wb")
     # A new session per child: the whole group is signalled on the way out.
     p = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                         start_new_session=True)
+                         start_new_session=True, preexec_fn=_die_with_parent)
     return Proc(name, p, log_path, f)
 
 
@@ -133,10 +145,8 @@ def summarise(mission: Mission, out: Path, exit_codes: dict[str, int]) -> dict[s
         decisions = _read_jsonl(out / did / "decisions.jsonl")
         made = [d for d in decisions if d.get("record") == "decision"]
         explored = sum(1 for d in made if d.get("phase") == EXPLORE)
-        # Each time the companion stopped flying the plan: a hold (stale or invalid
-        # perception, link down), the link lost, or control taken by someone else.
         failsafes = [d for d in decisions if d.get("record") == "event"
-                     and d.get("kind") in FAILSAFE_KINDS]
+                     and d.get("kind") in FAILSAFE_EVENT_KINDS]
         t0 = airborne_from[i]
         drones[did] = {
             "reached_zone": reached_t[i] is not None,
@@ -188,8 +198,8 @@ def _table(summary: dict[str, Any]) -> str:
 
 
 def _wait(companions: dict[str, Proc], sim: Proc, out: Path, t_end: float, name: str,
-          quiet: bool) -> None:
-    """Until every companion has exited or the time is up; progress on stderr.
+          quiet: bool) -> bool:
+    """Until every companion has exited (True) or the time is up (False); progress on stderr.
 
     A terminal gets a live bar; a log (CI, a pipe) gets one plain line every 5 s.
     """
@@ -210,10 +220,11 @@ def _wait(companions: dict[str, Proc], sim: Proc, out: Path, t_end: float, name:
                       f"done, {decided} decision-log lines", file=sys.stderr, flush=True)
                 next_line = time.monotonic() + 5.0
             if len(done) == n:
-                return
+                return True
             if sim.popen.poll() is not None:
                 raise RuntimeError(f"sim-vehicle exited early; see {sim.log_path}")
             time.sleep(0.25)
+        return False
     finally:
         bar.close()
 
@@ -238,6 +249,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     procs: list[Proc] = []
     exit_codes: dict[str, int] = {}
     interrupted = False
+    finished = False
     try:
         sim = _spawn("sim-vehicle", sim_argv, out / "sim-vehicle.log")
         procs.append(sim)
@@ -260,7 +272,7 @@ def run_fleet(args: argparse.Namespace) -> int:
                 # a real fleet has a computer per drone, so start them one after another.
                 time.sleep(args.stagger_s)
         t_end = time.monotonic() + args.timeout
-        _wait(companions, sim, out, t_end, mission.name, quiet=args.quiet)
+        finished = _wait(companions, sim, out, t_end, mission.name, quiet=args.quiet)
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -273,7 +285,8 @@ def run_fleet(args: argparse.Namespace) -> int:
         exit_codes.update(_stop_all(companions_only))
         _stop_all([p for p in procs if p.name == "sim-vehicle"])
     summary = summarise(mission, out, exit_codes)
-    summary["timed_out"] = any(code not in (0,) for code in exit_codes.values())
+    # The companions' own exit codes are per drone in the summary; this is the fleet's limit.
+    summary["timed_out"] = not finished and not interrupted
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     try:
         from tools.plot import draw_fleet
@@ -284,7 +297,13 @@ def run_fleet(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(_table(summary))
         print(f"outputs: {out}/summary.json, {out}/paths.png, {out}/<drone>/")
-    return 130 if interrupted else 0
+    if interrupted:
+        return 130
+    if summary["timed_out"]:
+        print(f"fleet: the mission did not end within --timeout {args.timeout:g} s",
+              file=sys.stderr)
+        return 1
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -303,7 +322,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="wall seconds between companion starts (large fleets on one machine)")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
-    signal.signal(signal.SIGTERM, _raise_interrupt)  # clean up the children on SIGTERM too
+    # Clean up the children on SIGTERM and SIGHUP (a closed terminal) as on Ctrl-C.
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    signal.signal(signal.SIGHUP, _raise_interrupt)
     try:
         return run_fleet(args)
     except MissionError as exc:

@@ -20,7 +20,6 @@ drone's decisions and perception), drawn by the same
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -281,38 +280,77 @@ def scene_from_fleet(out_dir: Path) -> tuple[str, Scene]:
     return str(header["mission"]), scene
 
 
+def rings_from_segments(segments: object) -> list[FloatArray]:
+    """The companion logs the front as segments (S, 2, 2), ring after ring, each ring's
+    segments head to tail; chain them back into rings of points."""
+    segs = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 2)
+    rings: list[FloatArray] = []
+    current: list[FloatArray] = []
+    for a, b in segs:
+        if current and not np.array_equal(current[-1], a):
+            rings.append(np.asarray(current))  # a new ring starts where the last one did not end
+            current = []
+        if not current:
+            current.append(a)
+        current.append(b)
+        if np.array_equal(b, current[0]):
+            rings.append(np.asarray(current[:-1]))
+            current = []
+    if current:
+        rings.append(np.asarray(current))
+    bad = [len(r) for r in rings if len(r) < 3]
+    if bad:
+        raise ValueError(f"front segments do not form rings (a ring of {bad[0]} points)")
+    return rings
+
+
+def _mission_margin(start: dict[str, object], logdir: Path) -> float | None:
+    """The safety margin of the mission file the log names (relative paths: to the working
+    directory, as the companion was run, then to the log's own folder); None if unreadable."""
+    from companion.mission import MissionError, load
+
+    raw = start.get("mission_path")
+    if not isinstance(raw, str):
+        return None
+    for path in (Path(raw), logdir / raw):
+        try:
+            return load(path).fire.safety_margin_m
+        except (OSError, MissionError, ValueError):
+            continue
+    return None
+
+
 def scene_from_drone_log(logdir: Path) -> tuple[str, Scene]:
     """One drone's mission log -> Scene: its cells as decided, what it perceived."""
-    decisions = [d for d in read_jsonl(logdir / "decisions.jsonl", skip_bad=True) if "k" in d]
+    records = read_jsonl(logdir / "decisions.jsonl", skip_bad=True)
+    decisions = [d for d in records if d.get("record") == "decision" and "k" in d]
     if not decisions:
         raise ValueError(f"{logdir}/decisions.jsonl: no decision records")
-    cells = [decisions[0]["observation"]["position"]] + [d["target"] for d in decisions]
-    first, last = decisions[0]["observation"], decisions[-1]["observation"]
-    rings0 = [np.asarray(r, dtype=np.float64) for r in first["front"]]
-    rings1 = [np.asarray(r, dtype=np.float64) for r in last["front"]]
+    start = next((r for r in records if r.get("record") == "start"), {})
+    try:
+        cells = [decisions[0]["observation"]["position"]] + [d["target"] for d in decisions]
+        first, last = decisions[0]["observation"], decisions[-1]["observation"]
+        rings0 = rings_from_segments(first["front"])
+        rings1 = rings_from_segments(last["front"])
+        seen = np.asarray(first["obstacles"], dtype=np.float64).reshape(-1, 2)
+        path = np.asarray(cells, dtype=np.float64).reshape(-1, 2)
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise ValueError(f"{logdir}/decisions.jsonl: a malformed decision record ({exc})") \
+            from None
     moved = len(rings0) != len(rings1) or any(
         not np.array_equal(a, b) for a, b in zip(rings0, rings1, strict=False))
-    seen = np.asarray(first["obstacles"], dtype=np.float64).reshape(-1, 2)
-    name = logdir.name
-    meta_path = logdir / "meta.json"
-    margin, label = 0.0, name
-    if meta_path.exists():
-        meta = json.loads(meta_path.read_text())
-        label = str(meta.get("drone_id", name))
-        try:
-            from companion.mission import load
-
-            margin = load(meta["mission_path"]).fire.safety_margin_m
-        except (KeyError, OSError, ValueError):
-            margin = 0.0
+    label = str(start.get("drone_id", logdir.name))
+    margin = _mission_margin(start, logdir)
+    zone_note = "" if margin is not None else "; mission file not found: no safety zone drawn"
     scene = Scene(
         fronts=[rings0, rings1] if moved else [rings1],
         obstacles_true=np.zeros((0, 2)),
         obstacles_believed=[seen],
-        paths=[np.asarray(cells, dtype=np.float64).reshape(-1, 2)],
-        safety_margin_m=margin,
+        paths=[path],
+        safety_margin_m=margin or 0.0,
         drone_labels=[label],
-        title=f"{label}: {len(decisions)} decisions (cells as decided; obstacles as perceived)",
+        title=f"{label}: {len(decisions)} decisions\n(cells as decided; obstacles as first "
+              f"perceived{zone_note})",
     )
     return label, scene
 

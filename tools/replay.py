@@ -10,7 +10,8 @@ geofence clamp), and the draws of the mission's planner stream at counter k + 1;
 ``companion.core.step`` from the initial state and compares phase, action, Q, p0 and target.
 
 Exit 0: every decision reproduced exactly. Exit 1: the first divergence (decision number,
-time, expected, got). Exit 2: a missing, truncated or corrupt log, said in one line. The tlog
+time, expected, got). Exit 2: a missing, truncated or corrupt log, said in one line, including
+a log cut cleanly between records (no ``end`` record, or a tlog that stops before it). The tlog
 also gives a flight summary: duration, distance flown, decisions by phase, mode changes and
 failsafes.
 """
@@ -33,6 +34,7 @@ import numpy as np
 from companion.core import EXPLORE, Observation, initial_state, ring_segments, step
 from companion.core.actions import Action
 from companion.core.streams import planner_keys, uniform
+from companion.log import FAILSAFE_EVENT_KINDS
 from companion.log import read_jsonl as log_jsonl
 from companion.mission import Mission, MissionError, load
 from companion.wire.codec import Codec
@@ -179,6 +181,31 @@ def read_tlog(path: Path) -> list[tuple[float, Any]]:
     return out
 
 
+#: How much earlier than the decisions log's end record the tlog may stop (wall seconds):
+#: the companion records the end, then closes the link within a few hundred milliseconds.
+TLOG_END_SLACK_S = 2.0
+
+
+def completeness(decisions: list[dict[str, Any]], frames: list[tuple[float, Any]],
+                 logdir: Path) -> str | None:
+    """Why the log is incomplete, or None. Every exit path of the companion writes an ``end``
+    record last; the tlog, cut at a frame boundary, is caught by its last frame's time."""
+    if not any(d.get("record") == "end" for d in decisions):
+        return (f"{logdir}/decisions.jsonl ends without its end record: the log is cut, or "
+                "the companion died before writing it")
+    start = next((d for d in decisions if d.get("record") == "start"), None)
+    end = next(d for d in reversed(decisions) if d.get("record") == "end")
+    try:
+        end_unix_s = (float(start["unix_time_s"]) + float(end["time_s"])
+                      - float(start["time_s"])) if start is not None else None
+    except (KeyError, TypeError, ValueError):
+        end_unix_s = None
+    if end_unix_s is not None and frames and frames[-1][0] < end_unix_s - TLOG_END_SLACK_S:
+        return (f"{logdir}/vehicle.tlog stops {end_unix_s - frames[-1][0]:.1f} s before the "
+                "mission's end record: the tlog is truncated")
+    return None
+
+
 def flight_summary(frames: list[tuple[float, Any]], decisions: list[dict[str, Any]],
                    vehicle_system_id: int) -> dict[str, Any]:
     ours = [(t, m) for t, m in frames if m.get_srcSystem() == vehicle_system_id]
@@ -211,8 +238,10 @@ def flight_summary(frames: list[tuple[float, Any]], decisions: list[dict[str, An
         "decisions": len(made),
         "decisions_by_phase": dict(phases),
         "mode_changes": max(0, len(modes) - 1),
-        "failsafes": len(failsafe_texts) + sum(
-            1 for e in events if e.get("kind") in ("failsafe", "released", "link_lost")),
+        # The companion's failsafes, counted as tools.fleet counts them; the autopilot's own
+        # warnings (STATUSTEXT WARNING or worse) beside them.
+        "failsafes": sum(1 for e in events if e.get("kind") in FAILSAFE_EVENT_KINDS),
+        "autopilot_warnings": len(failsafe_texts),
         "warnings": failsafe_texts[:10],
     }
 
@@ -243,10 +272,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         checked, div = replay(mission, drone_id, decisions, perception)
-    except (KeyError, TypeError, ValueError) as exc:
+    except (LookupError, TypeError, ValueError, AttributeError) as exc:
         print(f"replay: {logdir}/decisions.jsonl: a decision record is malformed ({exc!r})",
               file=sys.stderr)
         return 2
+    cut = completeness(decisions, frames, logdir)
     summary = flight_summary(frames, decisions, mission.drone(drone_id).system_id)
     replay_s = time.perf_counter() - t_start
     summary["replay_s"] = round(replay_s, 3)
@@ -256,6 +286,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"replay: decision {div.k} at t={div.time_s:.3f} s diverges in {div.field}: "
               f"expected {div.expected}, got {div.got}", file=sys.stderr)
         return 1
+    if cut is not None:
+        print(f"replay: the {checked} logged decisions reproduced exactly, but {cut}",
+              file=sys.stderr)
+        return 2
     print(f"replay: all {checked} decisions reproduced exactly")
     return 0
 

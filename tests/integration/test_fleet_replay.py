@@ -14,6 +14,7 @@ import psutil
 import pytest
 
 from companion.core import distance_to_segments, ring_segments
+from companion.log import FAILSAFE_EVENT_KINDS
 from companion.mission import load
 
 pytestmark = pytest.mark.integration
@@ -67,6 +68,21 @@ def test_summary_agrees_with_the_logs(fleet_run: Path) -> None:
         assert d["reached_zone"] == bool((d_front <= mission.fire.safety_margin_m).any())
         assert d["exit_code"] == 0
         assert records[-1]["record"] == "end"  # the companion finished its mission
+        assert d["failsafes"] == sum(1 for r in records if r["record"] == "event"
+                                     and r["kind"] in FAILSAFE_EVENT_KINDS)
+        # Minimum distances while airborne, recomputed from the truth log independently.
+        flying = [r for r in truths if r["drones"][i][2] < -0.5]
+        obs_m = min(float(np.linalg.norm(np.asarray(r["obstacles"])[:, :2]
+                                         - np.asarray(r["drones"][i][:2]), axis=1).min())
+                    for r in flying)
+        other = [j for j in range(len(summary["drones"])) if j != i]
+        drone_m = min(float(np.linalg.norm(np.asarray(r["drones"])[other, :2]
+                                           - np.asarray(r["drones"][i][:2]), axis=1).min())
+                      for r in flying)
+        assert d["min_obstacle_distance_m"] == pytest.approx(obs_m, abs=1e-3)
+        assert d["min_drone_distance_m"] == pytest.approx(drone_m, abs=1e-3)
+        assert d["time_to_zone_s"] is not None
+        assert 0.0 < d["time_to_zone_s"] < summary["sim_duration_s"]
     assert summary["success"] == all(
         d["reached_zone"] and d["collisions"] == 0 for d in summary["drones"].values())
     assert 0.0 <= summary["front_coverage"] <= 1.0
@@ -142,3 +158,54 @@ def test_mavlogdump_reads_the_tlog(fleet_run: Path) -> None:
     )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.count("HEARTBEAT") > 5
+
+
+def test_a_decisions_log_cut_between_records_is_not_passed(log_copy: Path) -> None:
+    path = log_copy / "decisions.jsonl"
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("".join(lines[: len(lines) // 2]))  # whole records: every line parses
+    proc = _replay(log_copy)
+    assert proc.returncode == 2
+    assert "end record" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def _frame_ends(data: bytes) -> list[int]:
+    ends, pos = [], 0
+    while pos < len(data):
+        start = pos + 8
+        pos = start + 12 + data[start + 1] + (13 if data[start + 2] & 0x01 else 0)
+        ends.append(pos)
+    return ends
+
+
+def test_a_tlog_cut_at_a_frame_boundary_is_not_passed(log_copy: Path) -> None:
+    tlog = log_copy / "vehicle.tlog"
+    data = tlog.read_bytes()
+    ends = _frame_ends(data)
+    tlog.write_bytes(data[: ends[len(ends) // 3]])
+    proc = _replay(log_copy)
+    assert proc.returncode == 2
+    assert "tlog is truncated" in proc.stderr
+
+
+@pytest.mark.parametrize("bad", [5, [], "x", None])
+def test_a_malformed_field_is_a_clear_error(log_copy: Path, bad: object) -> None:
+    path = log_copy / "decisions.jsonl"
+    records = _jsonl(path)
+    next(r for r in records if r["record"] == "decision")["perception"] = bad
+    path.write_text("".join(json.dumps(r) + "\n" for r in records))
+    proc = _replay(log_copy)
+    assert proc.returncode == 2, proc.stderr
+    assert "malformed" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_one_drones_log_is_drawn(fleet_run: Path, tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, "-m", "tools.plot", str(fleet_run / "a"),
+                           "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=60, check=False)
+    assert proc.returncode == 0, proc.stderr
+    img = mpimg.imread(tmp_path / "a.png")
+    assert img.shape[0] > 300
+    assert img[..., :3].std() > 0.05

@@ -95,3 +95,54 @@ def test_fleet_logdir_draws_the_flown_paths(tmp_path: Path) -> None:
     img = mpimg.imread(png)
     assert img.shape[0] > 300
     assert img.shape[1] > 300
+
+
+def _segments(ring: list[list[float]]) -> list[list[list[float]]]:
+    return [[ring[i], ring[(i + 1) % len(ring)]] for i in range(len(ring))]
+
+
+SQUARE = [[30.0, -5.0], [30.0, 5.0], [40.0, 5.0], [40.0, -5.0]]
+TRIANGLE = [[60.0, 0.0], [70.0, 5.0], [70.0, -5.0]]
+
+
+def test_rings_come_back_from_the_logged_segments() -> None:
+    rings = plot.rings_from_segments(_segments(SQUARE) + _segments(TRIANGLE))
+    assert [r.tolist() for r in rings] == [SQUARE, TRIANGLE]
+    with pytest.raises(ValueError, match="rings"):
+        plot.rings_from_segments([[[0.0, 0.0], [1.0, 1.0]], [[5.0, 5.0], [6.0, 6.0]]])
+
+
+def _write_drone_log(logdir: Path, mission_path: str) -> None:
+    import json
+
+    logdir.mkdir()
+    moved = [[n + 2.0, e] for n, e in SQUARE]
+    lines = [{"record": "start", "drone_id": "uav7", "mission_path": mission_path}]
+    for k, (cell, target, front) in enumerate([([0.0, 0.0], [2.0, 0.0], SQUARE),
+                                               ([2.0, 0.0], [4.0, 0.0], moved)]):
+        lines.append({"record": "decision", "k": k, "target": target,
+                      "observation": {"position": cell, "obstacles": [[3.0, 1.0]],
+                                      "drones": [], "front": _segments(front)}})
+    lines.append({"record": "end", "action": "land"})
+    (logdir / "decisions.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+
+
+def test_one_drones_log_draws_its_cells_and_the_zone_of_its_mission(tmp_path: Path) -> None:
+    _write_drone_log(tmp_path / "uav7", str(ROOT / "missions" / "small.toml"))
+    label, scene = plot.scene_from_logdir(tmp_path / "uav7")
+    assert label == "uav7"
+    np.testing.assert_array_equal(scene.paths[0], [[0.0, 0.0], [2.0, 0.0], [4.0, 0.0]])
+    assert len(scene.fronts) == 2  # the front moved between the first and last decision
+    assert scene.fronts[0][0].tolist() == SQUARE
+    from companion.mission import load
+
+    assert scene.safety_margin_m == load(ROOT / "missions" / "small.toml").fire.safety_margin_m
+    assert plot.main([str(tmp_path / "uav7"), "--out", str(tmp_path / "png")]) == 0
+    assert (tmp_path / "png" / "uav7.png").stat().st_size > 10_000
+
+
+def test_a_drone_log_whose_mission_is_gone_still_draws_and_says_so(tmp_path: Path) -> None:
+    _write_drone_log(tmp_path / "uav7", "no/such/mission.toml")
+    _, scene = plot.scene_from_logdir(tmp_path / "uav7")
+    assert scene.safety_margin_m == 0.0
+    assert "mission file not found" in scene.title
