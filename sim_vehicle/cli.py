@@ -9,7 +9,13 @@ them); ArduPilot vehicles listen on TCP 5760+10i as SITL ``-I i``. The world sen
 perception datagrams (docs/perception.md) to 127.0.0.1:<perception port base + i>. With
 ``--world-only`` no mock vehicle runs: each drone's true position comes from its vehicle's
 own telemetry (SITL or a real drone against a virtual fire), and the vehicle is never
-commanded: the world only asks for position streams.
+commanded: the world only asks for position streams and the vehicle's local origin.
+
+Frames: the world runs in the mission frame; drone i's perception is sent in its vehicle's
+local NED frame (docs/perception.md). The mock vehicles' local origin is the mission's origin,
+so there that is the mission frame as is; with ``--world-only`` each vehicle's origin is
+learnt from its GPS_GLOBAL_ORIGIN (HOME_POSITION as a fallback), and for a geodetic mission a
+drone gets no perception until its vehicle's origin is known.
 """
 
 from __future__ import annotations
@@ -28,8 +34,9 @@ from typing import IO, Any
 
 import numpy as np
 
+from companion.frames import GeoPoint
 from companion.mission import Mission, MissionError, load
-from sim_vehicle.live_world import LiveWorld
+from sim_vehicle.live_world import LiveWorld, origin_as_sent
 from sim_vehicle.server import Faults, MockVehicleServer, read_signing_key
 from sim_vehicle.vehicle import DEFAULT_ORIGIN, Personality, Vehicle, VehicleLimits
 
@@ -90,12 +97,24 @@ class WorldLog:
             self._file = None
 
 
+OriginSource = Callable[[], list[tuple[GeoPoint, str] | None]]
+
+
 class WorldRunner:
-    """Feeds a LiveWorld with true positions and sends its datagrams over UDP."""
+    """Feeds a LiveWorld with true positions and sends its datagrams over UDP.
+
+    ``origins`` (world-only): each vehicle's local origin and its source, or None while not
+    known; a change is handed to the world (perception frames), printed and logged.
+    """
 
     def __init__(self, world: LiveWorld, ports: list[int], log: WorldLog,
-                 positions: Callable[[], np.ndarray]) -> None:
+                 positions: Callable[[], np.ndarray], origins: OriginSource | None = None,
+                 ) -> None:
         self.world, self.ports, self.log, self.positions = world, ports, log, positions
+        self.origins = origins
+        self._origins: list[GeoPoint | None] = [None] * world.n
+        self._told_held = [False] * world.n
+        self._told_local = False
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
         self.next_truth_s = 0.0
@@ -104,9 +123,45 @@ class WorldRunner:
         self._logged_collisions = 0
         log.write({"event": "header", **world.header()})
 
+    def _update_origins(self, now_s: float) -> None:
+        assert self.origins is not None
+        ids = [d.id for d in self.world.mission.drones]
+        for i, known in enumerate(self.origins()):
+            point = None if known is None else known[0]
+            if point == self._origins[i]:
+                continue
+            self._origins[i] = point
+            self.world.set_vehicle_origin(i, point)
+            if known is None:
+                continue
+            o, source = known
+            print(f"world: {ids[i]}: vehicle origin {o.lat_deg:.7f}, {o.lon_deg:.7f}, "
+                  f"{o.alt_amsl_m:.2f} m ({source}); perception in its frame"
+                  + (f" ({self.world.held[i]} datagram(s) held before)"
+                     if self.world.held[i] else ""), flush=True)
+            self.log.write({"event": "origin", "t_s": round(now_s, 3), "drone": ids[i],
+                            "lat_deg": o.lat_deg, "lon_deg": o.lon_deg,
+                            "alt_amsl_m": o.alt_amsl_m, "source": source,
+                            "held": self.world.held[i]})
+        if self.world.mission.frame is None:
+            seen = {(o.lat_deg, o.lon_deg) for o in self._origins if o is not None}
+            if len(seen) > 1 and not self._told_local:
+                self._told_local = True
+                print("world: warning: a local mission, but the vehicles' local origins "
+                      "differ: each drone's frame is taken as the mission's", flush=True)
+
     def on_step(self, now_s: float) -> None:
+        if self.origins is not None:
+            self._update_origins(now_s)
         pos = self.positions()
-        for i, data in self.world.step(now_s, pos):
+        out = self.world.step(now_s, pos)
+        for i, n in enumerate(self.world.held):
+            if n and not self._told_held[i] and not self.world.perceiving(i):
+                self._told_held[i] = True
+                print(f"world: {self.world.mission.drones[i].id}: vehicle origin not known yet "
+                      "(GPS_GLOBAL_ORIGIN or HOME_POSITION): its perception is held",
+                      flush=True)
+        for i, data in out:
             try:
                 self.sock.sendto(data, ("127.0.0.1", self.ports[i]))
                 self.sent += 1
@@ -122,9 +177,12 @@ class WorldRunner:
             self.log.write({"event": "truth", **self.world.truth(now_s, pos)})
 
     def close(self) -> None:
-        self.log.write({"event": "end", "collisions": len(self.world.collisions),
-                        "min_obstacle_distance_m": _finite(self.world.min_obstacle_m),
-                        "min_drone_distance_m": _finite(self.world.min_drone_m)})
+        end: dict[str, Any] = {"event": "end", "collisions": len(self.world.collisions),
+                               "min_obstacle_distance_m": _finite(self.world.min_obstacle_m),
+                               "min_drone_distance_m": _finite(self.world.min_drone_m)}
+        if any(self.world.held):
+            end["perception_held"] = list(self.world.held)
+        self.log.write(end)
         self.sock.close()
 
 
@@ -200,7 +258,10 @@ async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event
     log = WorldLog(args.log / "world.jsonl" if args.log else None)
     async with MockVehicleServer(vehicles, ports=ports, remote_ports=remote, speed=args.speed,
                                  faults=faults, seed=args.seed, signing_key=key) as server:
-        world = LiveWorld(mission, args.episode)
+        # Each drone's frame: its mock vehicle's origin as GPS_GLOBAL_ORIGIN carries it (the
+        # mission's origin: an exact identity, the perception in the mission frame as is).
+        world = LiveWorld(mission, args.episode,
+                          vehicle_origins=[origin_as_sent(v.origin) for v in vehicles])
         runner = WorldRunner(world, [pbase + i for i in range(n)], log,
                              lambda: np.array([server.true_position(i) for i in range(n)]))
         server.add_step_hook(runner.on_step)
@@ -248,10 +309,11 @@ async def _world_only(args: argparse.Namespace, mission: Mission, stop: asyncio.
         raise SystemExit(f"sim-vehicle: --world-only needs --vehicle for {', '.join(missing)}")
     pbase = args.perception_port_base or mission.companion.perception_port_base
     log = WorldLog(args.log / "world.jsonl" if args.log else None)
-    world = LiveWorld(mission, args.episode)
+    n = len(mission.drones)
+    world = LiveWorld(mission, args.episode, vehicle_origins=[None] * n)  # learnt from telemetry
     async with TelemetryPositions(mission, urls) as source:
-        runner = WorldRunner(world, [pbase + i for i in range(len(mission.drones))], log,
-                             source.positions)
+        runner = WorldRunner(world, [pbase + i for i in range(n)], log,
+                             source.positions, source.origins)
         t0 = time.monotonic()
         try:
             while not stop.is_set():
@@ -265,6 +327,9 @@ async def _world_only(args: argparse.Namespace, mission: Mission, stop: asyncio.
         finally:
             runner.close()
             log.close()
+            held = f", held {sum(world.held)} (vehicle origin unknown)" if any(world.held) else ""
+            print(f"world: {len(world.collisions)} collision(s), {runner.sent} datagrams sent"
+                  f"{held}", flush=True)
     return 0
 
 

@@ -6,6 +6,16 @@ datagrams that are due (docs/perception.md, schema 1), one per drone, each with 
 own noise. The same draws as episode ``episode_id`` of ``sim_vehicle.episodes`` (the streams
 of ``world.py``): obstacle layout, noise and random walk. The I/O around it (UDP sockets, the
 truth log) lives in ``sim_vehicle.cli``.
+
+Frames. The world (obstacles, fire, true positions, collisions, the truth log) lives in the
+mission's local frame. Each drone's datagram is in ITS vehicle's local NED frame, the frame of
+that vehicle's LOCAL_POSITION_NED (docs/perception.md), because that is how the companion reads
+it (``companion.pilot.FrameMap``): for a geodetic mission, a point goes mission frame ->
+lat/lon -> vehicle frame about the vehicle's local origin (``companion.frames``, pyproj). The
+conversion is an exact identity (the same numbers, no round trip) when the mission is local (it
+has no origin: its frame is every vehicle's) or the vehicle's origin is the mission's
+(latitude and longitude equal). A drone whose vehicle origin is not known yet gets no
+perception (``held`` counts what it missed) until ``set_vehicle_origin``.
 """
 
 from __future__ import annotations
@@ -17,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.frames import GeoPoint, LocalFrame
 from companion.mission import Mission
 from sim_vehicle import world
 
@@ -34,11 +45,49 @@ class Collision:
     distance_m: float
 
 
-class LiveWorld:
-    """The world of one episode, advanced by sim time. See the module docstring."""
+def origin_as_sent(origin: GeoPoint) -> GeoPoint:
+    """``origin`` as GPS_GLOBAL_ORIGIN carries it (degE7, mm), as a receiver decodes it."""
+    return GeoPoint(round(origin.lat_deg * 1e7) / 1e7, round(origin.lon_deg * 1e7) / 1e7,
+                    round(origin.alt_amsl_m * 1000) / 1000.0)
 
-    def __init__(self, mission: Mission, episode_id: int = 0) -> None:
+
+class VehicleFrame:
+    """Mission local frame -> one vehicle's local NED frame, horizontal ``[north_m, east_m]``.
+
+    Through geodetic coordinates (``companion.frames``, pyproj), as the companion's FrameMap
+    does the other way. ``identity`` (no mission origin, or the vehicle's origin has the
+    mission origin's latitude and longitude): points are returned as they are, bit for bit.
+    """
+
+    def __init__(self, mission_frame: LocalFrame | None, origin: GeoPoint | None) -> None:
+        self.origin = origin
+        self.identity = mission_frame is None or origin is None or (
+            (origin.lat_deg, origin.lon_deg)
+            == (mission_frame.origin.lat_deg, mission_frame.origin.lon_deg))
+        self._mission = mission_frame
+        self._vehicle = None if self.identity or origin is None else LocalFrame(origin)
+
+    def to_vehicle(self, ne: FloatArray) -> FloatArray:
+        """(..., 2) mission-frame points -> the same points in the vehicle's frame."""
+        if self.identity or ne.size == 0:
+            return ne
+        assert self._mission is not None
+        assert self._vehicle is not None
+        ll = self._mission.ne_to_latlon(ne)
+        return self._vehicle.latlon_to_ne(ll[..., 0], ll[..., 1])
+
+
+class LiveWorld:
+    """The world of one episode, advanced by sim time. See the module docstring.
+
+    ``vehicle_origins``: each drone's vehicle local origin, None where not known yet. Left out,
+    every vehicle's origin is the mission's (the mock vehicles of ``sim-vehicle``).
+    """
+
+    def __init__(self, mission: Mission, episode_id: int = 0,
+                 vehicle_origins: list[GeoPoint | None] | None = None) -> None:
         self.mission = mission
+        self.mission_frame = mission.frame
         self.ids = np.array([episode_id], dtype=np.int64)
         self.n = len(mission.drones)
         self.obstacles = world.obstacle_layout(mission, self.ids)  # (1, M, 2)
@@ -55,11 +104,30 @@ class LiveWorld:
         self._in_contact: set[tuple[int, str, int]] = set()
         self.min_obstacle_m = np.full(self.n, np.inf)
         self.min_drone_m = np.full(self.n, np.inf)
+        if vehicle_origins is None:
+            vehicle_origins = [mission.origin] * self.n
+        if len(vehicle_origins) != self.n:
+            raise ValueError(f"{len(vehicle_origins)} vehicle origins for {self.n} drones")
+        self.frames: list[VehicleFrame | None] = [None] * self.n
+        for i, o in enumerate(vehicle_origins):
+            self.set_vehicle_origin(i, o)
+        self.held = [0] * self.n  # datagrams not sent: the vehicle's origin was not known
         p = mission.planner
         # Case II: send what lies within sensing range of any cell the planner evaluates.
         self.send_range_m = (
             math.inf if p.reward.case == "I" else p.reward.sensing_range_m + 2.0 * p.step_m
         )
+
+    def set_vehicle_origin(self, i: int, origin: GeoPoint | None) -> None:
+        """Drone i's vehicle local origin (None: unknown, so no perception for it)."""
+        if self.mission_frame is not None and origin is None:
+            self.frames[i] = None
+        else:
+            self.frames[i] = VehicleFrame(self.mission_frame, origin)
+
+    def perceiving(self, i: int) -> bool:
+        """Whether drone i's frame is known, so that its perception is sent."""
+        return self.frames[i] is not None
 
     def fire_rings(self, now_s: float) -> list[FloatArray]:
         return world.fire_rings(self.mission, now_s)
@@ -115,12 +183,19 @@ class LiveWorld:
         rings = self.fire_rings(now_s)
         out = []
         for i, drone in enumerate(self.mission.drones):
+            if self.frames[i] is None:
+                self.held[i] += 1
+                continue
             out.append((i, self.datagram(i, drone.id, now_s, pos[:, :2], rings)))
         return out
 
     def datagram(
         self, i: int, drone_id: str, now_s: float, ne: FloatArray, rings: list[FloatArray]
     ) -> bytes:
+        """Drone i's datagram: computed in the mission frame, sent in its vehicle's frame."""
+        frame = self.frames[i]
+        if frame is None:
+            raise ValueError(f"drone {drone_id}: vehicle origin not known")
         seen_obs = self.obstacles[0] + self.noise.obstacles[0, i]
         near = np.linalg.norm(self.obstacles[0] - ne[i], axis=1) <= self.send_range_m
         others = [j for j in range(self.n) if j != i]
@@ -133,9 +208,9 @@ class LiveWorld:
             "drone_id": drone_id,
             "seq": self.seq[i],
             "stamp_s": round(now_s, 6),
-            "obstacles": np.round(seen_obs[near], 4).tolist(),
-            "drones": np.round(seen_drones[near_d], 4).tolist(),
-            "front": [np.round(r + shift, 4).tolist() for r in rings],
+            "obstacles": np.round(frame.to_vehicle(seen_obs[near]), 4).tolist(),
+            "drones": np.round(frame.to_vehicle(seen_drones[near_d]), 4).tolist(),
+            "front": [np.round(frame.to_vehicle(r + shift), 4).tolist() for r in rings],
         }
         return json.dumps(record, separators=(",", ":")).encode()
 

@@ -1,23 +1,34 @@
-"""True positions from real vehicles' telemetry, for ``sim-vehicle --world-only``.
+"""True positions and local origins from real vehicles' telemetry, for ``sim-vehicle --world-only``.
 
 Each vehicle (SITL or a real drone) is reached by its mavutil URL. We send a heartbeat as an
-onboard component and ask for LOCAL_POSITION_NED and GLOBAL_POSITION_INT streams (by
-SET_MESSAGE_INTERVAL, repeated until they flow); we never send a mode, arming or setpoint.
-A geodetic mission places each vehicle by GLOBAL_POSITION_INT in the mission's frame, so
-vehicles with different local origins share one world; a local mission uses
-LOCAL_POSITION_NED as is.
+onboard component, ask for LOCAL_POSITION_NED and GLOBAL_POSITION_INT streams (by
+SET_MESSAGE_INTERVAL, repeated until they flow) and for GPS_GLOBAL_ORIGIN and HOME_POSITION
+(by REQUEST_MESSAGE, repeated until GPS_GLOBAL_ORIGIN came); we never send a mode, arming or
+setpoint.
+
+Positions, in the mission's frame (the world's). A geodetic mission places each vehicle by
+GLOBAL_POSITION_INT: latitude and longitude into the mission frame with ``companion.frames``
+(pyproj), down = minus ``relative_alt`` (height above home, as the mock's down: the world only
+asks it whether a drone is off the ground), so vehicles with different local origins share one
+world. A local mission uses LOCAL_POSITION_NED as is: its frame is every vehicle's.
+
+Local origins, for the perception each vehicle's companion gets in its vehicle's own frame
+(docs/perception.md): GPS_GLOBAL_ORIGIN (the EKF origin, what LOCAL_POSITION_NED is about) when
+it came; else HOME_POSITION, whose point lies at its local x/y/z in the vehicle's frame, so the
+origin is the point from which home is at (x, y, z).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import time
 from typing import Any
 
 import numpy as np
 
-from companion.frames import GeoPoint
+from companion.frames import GeoPoint, LocalFrame, PositionNed
 from companion.mission import Mission
 from companion.transport import Transport, open_transport
 from companion.wire.codec import Codec
@@ -26,37 +37,97 @@ WORLD_SYSTEM_ID = 250
 WORLD_COMPONENT_ID = 196
 MSG_LOCAL_POSITION_NED = 32
 MSG_GLOBAL_POSITION_INT = 33
+MSG_GPS_GLOBAL_ORIGIN = 49
+MSG_HOME_POSITION = 242
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
 STREAM_INTERVAL_US = 50_000.0  # 20 Hz
 REQUEST_EVERY_S = 2.0
+ORIGIN_FIT_M = 1e-6  # origin_from_home stops when home lands this close to its x/y
+
+
+def origin_from_home(home: GeoPoint, x_m: float, y_m: float, z_m: float) -> GeoPoint:
+    """The local origin from which ``home`` lies at (north x, east y, down z) (HOME_POSITION).
+
+    The point (-x, -y) about home, refined (pyproj, companion.frames) until home is at (x, y)
+    about it (to ``ORIGIN_FIT_M``): the two azimuthal projections differ a little over a
+    long baseline.
+    """
+    alt = home.alt_amsl_m + z_m  # down z below the origin: the origin is z higher
+    if x_m == 0.0 and y_m == 0.0:
+        return GeoPoint(home.lat_deg, home.lon_deg, alt)
+    about_home = LocalFrame(home)
+    guess = np.array([-x_m, -y_m])  # the origin, in metres about home
+    origin = about_home.to_geo(PositionNed(guess[0], guess[1], 0.0))
+    for _ in range(8):
+        p = LocalFrame(origin).to_ned(home)
+        miss = np.array([p.north_m - x_m, p.east_m - y_m])
+        if math.hypot(*miss) < ORIGIN_FIT_M:
+            break
+        # Home lands too far by ``miss``: move the origin that way (in home's frame, where the
+        # step is not next to the projection's centre, which pyproj snaps to at < 1 mm).
+        guess = guess + miss
+        origin = about_home.to_geo(PositionNed(guess[0], guess[1], 0.0))
+    return GeoPoint(origin.lat_deg, origin.lon_deg, alt)
+
+
+class VehicleTrack:
+    """What the world knows of one vehicle from its messages (sans-I/O): position, origin."""
+
+    def __init__(self, mission: Mission, index: int) -> None:
+        drone = mission.drones[index]
+        self.system_id = drone.system_id
+        self.frame = mission.frame  # None: a local mission
+        self.position = np.array([drone.start[0], drone.start[1], 0.0])
+        self.gps_origin: GeoPoint | None = None
+        self.home_origin: GeoPoint | None = None
+        self.last_rx_s = -math.inf
+        self.streaming = False
+
+    @property
+    def origin(self) -> tuple[GeoPoint, str] | None:
+        """The vehicle's local origin and where it came from, None while unknown."""
+        if self.gps_origin is not None:
+            return self.gps_origin, "GPS_GLOBAL_ORIGIN"
+        if self.home_origin is not None:
+            return self.home_origin, "HOME_POSITION"
+        return None
+
+    def on_message(self, msg: Any, now_s: float) -> None:
+        if msg.get_srcSystem() != self.system_id:
+            return
+        kind = msg.get_type()
+        if kind == "GPS_GLOBAL_ORIGIN":
+            self.gps_origin = GeoPoint(int(msg.latitude) / 1e7, int(msg.longitude) / 1e7,
+                                       int(msg.altitude) / 1000.0)
+        elif kind == "HOME_POSITION":
+            home = GeoPoint(int(msg.latitude) / 1e7, int(msg.longitude) / 1e7,
+                            int(msg.altitude) / 1000.0)
+            self.home_origin = origin_from_home(home, float(msg.x), float(msg.y), float(msg.z))
+        elif kind == "GLOBAL_POSITION_INT" and self.frame is not None:
+            if msg.lat == 0 and msg.lon == 0:
+                return  # no global estimate yet
+            ne = self.frame.latlon_to_ne(int(msg.lat) / 1e7, int(msg.lon) / 1e7)
+            self.position = np.array([ne[0], ne[1], -int(msg.relative_alt) / 1000.0])
+            self.streaming = True
+            self.last_rx_s = now_s
+        elif kind == "LOCAL_POSITION_NED" and self.frame is None:
+            self.position = np.array([float(msg.x), float(msg.y), float(msg.z)])
+            self.streaming = True
+            self.last_rx_s = now_s
 
 
 class _Feed:
     def __init__(self, mission: Mission, index: int, url: str) -> None:
-        drone = mission.drones[index]
-        self.system_id = drone.system_id
-        self.mission = mission
+        self.track = VehicleTrack(mission, index)
+        self.system_id = self.track.system_id
         self.codec = Codec(WORLD_SYSTEM_ID, WORLD_COMPONENT_ID)
         self.transport: Transport = open_transport(url, self._on_data)
-        self.position = np.array([drone.start[0], drone.start[1], 0.0])
-        self.last_rx_s = -np.inf
-        self.streaming = False
 
     def _on_data(self, data: bytes) -> None:
+        now_s = time.monotonic()
         for msg in self.codec.feed(data):
-            if msg.get_srcSystem() != self.system_id:
-                continue
-            kind = msg.get_type()
-            frame = self.mission.frame
-            if kind == "GLOBAL_POSITION_INT" and frame is not None:
-                p = frame.to_ned(GeoPoint(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3))
-                self.position = np.array([p.north_m, p.east_m, p.down_m])
-            elif kind == "LOCAL_POSITION_NED" and frame is None:
-                self.position = np.array([msg.x, msg.y, msg.z])
-            else:
-                continue
-            self.streaming = True
-            self.last_rx_s = time.monotonic()
+            self.track.on_message(msg, now_s)
 
     def send(self, msg: Any) -> None:
         self.transport.write(self.codec.encode(msg))
@@ -64,16 +135,22 @@ class _Feed:
     def heartbeat_and_requests(self) -> None:
         mav = self.codec.mav
         self.send(mav.heartbeat_encode(18, 8, 0, 0, 4))  # ONBOARD_CONTROLLER, INVALID, ACTIVE
-        stale = time.monotonic() - self.last_rx_s > REQUEST_EVERY_S
-        if not self.streaming or stale:
+        t = self.track
+        stale = time.monotonic() - t.last_rx_s > REQUEST_EVERY_S
+        if not t.streaming or stale:
             for msg_id in (MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT):
                 self.send(mav.command_long_encode(
                     self.system_id, 1, MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                     msg_id, STREAM_INTERVAL_US, 0, 0, 0, 0, 0))
+        if t.gps_origin is None:  # ArduPilot sends it only when asked (or when it is set)
+            for msg_id in (MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION):
+                self.send(mav.command_long_encode(
+                    self.system_id, 1, MAV_CMD_REQUEST_MESSAGE, 0, msg_id, 0, 0, 0, 0, 0, 0))
 
 
 class TelemetryPositions:
-    """Async context manager: ``positions()`` -> (N, 3) latest true NED of every drone."""
+    """Async context manager: ``positions()`` -> (N, 3) latest true NED of every drone in the
+    mission frame; ``origins()`` -> each vehicle's local origin and its source, or None."""
 
     def __init__(self, mission: Mission, urls: dict[str, str]) -> None:
         self.feeds = [_Feed(mission, i, urls[d.id]) for i, d in enumerate(mission.drones)]
@@ -101,4 +178,7 @@ class TelemetryPositions:
             await asyncio.sleep(1.0)
 
     def positions(self) -> np.ndarray:
-        return np.array([f.position for f in self.feeds])
+        return np.array([f.track.position for f in self.feeds])
+
+    def origins(self) -> list[tuple[GeoPoint, str] | None]:
+        return [f.track.origin for f in self.feeds]

@@ -13,6 +13,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pymavlink import mavutil
 
@@ -147,3 +148,114 @@ async def test_world_only_takes_positions_from_vehicle_telemetry(tmp_path):
                 s.close()
     assert proc.returncode == 0
     assert (tmp_path / "world.jsonl").read_text().splitlines()[-1].startswith('{"event":"end"')
+
+
+GEO_MISSION = """
+[mission]
+name = "geo-frames"
+seed = 1
+decision_period_s = 1.0
+altitude_m = 10.0
+
+[frame]
+origin = { lat_deg = 47.397742, lon_deg = 8.545594, alt_amsl_m = 488.0 }
+
+[noise]
+variance_m2 = 0.0
+model = "static"
+
+[fire]
+safety_margin_m = 2.0
+polygon = [[30.0, -5.0], [30.0, 5.0], [40.0, 5.0], [40.0, -5.0]]
+
+[obstacles]
+clearance_m = 2.0
+collision_radius_m = 1.0
+points = [[8.5, -2.7], [20.5, 2.6]]
+
+[[drones]]
+id = "uav1"
+start = [0.0, -4.0]
+system_id = 1
+
+[[drones]]
+id = "uav2"
+start = [0.0, 4.0]
+system_id = 2
+"""
+
+
+@pytest.mark.asyncio
+async def test_world_only_sends_perception_in_each_vehicles_own_frame(tmp_path):
+    """Geodetic mission, vehicles whose local origins are NOT the mission's (as a SITL or a
+    real drone booted elsewhere): each drone's obstacles and front arrive in its own vehicle
+    frame (docs/perception.md, frame rule), from the very first datagram."""
+    from companion.frames import GeoPoint, LocalFrame
+    from sim_vehicle.vehicle import Personality, Vehicle
+
+    path = tmp_path / "geo.toml"
+    path.write_text(GEO_MISSION)
+    mission = load(path)
+    mframe = mission.frame
+    assert mframe is not None
+    # Origins in whole degE7 (as GPS_GLOBAL_ORIGIN carries them), ~300 m and ~400 m away.
+    origins = [GeoPoint(47.3950000, 8.5420000, 480.0), GeoPoint(47.4000000, 8.5500000, 495.0)]
+    vframes = [LocalFrame(o) for o in origins]
+
+    def to_vehicle(i, ne):
+        ll = mframe.ne_to_latlon(np.asarray(ne, dtype=np.float64))
+        return vframes[i].latlon_to_ne(ll[..., 0], ll[..., 1])
+
+    vehicles = []
+    for i, d in enumerate(mission.drones):
+        start = to_vehicle(i, d.start)
+        vehicles.append(Vehicle(Personality.ARDUPILOT, system_id=d.system_id, origin=origins[i],
+                                start_north_m=float(start[0]), start_east_m=float(start[1])))
+    socks = _udp_block(2)
+    for s in socks:
+        s.setblocking(False)
+    async with MockVehicleServer(vehicles, ports=0) as server:
+        urls = [f"--vehicle={d.id}={server.client_url(i)}" for i, d in enumerate(mission.drones)]
+        proc = await asyncio.create_subprocess_exec(
+            str(BIN / "sim-vehicle"), str(path), "--world-only", *urls,
+            "--perception-port-base", str(socks[0].getsockname()[1]), "--log", str(tmp_path),
+            start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )
+        try:
+            loop = asyncio.get_running_loop()
+            first = []
+            async with asyncio.timeout(15):
+                for s in socks:
+                    first.append(json.loads(await loop.sock_recv(s, 65536)))
+        finally:
+            if proc.returncode is None:
+                os.killpg(proc.pid, signal.SIGTERM)
+                try:
+                    async with asyncio.timeout(10):
+                        await proc.wait()
+                except TimeoutError:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                    await proc.wait()
+            for s in socks:
+                s.close()
+    assert proc.returncode == 0
+    truth_obs = np.asarray(mission.obstacles.points)
+    for i, rec in enumerate(first):
+        assert rec["drone_id"] == mission.drones[i].id
+        assert rec["seq"] == 1
+        want = to_vehicle(i, truth_obs)
+        assert np.abs(want - truth_obs).max() > 100.0  # the frames really differ
+        np.testing.assert_allclose(rec["obstacles"], want, rtol=0, atol=0.01)
+        np.testing.assert_allclose(rec["front"][0], to_vehicle(i, mission.fire.rings[0]),
+                                   rtol=0, atol=0.01)
+        # The other drone, placed from its GLOBAL_POSITION_INT (degE7: ~1 cm), then into this
+        # drone's frame.
+        other = mission.drones[1 - i]
+        np.testing.assert_allclose(rec["drones"], [to_vehicle(i, other.start)], rtol=0, atol=0.05)
+    log = [json.loads(x) for x in (tmp_path / "world.jsonl").read_text().splitlines()]
+    got = {r["drone"]: r for r in log if r["event"] == "origin"}
+    assert set(got) == {"uav1", "uav2"}
+    for i, d in enumerate(mission.drones):
+        assert got[d.id]["source"] == "GPS_GLOBAL_ORIGIN"
+        assert (got[d.id]["lat_deg"], got[d.id]["lon_deg"]) == (origins[i].lat_deg,
+                                                                origins[i].lon_deg)

@@ -7,6 +7,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from companion.mission import load
 from sim_vehicle import episodes
@@ -96,3 +97,125 @@ def test_mobile_obstacles_walk_once_per_decision_period():
     # Each step moves 0 or 1 m along one axis: after 3 steps, at most 3 m (L1), on the grid.
     assert np.all(moved <= 3.0 + 1e-9)
     np.testing.assert_allclose(moved, np.round(moved))
+
+
+# --- frames: each drone's perception in its vehicle's local frame (docs/perception.md) -----
+
+def _vehicle_frame_of(origin):
+    from companion.frames import LocalFrame
+    return LocalFrame(origin)
+
+
+def _to_vehicle(mframe, vframe, ne):
+    ll = mframe.ne_to_latlon(np.asarray(ne, dtype=np.float64))
+    return vframe.latlon_to_ne(ll[..., 0], ll[..., 1])
+
+
+def test_mock_vehicles_at_the_mission_origin_get_the_mission_frame_bit_for_bit():
+    from sim_vehicle.live_world import origin_as_sent
+
+    m = load("missions/goodson.toml")
+    assert m.origin is not None
+    plain = LiveWorld(m)
+    sent = LiveWorld(m, vehicle_origins=[origin_as_sent(m.origin)] * len(m.drones))
+    assert all(f is not None and f.identity for f in sent.frames)
+    for t in (0.0, 0.5, 1.0):
+        assert plain.step(t, _positions(m)) == sent.step(t, _positions(m))
+
+
+def test_a_vehicle_with_its_own_origin_gets_the_mission_converted_into_its_frame():
+    from companion.frames import PositionNed
+
+    m = load("missions/goodson.toml")
+    mframe = m.frame
+    # Vehicle 0's origin is its launch point (as PX4 at boot), 150 m west of the mission's.
+    o0 = mframe.to_geo(PositionNed(m.drones[0].start[0], m.drones[0].start[1], 0.0))
+    origins = [o0] + [m.origin] * (len(m.drones) - 1)
+    w = LiveWorld(m, vehicle_origins=origins)
+    ref = LiveWorld(m)
+    pos = _positions(m)
+    got = dict(w.step(0.0, pos))
+    base = dict(ref.step(0.0, pos))
+    assert got[1] == base[1]  # at the mission origin: as it was
+    rec, mis = json.loads(got[0]), json.loads(base[0])
+    v0 = _vehicle_frame_of(o0)
+    np.testing.assert_allclose(rec["obstacles"], _to_vehicle(mframe, v0, mis["obstacles"]),
+                               atol=2e-4)
+    np.testing.assert_allclose(rec["drones"], _to_vehicle(mframe, v0, mis["drones"]), atol=2e-4)
+    for ring, mring in zip(rec["front"], mis["front"], strict=True):
+        np.testing.assert_allclose(ring, _to_vehicle(mframe, v0, mring), atol=2e-4)
+    # The offset is the origin difference: about 150 m east.
+    np.testing.assert_allclose(np.asarray(mis["obstacles"]) - rec["obstacles"],
+                               [[0.0, -150.0]] * len(rec["obstacles"]), atol=0.05)
+
+
+def test_no_perception_for_a_vehicle_whose_origin_is_unknown():
+    m = load("missions/goodson.toml")
+    n = len(m.drones)
+    w = LiveWorld(m, vehicle_origins=[None] + [m.origin] * (n - 1))
+    assert not w.perceiving(0)
+    assert [i for i, _ in w.step(0.0, _positions(m))] == list(range(1, n))
+    assert w.held == [1] + [0] * (n - 1)
+    w.set_vehicle_origin(0, m.origin)
+    out = dict(w.step(1.0, _positions(m)))
+    assert sorted(out) == list(range(n))
+    assert json.loads(out[0])["seq"] == 1  # the first datagram it gets
+
+
+def test_a_local_mission_needs_no_vehicle_origin():
+    m = load("missions/fig2.toml")
+    w = LiveWorld(m, vehicle_origins=[None, None])
+    assert w.perceiving(0)
+    assert w.perceiving(1)
+    assert dict(w.step(0.0, _positions(m))) == dict(LiveWorld(m).step(0.0, _positions(m)))
+
+
+def test_home_position_gives_the_origin_it_is_measured_from():
+    from companion.frames import GeoPoint, LocalFrame, PositionNed
+    from sim_vehicle.telemetry import origin_from_home
+
+    origin = GeoPoint(43.7641234, -116.6254321, 752.0)
+    for x, y, z in ((0.0, 0.0, 0.0), (120.0, -340.0, -3.5), (-2500.0, 1800.0, 12.0)):
+        home = LocalFrame(origin).to_geo(PositionNed(x, y, z))
+        got = origin_from_home(home, x, y, z)
+        p = LocalFrame(got).to_ned(home)
+        assert math.hypot(p.north_m - x, p.east_m - y) < 1e-5
+        assert math.isclose(got.alt_amsl_m, origin.alt_amsl_m, abs_tol=1e-9)
+        assert abs(got.lat_deg - origin.lat_deg) < 1e-9
+        assert abs(got.lon_deg - origin.lon_deg) < 1e-9
+
+
+def test_telemetry_prefers_gps_global_origin_and_places_positions_in_the_mission_frame():
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    from companion.frames import GeoPoint, LocalFrame, PositionNed
+    from sim_vehicle.telemetry import VehicleTrack
+
+    m = load("missions/goodson.toml")
+    track = VehicleTrack(m, 0)
+    assert track.origin is None
+    mav = mavlink.MAVLink(None, srcSystem=m.drones[0].system_id, srcComponent=1)
+
+    def msg(built):
+        return mav.parse_char(built.pack(mav))
+
+    vo = GeoPoint(43.7700000, -116.6125000, 760.0)
+    home = LocalFrame(vo).to_geo(PositionNed(10.0, -20.0, 0.0))
+    track.on_message(msg(mavlink.MAVLink_home_position_message(
+        round(home.lat_deg * 1e7), round(home.lon_deg * 1e7), round(home.alt_amsl_m * 1000),
+        10.0, -20.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)), 0.0)
+    got, source = track.origin
+    assert source == "HOME_POSITION"
+    assert LocalFrame(got).to_ned(vo).north_m == pytest.approx(0.0, abs=0.02)  # degE7 rounding
+    track.on_message(msg(mavlink.MAVLink_gps_global_origin_message(
+        437700000, -1166125000, 760000)), 0.0)
+    assert track.origin == (GeoPoint(43.77, -116.6125, 760.0), "GPS_GLOBAL_ORIGIN")
+    here = m.frame.to_geo(PositionNed(50.0, -30.0, 0.0))
+    track.on_message(msg(mavlink.MAVLink_global_position_int_message(
+        0, round(here.lat_deg * 1e7), round(here.lon_deg * 1e7), 790000, 30000, 0, 0, 0, 0)),
+        1.0)
+    np.testing.assert_allclose(track.position, [50.0, -30.0, -30.0], atol=0.02)
+    other = mavlink.MAVLink(None, srcSystem=99, srcComponent=1)
+    track.on_message(other.parse_char(
+        mavlink.MAVLink_gps_global_origin_message(0, 0, 0).pack(other)), 2.0)
+    assert track.origin[0] == GeoPoint(43.77, -116.6125, 760.0)  # another system: ignored
