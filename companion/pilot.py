@@ -278,7 +278,7 @@ class Pilot:
         """End now (a signal, a failure): hold, then `action`."""
         if self.phase in (PilotPhase.ENDING, PilotPhase.RELEASED):
             return
-        self._freeze_hold()
+        self._freeze_hold(now_s)
         self.phase = PilotPhase.ENDING
         self.end_action = action
         self._emit(now_s, "end", f"{action}: {why}")
@@ -356,7 +356,7 @@ class Pilot:
         gone = self._hold.reasons - want
         if new:
             if not self._hold.reasons:
-                self._freeze_hold()
+                self._freeze_hold(now_s)
             for reason in sorted(new):
                 if reason == "stale":
                     self.counters.holds_stale += 1
@@ -373,12 +373,20 @@ class Pilot:
             self._due_trigger = "resume"
             self._emit(now_s, "resume", ",".join(sorted(gone)))
 
-    def _freeze_hold(self) -> None:
-        """Hold where the vehicle is now (horizontally), else at the current cell."""
+    def _freeze_hold(self, now_s: float) -> None:
+        """Hold where the vehicle is now (horizontally), else at the current cell; a vehicle
+        blown or flown outside the geofence holds at the nearest point inside it instead."""
         if self._measured is not None:
-            self._hold.at = (self._measured[0], self._measured[1])
+            at = np.array([self._measured[0], self._measured[1]])
         elif self.cell is not None:
-            self._hold.at = (float(self.cell[0]), float(self.cell[1]))
+            at = self.cell
+        else:
+            return
+        point, clamped = self._clamp(at)
+        if clamped:
+            self.counters.clamps += 1
+            self._emit(now_s, "clamp", f"hold {at.tolist()} clamped to {point.tolist()}")
+        self._hold.at = (float(point[0]), float(point[1]))
 
     def _check_due(self, now_s: float) -> None:
         last = self._last_decision_s

@@ -283,7 +283,7 @@ class SerialTransport(Transport):
                 loop.call_soon_threadsafe(self._received, bytes(data))
 
     async def run(self) -> None:
-        import serial  # pyserial: a dependency of pymavlink
+        import serial  # pyserial, a dependency of ours (imported here: only serial links need it)
 
         ep = self.endpoint
         self._port = serial.Serial(ep.device, ep.baud, timeout=0.05, write_timeout=0.05)

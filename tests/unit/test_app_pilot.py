@@ -278,3 +278,27 @@ def test_frame_map_round_trip_between_two_origins() -> None:
     v0 = fm.to_vehicle(np.zeros(2))
     assert v0[0] == pytest.approx(-111.1, abs=0.5)
     assert v0[1] == pytest.approx(-80.7, abs=0.5)
+
+
+def test_a_hold_outside_the_geofence_holds_inside_it() -> None:
+    """A vehicle measured outside the fence when perception goes stale: the hold setpoint is
+    the nearest point inside the fence, never where the vehicle drifted to."""
+    mission = loads(FENCED)
+    pilot = Pilot(mission, "a")
+    feed = PerceptionFeed("a", mission.companion.stale_after_s)
+    pilot.start(0.0, 0.0, 0.0)
+    pilot.on_perception(_percept(feed, mission, 0.0, 1), 0.0)
+    pilot.on_position(25.0, -30.0, -5.0, 0.1)  # blown far outside the +-1 m fence
+    pilot.poll(0.1)
+    late = 0.1 + mission.companion.stale_after_s + 0.5
+    pilot.poll(late)
+    assert pilot.holding
+    sp = pilot.setpoint(late)
+    assert sp is not None
+    assert (sp.north_m, sp.east_m) == (1.0, -1.0)
+    assert pilot.counters.clamps >= 1
+    assert any(e.kind == "clamp" and "hold" in e.detail for e in pilot.events())
+    pilot.request_end(late + 0.1, "land", "test")  # the end's hold is clamped too
+    sp = pilot.setpoint(late + 0.1)
+    assert sp is not None
+    assert (sp.north_m, sp.east_m) == (1.0, -1.0)

@@ -122,3 +122,32 @@ async def test_tcp_client_reconnects_to_tcpin_server() -> None:
         assert client.connects == 2
         client.close()
         server2.close()
+
+
+@pytest.mark.asyncio
+async def test_serial_link_over_a_pseudo_terminal() -> None:
+    """A pty pair stands in for /dev/ttyAMA0: frames cross both ways through pyserial."""
+    import os
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(master)
+    got: list[bytes] = []
+    link = open_transport(f"{os.ttyname(slave)},921600", got.append)
+    assert type(link).__name__ == "SerialTransport"
+    try:
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(link.run(), name="serial")
+            await wait_for(lambda: link.connected)
+            vehicle, companion = Codec(1, 1), Codec(1, 191)
+            os.write(master, heartbeat_frame(vehicle))
+            await wait_for(lambda: bool(got))
+            assert [m.get_type() for m in companion.feed(b"".join(got))] == ["HEARTBEAT"]
+            link.write(heartbeat_frame(companion))
+            await asyncio.sleep(0.1)
+            echoed = os.read(master, 4096)
+            assert [m.get_srcComponent() for m in Codec(1, 1).feed(echoed)] == [191]
+            link.close()
+    finally:
+        os.close(master)
+        os.close(slave)
