@@ -22,10 +22,17 @@ PX4
     ignore bit of type_mask is honoured per axis (PX4 fills NaN per axis).
 ArduPilot Copter
     custom_mode is the Copter mode number (GUIDED = 4). NAV_TAKEOFF (param7 metres above home)
-    only in GUIDED, armed, landed. Position targets persist; velocity targets stop after
-    GUID_TIMEOUT. Position, velocity and acceleration groups are each ignored as a whole when
-    any of their bits is set (ArduPilot's rule). BODY_NED / BODY_OFFSET_NED / LOCAL_OFFSET_NED
-    positions are offsets from the current position, BODY frames rotated by yaw.
+    only in GUIDED, armed, landed; the copter stays landed (ON_GROUND) for
+    ``ARDUPILOT_SPOOL_UP_S`` while its motors spool up, then climbs. Guided control never lifts
+    a landed copter: a position or velocity target in GUIDED takes over from a takeoff still
+    under way (ArduCopter's ``ModeGuided::set_destination`` leaves the TakeOff sub-mode), so
+    an airborne copter goes on to the target and a landed one stays on the ground (its
+    position controller only does ground handling while landed) and auto-disarms after
+    DISARM_DELAY; only NAV_TAKEOFF takes off. Position targets persist; velocity targets stop
+    after GUID_TIMEOUT. Position, velocity and acceleration groups are each ignored as a whole
+    when any of their bits is set (ArduPilot's rule). BODY_NED / BODY_OFFSET_NED /
+    LOCAL_OFFSET_NED positions are offsets from the current position, BODY frames rotated by
+    yaw.
 
 Both: battery drain while armed, land at 0 %; a cylinder fence (PX4 GF_*, ArduPilot FENCE_*)
 whose breach triggers the configured action; GPS outages (no global position: arming denied,
@@ -45,6 +52,9 @@ GRAVITY_M_S2 = 9.80665
 FORCE_ARM_MAGIC = 21196.0  # param2 of COMPONENT_ARM_DISARM that skips checks
 
 OFFBOARD_STREAM_MIN_S = 1.0
+# ArduCopter's MOT_SPOOL_TIME default: after NAV_TAKEOFF the copter counts as landed until
+# the motors have spooled up (its takeoff code keeps land_complete until then, and longer).
+ARDUPILOT_SPOOL_UP_S = 0.5
 LANDED_ALT_M = 0.05
 INTEGRATION_STEP_S = 0.01
 
@@ -340,6 +350,7 @@ class Vehicle:
         self.setpoint: Setpoint | None = None
         self.hold_ned: tuple[float, float, float] = self.home_ned
         self.takeoff_alt_m = 0.0
+        self._spool_until_s = 0.0
         self._rtl_phase = "climb"
         self._now_s = 0.0
         self._armed_s = 0.0
@@ -582,7 +593,7 @@ class Vehicle:
         self.takeoff_alt_m = alt
         self.setpoint = None
         self.guidance = Guidance.TAKEOFF
-        self.landed_state = LandedState.TAKEOFF
+        self._spool_until_s = now_s + ARDUPILOT_SPOOL_UP_S  # still ON_GROUND until then
         self._hold_here()
         self._event(now_s, "takeoff")
         return Outcome(Result.ACCEPTED)
@@ -663,9 +674,14 @@ class Vehicle:
             self._sp_stream_start_s = now_s
         self._sp_last_s = now_s
         if not self.is_px4 and self.guidance in (Guidance.HOLD, Guidance.TAKEOFF, Guidance.TRACK):
-            # ArduPilot: a new target takes over guided control, including a takeoff.
+            # ArduPilot: a new target takes over guided control, a takeoff under way included
+            # (set_destination: TakeOff -> Pos sub-mode). Airborne, the climb ends here and the
+            # target is flown to; still landed, the copter stays on the ground (TRACK while
+            # ON_GROUND does not move it, see _desired_velocity).
             if self.guidance is Guidance.TAKEOFF:
-                self.landed_state = LandedState.IN_AIR
+                if self.landed_state is LandedState.TAKEOFF:
+                    self.landed_state = LandedState.IN_AIR
+                self._event(now_s, "takeoff ended by a guided target")
             self.guidance = Guidance.TRACK
         return True
 
@@ -691,6 +707,10 @@ class Vehicle:
                 self._failsafe(now_s, "land", "no global position")
         if not self.armed:
             return
+        if (not self.is_px4 and self.guidance is Guidance.TAKEOFF
+                and self.landed_state is LandedState.ON_GROUND and now_s >= self._spool_until_s):
+            self.landed_state = LandedState.TAKEOFF  # ArduPilot: spooled up, lifting off
+            self._landed_since_s = None
         if (self.is_px4 and self.mode == Px4Mode.OFFBOARD and self._sp_last_s is not None
                 and now_s - self._sp_last_s > self.params["COM_OF_LOSS_T"]):
             act = int(self.params["COM_OBL_RC_ACT"])
@@ -768,9 +788,11 @@ class Vehicle:
             else:
                 after_landing = self.mode == CopterMode.LAND or self.guidance is Guidance.RTL
                 delay = 0.5 if after_landing else self.params["DISARM_DELAY"]
+            # A climb setpoint keeps PX4 armed (it takes off by setpoint); ArduPilot disarms a
+            # landed copter whatever its guided target, which cannot lift it.
             if delay > 0.0 and now_s - self._landed_since_s >= delay and self.guidance not in (
                 Guidance.TAKEOFF,
-            ) and not self._climb_commanded():
+            ) and not (self.is_px4 and self._climb_commanded()):
                 self._disarm(now_s, "auto disarm" if not after_landing else "landing")
 
     def _descending_cmd(self) -> bool:
@@ -797,6 +819,11 @@ class Vehicle:
         vd_override: float | None = None
         yaw_target = math.nan
         if g is Guidance.IDLE:
+            return 0.0, 0.0, 0.0, 0.0
+        if (not self.is_px4 and self.landed_state is LandedState.ON_GROUND
+                and g in (Guidance.TAKEOFF, Guidance.TRACK)):
+            # ArduPilot: motors spooling up for the takeoff, or guided control of a landed
+            # copter (ground handling only): it does not move.
             return 0.0, 0.0, 0.0, 0.0
         if g is Guidance.HOLD:
             target = self.hold_ned

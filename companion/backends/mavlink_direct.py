@@ -77,6 +77,9 @@ class MavlinkDirect(Backend):
     async def send_setpoint(self, target: PositionNed, now_s: float) -> None:
         if not self.commanding:
             return
+        b = self.bringup
+        if not b.finished and b.setpoint_target is None:
+            return  # bring-up wants no targets now (ArduPilot: during NAV_TAKEOFF's climb)
         link = self.wire.link
         self.wire.send(link.setpoint(now_s, target.north_m, target.east_m, target.down_m))
         if not self.bringup.finished:

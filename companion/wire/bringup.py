@@ -9,10 +9,27 @@ mode): PX4 only engages OFFBOARD once setpoints have streamed for more than a se
 is armed and climbs by setpoint; ArduPilot is put in GUIDED, armed, sent NAV_TAKEOFF with the
 altitude in param7, and the climb is watched until the altitude is reached.
 
+What `setpoint_target` is, per personality (None: stream nothing):
+
+PX4
+    the hold point (where the vehicle stands) from PRIME_SETPOINTS to ARM, then the hover
+    point (hold point at `altitude_m`) from the arming on: PX4 climbs by setpoint.
+ArduPilot
+    the same hold point from PRIME_SETPOINTS to ARM, None from the moment NAV_TAKEOFF is
+    sent until the altitude is reached (within `altitude_tolerance_m`), then the hover point.
+    In ArduCopter (mode_guided.cpp) a position target in GUIDED ends the takeoff:
+    `set_destination` switches the sub-mode from TakeOff to Pos (or WP), whose run function
+    only does ground handling while the copter counts as landed, so a target sent during the
+    takeoff keeps the copter on the ground, or cuts the climb short. GUIDED itself needs no
+    stream before the mode request (`ModeGuided::init` asks for none); priming is kept all
+    the same because it is harmless there (targets are ignored outside GUIDED, and on the
+    ground in GUIDED they only do ground handling) and it keeps one path for both
+    autopilots: the check that the owner's stream runs, and the retry after a refused mode.
+
 The owner drives it with `on_event(event, now_s)` (every event of the `Link`), `poll(now_s)`
 and `setpoint_sent(now_s)` (each time its stream sent `setpoint_target`), and streams
-`setpoint_target` whenever it is not None, from PRIME_SETPOINTS on. Commands go through the
-`Link` given at construction. Altitudes are above the local NED origin (down = -altitude).
+`setpoint_target` whenever it is not None. Commands go through the `Link` given at
+construction. Altitudes are above the local NED origin (down = -altitude).
 """
 
 from __future__ import annotations
@@ -129,6 +146,7 @@ class Bringup:
         self.failure_reason: str | None = None
         self.warnings: list[str] = []
         self.setpoint_target: SetpointTarget | None = None
+        self._hover: SetpointTarget | None = None
         self._events: list[BringupEvent] = []
         self._entered_s: float | None = None
         self._pending: set[int] = set()
@@ -267,10 +285,11 @@ class Bringup:
         elif st is BringupState.CLIMB:
             p = v.local_position
             if p is not None and -p.down_m >= cfg.altitude_m - cfg.altitude_tolerance_m:
-                target = self.setpoint_target
-                assert target is not None
+                hover = self._hover
+                assert hover is not None
+                self.setpoint_target = hover  # ArduPilot: the stream resumes here
                 self._enter(BringupState.DONE, now_s)
-                self._emit(BringupComplete(now_s, v.autopilot, target))
+                self._emit(BringupComplete(now_s, v.autopilot, hover))
             elif not v.armed:
                 self._fail(now_s, "vehicle disarmed during the climb")
             elif waited_s >= cfg.climb_timeout_s:
@@ -282,12 +301,16 @@ class Bringup:
     def _start_climb(self, now_s: float) -> None:
         hold = self.setpoint_target
         assert hold is not None
-        self.setpoint_target = SetpointTarget(hold.north_m, hold.east_m, -self.config.altitude_m)
+        self._hover = SetpointTarget(hold.north_m, hold.east_m, -self.config.altitude_m)
         if self.link.vehicle.autopilot is Autopilot.ARDUPILOT:
+            # No position target until the altitude is reached: one would end the takeoff
+            # (see the module docstring). Cleared before NAV_TAKEOFF is queued.
+            self.setpoint_target = None
             self._enter(BringupState.TAKEOFF, now_s)
             self._takeoff_token = self.link.send_command(
                 takeoff_command(self.config.altitude_m), now_s)
         else:
+            self.setpoint_target = self._hover  # PX4 climbs by setpoint
             self._enter(BringupState.CLIMB, now_s)
 
     def _request_origin(self, now_s: float) -> None:

@@ -7,6 +7,7 @@ import math
 import pytest
 
 from sim_vehicle.vehicle import (
+    ARDUPILOT_SPOOL_UP_S,
     CopterMode,
     LandedState,
     Personality,
@@ -144,3 +145,69 @@ def test_two_runs_are_identical() -> None:
         return v.position_ned
 
     assert run() == run()
+
+
+def _guided_takeoff(v: Vehicle, altitude_m: float, t: float = 0.0) -> float:
+    assert v.set_mode(CopterMode.GUIDED, t).result is Result.ACCEPTED
+    assert v.arm(t).result is Result.ACCEPTED
+    assert v.takeoff(altitude_m, t).result is Result.ACCEPTED
+    return t
+
+
+def test_ardupilot_takeoff_stays_landed_while_the_motors_spool_up() -> None:
+    v = Vehicle(Personality.ARDUPILOT)
+    _guided_takeoff(v, 10.0)
+    v.advance(ARDUPILOT_SPOOL_UP_S - 0.1)
+    assert v.landed_state is LandedState.ON_GROUND  # as ArduCopter reports land_complete
+    assert v.altitude_m == 0.0
+    v.advance(ARDUPILOT_SPOOL_UP_S + 0.5)
+    assert v.landed_state is LandedState.TAKEOFF
+    assert v.altitude_m > 0.1
+
+
+def test_ardupilot_position_target_on_the_ground_ends_the_takeoff_and_it_stays_down() -> None:
+    """ArduCopter: set_destination leaves the TakeOff sub-mode; landed, Pos only ground-handles."""
+    v = Vehicle(Personality.ARDUPILOT)  # DISARM_DELAY 10 s
+    _guided_takeoff(v, 10.0)
+    # The bug this guards against: a companion streaming its hover target through the takeoff.
+    t = _stream(v, 0.05, 8.0, xyz=(0.0, 0.0, -10.0), hz=20.0)
+    assert v.altitude_m == 0.0
+    assert v.landed_state is LandedState.ON_GROUND
+    assert v.armed
+    assert any(name == "takeoff ended by a guided target" for _, name in v.events)
+    # Targets never lift a landed copter: it auto-disarms after DISARM_DELAY on the ground.
+    _stream(v, t, 12.0, xyz=(0.0, 0.0, -10.0), hz=20.0)
+    assert not v.armed
+    assert v.altitude_m == 0.0
+
+
+def test_ardupilot_takeoff_then_position_target_flies_to_it() -> None:
+    v = Vehicle(Personality.ARDUPILOT)
+    _guided_takeoff(v, 10.0)
+    v.advance(12.0)
+    assert v.altitude_m == pytest.approx(10.0, abs=0.15)
+    assert v.landed_state is LandedState.IN_AIR
+    _stream(v, 12.0, 30.0, xyz=(20.0, -5.0, -12.0), hz=10.0)
+    n, e, d = v.position_ned
+    assert (n, e, d) == (pytest.approx(20.0, abs=0.3), pytest.approx(-5.0, abs=0.3),
+                         pytest.approx(-12.0, abs=0.3))
+
+
+def test_ardupilot_position_target_airborne_in_the_takeoff_takes_over() -> None:
+    v = Vehicle(Personality.ARDUPILOT)
+    _guided_takeoff(v, 20.0)
+    v.advance(ARDUPILOT_SPOOL_UP_S + 1.5)
+    assert v.landed_state is LandedState.TAKEOFF
+    assert 1.0 < v.altitude_m < 19.0
+    _stream(v, v.now_s, 20.0, xyz=(0.0, 8.0, -6.0), hz=10.0)  # below the takeoff altitude
+    assert v.landed_state is LandedState.IN_AIR
+    assert v.position_ned[1:] == (pytest.approx(8.0, abs=0.3), pytest.approx(-6.0, abs=0.3))
+
+
+def test_px4_offboard_still_climbs_from_the_ground_by_setpoint() -> None:
+    v = Vehicle(Personality.PX4)
+    t = _stream(v, 0.0, 1.2, xyz=(0.0, 0.0, -6.0))
+    assert v.set_mode(Px4Mode.OFFBOARD, t).result is Result.ACCEPTED
+    assert v.arm(t).result is Result.ACCEPTED
+    _stream(v, t, 10.0, xyz=(0.0, 0.0, -6.0))
+    assert v.altitude_m == pytest.approx(6.0, abs=0.2)

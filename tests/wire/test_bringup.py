@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from typing import Any
 
 import pytest
@@ -180,3 +181,72 @@ def test_offboard_refused_every_time_fails_after_the_attempts() -> None:
     assert bringup.failure_reason is not None
     assert "Offboard rejected: no setpoints" in bringup.failure_reason
     assert not fake.armed
+
+
+
+Sent = tuple[float, BringupState, float, float]
+
+
+def record_setpoints(pair: Pair, bringup: Bringup) -> list[Sent]:
+    """(time, bring-up state, altitude of the fake, z) for each setpoint as it goes out."""
+    seen: list[Sent] = []
+
+    def hook(p: Pair) -> None:  # runs after attach's hook in the same step
+        got = [m for m in p.fake.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+        seen.extend((p.now_s, bringup.state, -p.fake.down_m, float(m.z))
+                    for m in got[len(seen):])
+
+    pair.on_step.append(hook)
+    return seen
+
+
+def test_ardupilot_sends_no_position_target_from_takeoff_until_the_altitude() -> None:
+    """A target in GUIDED ends ArduCopter's takeoff (set_destination: TakeOff -> Pos sub-mode),
+    and a copter still landed then stays on the ground: none may go out during the climb."""
+    fake = FakeAutopilot(L.Autopilot.ARDUPILOT, climb_rate_m_s=2.0)
+    pair = Pair(fake)
+    bringup = attach(pair, BringupConfig(altitude_m=12.0))
+    seen = record_setpoints(pair, bringup)
+    run_until_finished(pair, bringup)
+    assert bringup.state is BringupState.DONE, bringup.failure_reason
+    [done] = [e for e in bringup.events() if isinstance(e, BringupComplete)]
+    pair.run(0.5)  # the stream goes on after bring-up
+    states = [state for _, state, _, _ in seen]
+    # Priming is kept (harmless on the ground, GUIDED needs none), at the hold point.
+    primed = [z for _, state, _, z in seen if state is BringupState.PRIME_SETPOINTS]
+    assert len(primed) >= 20
+    assert set(primed) == {0.0}
+    # Nothing while NAV_TAKEOFF's climb runs (about 6 s of it) ...
+    assert BringupState.TAKEOFF not in states
+    assert BringupState.CLIMB not in states
+    takeoff_at = first_index(fake, "COMMAND_LONG", L.MAV_CMD_NAV_TAKEOFF)
+    after = [m for m in fake.received[takeoff_at:]
+             if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    resumed = seen[len(seen) - len(after):]
+    assert resumed, "the stream did not resume at altitude"
+    assert done.time_s > 6.0
+    # ... then, from the altitude on (within the tolerance), the hover point at mission altitude.
+    assert all(state is BringupState.DONE and alt >= 11.5 for _, state, alt, _ in resumed)
+    assert all((m.x, m.y, m.z) == (0.0, 0.0, -12.0) for m in after)
+    assert (done.hover.north_m, done.hover.east_m, done.hover.down_m) == (0.0, 0.0, -12.0)
+
+
+def test_px4_streams_from_priming_through_the_climb_without_a_gap() -> None:
+    fake = FakeAutopilot(L.Autopilot.PX4, climb_rate_m_s=2.0)
+    pair = Pair(fake)
+    bringup = attach(pair, BringupConfig(altitude_m=12.0))
+    seen = record_setpoints(pair, bringup)
+    run_until_finished(pair, bringup)
+    assert bringup.state is BringupState.DONE, bringup.failure_reason
+    # One setpoint each 50 ms step, from priming to the end of the climb.
+    times = [t for t, _, _, _ in seen]
+    assert max(b - a for a, b in itertools.pairwise(times)) == pytest.approx(0.05)
+    assert times[-1] == pair.now_s
+    assert all(state is not BringupState.TAKEOFF for _, state, _, _ in seen)
+    primed = [z for _, state, _, z in seen if state is BringupState.PRIME_SETPOINTS]
+    assert len(primed) >= 20
+    assert set(primed) == {0.0}
+    climb = [(alt, z) for _, state, alt, z in seen if state is BringupState.CLIMB]
+    assert len(climb) >= 100  # the ~6 s climb is flown by setpoint
+    assert {z for _, z in climb} == {-12.0}
+    assert climb[0][0] < 0.5  # from the ground
