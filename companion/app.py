@@ -64,7 +64,7 @@ from typing import Any
 import numpy as np
 
 from companion.backends import Backend, BringupError, CommandError, Wire, make_backend
-from companion.frames import GeoPoint, LocalFrame, PositionNed
+from companion.frames import GeoPoint, LocalFrame, PositionNed, origin_from_home
 from companion.log import MissionLog
 from companion.mission import Mission, MissionError, load
 from companion.perception import Area, PerceptionFeed, Rejection
@@ -166,6 +166,7 @@ class Companion:
         self._decision_wake = asyncio.Event()
         self._setpoint_wake = asyncio.Event()
         self._signal: str | None = None
+        self._signal_seen = asyncio.Event()
         self._signals_seen = 0
         self._flow: asyncio.Task[None] | None = None
         self._released = False
@@ -178,6 +179,7 @@ class Companion:
         self.backend: Backend = make_backend(cfg.backend, wire, m.altitude_m,
                                              m.origin is not None, cfg.vehicle_wait_s)
         self._end_sent = False
+        self._end_commanding = False  # from the moment the end command goes out
         self._disarmed = asyncio.Event()
 
     # ------------------------------------------------------------------ helpers
@@ -241,7 +243,10 @@ class Companion:
             self.log.warning("command failed: %s", event.reason)
         if pilot is None or self._released:
             return
-        flying = pilot.phase in (PilotPhase.FLYING, PilotPhase.MONITORING)
+        # A pilot's mode change counts until our own end command goes out (its mode change
+        # is ours); the hold before it is still our commanding.
+        flying = pilot.phase in (PilotPhase.FLYING, PilotPhase.MONITORING) or (
+            pilot.phase is PilotPhase.ENDING and not self._end_commanding)
         if isinstance(event, LinkLost):
             pilot.set_link_up(False, now)
             self._record("event", kind="link_lost", silent_s=event.silent_s)
@@ -345,11 +350,11 @@ class Companion:
                     await self._setpoint_wake.wait()
 
     def _stream_target(self, now: float) -> PositionNed | None:
+        if self._ending and self._end_sent:
+            return None  # the autopilot flies the end action itself
         pilot = self.pilot
         if pilot is None:
             return self.backend.bringup_target()
-        if self._ending and pilot.phase is PilotPhase.ENDING and self._end_sent:
-            return None  # the autopilot flies the end action itself
         return pilot.setpoint(now)
 
     async def _log_task(self) -> None:
@@ -398,13 +403,14 @@ class Companion:
         self.log.info("drone %s (system %d), back end %s, connecting %s", self.cfg.drone_id,
                  m.drone(self.cfg.drone_id).system_id, self.backend.name, self.cfg.connect)
         try:
-            hover = await self._alive_while(self.backend.bring_up())
+            hover = await self._alive_while(self._bring_up_unless_signalled())
         except BringupError as exc:
             self.log.error("bring-up failed: %s", exc)
             self._record("end", reason=f"bring-up failed: {exc}")
             self.exit_code = EXIT_BRINGUP
             return
-        if self._signal is not None:
+        if hover is None or self._signal is not None:
+            # A signal while armed in bring-up (climbing, say): no waiting for the climb.
             await self._end(self.mission.companion.on_signal, f"signal {self._signal}")
             return
         now = self.clock()
@@ -451,6 +457,13 @@ class Companion:
                 self.exit_code = EXIT_RELEASED
                 self._record("end", reason="released, vehicle disarmed")
                 return
+            if pilot.phase is PilotPhase.RELEASED and self._signal is not None:
+                # Someone else flies the vehicle: a signal ends us without a command.
+                self.log.info("%s after release: exiting, the vehicle is left as it is",
+                              self._signal)
+                self._record("end", reason=f"signal {self._signal} after release",
+                             action="none (released)")
+                return
             deadline = pilot.next_deadline_s()
             wait = 0.25 if deadline is None else min(0.25, max(0.0, deadline - self.clock()))
             self._decision_wake.clear()
@@ -458,10 +471,34 @@ class Companion:
                 async with asyncio.timeout(wait + 1e-4):
                     await self._decision_wake.wait()
 
+    async def _bring_up_unless_signalled(self) -> PositionNed | None:
+        """The back end's bring-up, cut short by SIGINT/SIGTERM (None then)."""
+        bring = asyncio.ensure_future(self.backend.bring_up())
+        signalled = asyncio.ensure_future(self._signal_seen.wait())
+        try:
+            await asyncio.wait({bring, signalled}, return_when=asyncio.FIRST_COMPLETED)
+        except BaseException:
+            bring.cancel()
+            signalled.cancel()
+            raise
+        signalled.cancel()
+        if bring.done():
+            return bring.result()
+        bring.cancel()
+        with contextlib.suppress(asyncio.CancelledError, BringupError):
+            await bring
+        return None
+
     def _frame_map(self) -> FrameMap:
         mf = self.mission.frame
-        o = self.link.vehicle.local_origin
-        vf = None if o is None else LocalFrame(GeoPoint(o.lat_deg, o.lon_deg, o.alt_amsl_m))
+        v = self.link.vehicle
+        vf = None
+        if v.origin is not None:
+            vf = LocalFrame(GeoPoint(v.origin.lat_deg, v.origin.lon_deg, v.origin.alt_amsl_m))
+        elif v.home is not None:  # no GPS_GLOBAL_ORIGIN: the origin is where home lies at x/y/z
+            home = GeoPoint(v.home.lat_deg, v.home.lon_deg, v.home.alt_amsl_m)
+            vf = LocalFrame(origin_from_home(home, *v.home_ned))
+            self.log.info("origin from HOME_POSITION at %s m in the local frame", v.home_ned)
         if mf is not None and vf is None:
             self.log.warning("no vehicle origin: mission frame taken as the vehicle's")
         return FrameMap(mf, vf)
@@ -479,6 +516,7 @@ class Companion:
         if self._released:
             self._record("end", reason=why, action="none (released)")
             return
+        self._end_commanding = True
         try:
             await self._alive_while(self.backend.end(action))
         except CommandError as exc:
@@ -508,6 +546,7 @@ class Companion:
                 self._flow.cancel()
             return
         self._signal = name
+        self._signal_seen.set()
         self.exit_code = EXIT_SIGNAL
         self.log.warning("%s: hold, then %s", name, self.mission.companion.on_signal)
         if self.pilot is not None:
@@ -607,7 +646,11 @@ def run_from_args(args: argparse.Namespace) -> int:
         return 2
     key = None
     if getattr(args, "signing_key", None):
-        key = load_signing_key(args.signing_key)
+        try:
+            key = load_signing_key(args.signing_key)
+        except (OSError, ValueError) as exc:
+            log.error("--signing-key: %s", exc)
+            return 2
     cfg = RunConfig(
         mission=mission, drone_id=args.drone, connect=args.connect, backend=args.backend,
         perception_url=args.perception, log_dir=log_dir, signing_key=key,

@@ -460,6 +460,10 @@ class Vehicle:
             guidance = Guidance.IDLE
         if guidance in (Guidance.HOLD, Guidance.LAND, Guidance.RTL):
             self._hold_here()
+        if self.landed_state is LandedState.TAKEOFF and guidance is not Guidance.TAKEOFF:
+            # A mode change cuts a takeoff short (a land or return mid-climb): from here the
+            # vehicle is simply in the air, so that it can touch down and disarm again.
+            self.landed_state = LandedState.IN_AIR
         self._rtl_phase = "climb"
         self.guidance = guidance
         self._event(now_s, f"mode {self.mode_name()}")

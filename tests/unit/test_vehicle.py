@@ -211,3 +211,28 @@ def test_px4_offboard_still_climbs_from_the_ground_by_setpoint() -> None:
     assert v.arm(t).result is Result.ACCEPTED
     _stream(v, t, 10.0, xyz=(0.0, 0.0, -6.0))
     assert v.altitude_m == pytest.approx(6.0, abs=0.2)
+
+
+@pytest.mark.parametrize("personality", [Personality.PX4, Personality.ARDUPILOT])
+def test_a_land_mid_takeoff_touches_down_and_disarms(personality: Personality) -> None:
+    v = Vehicle(personality)
+    t = 0.0
+    if personality is Personality.ARDUPILOT:
+        v.set_mode(int(CopterMode.GUIDED), t)
+    assert v.arm(t, force=False).result is Result.ACCEPTED
+    # NAV_TAKEOFF's param7: AMSL on PX4, above home on ArduPilot; 40 m up either way.
+    up_m = 40.0 + (v.home_geodetic().alt_amsl_m if personality is Personality.PX4 else 0.0)
+    assert v.takeoff(up_m, t).result is Result.ACCEPTED
+    while v.altitude_m < 3.0:
+        t += 0.02
+        v.advance(t)
+        assert t < 30.0, "never climbed"
+    assert v.land(t).result is Result.ACCEPTED
+    for _ in range(3000):
+        t += 0.02
+        v.advance(t)
+        if not v.armed:
+            break
+    assert not v.armed
+    assert v.altitude_m < 0.05
+    assert any(name == "landed" for _, name in v.events)
