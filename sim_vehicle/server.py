@@ -44,18 +44,18 @@ import asyncio
 import collections
 import contextlib
 import functools
-import hashlib
 import math
 import struct
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+# The key-file reader is shared with the companion so both ends read the same files alike.
+from companion.wire.codec import load_signing_key as read_signing_key
 from sim_vehicle.vehicle import (
     FORCE_ARM_MAGIC,
     LandedState,
@@ -151,18 +151,6 @@ CAPABILITIES_COMMON = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
     | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 )
-
-
-def read_signing_key(path: str | Path) -> bytes:
-    """A key file: 32 raw bytes, 64 hex digits, or a passphrase (SHA-256, as MAVProxy does)."""
-    data = Path(path).read_bytes()
-    if len(data) == 32:
-        return data
-    text = data.decode("utf-8").strip()
-    if len(text) == 64:
-        with contextlib.suppress(ValueError):
-            return bytes.fromhex(text)
-    return hashlib.sha256(text.encode("utf-8")).digest()
 
 
 class SimClock:

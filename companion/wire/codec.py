@@ -90,12 +90,19 @@ def signing_timestamp_10us(unix_time_s: float) -> int:
 
 
 def load_signing_key(path: str | Path) -> bytes:
-    """Read a signing key file: 32 raw bytes, or 64 hexadecimal characters (whitespace ok)."""
+    """Read a signing key file: 32 raw bytes, or 64 hexadecimal characters (whitespace ok).
+
+    A MAVProxy passphrase (``signing setup PASS``) is the SHA-256 of PASS: write its 64 hex
+    digits to the file. Anything else is refused (ValueError naming the file) rather than
+    guessed at, so a mistyped key cannot become a different key."""
     raw = Path(path).read_bytes()
     if len(raw) == 32:
         return raw
-    text = raw.decode("ascii", errors="strict").strip()
-    key = bytes.fromhex(text)
+    try:
+        key = bytes.fromhex(raw.decode("ascii", errors="strict").strip())
+    except (UnicodeDecodeError, ValueError):
+        raise ValueError(f"{path}: a signing key file holds 32 raw bytes or 64 hex digits"
+                         ) from None
     if len(key) != 32:
         raise ValueError(f"{path}: a signing key is 32 bytes (or 64 hex digits), got {len(key)}")
     return key

@@ -116,3 +116,17 @@ def test_run_defaults_and_backend_choices() -> None:
     with pytest.raises(SystemExit) as info:
         parser.parse_args(["run", "m.toml", "--drone", "a", "--connect", "x", "--backend", "dji"])
     assert info.value.code == 2
+
+
+def test_run_with_a_bad_signing_key_file_says_so_and_exits_2(tmp_path: Path) -> None:
+    mission = tmp_path / "good.toml"
+    mission.write_text(GOOD)
+    key = tmp_path / "wrong.key"
+    key.write_text("0123")  # two bytes of hex, not 32
+    proc = subprocess.run(
+        [str(SCRIPT), "run", str(mission), "--drone", "a", "--connect", "udpin:127.0.0.1:0",
+         "--signing-key", str(key)],
+        capture_output=True, text=True, timeout=60, check=False)
+    assert proc.returncode == 2
+    assert str(key) in proc.stderr
+    assert "Traceback" not in proc.stderr

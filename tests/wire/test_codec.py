@@ -214,3 +214,7 @@ def test_key_file_raw_and_hex(tmp_path: Any) -> None:
         load_signing_key(bad)
     with pytest.raises(ValueError, match="32 bytes"):
         SigningConfig(b"short")
+    text = tmp_path / "passphrase.key"
+    text.write_text("not a key, a passphrase\n")  # refused, not hashed into some other key
+    with pytest.raises(ValueError, match="64 hex digits"):
+        load_signing_key(text)
