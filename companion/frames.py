@@ -7,6 +7,7 @@ Down is minus the height above the origin's altitude (AMSL in, AMSL out).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -61,3 +62,31 @@ class LocalFrame:
         arr = np.asarray(ne, dtype=np.float64)
         lon, lat = self._to_local.transform(arr[..., 1], arr[..., 0], direction="INVERSE")
         return np.stack([np.asarray(lat, np.float64), np.asarray(lon, np.float64)], -1)
+
+
+ORIGIN_FIT_M = 1e-6  # origin_from_home stops when home lands this close to its x/y
+
+
+def origin_from_home(home: GeoPoint, x_m: float, y_m: float, z_m: float) -> GeoPoint:
+    """The local origin from which ``home`` lies at (north x, east y, down z) (HOME_POSITION).
+
+    The point (-x, -y) about home, refined (pyproj, companion.frames) until home is at (x, y)
+    about it (to ``ORIGIN_FIT_M``): the two azimuthal projections differ a little over a
+    long baseline.
+    """
+    alt = home.alt_amsl_m + z_m  # down z below the origin: the origin is z higher
+    if x_m == 0.0 and y_m == 0.0:
+        return GeoPoint(home.lat_deg, home.lon_deg, alt)
+    about_home = LocalFrame(home)
+    guess = np.array([-x_m, -y_m])  # the origin, in metres about home
+    origin = about_home.to_geo(PositionNed(guess[0], guess[1], 0.0))
+    for _ in range(8):
+        p = LocalFrame(origin).to_ned(home)
+        miss = np.array([p.north_m - x_m, p.east_m - y_m])
+        if math.hypot(*miss) < ORIGIN_FIT_M:
+            break
+        # Home lands too far by ``miss``: move the origin that way (in home's frame, where the
+        # step is not next to the projection's centre, which pyproj snaps to at < 1 mm).
+        guess = guess + miss
+        origin = about_home.to_geo(PositionNed(guess[0], guess[1], 0.0))
+    return GeoPoint(origin.lat_deg, origin.lon_deg, alt)

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.frames import GeoPoint, LocalFrame, PositionNed
+from companion.frames import GeoPoint, origin_from_home
 from companion.mission import Mission
 from companion.transport import Transport, open_transport
 from companion.wire.codec import Codec
@@ -43,32 +43,6 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
 STREAM_INTERVAL_US = 50_000.0  # 20 Hz
 REQUEST_EVERY_S = 2.0
-ORIGIN_FIT_M = 1e-6  # origin_from_home stops when home lands this close to its x/y
-
-
-def origin_from_home(home: GeoPoint, x_m: float, y_m: float, z_m: float) -> GeoPoint:
-    """The local origin from which ``home`` lies at (north x, east y, down z) (HOME_POSITION).
-
-    The point (-x, -y) about home, refined (pyproj, companion.frames) until home is at (x, y)
-    about it (to ``ORIGIN_FIT_M``): the two azimuthal projections differ a little over a
-    long baseline.
-    """
-    alt = home.alt_amsl_m + z_m  # down z below the origin: the origin is z higher
-    if x_m == 0.0 and y_m == 0.0:
-        return GeoPoint(home.lat_deg, home.lon_deg, alt)
-    about_home = LocalFrame(home)
-    guess = np.array([-x_m, -y_m])  # the origin, in metres about home
-    origin = about_home.to_geo(PositionNed(guess[0], guess[1], 0.0))
-    for _ in range(8):
-        p = LocalFrame(origin).to_ned(home)
-        miss = np.array([p.north_m - x_m, p.east_m - y_m])
-        if math.hypot(*miss) < ORIGIN_FIT_M:
-            break
-        # Home lands too far by ``miss``: move the origin that way (in home's frame, where the
-        # step is not next to the projection's centre, which pyproj snaps to at < 1 mm).
-        guess = guess + miss
-        origin = about_home.to_geo(PositionNed(guess[0], guess[1], 0.0))
-    return GeoPoint(origin.lat_deg, origin.lon_deg, alt)
 
 
 class VehicleTrack:

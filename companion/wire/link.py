@@ -457,6 +457,8 @@ class VehicleState:
     relative_alt_m: float | None = None
     origin: GlobalOrigin | None = None
     home: GlobalOrigin | None = None
+    #: HOME_POSITION's own x, y, z in the local frame: home lies there, not at the origin.
+    home_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
     last_heartbeat_s: float | None = None
     link_up: bool = False
     statustexts: deque[StatusText] = field(default_factory=lambda: deque(maxlen=32))
@@ -467,7 +469,8 @@ class VehicleState:
 
     @property
     def local_origin(self) -> GlobalOrigin | None:
-        """GPS_GLOBAL_ORIGIN when known, else HOME_POSITION's point as a fallback."""
+        """GPS_GLOBAL_ORIGIN when known, else HOME_POSITION as a fallback: with ``home_ned``
+        the origin follows from it (``companion.frames.origin_from_home``)."""
         return self.origin if self.origin is not None else self.home
 
 
@@ -659,6 +662,7 @@ class Link:
     def _on_home_position(self, msg: Message, now_s: float, _c: int) -> None:
         home = GlobalOrigin(int(msg.latitude) / 1e7, int(msg.longitude) / 1e7,
                             int(msg.altitude) / 1000.0, "HOME_POSITION")
+        self.vehicle.home_ned = (float(msg.x), float(msg.y), float(msg.z))
         if home != self.vehicle.home:
             self.vehicle.home = home
             if self.vehicle.origin is None:

@@ -302,3 +302,30 @@ def test_a_hold_outside_the_geofence_holds_inside_it() -> None:
     sp = pilot.setpoint(late + 0.1)
     assert sp is not None
     assert (sp.north_m, sp.east_m) == (1.0, -1.0)
+
+
+def test_without_gps_global_origin_the_frame_comes_from_home_and_its_local_offset() -> None:
+    """HOME_POSITION says home is at (x, y, z) in the vehicle frame: the mission is placed
+    about the point from which home lies there, not about home itself."""
+    from companion.app import Companion, RunConfig
+    from companion.frames import GeoPoint, LocalFrame, PositionNed
+    from companion.wire.link import GlobalOrigin
+
+    mission = load("missions/goodson.toml")
+    drone = mission.drones[0]
+    app = Companion(RunConfig(mission=mission, drone_id=drone.id,
+                              connect="udpin:127.0.0.1:0", log_dir=None,
+                              install_signal_handlers=False))
+    assert mission.frame is not None
+    home = mission.frame.to_geo(PositionNed(300.0, -120.0, 0.0))
+    app.link.vehicle.home = GlobalOrigin(home.lat_deg, home.lon_deg, home.alt_amsl_m,
+                                         "HOME_POSITION")
+    app.link.vehicle.home_ned = (40.0, 25.0, 0.0)
+    fm = app._frame_map()
+    assert fm.vehicle_frame is not None
+    at = LocalFrame(fm.vehicle_frame.origin).to_ned(GeoPoint(home.lat_deg, home.lon_deg,
+                                                             home.alt_amsl_m))
+    assert (at.north_m, at.east_m) == pytest.approx((40.0, 25.0), abs=1e-3)
+    # The mission point under home comes out at home's local place, not at (0, 0).
+    np.testing.assert_allclose(fm.to_vehicle(np.array([300.0, -120.0])), [40.0, 25.0],
+                               atol=1e-3)

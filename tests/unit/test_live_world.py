@@ -171,8 +171,7 @@ def test_a_local_mission_needs_no_vehicle_origin():
 
 
 def test_home_position_gives_the_origin_it_is_measured_from():
-    from companion.frames import GeoPoint, LocalFrame, PositionNed
-    from sim_vehicle.telemetry import origin_from_home
+    from companion.frames import GeoPoint, LocalFrame, PositionNed, origin_from_home
 
     origin = GeoPoint(43.7641234, -116.6254321, 752.0)
     for x, y, z in ((0.0, 0.0, 0.0), (120.0, -340.0, -3.5), (-2500.0, 1800.0, 12.0)):
