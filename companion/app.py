@@ -7,8 +7,9 @@ Named tasks (one TaskGroup; every wait bounded by ``asyncio.timeout``; clean-up 
 ``finally``; cancellation propagates):
 
 * ``receive``     the vehicle transport; each chunk -> Codec.feed -> tlog + Link.receive
-* ``link``        Link.poll (our 1 Hz HEARTBEAT, command retries, link-loss detection),
-                  Link events -> bring-up, failsafes; sleeps until Link.next_deadline_s
+* ``link``        Link.poll (command retries, link-loss detection), Link events ->
+                  bring-up, failsafes; sleeps until Link.next_deadline_s
+* ``heartbeat``   our 1 Hz HEARTBEAT (Link.heartbeat), sent only while the planner is alive
 * ``perception``  the perception UDP socket -> PerceptionFeed -> perception.jsonl -> Pilot
 * ``decision``    the mission flow: bring-up, then Pilot.poll on every input, decisions to
                   decisions.jsonl, the end action; it alone calls Link.planner_alive, so
@@ -51,6 +52,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import hashlib
 import logging
 import math
 import signal
@@ -295,6 +297,18 @@ class Companion:
                 async with asyncio.timeout(wait):
                     await self._link_wake.wait()
 
+    async def _heartbeat_task(self) -> None:
+        """Our HEARTBEAT, as the link decides (1 Hz, only while the planner reports alive)."""
+        while not self._stop.is_set():
+            beat = self.link.heartbeat(self.clock())
+            if beat is not None:
+                self._send(beat)
+            due = self.link.next_heartbeat_s()
+            wait = LINK_TICK_S if due is None else max(0.0, due - self.clock())
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(min(wait, 1.0)):
+                    await self._stop.wait()
+
     async def _perception_task(self) -> None:
         url = self.cfg.perception_url or (
             f"udpin:127.0.0.1:{self.mission.companion.perception_port_base + self.drone_index}")
@@ -428,7 +442,7 @@ class Companion:
         self._record("start", **{k: v for k, v in pilot.start_record.items()
                                  if k not in ("record", "time_s")},
                      unix_time_s=time.time(), backend=self.backend.name,
-                     autopilot=self.link.vehicle.autopilot.value, mission_path=m.path)
+                     autopilot=self.link.vehicle.autopilot.value, **_mission_identity(m))
         self.pilot = pilot
         self.log.info("bring-up done at (%.1f, %.1f, %.1f); deciding", hover.north_m, hover.east_m,
                  hover.down_m)
@@ -441,10 +455,11 @@ class Companion:
                 self._record("settled" if ev.kind == "settled" else "event", kind=ev.kind,
                              detail=ev.detail, at_s=ev.time_s)
             if decision is not None:
-                if self.mlog is not None:
-                    self.mlog.decision(decision.record())
                 self._pending_latency = decision.percept.receive_time_s
                 self._setpoint_wake.set()
+                await asyncio.sleep(0)  # the setpoint task sends the new target first, then we log
+                if self.mlog is not None:
+                    self.mlog.decision(decision.record())
                 self.log.debug("decision %d: %s -> %s", decision.index,
                           decision.record()["action"], decision.target.tolist())
                 continue
@@ -574,6 +589,7 @@ class Companion:
                 async with asyncio.TaskGroup() as tg:
                     tg.create_task(self._receive_task(), name="receive")
                     tg.create_task(self._link_task(), name="link")
+                    tg.create_task(self._heartbeat_task(), name="heartbeat")
                     tg.create_task(self._perception_task(), name="perception")
                     tg.create_task(self._setpoint_task(), name="setpoint")
                     tg.create_task(self._log_task(), name="log")
@@ -662,6 +678,16 @@ def run_from_args(args: argparse.Namespace) -> int:
         return EXIT_SIGNAL
     finally:
         logging.shutdown()
+
+
+def _mission_identity(m: Mission) -> dict[str, str]:
+    """Where the mission file is (absolute: replay may run from elsewhere) and its SHA-256,
+    so that a replay knows when the file has changed since the flight."""
+    path = Path(m.path)
+    if not path.is_file():
+        return {"mission_path": str(m.path)}
+    return {"mission_path": str(path.resolve()),
+            "mission_sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
 
 
 def percentile(values: list[float], q: float) -> float:

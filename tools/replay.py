@@ -19,6 +19,7 @@ failsafes.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import struct
@@ -265,6 +266,10 @@ def main(argv: list[str] | None = None) -> int:
         if not mission_path or not drone_id:
             raise LogError(f"{logdir}: the log names no mission or drone; pass --mission")
         mission = load(mission_path)
+        flown_sha = header.get("mission_sha256")
+        if flown_sha and hashlib.sha256(Path(mission_path).read_bytes()).hexdigest() != flown_sha:
+            print(f"replay: warning: {mission_path} is not the file the drone flew (its SHA-256 "
+                  "differs); decisions may diverge", file=sys.stderr)
         perception = read_jsonl(logdir / "perception.jsonl")
         frames = read_tlog(logdir / "vehicle.tlog")
     except (LogError, MissionError, KeyError, ValueError, OSError) as exc:

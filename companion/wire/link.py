@@ -3,8 +3,10 @@
 Driven by two calls and read through a third, in the manner of h11 and aioquic:
 
 * `Link.receive(msg, now_s)`: one decoded message from the vehicle side;
-* `Link.poll(now_s) -> list[Message]`: what must be sent now (heartbeat, command
-  (re)transmissions); `Link.next_deadline_s()` says when `poll` next has work;
+* `Link.poll(now_s) -> list[Message]`: what must be sent now (command (re)transmissions);
+  `Link.next_deadline_s()` says when `poll` next has work;
+* `Link.heartbeat(now_s) -> Message | None`: our HEARTBEAT when due, on its own clock
+  (`Link.next_heartbeat_s()`), so that the owner can send it from a task of its own;
 * `Link.events() -> list[Event]`: what happened since the last call.
 
 It never reads a clock, opens a socket or imports asyncio. It tracks one vehicle (one
@@ -735,19 +737,6 @@ class Link:
             v.link_up = False
             self._lost_at_s = v.last_heartbeat_s
             self._emit(LinkLost(now_s, now_s - v.last_heartbeat_s))
-        if self.planner_healthy(now_s):
-            due = self._next_heartbeat_s
-            if due is None or now_s >= due:
-                out.append(dialect.MAVLink_heartbeat_message(
-                    MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3,
-                ))
-                self.stats.heartbeats_sent += 1
-                period = cfg.heartbeat_period_s
-                self._next_heartbeat_s = (
-                    due + period if due is not None and now_s - due < period else now_s + period
-                )
-        else:
-            self._next_heartbeat_s = None
         for refusal in list(self._refusals):
             if now_s >= refusal.deadline_s:
                 self._refusals.remove(refusal)
@@ -771,16 +760,38 @@ class Link:
             out.append(self._transmit(cmd, now_s))
         return out
 
+    def heartbeat(self, now_s: float) -> Message | None:
+        """Our HEARTBEAT when one is due (1 Hz by default), only while the planner is healthy:
+        a companion whose decision loop died falls silent, and the autopilot sees it go."""
+        if not self.planner_healthy(now_s):
+            self._next_heartbeat_s = None
+            return None
+        due = self._next_heartbeat_s
+        if due is not None and now_s < due:
+            return None
+        period = self.config.heartbeat_period_s
+        self._next_heartbeat_s = (
+            due + period if due is not None and now_s - due < period else now_s + period
+        )
+        self.stats.heartbeats_sent += 1
+        return dialect.MAVLink_heartbeat_message(
+            MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3,
+        )
+
+    def next_heartbeat_s(self) -> float | None:
+        """When `heartbeat` may next send (None: not while the planner is unhealthy)."""
+        if self._planner_alive_s is None:
+            return None
+        stop_s = self._planner_alive_s + self.config.planner_timeout_s
+        due = self._next_heartbeat_s
+        return stop_s if due is None else min(due, stop_s)
+
     def next_deadline_s(self) -> float | None:
         """The earliest time at which `poll` has something to do (None: only on input)."""
         times: list[float] = []
         v = self.vehicle
         if v.link_up and v.last_heartbeat_s is not None:
             times.append(v.last_heartbeat_s + self.config.link_timeout_s)
-        if self._planner_alive_s is not None:
-            if self._next_heartbeat_s is not None:
-                times.append(self._next_heartbeat_s)
-            times.append(self._planner_alive_s + self.config.planner_timeout_s)
         times.extend(r.deadline_s for r in self._refusals)
         if self._inflight is not None:
             times.append(self._inflight.deadline_s)

@@ -289,3 +289,42 @@ async def test_a_wrong_signing_key_never_brings_the_vehicle_up(tmp_path: Path) -
         assert companion.codec.stats.bad_signature > 0
         assert not vehicle.armed
         assert vehicle.setpoint is None
+
+
+@pytest.mark.asyncio
+async def test_heartbeat_stops_when_the_decision_loop_stops_reporting(tmp_path: Path) -> None:
+    """The decision loop stuck (it no longer reports the planner alive): our HEARTBEAT, sent
+    by its own task, stops within planner_timeout_s, as the vehicle's tlog shows."""
+    import time
+
+    mission = flight_mission(tmp_path, seed=3, fire_south_m=40.0)
+    vehicle = Vehicle(Personality.PX4, system_id=1, params=PX4_TEST_PARAMS)
+    stuck_at: list[float] = []
+    async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
+        companion = Companion(run_config(mission, server, tmp_path / "log"))
+
+        async def get_stuck(_sender: PerceptionSender) -> None:
+            await _until(lambda: companion.pilot is not None and companion.pilot.k >= 2, 20.0,
+                         "two decisions")
+            companion.link.planner_alive = lambda _now_s: None  # type: ignore[method-assign]
+            stuck_at.append(time.time())
+            await asyncio.sleep(companion.link.config.planner_timeout_s + 2.5)
+            companion._on_signal("SIGTERM")
+
+        await run_companion_with_sender(companion, server, mission, 40.0, during=get_stuck)
+    ours = []
+    data = (tmp_path / "log" / "vehicle.tlog").read_bytes()
+    codec, pos = Codec(255, 190), 0
+    while pos < len(data):
+        stamp_s = int.from_bytes(data[pos:pos + 8], "big") / 1e6
+        start = pos + 8
+        end = start + 12 + data[start + 1] + (13 if data[start + 2] & 1 else 0)
+        for msg in codec.feed(data[start:end]):
+            if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 191:
+                ours.append(stamp_s)
+        pos = end
+    before = [t for t in ours if t < stuck_at[0]]
+    after = [t for t in ours if t >= stuck_at[0]]
+    assert len(before) >= 3  # about 1 Hz while healthy
+    assert len(after) <= 2
+    assert not after or max(after) <= stuck_at[0] + companion.link.config.planner_timeout_s + 0.3

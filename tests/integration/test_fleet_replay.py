@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -209,3 +210,22 @@ def test_one_drones_log_is_drawn(fleet_run: Path, tmp_path: Path) -> None:
     img = mpimg.imread(tmp_path / "a.png")
     assert img.shape[0] > 300
     assert img[..., :3].std() > 0.05
+
+
+def test_replay_runs_from_another_directory_and_warns_of_a_changed_mission(
+        log_copy: Path, tmp_path: Path) -> None:
+    start = next(r for r in _jsonl(log_copy / "decisions.jsonl") if r["record"] == "start")
+    assert Path(start["mission_path"]).is_absolute()
+    assert len(start["mission_sha256"]) == 64
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    proc = subprocess.run([sys.executable, "-m", "tools.replay", str(log_copy)], cwd=elsewhere,
+                          capture_output=True, text=True, timeout=60, check=False,
+                          env={**os.environ, "PYTHONPATH": str(Path.cwd())})
+    assert proc.returncode == 0, proc.stderr
+    assert "warning" not in proc.stderr
+    edited = tmp_path / "edited.toml"
+    edited.write_text(Path(start["mission_path"]).read_text() + "\n# an edit\n")
+    proc = subprocess.run([sys.executable, "-m", "tools.replay", str(log_copy), "--mission",
+                           str(edited)], capture_output=True, text=True, timeout=60, check=False)
+    assert "is not the file the drone flew" in proc.stderr

@@ -162,7 +162,8 @@ class Pair:
             hook(self)
         for msg in self.codec.feed(self.fake.step(now)):
             self.link.receive(msg, now)
-        for msg in self.link.poll(now):
+        beat = self.link.heartbeat(now)
+        for msg in [*self.link.poll(now), *([beat] if beat is not None else [])]:
             self.sent.append(msg)
             self.fake.receive_bytes(self.codec.encode(msg), now)
         for event in self.link.events():
