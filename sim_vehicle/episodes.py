@@ -58,12 +58,18 @@ def run(
     case: str | None = None,
     record: bool = False,
     max_steps: int | None = None,
+    collision_check: str = "decision",
 ) -> EpisodeResult:
     """Run episodes ``episode_ids`` of ``mission`` (ids fix each episode's random streams).
 
     variance_m2: noise variance per episode ((E,) or scalar); default the mission's.
     case: "I" or "II" to override the mission's planner case.
+    collision_check: "decision" (the paper's grid: distances at each decision's positions) or
+        "path" (the closest approach during each step's straight-line moves, as a real
+        flight between cell centres would meet it); the minimum distances follow it too.
     """
+    if collision_check not in ("decision", "path"):
+        raise ValueError(f"collision_check must be 'decision' or 'path', got {collision_check!r}")
     ids = np.asarray(episode_ids, dtype=np.int64).reshape(-1)
     e_total = ids.shape[0]
     n = len(mission.drones)
@@ -121,13 +127,17 @@ def run(
         u = np.stack([uniform(keys[act], t + 1, 0), uniform(keys[act], t + 1, 1)], -1)
         state, dec = step(params, state, obs, u.reshape(-1, 2))
         explored[act] += (dec.phase == EXPLORE).reshape(-1, n)
+        pos0, obstacles0 = pos, obstacles
         pos = dec.target.reshape(-1, n, 2)
         if mission.obstacles.mobile:
             obstacles = world.walk_obstacles(obstacles, mission.seed, ids[act], t, r)
         if moving:  # a static fire's segments stay those of t = 0
             front = world.fire_segments(mission, (t + 1) * period)
 
-        near_obs, near_dr = world.min_distances(pos, obstacles)
+        if collision_check == "path":
+            near_obs, near_dr = world.min_path_distances(pos0, pos, obstacles0, obstacles)
+        else:
+            near_obs, near_dr = world.min_distances(pos, obstacles)
         min_obs[act] = np.minimum(min_obs[act], near_obs)
         min_dr[act] = np.minimum(min_dr[act], near_dr)
         collided[act] |= (near_obs < radius) | (near_dr < radius)

@@ -164,6 +164,44 @@ def min_distances(positions: FloatArray, obstacles: FloatArray) -> tuple[FloatAr
     return near_obs, near_dr
 
 
+def _closest_approach(rel0: FloatArray, drel: FloatArray) -> FloatArray:
+    """min over s in [0, 1] of |rel0 + s drel|, over the last axis (the relative motion of two
+    points that move uniformly in a straight line during one step)."""
+    dd = (drel * drel).sum(-1)
+    moving = dd > 0.0
+    s = np.clip(-(rel0 * drel).sum(-1) / np.where(moving, dd, 1.0), 0.0, 1.0)
+    s = np.where(moving, s, 0.0)
+    out: FloatArray = np.linalg.norm(rel0 + s[..., None] * drel, axis=-1)
+    return out
+
+
+def min_path_distances(
+    positions0: FloatArray, positions1: FloatArray, obstacles0: FloatArray,
+    obstacles1: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """As `min_distances`, but over one step's moves instead of at its end: each drone and
+    obstacle goes in a straight line from its place at the decision to the next one, and the
+    closest approach on the way counts (a drone that passes an obstacle between two cells,
+    or swaps cells with a walking one, comes closer than either end shows). Each (E, N)."""
+    n = positions0.shape[1]
+    step = positions1 - positions0  # (E, N, 2)
+    if obstacles0.shape[1]:
+        rel0 = positions0[:, :, None, :] - obstacles0[:, None, :, :]
+        drel = step[:, :, None, :] - (obstacles1 - obstacles0)[:, None, :, :]
+        near_obs = _closest_approach(rel0, drel).min(axis=-1)
+    else:
+        near_obs = np.full(positions0.shape[:2], np.inf)
+    if n > 1:
+        rel0 = positions0[:, :, None, :] - positions0[:, None, :, :]
+        drel = step[:, :, None, :] - step[:, None, :, :]
+        d_dr = _closest_approach(rel0, drel)
+        d_dr[:, np.arange(n), np.arange(n)] = np.inf
+        near_dr = d_dr.min(axis=-1)
+    else:
+        near_dr = np.full(positions0.shape[:2], np.inf)
+    return near_obs, near_dr
+
+
 def in_zone(positions: FloatArray, front: FloatArray, safety_margin_m: float) -> NDArray[np.bool_]:
     """True when a drone is within R_s of the true fire front, (E, N)."""
     e, n, _ = positions.shape

@@ -279,3 +279,44 @@ def test_front_coverage_hand_case() -> None:
     two = np.array([[[0.0, 5.0], [10.0, 5.0]]])
     assert math.isclose(world.front_coverage(two, front, 2.0)[0], 0.2)
     assert world.front_coverage(np.array([[[50.0, 50.0]]]), front, 2.0)[0] == 0.0
+
+
+def test_path_distances_see_what_passes_between_the_cells() -> None:
+    p0 = np.array([[[0.0, 0.0], [2.0, 4.0]]])
+    p1 = np.array([[[2.0, 0.0], [0.0, 4.0]]])
+    static = np.array([[[1.0, 0.5]]])  # beside the first drone's move, half-way
+    near_obs, near_dr = world.min_path_distances(p0, p1, static, static)
+    end_obs, _ = world.min_distances(p1, static)
+    assert near_obs[0, 0] == pytest.approx(0.5)
+    assert end_obs[0, 0] == pytest.approx(np.hypot(1.0, 0.5))
+    assert near_dr[0, 0] == pytest.approx(4.0)  # parallel-ish: never closer than 4 m apart
+
+
+def test_path_distances_catch_a_swap_of_cells() -> None:
+    drones0 = np.array([[[0.0, 0.0], [2.0, 0.0]]])
+    drones1 = drones0[:, ::-1].copy()  # the two drones trade places
+    walker0 = np.array([[[0.0, 2.0]]])
+    walker1 = np.array([[[0.0, 0.0]]])  # walks onto the first drone's old cell as it leaves
+    near_obs, near_dr = world.min_path_distances(drones0, drones1, walker0, walker1)
+    assert near_dr[0].tolist() == pytest.approx([0.0, 0.0])
+    assert world.min_distances(drones1, walker1)[1][0].tolist() == pytest.approx([2.0, 2.0])
+    # drone at (2s, 0), walker at (0, 2 - 2s): closest at s = 1/2, sqrt(2) apart
+    assert near_obs[0, 0] == pytest.approx(np.sqrt(2.0))
+    still0 = np.array([[[5.0, 5.0], [9.0, 9.0]]])
+    near_obs, near_dr = world.min_path_distances(still0, still0, walker0, walker0)
+    assert near_obs[0].tolist() == pytest.approx(world.min_distances(still0, walker0)[0][0])
+
+
+def test_path_checking_only_adds_collisions_on_the_same_flights() -> None:
+    mission = load("missions/fig2.toml")
+    ids = np.arange(200)
+    at_decisions = episodes.run(mission, ids, variance_m2=60.0)
+    on_paths = episodes.run(mission, ids, variance_m2=60.0, collision_check="path")
+    # Same decisions (the check does not steer), so the same final places...
+    np.testing.assert_array_equal(at_decisions.final_positions, on_paths.final_positions)
+    # ...and every collision at a decision is one on the path; the path sees closer passes.
+    assert not (at_decisions.collided & ~on_paths.collided).any()
+    assert (on_paths.min_obstacle_distance_m <= at_decisions.min_obstacle_distance_m).all()
+    assert on_paths.collided.sum() > at_decisions.collided.sum()
+    with pytest.raises(ValueError, match="collision_check"):
+        episodes.run(mission, ids[:1], collision_check="sometimes")
