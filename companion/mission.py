@@ -397,21 +397,42 @@ def _geojson_rings(
         raise r.fail(name, f"cannot read {path.name}: {exc.strerror}") from None
     except json.JSONDecodeError as exc:
         raise r.fail(name, f"{path.name} is not JSON: {exc}") from None
-    geoms = []
+    except UnicodeDecodeError:
+        raise r.fail(name, f"{path.name} is not UTF-8 text") from None
+    geoms: list[tuple[str, Any]] = []  # (where in the file, polygon coordinates)
     features = doc.get("features", [doc]) if isinstance(doc, dict) else []
-    for feat in features:
+    if not isinstance(features, list):
+        raise r.fail(name, f"{path.name}: \"features\" is not a list")
+    for k, feat in enumerate(features):
         geom = feat.get("geometry", feat) if isinstance(feat, dict) else None
         if not isinstance(geom, dict):
             continue
-        if geom.get("type") == "Polygon":
-            geoms.append(geom["coordinates"])
-        elif geom.get("type") == "MultiPolygon":
-            geoms.extend(geom["coordinates"])
+        kind = geom.get("type")
+        if kind not in ("Polygon", "MultiPolygon"):
+            continue
+        where = f"feature {k} {kind}"
+        if "coordinates" not in geom:
+            raise r.fail(name, f"{path.name}: {where} has no \"coordinates\"")
+        coords = geom["coordinates"]
+        if not isinstance(coords, list):
+            raise r.fail(name, f"{path.name}: {where} \"coordinates\" is not a list")
+        if kind == "Polygon":
+            geoms.append((where, coords))
+        else:
+            geoms.extend((f"{where} polygon {j}", poly) for j, poly in enumerate(coords))
     if not geoms:
         raise r.fail(name, f"{path.name} holds no Polygon or MultiPolygon")
     rings = []
-    for poly in geoms:
-        outer = np.asarray(poly[0], dtype=np.float64)  # GeoJSON: [lon, lat]
+    for where, poly in geoms:
+        try:
+            outer = np.asarray(poly[0], dtype=np.float64)  # GeoJSON: [lon, lat]
+        except (TypeError, ValueError, IndexError, KeyError):
+            outer = np.empty(0)
+        if outer.ndim != 2 or outer.shape[1] < 2:
+            raise r.fail(name, f"{path.name}: {where} \"coordinates\": expected a list of "
+                               "rings of [lon, lat] positions")
+        if not np.all(np.isfinite(outer[:, :2])):
+            raise r.fail(name, f"{path.name}: {where}: coordinates must be finite")
         ne = frame.latlon_to_ne(outer[:, 1], outer[:, 0])
         rings.append([(float(a), float(b)) for a, b in ne])
     return rings

@@ -6,6 +6,10 @@
 Figure 5 is case I (every obstacle and drone visible), figure 6 case II (only within the
 sensing range). For each variance level, ``reps`` repetitions of ``episodes`` episodes; per
 drone, the mean number of colliding episodes out of ``episodes`` and the success rate.
+``--mission`` sweeps any mission file (default the fig2 scene); ``--figure`` then only picks
+the case and the output names, so the README measures Figs 7 and 8 (case II) with
+``--figure 6 --mission missions/fig7.toml --levels 0``. A mission that does not load is one
+line on stderr and exit 2.
 
 Episode ids: the episodes are numbered in (level index, repetition, episode) order, so the id
 of episode e of repetition k at level index l is ``(l * reps + k) * episodes + e``. Every id
@@ -31,7 +35,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.mission import Mission, load
+from companion.mission import Mission, MissionError, load
 from sim_vehicle import episodes
 from tools._runtime import tune_allocator
 
@@ -237,7 +241,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.reps < 1 or args.episodes < 1 or args.chunk < 1:
         print("sweep: --reps, --episodes and --chunk must be >= 1", file=sys.stderr)
         return 2
-    mission = load(args.mission)
+    try:
+        mission = load(args.mission)
+    except MissionError as exc:
+        print(f"sweep: {exc}", file=sys.stderr)
+        return 2
     if args.seed is not None:
         mission = dataclasses.replace(mission, seed=args.seed)
     case = FIGURE_CASE[args.figure]

@@ -1,14 +1,28 @@
 """sim_vehicle.episodes: a batch equals its episodes run one at a time, bit for bit; seeds.
 
-Each scenario runs a batch of 1000 episodes (mixed noise variances, scattered ids) and then a
-spread subset of them one at a time (batch 1), comparing every recorded array with
-``np.array_equal``: actions, paths, obstacle tracks, believed obstacles and every outcome.
-Episodes end at different steps inside the batch, so dropping finished episodes is exercised.
+The issue's claim is "a batch of 1000 episodes equals 1000 runs of batch 1, bit for bit, from
+the same seeds". Each scenario below runs a batch of 1000 episodes (mixed noise variances,
+scattered ids) and then *every one* of the 1000 one at a time (batch 1), comparing every
+recorded array with ``np.array_equal``: actions, paths, obstacle tracks, believed obstacles and
+every outcome. Two scenarios are case I, two case II.
+
+A single-episode run costs about 0.4 ms per decision (numpy overhead on tiny arrays), so 4000
+full-length runs would take minutes. To keep all 1000 in the unit suite, these scenarios cap
+the episodes at ``max_steps`` = 9 or 10 decisions and start the drones 3 m south of the safety
+zone (and fig8's drift is moved to t = 1..5 s with a 2-decision settle). Then 29-38 % of the
+episodes end inside the cap, at five different steps, and the rest run to the cap: dropping
+finished episodes from the working arrays is exercised, as are collisions (2-9 % of drones),
+noise, mobile obstacles and a moving fire. The code path does not depend on where the drones
+start. The four tests take about 20 s together on the 2-core development machine.
+
+A second test keeps the figure missions as they are (full starts, 70-95 decisions, fig8's
+real drift) and compares a spread of the 1000 one at a time.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +34,7 @@ from sim_vehicle import episodes
 ROOT = Path(__file__).resolve().parents[2]
 FIELDS = [f.name for f in dataclasses.fields(episodes.EpisodeResult)]
 PER_EPISODE_AXIS1 = {"paths", "obstacle_paths", "actions"}  # (T, E, ...)
+IDS = np.arange(1000, dtype=np.int64) * 7919 + 12345  # scattered, not 0..999
 
 
 def mission(name: str) -> Mission:
@@ -30,12 +45,36 @@ def per_step(m: Mission) -> Mission:
     return dataclasses.replace(m, noise=Noise(variance_m2=m.noise.variance_m2, model="per_step"))
 
 
-SCENARIOS = {
-    # name: (mission, max_steps, variance levels, episodes compared one at a time)
-    "fig3 static noise, case I": (lambda: mission("fig3"), 70, [0.0, 2.0, 10.0, 50.0], 80),
-    "fig2 per_step noise, case II": (lambda: per_step(mission("fig2")), 70, [0, 4, 30], 60),
-    "fig7 mobile obstacles": (lambda: mission("fig7"), 70, [0.0, 1.0], 80),
-    "fig8 moving fire": (lambda: mission("fig8"), 95, [0.0], 60),
+def near_zone(m: Mission) -> Mission:
+    """The drones start at north 25 m, east -3 / +3 m: 3 m south of the fire's safety zone."""
+    drones = tuple(dataclasses.replace(d, start=(25.0, 3.0 if d.start[1] > 0 else -3.0))
+                   for d in m.drones)
+    return dataclasses.replace(m, drones=drones)
+
+
+def early_drift(m: Mission) -> Mission:
+    """The fire drifts from t = 1 s to 5 s (1 m east); 2 decisions in the zone end it."""
+    motion = dataclasses.replace(m.fire.motion, start_s=1.0, stop_s=5.0)
+    return dataclasses.replace(m, fire=dataclasses.replace(m.fire, motion=motion),
+                               settle_steps=2)
+
+
+Scenario = tuple[Callable[[], Mission], str, int, list[float]]
+ALL_1000: dict[str, Scenario] = {
+    # name: (mission, case, max_steps, variance levels)
+    "fig3 static noise, case I": (lambda: near_zone(mission("fig3")), "I", 9,
+                                  [0.0, 2.0, 10.0, 50.0]),
+    "fig7 mobile obstacles, case I": (lambda: near_zone(mission("fig7")), "I", 9, [0.0, 1.0]),
+    "fig2 per_step noise, case II": (lambda: per_step(near_zone(mission("fig2"))), "II", 9,
+                                     [0.0, 4.0, 30.0]),
+    "fig8 moving fire, mobile obstacles, case II": (
+        lambda: early_drift(near_zone(mission("fig8"))), "II", 10, [0.0, 1.0]),
+}
+FULL_LENGTH: dict[str, Scenario] = {
+    "fig3 static noise, case I": (lambda: mission("fig3"), "I", 70, [0.0, 2.0, 10.0, 50.0]),
+    "fig2 per_step noise, case II": (lambda: per_step(mission("fig2")), "II", 70, [0, 4, 30]),
+    "fig7 mobile obstacles, case II": (lambda: mission("fig7"), "II", 70, [0.0, 1.0]),
+    "fig8 moving fire, case II": (lambda: mission("fig8"), "II", 95, [0.0]),
 }
 
 
@@ -44,21 +83,40 @@ def row(res: episodes.EpisodeResult, name: str, k: int) -> np.ndarray:
     return value[:, k] if name in PER_EPISODE_AXIS1 else value[k]
 
 
-@pytest.mark.parametrize("scenario", list(SCENARIOS))
-def test_batch_of_1000_equals_runs_of_batch_1(scenario: str) -> None:
-    make, max_steps, levels, singles = SCENARIOS[scenario]
+def _compare(scenario: Scenario, singles: np.ndarray) -> episodes.EpisodeResult:
+    make, case, max_steps, levels = scenario
     m = make()
-    case = "II" if "case II" in scenario else None
-    ids = np.arange(1000, dtype=np.int64) * 7919 + 12345  # scattered, not 0..999
-    variance = np.resize(np.asarray(levels, dtype=np.float64), 1000)
-    batch = episodes.run(m, ids, variance_m2=variance, case=case, record=True,
+    variance = np.resize(np.asarray(levels, dtype=np.float64), IDS.size)
+    batch = episodes.run(m, IDS, variance_m2=variance, case=case, record=True,
                          max_steps=max_steps)
-    assert len(np.unique(batch.steps)) > 3  # episodes end at different steps
-    for k in np.linspace(0, 999, singles).round().astype(int):
-        one = episodes.run(m, ids[k:k + 1], variance_m2=variance[k:k + 1], case=case,
+    for k in singles:
+        one = episodes.run(m, IDS[k:k + 1], variance_m2=variance[k:k + 1], case=case,
                            record=True, max_steps=max_steps)
         for name in FIELDS:
             assert np.array_equal(row(batch, name, k), row(one, name, 0)), (name, k)
+    return batch
+
+
+@pytest.mark.parametrize("scenario", list(ALL_1000))
+def test_batch_of_1000_equals_1000_runs_of_batch_1(scenario: str) -> None:
+    _, _, max_steps, _ = ALL_1000[scenario]
+    batch = _compare(ALL_1000[scenario], np.arange(IDS.size))
+    # Episodes end at different steps inside the batch (so some are dropped mid-batch) ...
+    ended = batch.steps[batch.steps < max_steps]
+    assert ended.size >= 200
+    assert len(np.unique(ended)) >= 4
+    # ... and the runs are not trivial: moves, both phases, collisions, zone reached.
+    assert batch.actions is not None
+    assert (batch.actions > 0).any()
+    assert 0.0 < batch.exploration_share.mean() < 1.0
+    assert batch.collided.any()
+    assert batch.reached.any()
+
+
+@pytest.mark.parametrize("scenario", list(FULL_LENGTH))
+def test_full_length_batch_of_1000_equals_a_spread_run_one_at_a_time(scenario: str) -> None:
+    batch = _compare(FULL_LENGTH[scenario], np.linspace(0, 999, 12).round().astype(int))
+    assert len(np.unique(batch.steps)) > 3  # episodes end at different steps
 
 
 def test_a_batch_split_in_chunks_equals_the_whole() -> None:

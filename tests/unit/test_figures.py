@@ -34,8 +34,17 @@ def test_fig2_episode_0_no_collision_both_in_the_zone_and_apart() -> None:
         assert front.distance(Point(p[0], p[1])) <= m.fire.safety_margin_m
     apart = math.dist(final[0], final[1])
     assert apart > m.obstacles.collision_radius_m
-    # No obstacle within the collision radius along the way (the paper's clearance claim).
-    assert np.all(res.min_obstacle_distance_m[0] >= m.obstacles.collision_radius_m)
+    assert np.all(res.min_drone_distance_m[0] > m.obstacles.collision_radius_m)
+    # No obstacle within the collision radius (1 m) along the way. The paper says its Fig 2
+    # drones "keep clearance d_c" (2 m); ours do not: episode 0 passes 1.39 m (UAV-1, obstacle
+    # (8.5, -2.7)) and 1.49 m (UAV-2, obstacle (20.5, 2.6)) from an obstacle, because the file
+    # puts four obstacles 1.3-1.4 m beside the straight lines north and the drones fly those
+    # lines without deviating (the same minima in all 500 seeds of the claim test below).
+    # Asserted as measured, so a change in either direction shows up here.
+    near = res.min_obstacle_distance_m[0]
+    assert np.all(near >= m.obstacles.collision_radius_m)
+    assert np.all(near < m.obstacles.clearance_m)  # d_c is not kept
+    np.testing.assert_allclose(near, [1.39, 1.49], atol=0.01)
 
 
 def test_fig4_episode_0_both_drones_hit_an_obstacle() -> None:

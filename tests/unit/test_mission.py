@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from pathlib import Path
@@ -9,6 +10,7 @@ from pathlib import Path
 import pytest
 from pyproj import Geod
 
+from companion import cli
 from companion.mission import MissionError, load
 
 POLYGON = "polygon = [[10.0, 0.0], [10.0, 10.0], [20.0, 10.0], [20.0, 0.0]]"
@@ -306,3 +308,65 @@ def test_geodetic_start_outside_the_geofence_names_start_geo(tmp_path: Path) -> 
     err = info.value
     assert (err.key, err.line) == ("drones[1].start_geo", line_of(text, "start_geo"))
     assert "outside the geofence" in err.reason
+
+
+# --- GeoJSON fire files ------------------------------------------------------------------------
+
+GEOJSON_FIRE = 'geojson = "fire.geojson"'
+SQUARE_LONLAT = [[6.0, 45.0001], [6.0001, 45.0001], [6.0001, 45.0002], [6.0, 45.0002]]
+
+
+def geojson_mission(tmp_path: Path, geometry: object) -> tuple[Path, str]:
+    """GOOD with [frame] origin and its fire read from fire.geojson holding ``geometry``."""
+    doc = {"type": "FeatureCollection",
+           "features": [{"type": "Feature", "properties": {}, "geometry": geometry}]}
+    (tmp_path / "fire.geojson").write_text(json.dumps(doc), encoding="utf-8")
+    text = edit("[grid]", GEO_FRAME).replace(POLYGON, GEOJSON_FIRE)
+    return write(tmp_path, text), text
+
+
+def test_geojson_fire_loads(tmp_path: Path) -> None:
+    path, _ = geojson_mission(tmp_path, {"type": "Polygon", "coordinates": [SQUARE_LONLAT]})
+    m = load(path)
+    assert m.fire.source == "fire.geojson"
+    assert len(m.fire.rings) == 1
+    assert len(m.fire.rings[0]) == 4
+
+
+@pytest.mark.parametrize(
+    ("geometry", "reason"),
+    [
+        ({"type": "Polygon"}, 'feature 0 Polygon has no "coordinates"'),
+        ({"type": "MultiPolygon"}, 'feature 0 MultiPolygon has no "coordinates"'),
+        ({"type": "Polygon", "coordinates": 7}, '"coordinates" is not a list'),
+        ({"type": "Polygon", "coordinates": []}, "expected a list of rings"),
+        ({"type": "Polygon", "coordinates": [[6.0, 45.0]]}, "expected a list of rings"),
+        ({"type": "MultiPolygon", "coordinates": [[[[6.0, 45.0], [6.1]]]]},
+         "expected a list of rings"),
+    ],
+    ids=["Polygon without coordinates", "MultiPolygon without coordinates", "not a list",
+         "no ring", "a position, not a ring", "ragged ring"],
+)
+def test_bad_geojson_fire_is_a_mission_error_naming_file_and_key(
+    tmp_path: Path, geometry: object, reason: str
+) -> None:
+    path, text = geojson_mission(tmp_path, geometry)
+    with pytest.raises(MissionError) as info:
+        load(path)
+    err = info.value
+    assert (err.path, err.key, err.line) == (str(path), "fire.geojson", line_of(text, "geojson"))
+    assert err.reason.startswith("fire.geojson: ")  # the GeoJSON file's name
+    assert reason in err.reason
+    assert "\n" not in str(err)
+
+
+def test_companion_check_on_a_geojson_without_coordinates_exits_2_with_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path, text = geojson_mission(tmp_path, {"type": "Polygon"})
+    assert cli.main(["check", str(path)]) == 2
+    out = capsys.readouterr()
+    assert out.out == ""
+    line = line_of(text, "geojson")
+    assert out.err == (f"{path}:{line}: fire.geojson: fire.geojson: feature 0 Polygon has no "
+                       '"coordinates"\n')

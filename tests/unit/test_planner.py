@@ -385,7 +385,7 @@ def test_batch_of_1000_equals_1000_runs_of_one(case: str) -> None:
     params = PlannerParams(
         p0=0.3, reward=RewardParams(case=case, sensing_range_m=3.0, n_team=K_EQ + 1)
     )
-    agents = np.arange(B_EQ) if case == "II" else np.arange(0, B_EQ, 5)
+    agents = np.arange(B_EQ)  # all 1000, in both cases
     batch = _rollout(agents, params, seed=11)
     # The rollout exercises both phases, moves and realised rewards.
     phases = np.array([d[1] for d in batch])

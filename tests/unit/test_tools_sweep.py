@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import csv
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import matplotlib.image as mpimg
@@ -89,3 +91,31 @@ def test_seed_override_changes_the_result(tmp_path: Path) -> None:
 def test_bad_levels_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert sweep.main(["--figure", "5", "--out", str(tmp_path), "--levels", "9:1:1"]) == 2
     assert "levels" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("content", [None, "[mission]\nname = 3\n"], ids=["missing", "bad"])
+def test_a_mission_that_does_not_load_exits_2_with_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], content: str | None
+) -> None:
+    path = tmp_path / "missing.toml"
+    if content is not None:
+        path.write_text(content, encoding="utf-8")
+    out = tmp_path / "out"
+    assert sweep.main(["--figure", "5", "--out", str(out), "--mission", str(path), "--quiet"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    lines = captured.err.splitlines()
+    assert len(lines) == 1
+    assert lines[0].startswith(f"sweep: {path}")
+    assert not out.exists()  # nothing written
+
+
+def test_the_command_line_prints_one_line_not_a_traceback(tmp_path: Path) -> None:
+    missing = tmp_path / "missing.toml"
+    proc = subprocess.run(
+        [sys.executable, "-m", "tools.sweep", "--figure", "5", "--out", str(tmp_path / "o"),
+         "--mission", str(missing), "--quiet"],
+        cwd=ROOT, capture_output=True, text=True, timeout=120, check=False,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr == f"sweep: {missing}: (file): cannot read: No such file or directory\n"
