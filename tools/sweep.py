@@ -113,8 +113,10 @@ def run_sweep(
     case: str,
     chunk: int = 2000,
     progress: bool = True,
+    collision_check: str = "decision",
 ) -> SweepResult:
-    """All levels x reps x episodes of ``mission`` in batches of ``chunk`` episodes."""
+    """All levels x reps x episodes of ``mission`` in batches of ``chunk`` episodes
+    (``collision_check``: see ``sim_vehicle.episodes.run``)."""
     from tqdm import tqdm
 
     ids = episode_ids(levels.size, reps, n_episodes).reshape(-1)
@@ -130,7 +132,8 @@ def run_sweep(
               desc=f"case {case}") as bar:
         for lo in range(0, total, chunk):
             hi = min(lo + chunk, total)
-            res = episodes.run(mission, ids[lo:hi], variance_m2=variance[lo:hi], case=case)
+            res = episodes.run(mission, ids[lo:hi], variance_m2=variance[lo:hi], case=case,
+                               collision_check=collision_check)
             collided[lo:hi] = res.collided
             drone_collided[lo:hi] = res.drone_collided
             reached[lo:hi] = res.reached
@@ -226,6 +229,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="override the mission's seed")
     p.add_argument("--mission", default=DEFAULT_MISSION, help="mission file")
     p.add_argument("--chunk", type=int, default=2000, help="episodes per engine batch")
+    p.add_argument("--collision-check", choices=["decision", "path"], default="decision",
+                   help="collisions at each decision's positions (the paper's grid, default) or "
+                        "anywhere on the straight moves between them")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -250,7 +256,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         mission = dataclasses.replace(mission, seed=args.seed)
     case = FIGURE_CASE[args.figure]
     result = run_sweep(mission, levels, args.reps, args.episodes, case, args.chunk,
-                       progress=not args.quiet)
+                       progress=not args.quiet, collision_check=args.collision_check)
     args.out.mkdir(parents=True, exist_ok=True)
     csv_path = args.out / f"fig{args.figure}.csv"
     png_path = args.out / f"fig{args.figure}.png"

@@ -88,6 +88,23 @@ def test_seed_override_changes_the_result(tmp_path: Path) -> None:
     assert (tmp_path / "a" / "fig5.csv").read_bytes() != (tmp_path / "b" / "fig5.csv").read_bytes()
 
 
+def test_path_collision_check_reaches_the_engine(tmp_path: Path) -> None:
+    args = ["--figure", "5", "--levels", "60", "--reps", "2", "--episodes", "100",
+            "--mission", MISSION, "--quiet"]
+    assert sweep.main([*args, "--out", str(tmp_path / "d")]) == 0
+    assert sweep.main([*args, "--out", str(tmp_path / "p"), "--collision-check", "path"]) == 0
+
+    def collisions(folder: str) -> float:
+        rows = list(csv.reader((tmp_path / folder / "fig5.csv").read_text().splitlines()))[1:]
+        return sum(float(r[2]) for r in rows)
+
+    m = load(MISSION)
+    ids = sweep.episode_ids(1, 2, 100).reshape(-1)
+    res = episodes.run(m, ids, variance_m2=60.0, case="I", collision_check="path")
+    assert collisions("p") == pytest.approx(res.collided.sum() / 2, abs=1e-3)  # mean of 2 reps
+    assert collisions("p") > collisions("d")  # 79 against 75 colliding drone-episodes here
+
+
 def test_bad_levels_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert sweep.main(["--figure", "5", "--out", str(tmp_path), "--levels", "9:1:1"]) == 2
     assert "levels" in capsys.readouterr().err
