@@ -35,6 +35,14 @@ protocol instead of waiting for its timeout: FileNotFound for an opcode that nam
 UnknownCommand for the rest. The reply echoes the session and the request opcode and carries
 the request's sequence number plus one, so a resent request gets the same reply.
 
+Commands: COMMAND_INT is handled like COMMAND_LONG (x, y, z as params 5-7). A command the mock
+does not know gets COMMAND_ACK UNSUPPORTED and no STATUSTEXT (as the real autopilots answer
+commands they lack); every other rejection comes with a STATUSTEXT saying why. Parameters: a
+read of an unknown name or index is not answered and a set of an unknown name changes nothing,
+as on the real autopilots (PX4 adds a "[pm] unknown param" STATUSTEXT); ArduPilot's answers to
+a read by name and to a set carry param_index -1, PX4's the parameter's index. Closing the
+server ends every TCP connection with EOF after what was already sent, and waits for them.
+
 Decoding uses pymavlink's generated codec directly (``parse_buffer``, ``pack``).
 """
 
@@ -75,6 +83,7 @@ AUTOPILOT_COMPONENT = 1
 PEER_TIMEOUT_WALL_S = 10.0
 TCP_WRITE_BUFFER_LIMIT = 1 << 20
 UNIX_2015_S = 1420070400  # MAVLink signing timestamps count 10 us units from 2015-01-01
+PARAM_INDEX_NONE = 0xFFFF  # PARAM_VALUE.param_index -1 (the field is uint16)
 
 # MAVLink FTP payload: a 12-byte little-endian header (seq_number u16, session, opcode, size,
 # req_opcode, burst_complete, padding, offset u32), then up to 239 bytes of data.
@@ -276,6 +285,8 @@ class _Slot:
         self.peers: dict[Any, _Peer] = {}
         self.udp_transport: asyncio.DatagramTransport | None = None
         self.tcp_server: asyncio.Server | None = None
+        # Every accepted TCP connection: its writer and the task serving it, until it ends.
+        self.tcp_clients: dict[asyncio.Task[None], asyncio.StreamWriter] = {}
         self.udp_parser: Any = None
         self.bound: tuple[str, int] | None = None
         self.remote: tuple[str, int] | None = None
@@ -392,7 +403,7 @@ class MockVehicleServer:
                     slot.peers[slot.remote] = self._udp_peer(slot, slot.remote, permanent=True)
             else:
                 srv = await asyncio.start_server(
-                    functools.partial(self._tcp_client, slot), host=self.host, port=port)
+                    functools.partial(self._tcp_accept, slot), host=self.host, port=port)
                 slot.tcp_server = srv
                 slot.bound = srv.sockets[0].getsockname()[:2]
         self._task = asyncio.create_task(self._run(), name="sim-vehicle-server")
@@ -410,11 +421,33 @@ class MockVehicleServer:
             if slot.udp_transport is not None:
                 slot.udp_transport.close()
             if slot.tcp_server is not None:
-                slot.tcp_server.close()
-                for peer in list(slot.peers.values()):
-                    if peer.writer is not None:
-                        peer.writer.close()
+                slot.tcp_server.close()  # no new connections
+                await self._close_tcp_clients(slot)
                 await slot.tcp_server.wait_closed()
+
+    async def _close_tcp_clients(self, slot: _Slot) -> None:
+        """End every TCP connection: the client reads what was already sent, then EOF.
+
+        Closing a writer flushes it and ends its reader with EOF, so each connection's task
+        leaves its loop and finishes by itself; close() waits for that (Python 3.11's
+        ``Server.wait_closed`` does not), so no task is left for the event loop to cancel at
+        shutdown, which would log a CancelledError traceback from asyncio's stream callback.
+        A peer that reads nothing cannot take the rest of its buffer: it is aborted.
+        """
+        clients = dict(slot.tcp_clients)
+        if not clients:
+            return
+        for writer in clients.values():
+            writer.close()
+        _done, pending = await asyncio.wait(clients, timeout=1.0)
+        for task in pending:
+            clients[task].transport.abort()
+        if pending:
+            _done, pending = await asyncio.wait(pending, timeout=1.0)
+        for task in pending:  # still running after its connection is gone: cancel, collect
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
 
     def address(self, index: int) -> tuple[str, int]:
         """The local (host, port) vehicle ``index`` is bound to (UDP for PX4, TCP for ArduPilot)."""
@@ -508,6 +541,18 @@ class MockVehicleServer:
         peer.last_heard_wall_s = time.monotonic()
         for msg in msgs:
             self._handle(slot, msg)
+
+    def _tcp_accept(self, slot: _Slot, reader: asyncio.StreamReader,
+                    writer: asyncio.StreamWriter) -> None:
+        """A plain (not async) accept callback: the server owns the connection's task.
+
+        Given a coroutine, asyncio's start_server makes the task itself, and close() could not
+        wait for one that had not started yet; this way every connection is known at once.
+        """
+        task = asyncio.get_running_loop().create_task(
+            self._tcp_client(slot, reader, writer), name="sim-vehicle-tcp-client")
+        slot.tcp_clients[task] = writer
+        task.add_done_callback(lambda t: slot.tcp_clients.pop(t, None))
 
     async def _tcp_client(self, slot: _Slot, reader: asyncio.StreamReader,
                           writer: asyncio.StreamWriter) -> None:
@@ -647,6 +692,12 @@ class MockVehicleServer:
             self._emit(slot, mavlink.MAVLink_statustext_message(
                 int(text.severity), text.text.encode("utf-8")[:50]))
 
+    def _refuse(self, slot: _Slot, result: Result, text: str) -> Outcome:
+        """A rejection by the link layer (not the vehicle), explained in a STATUSTEXT."""
+        self._emit(slot, mavlink.MAVLink_statustext_message(
+            mavlink.MAV_SEVERITY_WARNING, text.encode("utf-8")[:50]))
+        return Outcome(result, text)
+
     def _ack(self, slot: _Slot, msg: Any, command: int, outcome: Outcome) -> None:
         if command in self.faults.unacked_commands:
             slot.counters.acks_withheld += 1
@@ -675,7 +726,7 @@ class MockVehicleServer:
             return v.disarm(now_s, force=force)
         if command == mavlink.MAV_CMD_DO_SET_MODE:
             if not int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                return Outcome(Result.UNSUPPORTED)
+                return self._refuse(slot, Result.UNSUPPORTED, "Set mode: only custom modes")
             mode = px4_mode(int(p[1]), int(p[2])) if v.is_px4 else int(p[1])
             return v.set_mode(mode, now_s)
         if command == mavlink.MAV_CMD_NAV_TAKEOFF:
@@ -689,7 +740,7 @@ class MockVehicleServer:
         if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id, interval_us = int(p[0]), p[1]
             if msg_id not in _BUILDERS:
-                return Outcome(Result.DENIED)
+                return self._refuse(slot, Result.DENIED, f"Message interval: {msg_id} not streamed")
             stream = slot.streams.setdefault(msg_id, _Stream(0.0))
             if interval_us < 0:
                 stream.interval_s = 0.0
@@ -711,15 +762,18 @@ class MockVehicleServer:
             return self._request_message(slot, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
         if command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             return self._request_message(slot, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        # An unknown command is answered UNSUPPORTED without a STATUSTEXT, as PX4 and ArduPilot
+        # do: ground stations probe commands a vehicle may lack, and each would be a popup.
         return Outcome(Result.UNSUPPORTED)
 
     def _request_message(self, slot: _Slot, msg_id: int) -> Outcome:
         builder = _BUILDERS.get(msg_id)
         if builder is None:
-            return Outcome(Result.UNSUPPORTED)
+            return self._refuse(slot, Result.UNSUPPORTED, f"Request message: {msg_id} unsupported")
         msg = builder(self, slot)
         if msg is None:
-            return Outcome(Result.TEMPORARILY_REJECTED)
+            return self._refuse(slot, Result.TEMPORARILY_REJECTED,
+                                f"Request message: {msg_id} not available now")
         # The ACK goes first in real autopilots only sometimes; clients accept either order.
         self._emit(slot, msg)
         return Outcome(Result.ACCEPTED)
@@ -728,7 +782,7 @@ class MockVehicleServer:
         if not self._for_us(slot, msg, broadcast_ok=False):
             return
         if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            outcome = Outcome(Result.UNSUPPORTED)
+            outcome = self._refuse(slot, Result.UNSUPPORTED, "Set mode: only custom modes")
         else:
             outcome = slot.vehicle.set_mode(msg.custom_mode, self.clock.now_s())
         # ArduPilot answers SET_MODE with a COMMAND_ACK whose command is the message id.
@@ -745,7 +799,8 @@ class MockVehicleServer:
     def _on_timesync(self, slot: _Slot, msg: Any) -> None:
         if msg.tc1 != 0:
             return
-        now_ns = int(self.clock.now_s() * 1e9)
+        # tc1 = 0 marks a request, so the answer never carries 0 (sim time 0 is boot).
+        now_ns = max(1, int(self.clock.now_s() * 1e9))
         self._emit(slot, mavlink.MAVLink_timesync_message(now_ns, msg.ts1))
 
     def _on_data_stream(self, slot: _Slot, msg: Any) -> None:
@@ -780,7 +835,13 @@ class MockVehicleServer:
     def _param_names(self, slot: _Slot) -> list[str]:
         return sorted(slot.vehicle.params)
 
-    def _param_value(self, slot: _Slot, name: str) -> Any:
+    def _param_value(self, slot: _Slot, name: str, *, by_name: bool = False) -> Any:
+        """PARAM_VALUE for ``name``; ``by_name``: the answer to a read by name or to a set.
+
+        PX4 always reports the parameter's index. ArduPilot echoes the index of the request,
+        so a read by name (index -1) and the PARAM_VALUE after a PARAM_SET carry -1 (65535 on
+        the wire: the field is uint16).
+        """
         v = slot.vehicle
         names = self._param_names(slot)
         kind = v.param_type(name)
@@ -790,8 +851,13 @@ class MockVehicleServer:
             wire = struct.unpack("<f", struct.pack("<i", int(value)))[0]
         else:
             wire = float(value)
+        index = PARAM_INDEX_NONE if by_name and not v.is_px4 else names.index(name)
         return mavlink.MAVLink_param_value_message(
-            name.encode("ascii"), wire, int(kind), len(names), names.index(name))
+            name.encode("ascii"), wire, int(kind), len(names), index)
+
+    def _param_info(self, slot: _Slot, text: str) -> None:
+        self._emit(slot, mavlink.MAVLink_statustext_message(
+            mavlink.MAV_SEVERITY_INFO, text.encode("utf-8")[:50]))
 
     def _on_param_request_list(self, slot: _Slot, msg: Any) -> None:
         if not self._for_us(slot, msg):
@@ -800,25 +866,32 @@ class MockVehicleServer:
             self._emit(slot, self._param_value(slot, name))
 
     def _on_param_request_read(self, slot: _Slot, msg: Any) -> None:
+        """A read of an unknown name gets no answer (PX4 and ArduPilot alike); an index out
+        of range gets none either, but PX4 says so in a STATUSTEXT."""
         if not self._for_us(slot, msg):
             return
         names = self._param_names(slot)
-        name = _param_id(msg.param_id)
         if msg.param_index >= 0:
             if msg.param_index >= len(names):
+                if slot.vehicle.is_px4:
+                    self._param_info(slot, f"[pm] unknown param ID: {msg.param_index}")
                 return
-            name = names[msg.param_index]
+            self._emit(slot, self._param_value(slot, names[msg.param_index]))
+            return
+        name = _param_id(msg.param_id)
         if name in slot.vehicle.params:
-            self._emit(slot, self._param_value(slot, name))
+            self._emit(slot, self._param_value(slot, name, by_name=True))
 
     def _on_param_set(self, slot: _Slot, msg: Any) -> None:
+        """Set and answer with PARAM_VALUE. An unknown name changes nothing and gets no
+        PARAM_VALUE: ArduPilot ignores it silently, PX4 sends "[pm] unknown param: NAME"."""
         if not self._for_us(slot, msg, broadcast_ok=False):
             return
         v = slot.vehicle
         name = _param_id(msg.param_id)
         if name not in v.params:
-            self._emit(slot, mavlink.MAVLink_statustext_message(
-                mavlink.MAV_SEVERITY_ERROR, f"Parameter {name} not found".encode()[:50]))
+            if v.is_px4:
+                self._param_info(slot, f"[pm] unknown param: {name}")
             return
         value = msg.param_value
         if v.is_px4 and v.param_type(name) is not ParamType.REAL32:
@@ -826,7 +899,7 @@ class MockVehicleServer:
         if not math.isfinite(value):
             return
         v.set_param(name, value)
-        self._emit(slot, self._param_value(slot, name))
+        self._emit(slot, self._param_value(slot, name, by_name=True))
 
     # --- missions (enough to list, upload and clear; the vehicle does not fly them)
     def _mission_items(self, slot: _Slot, mission_type: int) -> list[Any]:

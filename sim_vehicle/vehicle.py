@@ -15,11 +15,13 @@ PX4
     setpoints with no gap over COM_OF_LOSS_T, as PX4's offboard check counts a signal recent
     while its last setpoint is younger than COM_OF_LOSS_T (1 s by default, so "> 1 Hz";
     the docs ask for 2 Hz); when setpoints then stop for COM_OF_LOSS_T the vehicle runs
-    COM_OBL_RC_ACT (3 Return, 4 Land, anything else Hold:
-    there is no RC, so Position/Altitude/Manual fall back to Hold as PX4 does without sticks).
-    NAV_TAKEOFF param7 is AMSL (NaN: MIS_TAKEOFF_ALT above home). BODY_NED positions are read
-    as LOCAL_NED (the MAVLink definition), BODY_NED velocities are rotated by yaw. Each
-    ignore bit of type_mask is honoured per axis (PX4 fills NaN per axis).
+    COM_OBL_RC_ACT (3 Return, 4 Land, 7 Disarm: at once and forced, in the air too, as PX4's
+    Commander does, so the vehicle falls; anything else Hold: there is no RC, so
+    Position/Altitude/Manual fall back to Hold as PX4 does without sticks).
+    NAV_TAKEOFF param7 is AMSL (NaN: MIS_TAKEOFF_ALT above home). Each ignore bit of
+    type_mask is honoured per axis (PX4 fills NaN per axis), except in BODY_NED, where PX4
+    ignores the position and takes the velocity as one group (any ignore bit drops it all),
+    rotated by yaw. A target with nothing left to fly is refused, and is no offboard signal.
 ArduPilot Copter
     custom_mode is the Copter mode number (GUIDED = 4). NAV_TAKEOFF (param7 metres above home)
     only in GUIDED, armed, landed; the copter stays landed (ON_GROUND) for
@@ -29,10 +31,11 @@ ArduPilot Copter
     an airborne copter goes on to the target and a landed one stays on the ground (its
     position controller only does ground handling while landed) and auto-disarms after
     DISARM_DELAY; only NAV_TAKEOFF takes off. Position targets persist; velocity targets stop
-    after GUID_TIMEOUT. Position, velocity and acceleration groups are each ignored as a whole
-    when any of their bits is set (ArduPilot's rule). BODY_NED / BODY_OFFSET_NED /
-    LOCAL_OFFSET_NED positions are offsets from the current position, BODY frames rotated by
-    yaw.
+    after GUID_TIMEOUT (a combined position + velocity target keeps its position: only the
+    velocity is dropped, as in ArduCopter's PosVelAccel sub-mode). Position, velocity and
+    acceleration groups are each ignored as a whole when any of their bits is set (ArduPilot's
+    rule). BODY_NED / BODY_OFFSET_NED / LOCAL_OFFSET_NED positions are offsets from the current
+    position, BODY frames rotated by yaw.
 
 Both: battery drain while armed, land at 0 %; a cylinder fence (PX4 GF_*, ArduPilot FENCE_*)
 whose breach triggers the configured action; GPS outages (no global position: arming denied,
@@ -651,8 +654,21 @@ class Vehicle:
                 px, py = c * px - sn * py, sn * px + c * py
             if offset:
                 px, py, pz = px + s.north_m, py + s.east_m, pz + s.down_m
+            if frame == MAV_FRAME_BODY_NED:
+                # PX4's mavlink_receiver: a BODY_NED target has no position, and its velocity
+                # is one group (any ignore bit drops all three) rotated by yaw.
+                px = py = pz = math.nan
             if body:
-                vx, vy = c * vx - sn * vy, sn * vx + c * vy
+                if type_mask & MASK_VEL:
+                    vx = vy = vz = math.nan
+                else:
+                    vx, vy = c * vx - sn * vy, sn * vx + c * vy
+            accel_ignored = (bool(type_mask & MASK_ACC) if frame == MAV_FRAME_BODY_NED
+                             else type_mask & MASK_ACC == MASK_ACC)
+            if accel_ignored and all(math.isnan(x) for x in (px, py, pz, vx, vy, vz)):
+                # Nothing to fly: PX4 publishes no offboard signal for it.
+                self._say(Severity.CRITICAL, "SET_POSITION_TARGET_LOCAL_NED invalid")
+                return False
         else:
             if not (self.mode == CopterMode.GUIDED and self.armed):
                 return False  # ArduPilot ignores targets outside guided
@@ -718,18 +734,30 @@ class Vehicle:
         if (self.is_px4 and self.mode == Px4Mode.OFFBOARD and self._sp_last_s is not None
                 and now_s - self._sp_last_s > self.params["COM_OF_LOSS_T"]):
             act = int(self.params["COM_OBL_RC_ACT"])
-            action = {3: "return", 4: "land"}.get(act, "hold")
-            if act == 7 and not self._in_air():
-                self._disarm(now_s, "offboard loss")
+            if act == 7:
+                # PX4's Disarm action is immediate and forced, in the air too: no fallback
+                # mode, no COM_FAIL_ACT_T hold first (Commander: disarm(failsafe, forced)).
+                self._say(Severity.CRITICAL, "Failsafe: offboard lost, disarm")
+                self._event(now_s, "failsafe offboard lost disarm")
+                self._disarm(now_s, "failsafe")
                 return
-            self._failsafe(now_s, action, "offboard lost")
+            self._failsafe(now_s, {3: "return", 4: "land"}.get(act, "hold"), "offboard lost")
         if (not self.is_px4 and self.guidance is Guidance.TRACK and self.setpoint is not None
                 and self.setpoint.has_velocity
                 and now_s - self.setpoint.received_s > self.params["GUID_TIMEOUT"]):
             # ArduPilot: a stale velocity target stops the vehicle; position targets persist.
-            self.setpoint = None
-            self.guidance = Guidance.HOLD
-            self._hold_here()
+            # With a position too (the PosVelAccel sub-mode) only velocity and acceleration
+            # are zeroed: the copter goes on to, and holds, the position target. A yaw rate
+            # stops either way (auto yaw RATE / ANGLE_RATE -> HOLD: the current heading).
+            sp = self.setpoint
+            if sp.has_position:
+                yaw = sp.yaw_rad if math.isnan(sp.yaw_rate_rad_s) else math.nan
+                self.setpoint = replace(sp, vn_m_s=math.nan, ve_m_s=math.nan, vd_m_s=math.nan,
+                                        yaw_rad=yaw, yaw_rate_rad_s=math.nan)
+            else:
+                self.setpoint = None
+                self.guidance = Guidance.HOLD
+                self._hold_here()
             self._event(now_s, "guided velocity timeout")
         self._check_fence(now_s)
         self._check_battery(now_s)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 
@@ -19,6 +20,12 @@ from sim_vehicle.vehicle import (
 
 POS_ONLY = 0b0000_1101_1111_1000
 VEL_ONLY = 0b0000_1101_1100_0111
+MASK_ACCEL = 0b0000_0001_1100_0000
+MASK_YAW = 0b0000_0100_0000_0000
+
+
+def _all_nan(*xs: float) -> bool:
+    return all(math.isnan(x) for x in xs)
 
 
 def _stream(v: Vehicle, t0: float, t1: float, xyz=(0.0, 0.0, -3.0), hz: float = 10.0) -> float:
@@ -236,3 +243,96 @@ def test_a_land_mid_takeoff_touches_down_and_disarms(personality: Personality) -
     assert not v.armed
     assert v.altitude_m < 0.05
     assert any(name == "landed" for _, name in v.events)
+
+
+def test_px4_offboard_loss_disarm_action_disarms_in_the_air() -> None:
+    """COM_OBL_RC_ACT 7: PX4's failsafe Disarm is forced, airborne too (Commander disarms with
+    forced=true; the framework gives Disarm no fallback mode and no COM_FAIL_ACT_T hold)."""
+    v = Vehicle(Personality.PX4, params={"COM_OBL_RC_ACT": 7, "COM_OF_LOSS_T": 1.0})
+    v.arm(0.0)
+    t = _stream(v, 0.0, 1.2, xyz=(0.0, 0.0, -8.0))
+    assert v.set_mode(Px4Mode.OFFBOARD, t).result is Result.ACCEPTED
+    t = _stream(v, t, 8.0, xyz=(0.0, 0.0, -8.0))
+    last_s = v.setpoint.received_s
+    assert v.altitude_m > 7.0
+    v.drain_statustext()
+    v.advance(last_s + 1.0)
+    assert v.armed  # not before COM_OF_LOSS_T
+    v.advance(last_s + 1.1)
+    assert not v.armed
+    failsafe_s = next(s for s, name in v.events if name == "failsafe offboard lost disarm")
+    assert failsafe_s - last_s == pytest.approx(1.0, abs=0.02)
+    assert v.mode not in (Px4Mode.AUTO_LAND, Px4Mode.AUTO_LOITER, Px4Mode.AUTO_RTL)
+    assert "Failsafe: offboard lost, disarm" in [s.text for s in v.drain_statustext()]
+    falling_from = v.altitude_m
+    v.advance(last_s + 2.0)
+    assert v.altitude_m < falling_from - 1.0  # motors off: it drops
+    v.advance(last_s + 20.0)
+    assert v.altitude_m == 0.0
+    assert not v.armed
+
+
+def test_ardupilot_guid_timeout_keeps_the_position_of_a_position_velocity_target() -> None:
+    """ArduCopter's PosVelAccel sub-mode: after GUID_TIMEOUT velocity and acceleration go to
+    zero and a yaw rate stops, but the position target stays and is flown to and held."""
+    v = Vehicle(Personality.ARDUPILOT)  # GUID_TIMEOUT 3 s
+    _guided_takeoff(v, 5.0)
+    v.advance(10.0)
+    mask = MASK_ACCEL | MASK_YAW  # position, velocity and yaw rate used
+    v.position_target(10.0, frame=1, type_mask=mask, xyz=(40.0, 0.0, -5.0), vxyz=(1.0, 0.0, 0.0),
+                      yaw_rad=0.0, yaw_rate_rad_s=0.3)
+    v.advance(12.9)
+    assert v.state.yaw_rad > 0.5  # the yaw rate is followed until the timeout
+    v.advance(13.2)
+    assert any(name == "guided velocity timeout" for _, name in v.events)
+    north_at_timeout = v.state.north_m
+    assert north_at_timeout < 35.0  # still on the way when the velocity goes stale
+    sp = v.setpoint
+    assert sp is not None
+    assert not sp.has_velocity
+    assert math.isnan(sp.yaw_rate_rad_s)
+    assert (sp.north_m, sp.east_m, sp.down_m) == (40.0, 0.0, -5.0)
+    yaw_after = v.state.yaw_rad
+    v.advance(40.0)
+    assert v.position_ned == (pytest.approx(40.0, abs=0.3), pytest.approx(0.0, abs=0.3),
+                              pytest.approx(-5.0, abs=0.3))
+    assert math.hypot(v.state.vn_m_s, v.state.ve_m_s) < 0.05
+    assert v.state.yaw_rad == pytest.approx(yaw_after, abs=0.05)  # the rotation stopped
+
+
+def test_ardupilot_guid_timeout_stops_a_velocity_only_target_where_it_is() -> None:
+    v = Vehicle(Personality.ARDUPILOT)
+    _guided_takeoff(v, 5.0)
+    v.advance(10.0)
+    v.position_target(10.0, frame=1, type_mask=VEL_ONLY, xyz=(0, 0, 0), vxyz=(0.0, 2.0, 0.0))
+    v.advance(13.5)
+    assert v.setpoint is None
+    east = v.state.east_m
+    v.advance(25.0)
+    assert v.state.east_m == pytest.approx(east, abs=1.5)
+    assert math.hypot(v.state.vn_m_s, v.state.ve_m_s) < 0.05
+
+
+def test_px4_body_ned_has_no_position_and_one_velocity_group() -> None:
+    """PX4's mavlink_receiver: BODY_NED positions are dropped; the velocity is used whole,
+    rotated by yaw, or (any of its ignore bits set) not at all."""
+    v = Vehicle(Personality.PX4)
+    v.state = replace(v.state, yaw_rad=math.pi / 2)  # facing east
+    vel_and_pos = MASK_ACCEL | MASK_YAW | 0b1000_0000_0000  # yaw rate ignored too
+    assert v.position_target(0.0, frame=8, type_mask=vel_and_pos, xyz=(5.0, 6.0, -7.0),
+                             vxyz=(2.0, 1.0, 0.5))
+    sp = v.setpoint
+    assert _all_nan(sp.north_m, sp.east_m, sp.down_m)
+    assert (sp.vn_m_s, sp.ve_m_s, sp.vd_m_s) == (pytest.approx(-1.0), pytest.approx(2.0), 0.5)
+    v.drain_statustext()
+    # vz ignored: the whole body velocity goes, and with no position nothing is left to fly.
+    assert not v.position_target(0.1, frame=8, type_mask=vel_and_pos | 0b10_0000,
+                                 xyz=(5.0, 6.0, -7.0), vxyz=(2.0, 1.0, 0.5))
+    assert v.setpoint is sp
+    assert [s.text for s in v.drain_statustext()] == ["SET_POSITION_TARGET_LOCAL_NED invalid"]
+    # In LOCAL_NED each axis stands alone.
+    assert v.position_target(0.2, frame=1, type_mask=vel_and_pos | 0b10_0000 | 0b011,
+                             xyz=(5.0, 6.0, -7.0), vxyz=(2.0, 1.0, 0.5))
+    sp = v.setpoint
+    assert _all_nan(sp.north_m, sp.east_m, sp.vd_m_s)
+    assert (sp.down_m, sp.vn_m_s, sp.ve_m_s) == (-7.0, 2.0, 1.0)
