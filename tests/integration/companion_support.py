@@ -13,6 +13,8 @@ import numpy as np
 from companion.app import Companion, RunConfig
 from companion.mission import Mission, load
 from companion.perception import datagram
+from companion.wire import link as L
+from companion.wire.codec import Codec
 from sim_vehicle.server import MockVehicleServer
 
 SPEED = 5.0  # sim seconds per wall second; 20 Hz setpoints are then 0.25 s of sim apart
@@ -146,3 +148,35 @@ async def run_companion_with_sender(
             if extra is not None:
                 extra.cancel()
     return code
+
+
+async def until(predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
+    """Poll the mock's and the app's state until predicate holds; a clear failure if not."""
+    try:
+        async with asyncio.timeout(timeout_s):
+            while not predicate():  # noqa: ASYNC110 - polls in-process state, no event to wait on
+                await asyncio.sleep(0.02)
+    except TimeoutError:
+        raise AssertionError(f"timed out waiting for {what}") from None
+
+
+class GroundStation:
+    """A second client on a PX4 mock's UDP port that sends COMMAND_LONGs, as a pilot's GCS."""
+
+    def __init__(self, server: MockVehicleServer) -> None:
+        self.codec = Codec(255, 190)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.addr = server.address(0)
+
+    def command(self, spec: L.CommandSpec) -> None:
+        msg = L.dialect.MAVLink_command_long_message(1, 1, spec.command, 0, *spec.params)
+        self.sock.sendto(self.codec.encode(msg), self.addr)
+
+    def loiter(self) -> None:
+        """Switch a PX4 vehicle to AUTO.LOITER, as a pilot taking over would."""
+        self.command(L.set_mode_command(
+            L.Autopilot.PX4, L.px4_custom_mode(L.PX4_MAIN_AUTO, L.PX4_SUB_AUTO_LOITER),
+            "AUTO.LOITER"))
+
+    def close(self) -> None:
+        self.sock.close()

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import socket
 from pathlib import Path
 
 import pytest
@@ -19,22 +18,15 @@ from sim_vehicle.vehicle import Personality, Px4Mode, Vehicle
 from tests.integration.companion_support import (
     PX4_TEST_PARAMS,
     SPEED,
+    GroundStation,
     PerceptionSender,
     flight_mission,
     run_companion_with_sender,
     run_config,
+    until,
 )
 
 pytestmark = pytest.mark.integration
-
-
-async def _until(predicate, timeout_s: float, what: str) -> None:
-    try:
-        async with asyncio.timeout(timeout_s):
-            while not predicate():  # noqa: ASYNC110 - polls the mock's and the app's state
-                await asyncio.sleep(0.02)
-    except TimeoutError:
-        raise AssertionError(f"timed out waiting for {what}") from None
 
 
 def _decisions(log_dir: Path) -> list[dict]:
@@ -51,8 +43,8 @@ async def test_stale_perception_holds_position(tmp_path: Path) -> None:
         companion = Companion(run_config(mission, server, tmp_path / "log"))
 
         async def silence(sender: PerceptionSender) -> None:
-            await _until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
-                         "the first decision")
+            await until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
+                        "the first decision")
             sender.enabled = False
             window["off"] = companion.clock()
             await asyncio.sleep(0.5 + 0.4)  # stale after 0.5 s, then the vehicle settles
@@ -84,8 +76,8 @@ async def test_invalid_perception_holds_and_is_counted(tmp_path: Path) -> None:
         companion = Companion(run_config(mission, server, tmp_path / "log"))
 
         async def corrupt(sender: PerceptionSender) -> None:
-            await _until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
-                         "the first decision")
+            await until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
+                        "the first decision")
             for bad in (
                 datagram("uav1", 10**6, 0.0, [], [], [[[1, 1], [2, 2], [1, 3]]], schema=2),
                 datagram("uav2", 10**6 + 1, 0.0, [], [], [[[1, 1], [2, 2], [1, 3]]]),
@@ -122,14 +114,14 @@ async def test_link_drop_of_3_s_then_resume(tmp_path: Path) -> None:
         companion = Companion(run_config(mission, server, tmp_path / "log"))
 
         async def drop(sender: PerceptionSender) -> None:
-            await _until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
-                         "the first decision")
+            await until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
+                        "the first decision")
             server.faults = Faults(silent_start_s=server.now_s(), silent_duration_s=3.6 * SPEED)
-            await _until(lambda: not companion.link.vehicle.link_up, 5.0, "link loss")
-            await _until(lambda: companion.pilot is not None
-                         and "link" in companion.pilot.hold_reasons, 2.0, "the hold")
+            await until(lambda: not companion.link.vehicle.link_up, 5.0, "link loss")
+            await until(lambda: companion.pilot is not None
+                        and "link" in companion.pilot.hold_reasons, 2.0, "the hold")
             seen["held"] = True
-            await _until(lambda: companion.link.vehicle.link_up, 5.0, "link back")
+            await until(lambda: companion.link.vehicle.link_up, 5.0, "link back")
 
         code = await run_companion_with_sender(companion, server, mission, 40.0, during=drop)
         assert code == 0  # resumed and finished the mission
@@ -151,37 +143,28 @@ async def test_mode_change_by_a_second_client_lets_go(tmp_path: Path) -> None:
     vehicle = Vehicle(Personality.PX4, system_id=1, params=PX4_TEST_PARAMS)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
         companion = Companion(run_config(mission, server, tmp_path / "log"))
-        gcs = Codec(255, 190)
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        addr = server.address(0)
-
-        def command(spec: L.CommandSpec) -> None:
-            msg = L.dialect.MAVLink_command_long_message(1, 1, spec.command, 0, *spec.params)
-            sock.sendto(gcs.encode(msg), addr)
+        gcs = GroundStation(server)
 
         async def take_over(sender: PerceptionSender) -> None:
-            await _until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
-                         "the first decision")
-            loiter = L.set_mode_command(
-                L.Autopilot.PX4, L.px4_custom_mode(L.PX4_MAIN_AUTO, L.PX4_SUB_AUTO_LOITER),
-                "AUTO.LOITER")
-            command(loiter)
-            await _until(lambda: vehicle.mode == Px4Mode.AUTO_LOITER, 3.0, "the pilot's mode")
-            await _until(lambda: companion.pilot is not None
-                         and companion.pilot.phase is PilotPhase.RELEASED, 3.0, "the release")
+            await until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
+                        "the first decision")
+            gcs.loiter()
+            await until(lambda: vehicle.mode == Px4Mode.AUTO_LOITER, 3.0, "the pilot's mode")
+            await until(lambda: companion.pilot is not None
+                        and companion.pilot.phase is PilotPhase.RELEASED, 3.0, "the release")
             sends = len(companion.stats.sends)
             last = vehicle.setpoint.received_s if vehicle.setpoint else 0.0
             await asyncio.sleep(0.5)
             assert len(companion.stats.sends) == sends  # nothing streamed after the release
             assert vehicle.setpoint is None or vehicle.setpoint.received_s <= last + 1e-9
             assert vehicle.mode == Px4Mode.AUTO_LOITER  # not taken back
-            command(L.land_command(L.Autopilot.PX4))
+            gcs.command(L.land_command(L.Autopilot.PX4))
 
         try:
             code = await run_companion_with_sender(companion, server, mission, 40.0,
                                                    during=take_over)
         finally:
-            sock.close()
+            gcs.close()
         assert code == EXIT_RELEASED
         assert not vehicle.armed
     kinds = [r.get("kind") for r in read_jsonl(tmp_path / "log" / "decisions.jsonl")]
@@ -203,40 +186,22 @@ async def test_signed_link_flies(tmp_path: Path) -> None:
     assert not vehicle.armed
 
 
-class _GroundStation:
-    """A second client on the vehicle's UDP port that sends COMMAND_LONGs, as a pilot's GCS."""
-
-    def __init__(self, server: MockVehicleServer) -> None:
-        self.codec = Codec(255, 190)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.addr = server.address(0)
-
-    def command(self, spec: L.CommandSpec) -> None:
-        msg = L.dialect.MAVLink_command_long_message(1, 1, spec.command, 0, *spec.params)
-        self.sock.sendto(self.codec.encode(msg), self.addr)
-
-    def close(self) -> None:
-        self.sock.close()
-
-
 @pytest.mark.asyncio
 async def test_retake_control_takes_the_vehicle_back_and_finishes(tmp_path: Path) -> None:
     mission = flight_mission(tmp_path, seed=3, extra="retake_control = true")
     vehicle = Vehicle(Personality.PX4, system_id=1, params=PX4_TEST_PARAMS)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
         companion = Companion(run_config(mission, server, tmp_path / "log"))
-        gcs = _GroundStation(server)
+        gcs = GroundStation(server)
         seen_loiter = []
 
         async def take_over(_sender: PerceptionSender) -> None:
-            await _until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
-                         "the first decision")
-            gcs.command(L.set_mode_command(
-                L.Autopilot.PX4, L.px4_custom_mode(L.PX4_MAIN_AUTO, L.PX4_SUB_AUTO_LOITER),
-                "AUTO.LOITER"))
-            await _until(lambda: vehicle.mode == Px4Mode.AUTO_LOITER, 3.0, "the pilot's mode")
+            await until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
+                        "the first decision")
+            gcs.loiter()
+            await until(lambda: vehicle.mode == Px4Mode.AUTO_LOITER, 3.0, "the pilot's mode")
             seen_loiter.append(True)
-            await _until(lambda: vehicle.mode == Px4Mode.OFFBOARD, 5.0, "OFFBOARD again")
+            await until(lambda: vehicle.mode == Px4Mode.OFFBOARD, 5.0, "OFFBOARD again")
 
         try:
             code = await run_companion_with_sender(companion, server, mission, 40.0,
@@ -304,8 +269,8 @@ async def test_heartbeat_stops_when_the_decision_loop_stops_reporting(tmp_path: 
         companion = Companion(run_config(mission, server, tmp_path / "log"))
 
         async def get_stuck(_sender: PerceptionSender) -> None:
-            await _until(lambda: companion.pilot is not None and companion.pilot.k >= 2, 20.0,
-                         "two decisions")
+            await until(lambda: companion.pilot is not None and companion.pilot.k >= 2, 20.0,
+                        "two decisions")
             companion.link.planner_alive = lambda _now_s: None  # type: ignore[method-assign]
             stuck_at.append(time.time())
             await asyncio.sleep(companion.link.config.planner_timeout_s + 2.5)

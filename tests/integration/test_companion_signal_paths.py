@@ -7,7 +7,6 @@ the test knows exactly where in the flight the signal lands.
 from __future__ import annotations
 
 import asyncio
-import socket
 from pathlib import Path
 
 import pytest
@@ -15,30 +14,21 @@ import pytest
 from companion.app import EXIT_SIGNAL, Companion
 from companion.log import read_jsonl
 from companion.mission import load
-from companion.wire import link as L
-from companion.wire.codec import Codec
 from sim_vehicle.server import MockVehicleServer
 from sim_vehicle.vehicle import Personality, Px4Mode, Vehicle
 from tests.integration.companion_support import (
     FLIGHT_TOML,
     PX4_TEST_PARAMS,
     SPEED,
+    GroundStation,
     PerceptionSender,
     flight_mission,
     run_companion_with_sender,
     run_config,
+    until,
 )
 
 pytestmark = pytest.mark.integration
-
-
-async def _until(predicate, timeout_s: float, what: str) -> None:
-    try:
-        async with asyncio.timeout(timeout_s):
-            while not predicate():  # noqa: ASYNC110 - polls the mock's and the app's state
-                await asyncio.sleep(0.02)
-    except TimeoutError:
-        raise AssertionError(f"timed out waiting for {what}") from None
 
 
 def _ends(log_dir: Path) -> list[dict]:
@@ -61,7 +51,7 @@ async def test_a_signal_mid_climb_lands_without_finishing_the_climb(
         companion = Companion(run_config(mission, server, tmp_path / "log"))
 
         async def signal_mid_climb(_sender: PerceptionSender) -> None:
-            await _until(lambda: vehicle.altitude_m > 3.0, 20.0, "the climb")
+            await until(lambda: vehicle.altitude_m > 3.0, 20.0, "the climb")
             assert companion.pilot is None  # still in bring-up
             companion._on_signal("SIGTERM")
 
@@ -84,18 +74,13 @@ async def test_a_signal_after_a_pilot_took_over_exits_without_commanding(
     vehicle = Vehicle(Personality.PX4, system_id=1, params=PX4_TEST_PARAMS)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
         companion = Companion(run_config(mission, server, tmp_path / "log"))
-        gcs = Codec(255, 190)
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        gcs = GroundStation(server)
 
         async def take_over_then_signal(_sender: PerceptionSender) -> None:
-            await _until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
-                         "the first decision")
-            spec = L.set_mode_command(
-                L.Autopilot.PX4, L.px4_custom_mode(L.PX4_MAIN_AUTO, L.PX4_SUB_AUTO_LOITER),
-                "AUTO.LOITER")
-            sock.sendto(gcs.encode(L.dialect.MAVLink_command_long_message(
-                1, 1, spec.command, 0, *spec.params)), server.address(0))
-            await _until(lambda: companion._released, 5.0, "the release")
+            await until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
+                        "the first decision")
+            gcs.loiter()
+            await until(lambda: companion._released, 5.0, "the release")
             companion._on_signal("SIGTERM")
 
         try:
@@ -103,7 +88,7 @@ async def test_a_signal_after_a_pilot_took_over_exits_without_commanding(
                 code = await run_companion_with_sender(companion, server, mission, 40.0,
                                                        during=take_over_then_signal)
         finally:
-            sock.close()
+            gcs.close()
         assert code == EXIT_SIGNAL
         assert vehicle.armed  # left to the pilot: no land, no disarm from us
         assert vehicle.mode == Px4Mode.AUTO_LOITER
