@@ -55,6 +55,19 @@ def _stop(proc: subprocess.Popen) -> int:
     return proc.returncode
 
 
+async def _stop_async(proc: asyncio.subprocess.Process) -> None:
+    """SIGTERM the process group, SIGKILL it after 10 s; whatever the test did before."""
+    if proc.returncode is not None:
+        return
+    os.killpg(proc.pid, signal.SIGTERM)
+    try:
+        async with asyncio.timeout(10):
+            await proc.wait()
+    except TimeoutError:
+        os.killpg(proc.pid, signal.SIGKILL)
+        await proc.wait()
+
+
 def test_cli_serves_px4_vehicles_and_perception(tmp_path):
     socks = _udp_block(2)
     for s in socks:
@@ -136,14 +149,7 @@ async def test_world_only_takes_positions_from_vehicle_telemetry(tmp_path):
             assert abs(seen["drones"][0][1] - (-1.0)) < 0.5
             assert vehicles[0].armed is False  # the world never commands
         finally:
-            if proc.returncode is None:
-                os.killpg(proc.pid, signal.SIGTERM)
-                try:
-                    async with asyncio.timeout(10):
-                        await proc.wait()
-                except TimeoutError:
-                    os.killpg(proc.pid, signal.SIGKILL)
-                    await proc.wait()
+            await _stop_async(proc)
             for s in socks:
                 s.close()
     assert proc.returncode == 0
@@ -228,14 +234,7 @@ async def test_world_only_sends_perception_in_each_vehicles_own_frame(tmp_path):
                 for s in socks:
                     first.append(json.loads(await loop.sock_recv(s, 65536)))
         finally:
-            if proc.returncode is None:
-                os.killpg(proc.pid, signal.SIGTERM)
-                try:
-                    async with asyncio.timeout(10):
-                        await proc.wait()
-                except TimeoutError:
-                    os.killpg(proc.pid, signal.SIGKILL)
-                    await proc.wait()
+            await _stop_async(proc)
             for s in socks:
                 s.close()
     assert proc.returncode == 0
