@@ -80,6 +80,16 @@ def _signal_time_unix(logdir: Path) -> float | None:
     return float(start["unix_time_s"]) + float(end["time_s"]) - float(start["time_s"])
 
 
+def _end_reason(logdir: Path) -> str:
+    """Why a companion ended, from its decisions log: the bring-up failure's reason, say."""
+    try:
+        records = read_jsonl(logdir / "decisions.jsonl")
+    except LogError as exc:
+        return str(exc)
+    end = next((r for r in reversed(records) if r.get("record") == "end"), None)
+    return str(end.get("reason", "?")) if end is not None else "no end record"
+
+
 def check_drone(logdir: Path) -> tuple[bool, float, str, float]:
     """(kept OFFBOARD, setpoint rate while in OFFBOARD as a share of nominal, why not,
     seconds in OFFBOARD before the run's end)."""
@@ -92,7 +102,7 @@ def check_drone(logdir: Path) -> tuple[bool, float, str, float]:
              if m.get_type() == "HEARTBEAT" and m.autopilot == 12]
     offboard = [t for t, mode in modes if mode & 0xFF0000 == PX4_OFFBOARD]
     if not offboard or not sp_times:
-        return False, 0.0, "never in OFFBOARD", 0.0
+        return False, 0.0, f"never in OFFBOARD ({_end_reason(logdir)})", 0.0
     with contextlib.suppress(LogError):
         records = read_jsonl(logdir / "decisions.jsonl")
         if not any(r.get("record") == "decision" for r in records):
