@@ -67,7 +67,7 @@ import numpy as np
 
 from companion.backends import Backend, BringupError, CommandError, Wire, make_backend
 from companion.frames import GeoPoint, LocalFrame, PositionNed, origin_from_home
-from companion.log import MissionLog
+from companion.log import PROCESS_LOG_NAME, MissionLog
 from companion.mission import Mission, MissionError, load
 from companion.perception import Area, PerceptionFeed, Rejection
 from companion.pilot import FrameMap, Pilot, PilotPhase
@@ -580,7 +580,9 @@ class Companion:
         with contextlib.ExitStack() as stack:
             if cfg.log_dir is not None:
                 self.mlog = stack.enter_context(MissionLog(cfg.log_dir))
-                stack.enter_context(_process_log(self.log, cfg.log_dir / "companion.log"))
+                stack.enter_context(_process_log(self.log, cfg.log_dir / PROCESS_LOG_NAME))
+                if self.mlog.earlier_run is not None:
+                    self.log.info("an earlier run's log was moved to %s", self.mlog.earlier_run)
             if cfg.install_signal_handlers:
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     loop.add_signal_handler(sig, self._on_signal, sig.name)

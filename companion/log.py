@@ -6,6 +6,9 @@
     perception.jsonl   every observation as received, with its receive time
     decisions.jsonl    every decision with its inputs' time, phase, Q, p0, action, target
 
+A folder that already holds a run's files gets the new run's; the earlier run's move into
+``earlier-N/`` first (`set_aside_earlier_run`), so that runs never mix and none is lost.
+
 `MissionLog` is a context manager; every record is flushed to the OS as it is written (a
 crash or SIGKILL loses nothing already written) and `close()` runs on every exit path of the
 `with` block. The app turns SIGINT/SIGTERM into cancellation, so the `with` block's exit
@@ -28,6 +31,9 @@ from typing import IO, Any
 TLOG_NAME = "vehicle.tlog"
 PERCEPTION_NAME = "perception.jsonl"
 DECISIONS_NAME = "decisions.jsonl"
+PROCESS_LOG_NAME = "companion.log"
+#: The files of one run; a new run in the same directory moves an earlier run's aside.
+RUN_FILES = (TLOG_NAME, PERCEPTION_NAME, DECISIONS_NAME, PROCESS_LOG_NAME)
 
 #: The decisions-log event kinds that count as a failsafe: each time the companion stopped
 #: flying the plan (a hold on stale or invalid perception or a link down, the link lost,
@@ -52,10 +58,28 @@ def _jsonable(value: Any) -> Any:
     raise TypeError(f"cannot log a {type(value).__name__}")
 
 
+def set_aside_earlier_run(directory: Path) -> Path | None:
+    """Move an earlier run's files out of ``directory`` into ``earlier-N/`` (the first free N)
+    and return that folder, or None when there was none: a new run never appends to an old
+    one (a replay would see two flights as one), and nothing already logged is lost."""
+    present = [directory / name for name in RUN_FILES if (directory / name).exists()]
+    if not present:
+        return None
+    n = 1
+    while (directory / f"earlier-{n}").exists():
+        n += 1
+    dest = directory / f"earlier-{n}"
+    dest.mkdir()
+    for path in present:
+        path.rename(dest / path.name)
+    return dest
+
+
 class MissionLog:
     def __init__(self, directory: str | Path) -> None:
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
+        self.earlier_run = set_aside_earlier_run(self.directory)
         self._tlog: IO[bytes] | None = open(self.directory / TLOG_NAME, "ab")  # noqa: SIM115
         self._perception: IO[str] | None = open(  # noqa: SIM115
             self.directory / PERCEPTION_NAME, "a", encoding="utf-8")

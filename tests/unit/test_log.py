@@ -119,3 +119,17 @@ def test_read_jsonl_names_a_cut_line_or_skips_it(tmp_path):
     path.write_text('[1, 2]\n')
     with pytest.raises(ValueError, match="not a JSON object"):
         read_jsonl(path)
+
+
+def test_a_second_run_in_the_same_folder_sets_the_first_aside(tmp_path: Path) -> None:
+    for run in ("first", "second", "third"):
+        with MissionLog(tmp_path) as log:
+            log.decision({"record": "decision", "run": run})
+            log.perception({"run": run}, 1.0)
+        (tmp_path / "companion.log").write_text(f"{run}\n")  # as the app's process log
+    assert [r["run"] for r in read_jsonl(tmp_path / "decisions.jsonl")] == ["third"]
+    assert [r["run"] for r in read_jsonl(tmp_path / "earlier-1" / "decisions.jsonl")] == ["first"]
+    assert [r["run"] for r in read_jsonl(tmp_path / "earlier-2" / "perception.jsonl")] == [
+        "second"]
+    assert (tmp_path / "earlier-2" / "companion.log").read_text() == "second\n"
+    assert (tmp_path / "earlier-1" / "vehicle.tlog").exists()
