@@ -29,8 +29,15 @@ PLANNER, OBSTACLE_NOISE, DRONE_NOISE, FRONT_NOISE, OBSTACLE_WALK, LAYOUT = range
 assert PLANNER == PLANNER_PURPOSE
 
 
+#: Draws of one random obstacle before the layout is refused: a point within the collision
+#: radius of a drone's start is drawn again (a mission file may not start a drone inside an
+#: obstacle, so neither may a random layout), from the next counter of its own stream.
+LAYOUT_DRAWS_MAX = 64
+
+
 def obstacle_layout(mission: Mission, episode_ids: NDArray[np.int64]) -> FloatArray:
-    """True obstacle positions at t = 0, (E, M, 2): the listed points, then the random ones."""
+    """True obstacle positions at t = 0, (E, M, 2): the listed points, then the random ones
+    (each redrawn while it lies within the collision radius of a drone's start)."""
     e = episode_ids.shape[0]
     fixed = np.asarray(mission.obstacles.points, dtype=np.float64).reshape(-1, 2)
     parts = [np.broadcast_to(fixed, (e, *fixed.shape))]
@@ -41,7 +48,26 @@ def obstacle_layout(mission: Mission, episode_ids: NDArray[np.int64]) -> FloatAr
                            np.arange(2)[None, None, :], LAYOUT)
         lo = np.asarray(rnd.region_min)
         hi = np.asarray(rnd.region_max)
-        parts.append(lo + uniform(keys, 0) * (hi - lo))
+        starts = np.asarray([d.start for d in mission.drones], dtype=np.float64)
+        radius = mission.obstacles.collision_radius_m
+
+        def on_a_start(p: FloatArray) -> NDArray[np.bool_]:
+            d = np.linalg.norm(p[..., None, :] - starts, axis=-1)
+            out: NDArray[np.bool_] = (d < radius).any(axis=-1)
+            return out
+
+        points = lo + uniform(keys, 0) * (hi - lo)
+        bad = on_a_start(points)
+        for draw in range(1, LAYOUT_DRAWS_MAX):
+            if not bad.any():
+                break
+            redrawn = lo + uniform(keys[bad], draw) * (hi - lo)
+            points[bad] = redrawn
+            bad[bad] = on_a_start(redrawn)
+        if bad.any():
+            raise ValueError(f"{mission.path}: obstacles.random: {LAYOUT_DRAWS_MAX} draws found "
+                             "no place away from the drones' starts")
+        parts.append(points)
     return np.ascontiguousarray(np.concatenate(parts, axis=1))
 
 

@@ -320,3 +320,42 @@ def test_path_checking_only_adds_collisions_on_the_same_flights() -> None:
     assert on_paths.collided.sum() > at_decisions.collided.sum()
     with pytest.raises(ValueError, match="collision_check"):
         episodes.run(mission, ids[:1], collision_check="sometimes")
+
+
+RANDOM_OVER_THE_STARTS = """
+[mission]
+name = "crowded"
+seed = 4
+[fire]
+polygon = [[20.0, -10.0], [20.0, 10.0], [30.0, 10.0], [30.0, -10.0]]
+[obstacles]
+collision_radius_m = 1.0
+random = { count = 12, region = [[-2.0, -5.0], [2.0, 5.0]] }
+[[drones]]
+id = "a"
+start = [0.0, -2.0]
+[[drones]]
+id = "b"
+start = [0.0, 2.0]
+"""
+
+
+def test_random_obstacles_are_never_placed_on_a_drones_start() -> None:
+    mission = loads(RANDOM_OVER_THE_STARTS)
+    ids = np.arange(500, dtype=np.int64)
+    layout = world.obstacle_layout(mission, ids)
+    starts = np.array([[0.0, -2.0], [0.0, 2.0]])
+    d = np.linalg.norm(layout[:, :, None, :] - starts, axis=-1)
+    assert d.min() >= 1.0
+    # The region is crowded (two 1 m discs in 4 m x 10 m): first draws do land on the starts,
+    # so the rule really redrew some; and a redraw is the episode's own, batch or not.
+    assert (layout >= [-2.0, -5.0]).all()
+    assert (layout <= [2.0, 5.0]).all()
+    np.testing.assert_array_equal(world.obstacle_layout(mission, ids[123:124]), layout[123:124])
+    unchecked = dataclasses.replace(
+        mission, drones=tuple(dataclasses.replace(dr, start=(50.0, 50.0))
+                              for dr in mission.drones))
+    first = world.obstacle_layout(unchecked, ids)  # far-away starts: every first draw stands
+    d_first = np.linalg.norm(first[:, :, None, :] - starts, axis=-1)
+    assert (d_first < 1.0).any()
+    assert np.array_equal(first[d_first.min(-1) >= 1.0], layout[d_first.min(-1) >= 1.0])
