@@ -71,7 +71,7 @@ from companion.log import PROCESS_LOG_NAME, MissionLog
 from companion.mission import Mission, MissionError, load
 from companion.perception import Area, PerceptionFeed, Rejection
 from companion.pilot import FrameMap, Pilot, PilotPhase
-from companion.transport import UdpTransport, open_transport, parse_url
+from companion.transport import OpenError, UdpTransport, open_transport, parse_url
 from companion.wire.codec import Codec, Message, SigningConfig, load_signing_key
 from companion.wire.codec import signing_timestamp_10us as _signing_ts
 from companion.wire.link import (
@@ -568,6 +568,8 @@ class Companion:
             self.pilot.request_end(self.clock(), self.mission.companion.on_signal, name)
             self._decision_wake.set()
         elif not self.link.vehicle.armed and self._flow is not None:
+            self._record("end", reason=f"signal {name} in bring-up, vehicle not armed",
+                         action="none")
             self._flow.cancel()  # nothing flying yet: stop bring-up
 
     # ------------------------------------------------------------------ run
@@ -601,6 +603,12 @@ class Companion:
                     self.exit_code = EXIT_SIGNAL
                 else:
                     raise
+            except* OpenError as group:
+                # A link that cannot be opened (a port taken, no serial device): say which.
+                first = _leaves(group)[0]
+                self.log.error("%s", first)
+                self._record("end", reason=str(first))
+                self.exit_code = EXIT_ERROR
             finally:
                 for sig in handlers:
                     loop.remove_signal_handler(sig)
@@ -680,6 +688,14 @@ def run_from_args(args: argparse.Namespace) -> int:
         return EXIT_SIGNAL
     finally:
         logging.shutdown()
+
+
+def _leaves(group: BaseExceptionGroup[Any]) -> list[BaseException]:
+    """The exceptions inside a (possibly nested) exception group, in order."""
+    out: list[BaseException] = []
+    for exc in group.exceptions:
+        out.extend(_leaves(exc) if isinstance(exc, BaseExceptionGroup) else [exc])
+    return out
 
 
 def _mission_identity(m: Mission) -> dict[str, str]:

@@ -36,6 +36,19 @@ class Endpoint:
     device: str = ""
     baud: int = 115200
 
+    def __str__(self) -> str:
+        if self.kind == "serial":
+            return f"{self.device},{self.baud}"
+        return f"{self.kind}:{self.host}:{self.port}"
+
+
+class OpenError(OSError):
+    """A link could not be opened (a port in use, no such device): the message names it."""
+
+    @classmethod
+    def of(cls, endpoint: Endpoint, exc: OSError) -> OpenError:
+        return cls(exc.errno, f"cannot open {endpoint}: {exc.strerror or exc}")
+
 
 def parse_url(url: str) -> Endpoint:
     """Parse a mavutil-style connection string; raise ValueError with the reason."""
@@ -139,12 +152,16 @@ class UdpTransport(Transport):
     async def run(self) -> None:
         loop = asyncio.get_running_loop()
         ep = self.endpoint
-        if ep.kind == "udpin":
-            udp, _ = await loop.create_datagram_endpoint(
-                lambda: _Datagrams(self), local_addr=(ep.host, ep.port))
-        else:
-            udp, _ = await loop.create_datagram_endpoint(
-                lambda: _Datagrams(self), remote_addr=(ep.host, ep.port))
+        try:
+            if ep.kind == "udpin":
+                udp, _ = await loop.create_datagram_endpoint(
+                    lambda: _Datagrams(self), local_addr=(ep.host, ep.port))
+            else:
+                udp, _ = await loop.create_datagram_endpoint(
+                    lambda: _Datagrams(self), remote_addr=(ep.host, ep.port))
+        except OSError as exc:
+            raise OpenError.of(ep, exc) from exc
+        if ep.kind != "udpin":
             self.peer = udp.get_extra_info("peername")
         self._udp = udp
         self.local_address = udp.get_extra_info("sockname")[:2]
@@ -231,7 +248,10 @@ class TcpTransport(Transport):
             with contextlib.suppress(OSError, ConnectionError):
                 await self._pump(reader, writer)
 
-        server = await asyncio.start_server(accept, ep.host, ep.port)
+        try:
+            server = await asyncio.start_server(accept, ep.host, ep.port)
+        except OSError as exc:
+            raise OpenError.of(ep, exc) from exc
         self.local_address = server.sockets[0].getsockname()[:2]
         self._ready.set()
         async with server:
@@ -286,7 +306,10 @@ class SerialTransport(Transport):
         import serial  # pyserial, a dependency of ours (imported here: only serial links need it)
 
         ep = self.endpoint
-        self._port = serial.Serial(ep.device, ep.baud, timeout=0.05, write_timeout=0.05)
+        try:
+            self._port = serial.Serial(ep.device, ep.baud, timeout=0.05, write_timeout=0.05)
+        except OSError as exc:  # serial.SerialException is one
+            raise OpenError.of(ep, exc) from exc
         loop = asyncio.get_running_loop()
         reader = asyncio.ensure_future(asyncio.to_thread(self._read_loop, loop))
         try:

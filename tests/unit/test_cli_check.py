@@ -130,3 +130,59 @@ def test_run_with_a_bad_signing_key_file_says_so_and_exits_2(tmp_path: Path) -> 
     assert proc.returncode == 2
     assert str(key) in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_run_on_a_port_in_use_says_which_and_exits_1(tmp_path: Path) -> None:
+    import json
+    import socket
+
+    mission = tmp_path / "good.toml"
+    mission.write_text(GOOD)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        proc = subprocess.run(
+            [str(SCRIPT), "run", str(mission), "--drone", "a",
+             "--connect", f"udpin:127.0.0.1:{port}", "--log", str(tmp_path / "log")],
+            capture_output=True, text=True, timeout=60, check=False)
+    assert proc.returncode == 1
+    assert f"cannot open udpin:127.0.0.1:{port}" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    records = [json.loads(x) for x in (tmp_path / "log" / "decisions.jsonl").read_text().split("\n")
+               if x]
+    assert records[-1]["record"] == "end"
+    assert "cannot open" in records[-1]["reason"]
+
+
+def test_sigterm_while_waiting_for_the_vehicle_ends_cleanly(tmp_path: Path) -> None:
+    import json
+    import signal
+    import time
+
+    from tools._ports import free_block
+
+    mission = tmp_path / "good.toml"
+    mission.write_text(GOOD)
+    port = free_block(1)  # nobody there: bring-up waits for a vehicle
+    proc = subprocess.Popen(
+        [str(SCRIPT), "run", str(mission), "--drone", "a", "--connect",
+         f"udpin:127.0.0.1:{port}", "--log", str(tmp_path / "log")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        log = tmp_path / "log" / "companion.log"
+        deadline = time.monotonic() + 30.0
+        while not (log.exists() and "connecting" in log.read_text()):
+            assert time.monotonic() < deadline, "the companion never started"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 5  # EXIT_SIGNAL
+    assert "Traceback" not in err
+    records = [json.loads(x) for x in (tmp_path / "log" / "decisions.jsonl").read_text().split("\n")
+               if x]
+    assert records[-1]["record"] == "end"
+    assert "bring-up" in records[-1]["reason"]
