@@ -53,6 +53,7 @@ import argparse
 import asyncio
 import contextlib
 import hashlib
+import itertools
 import logging
 import math
 import signal
@@ -66,6 +67,7 @@ from typing import Any
 import numpy as np
 
 from companion.backends import Backend, BringupError, CommandError, Wire, make_backend
+from companion.core import Action
 from companion.frames import GeoPoint, LocalFrame, PositionNed, origin_from_home
 from companion.log import PROCESS_LOG_NAME, MissionLog
 from companion.mission import Mission, MissionError, load
@@ -123,11 +125,12 @@ class StreamStats:
     # (decision receive time of its percept, first send time of its target)
     latencies_s: list[float] = field(default_factory=list)
 
-    def jitter_s(self, period_s: float) -> list[float]:
-        """|interval - period| over intervals between two periodic (not woken) sends."""
+    def jitter_s(self, period_s: float, since: int = 0) -> list[float]:
+        """|interval - period| over intervals between two periodic (not woken) sends, from
+        send number ``since`` on."""
         out = []
         prev: float | None = None
-        for t, woken in self.sends:
+        for t, woken in itertools.islice(self.sends, since, None):
             if prev is not None and not woken:
                 out.append(abs((t - prev) - period_s))
             prev = t
@@ -172,7 +175,6 @@ class Companion:
         self._signals_seen = 0
         self._flow: asyncio.Task[None] | None = None
         self._released = False
-        self._ending = False
         self._pending_latency: float | None = None
         wire = Wire(link=self.link, now_s=self.clock, send=self._send, send_frame=self._send_frame,
                     wake=self._link_wake.set)
@@ -364,7 +366,7 @@ class Companion:
                     await self._setpoint_wake.wait()
 
     def _stream_target(self, now: float) -> PositionNed | None:
-        if self._ending and self._end_sent:
+        if self._end_sent:
             return None  # the autopilot flies the end action itself
         pilot = self.pilot
         if pilot is None:
@@ -461,7 +463,7 @@ class Companion:
                 if self.mlog is not None:
                     self.mlog.decision(decision.record())
                 self.log.debug("decision %d: %s -> %s", decision.index,
-                          decision.record()["action"], decision.target.tolist())
+                          Action(decision.action).name, decision.target.tolist())
                 continue
             if pilot.phase is PilotPhase.ENDING:
                 await self._end(pilot.end_action or m.companion.end_action,
@@ -520,7 +522,6 @@ class Companion:
 
     async def _end(self, action: str, why: str) -> None:
         """Hold, then land or return, then wait for the disarm (bounded)."""
-        self._ending = True
         v = self.link.vehicle
         if not v.armed:
             self.log.info("%s: vehicle not armed, nothing to end", why)

@@ -16,7 +16,6 @@ the vehicle's reported LOCAL_POSITION_NED.
 from __future__ import annotations
 
 import asyncio
-import itertools
 import math
 import multiprocessing as mp
 import resource
@@ -104,12 +103,7 @@ async def _fly(mission: Mission, url: str) -> dict[str, float]:
             r1, t1 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
             cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
             out["cpu_share"] = cpu / (t1 - t0)
-            sends = list(comp.stats.sends)[n0:]
-            period = 1.0 / mission.companion.setpoint_rate_hz
-            jit = []
-            for (ta, _), (tb, woken) in itertools.pairwise(sends):
-                if not woken:
-                    jit.append(abs((tb - ta) - period))
+            jit = comp.stats.jitter_s(1.0 / mission.companion.setpoint_rate_hz, n0)
             out["jitter_p99_s"] = percentile(jit, 0.99)
             out["jitter_max_s"] = max(jit, default=math.nan)
             out["jitter_p50_s"] = percentile(jit, 0.50)

@@ -109,12 +109,9 @@ def _parse(data: bytes) -> dict[str, Any]:
     return doc
 
 
-def decode(data: bytes, drone_id: str, area: Area | None, now_s: float) -> Percept:
-    """Validate one datagram; raise `_Invalid` with a reason code. `seq` order is the feed's."""
-    return _validate(_parse(data), drone_id, area, now_s)
-
-
 def _validate(doc: dict[str, Any], drone_id: str, area: Area | None, now_s: float) -> Percept:
+    """Validate one parsed datagram; raise `_Invalid` with a reason code. `seq` order is the
+    feed's."""
     for key in ("schema", "drone_id", "seq", "stamp_s", "obstacles", "drones", "front"):
         if key not in doc:
             raise _Invalid("key", f"missing key {key!r}")

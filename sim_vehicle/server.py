@@ -741,15 +741,13 @@ class MockVehicleServer:
             msg_id, interval_us = int(p[0]), p[1]
             if msg_id not in _BUILDERS:
                 return self._refuse(slot, Result.DENIED, f"Message interval: {msg_id} not streamed")
-            stream = slot.streams.setdefault(msg_id, _Stream(0.0))
             if interval_us < 0:
-                stream.interval_s = 0.0
+                interval_s = 0.0  # -1: off
             elif interval_us == 0:
-                stream.interval_s = DEFAULT_INTERVALS_S.get(msg_id, 0.0)
+                interval_s = DEFAULT_INTERVALS_S.get(msg_id, 0.0)  # 0: the default rate
             else:
-                stream.interval_s = interval_us / 1e6
-            stream.next_due_s = now_s
-            self._wake.set()
+                interval_s = interval_us / 1e6
+            self.set_message_interval(slot.index, msg_id, interval_s)
             return Outcome(Result.ACCEPTED)
         if command == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
             msg_id = int(p[0])

@@ -356,7 +356,6 @@ class Vehicle:
         self._spool_until_s = 0.0
         self._rtl_phase = "climb"
         self._now_s = 0.0
-        self._armed_s = 0.0
         self._landed_since_s: float | None = 0.0
         self._sp_stream_start_s: float | None = None
         self._sp_last_s: float | None = None
@@ -508,7 +507,6 @@ class Vehicle:
             if not self.is_px4 and self.mode in (CopterMode.AUTO, CopterMode.RTL, CopterMode.LAND):
                 return self._reject("Arm: Mode not armable")
         self.armed = True
-        self._armed_s = now_s
         self._landed_since_s = now_s
         self.home_ned = (self.state.north_m, self.state.east_m, 0.0)
         self._hold_here()

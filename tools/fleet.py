@@ -33,6 +33,7 @@ from companion.core import EXPLORE, distance_to_segments, ring_segments
 from companion.log import FAILSAFE_EVENT_KINDS, read_jsonl
 from companion.mission import Mission, MissionError, load
 from sim_vehicle import world
+from sim_vehicle.live_world import AIRBORNE_DOWN_M
 from tools._ports import free_block
 
 BIN = Path(sys.executable).parent
@@ -128,7 +129,7 @@ def summarise(mission: Mission, out: Path, exit_codes: dict[str, int]) -> dict[s
         d_front = distance_to_segments(pos[:, None, :2], seg)[:, 0]
         obst = np.asarray(rec["obstacles"], dtype=np.float64).reshape(-1, 2)
         for i in range(n):
-            if pos[i, 2] >= -0.5:  # on the ground
+            if pos[i, 2] >= AIRBORNE_DOWN_M:  # on the ground
                 continue
             if airborne_from[i] is None:
                 airborne_from[i] = t
@@ -136,7 +137,7 @@ def summarise(mission: Mission, out: Path, exit_codes: dict[str, int]) -> dict[s
                 reached_t[i] = t
             if obst.size:
                 min_obs[i] = min(min_obs[i], float(np.linalg.norm(obst - pos[i, :2], axis=1).min()))
-            others = [j for j in range(n) if j != i and pos[j, 2] < -0.5]
+            others = [j for j in range(n) if j != i and pos[j, 2] < AIRBORNE_DOWN_M]
             if others:
                 min_dr[i] = min(min_dr[i], float(
                     np.linalg.norm(pos[others, :2] - pos[i, :2], axis=1).min()))

@@ -14,7 +14,6 @@ companions' own tlogs (the frames they really sent and the heartbeats they reall
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import signal
 import subprocess
@@ -22,6 +21,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -66,12 +66,8 @@ max_speed_m_s = 1.0
 {drones}"""
 
 
-def _signal_time_unix(logdir: Path) -> float | None:
+def _signal_time_unix(records: list[dict[str, Any]]) -> float | None:
     """When the companion got the run's SIGTERM, on the tlog's UNIX clock (from its log)."""
-    try:
-        records = read_jsonl(logdir / "decisions.jsonl")
-    except LogError:
-        return None
     start = next((r for r in records if r.get("record") == "start"), None)
     end = next((r for r in records if r.get("kind") == "end"
                 and "SIG" in str(r.get("detail", ""))), None)
@@ -80,12 +76,8 @@ def _signal_time_unix(logdir: Path) -> float | None:
     return float(start["unix_time_s"]) + float(end["time_s"]) - float(start["time_s"])
 
 
-def _end_reason(logdir: Path) -> str:
+def _end_reason(records: list[dict[str, Any]]) -> str:
     """Why a companion ended, from its decisions log: the bring-up failure's reason, say."""
-    try:
-        records = read_jsonl(logdir / "decisions.jsonl")
-    except LogError as exc:
-        return str(exc)
     end = next((r for r in reversed(records) if r.get("record") == "end"), None)
     return str(end.get("reason", "?")) if end is not None else "no end record"
 
@@ -97,24 +89,28 @@ def check_drone(logdir: Path) -> tuple[bool, float, str, float]:
         frames = read_tlog(logdir / "vehicle.tlog")
     except LogError as exc:
         return False, 0.0, str(exc), 0.0
+    try:
+        records = read_jsonl(logdir / "decisions.jsonl")  # read once, for all below
+    except LogError as exc:
+        records, log_error = [], str(exc)
+    else:
+        log_error = None
     sp_times = [t for t, m in frames if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     modes = [(t, m.custom_mode) for t, m in frames
              if m.get_type() == "HEARTBEAT" and m.autopilot == 12]
     offboard = [t for t, mode in modes if mode & 0xFF0000 == PX4_OFFBOARD]
     if not offboard or not sp_times:
-        return False, 0.0, f"never in OFFBOARD ({_end_reason(logdir)})", 0.0
-    with contextlib.suppress(LogError):
-        records = read_jsonl(logdir / "decisions.jsonl")
-        if not any(r.get("record") == "decision" for r in records):
-            end = next((r for r in records if r.get("record") == "end"), {})
-            return False, 0.0, str(end.get("reason", "no decision taken")), 0.0
+        return False, 0.0, f"never in OFFBOARD ({log_error or _end_reason(records)})", 0.0
+    if log_error is None and not any(r.get("record") == "decision" for r in records):
+        end = next((r for r in records if r.get("record") == "end"), {})
+        return False, 0.0, str(end.get("reason", "no decision taken")), 0.0
     t_on = offboard[0]
     # The run ends with SIGTERM: the companion then holds and lands. The window closes when
     # it got the signal (or at its first end command), so only losses before that count.
     ends = [t for t, m in frames if t > t_on and m.get_type() == "COMMAND_LONG"
             and m.command in END_COMMANDS
             and not (m.command == 176 and int(m.param2) == PX4_OFFBOARD >> 16)]  # a retry
-    signalled = _signal_time_unix(logdir)
+    signalled = _signal_time_unix(records)
     if signalled is not None:
         ends.append(signalled)
     t_off = min(ends) if ends else frames[-1][0]

@@ -19,16 +19,16 @@ from typing import Any
 
 from companion.backends import Backend, BringupError, CommandError, Wire
 from companion.frames import PositionNed
+from companion.wire.bringup import BringupConfig
 from companion.wire.codec import Codec
 from companion.wire.link import Autopilot
 
 MAVLINK_MSG_ID_HEARTBEAT = 0
 VEHICLE_WAIT_MIN_S = 1.0
 STEP_TIMEOUT_S = 10.0
-PRIME_S = 1.5  # PX4 engages OFFBOARD only after more than 1 s of setpoints
-MODE_ATTEMPTS = 3  # OFFBOARD start tries before bring-up fails
-ALTITUDE_TOLERANCE_M = 0.5
-CLIMB_TIMEOUT_S = 60.0
+# The same bring-up limits as the pymavlink back end's: prime 1.5 s (PX4 engages OFFBOARD
+# only after more than 1 s of setpoints), 3 OFFBOARD tries, 0.5 m altitude tolerance.
+_LIMITS = BringupConfig(altitude_m=0.0)
 
 
 class MavsdkBackend(Backend):
@@ -117,18 +117,18 @@ class MavsdkBackend(Backend):
         lp = link.vehicle.local_position
         assert lp is not None
         await self._set(PositionNed(lp.north_m, lp.east_m, lp.down_m))
-        await asyncio.sleep(PRIME_S)  # the stream (ours and MAVSDK's) primes OFFBOARD
+        await asyncio.sleep(_LIMITS.prime_s)  # the stream (ours and MAVSDK's) primes OFFBOARD
         # A refused start is primed again and retried, as the pymavlink bring-up does
         # (companion/wire/bringup.py, mode_attempts): one stall of the stream refuses it.
-        for attempt in range(1, MODE_ATTEMPTS + 1):
+        for attempt in range(1, _LIMITS.mode_attempts + 1):
             try:
                 async with asyncio.timeout(STEP_TIMEOUT_S):
                     await self._offboard.start()
                 break
             except OffboardError as exc:
-                if attempt == MODE_ATTEMPTS:
+                if attempt == _LIMITS.mode_attempts:
                     raise BringupError(f"{exc}{self._statustext()}") from None
-                await asyncio.sleep(PRIME_S)
+                await asyncio.sleep(_LIMITS.prime_s)
             except TimeoutError:
                 raise BringupError("offboard start unanswered") from None
         try:
@@ -146,10 +146,10 @@ class MavsdkBackend(Backend):
         def climbed() -> bool:
             p = link.vehicle.local_position
             return not link.vehicle.armed or (
-                p is not None and -p.down_m >= self.altitude_m - ALTITUDE_TOLERANCE_M)
+                p is not None and -p.down_m >= self.altitude_m - _LIMITS.altitude_tolerance_m)
 
         try:
-            async with asyncio.timeout(CLIMB_TIMEOUT_S):
+            async with asyncio.timeout(_LIMITS.climb_timeout_s):
                 await self._until(climbed)
             if not link.vehicle.armed:
                 raise BringupError(f"vehicle disarmed during the climb{self._statustext()}")

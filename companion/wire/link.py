@@ -544,10 +544,6 @@ class Link:
         self._queue.append(cmd)
         return cmd.token
 
-    @property
-    def commands_pending(self) -> int:
-        return len(self._queue) + (self._inflight is not None) + len(self._refusals)
-
     def setpoint(
         self,
         now_s: float,

@@ -160,6 +160,12 @@ async def until(predicate: Callable[[], bool], timeout_s: float, what: str) -> N
         raise AssertionError(f"timed out waiting for {what}") from None
 
 
+async def until_decisions(companion: Companion, n: int = 1, timeout_s: float = 20.0) -> None:
+    """Until the companion has taken n decisions (bring-up done and flying)."""
+    await until(lambda: companion.pilot is not None and companion.pilot.k >= n, timeout_s,
+                f"{n} decision(s)")
+
+
 class GroundStation:
     """A second client on a PX4 mock's UDP port that sends COMMAND_LONGs, as a pilot's GCS."""
 

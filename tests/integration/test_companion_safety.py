@@ -24,6 +24,7 @@ from tests.integration.companion_support import (
     run_companion_with_sender,
     run_config,
     until,
+    until_decisions,
 )
 
 pytestmark = pytest.mark.integration
@@ -43,8 +44,7 @@ async def test_stale_perception_holds_position(tmp_path: Path) -> None:
         companion = Companion(run_config(mission, server, tmp_path / "log"))
 
         async def silence(sender: PerceptionSender) -> None:
-            await until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
-                        "the first decision")
+            await until_decisions(companion)
             sender.enabled = False
             window["off"] = companion.clock()
             await asyncio.sleep(0.5 + 0.4)  # stale after 0.5 s, then the vehicle settles
@@ -76,8 +76,7 @@ async def test_invalid_perception_holds_and_is_counted(tmp_path: Path) -> None:
         companion = Companion(run_config(mission, server, tmp_path / "log"))
 
         async def corrupt(sender: PerceptionSender) -> None:
-            await until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
-                        "the first decision")
+            await until_decisions(companion)
             for bad in (
                 datagram("uav1", 10**6, 0.0, [], [], [[[1, 1], [2, 2], [1, 3]]], schema=2),
                 datagram("uav2", 10**6 + 1, 0.0, [], [], [[[1, 1], [2, 2], [1, 3]]]),
@@ -114,8 +113,7 @@ async def test_link_drop_of_3_s_then_resume(tmp_path: Path) -> None:
         companion = Companion(run_config(mission, server, tmp_path / "log"))
 
         async def drop(sender: PerceptionSender) -> None:
-            await until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
-                        "the first decision")
+            await until_decisions(companion)
             server.faults = Faults(silent_start_s=server.now_s(), silent_duration_s=3.6 * SPEED)
             await until(lambda: not companion.link.vehicle.link_up, 5.0, "link loss")
             await until(lambda: companion.pilot is not None
@@ -146,8 +144,7 @@ async def test_mode_change_by_a_second_client_lets_go(tmp_path: Path) -> None:
         gcs = GroundStation(server)
 
         async def take_over(sender: PerceptionSender) -> None:
-            await until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
-                        "the first decision")
+            await until_decisions(companion)
             gcs.loiter()
             await until(lambda: vehicle.mode == Px4Mode.AUTO_LOITER, 3.0, "the pilot's mode")
             await until(lambda: companion.pilot is not None
@@ -196,8 +193,7 @@ async def test_retake_control_takes_the_vehicle_back_and_finishes(tmp_path: Path
         seen_loiter = []
 
         async def take_over(_sender: PerceptionSender) -> None:
-            await until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
-                        "the first decision")
+            await until_decisions(companion)
             gcs.loiter()
             await until(lambda: vehicle.mode == Px4Mode.AUTO_LOITER, 3.0, "the pilot's mode")
             seen_loiter.append(True)
@@ -269,8 +265,7 @@ async def test_heartbeat_stops_when_the_decision_loop_stops_reporting(tmp_path: 
         companion = Companion(run_config(mission, server, tmp_path / "log"))
 
         async def get_stuck(_sender: PerceptionSender) -> None:
-            await until(lambda: companion.pilot is not None and companion.pilot.k >= 2, 20.0,
-                        "two decisions")
+            await until_decisions(companion, 2)
             companion.link.planner_alive = lambda _now_s: None  # type: ignore[method-assign]
             stuck_at.append(time.time())
             await asyncio.sleep(companion.link.config.planner_timeout_s + 2.5)

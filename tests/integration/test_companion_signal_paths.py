@@ -26,6 +26,7 @@ from tests.integration.companion_support import (
     run_companion_with_sender,
     run_config,
     until,
+    until_decisions,
 )
 
 pytestmark = pytest.mark.integration
@@ -77,8 +78,7 @@ async def test_a_signal_after_a_pilot_took_over_exits_without_commanding(
         gcs = GroundStation(server)
 
         async def take_over_then_signal(_sender: PerceptionSender) -> None:
-            await until(lambda: companion.pilot is not None and companion.pilot.k >= 1, 20.0,
-                        "the first decision")
+            await until_decisions(companion)
             gcs.loiter()
             await until(lambda: companion._released, 5.0, "the release")
             companion._on_signal("SIGTERM")

@@ -23,6 +23,14 @@ def _percept(feed: PerceptionFeed, mission: Mission, now_s: float, seq: int,
     return feed.receive(datagram(feed.drone_id, seq, now_s, obstacles, drones, rings), now_s)
 
 
+def _started_fig2() -> tuple[Mission, Pilot, PerceptionFeed]:
+    """fig2's uav1, started at its cell (0, -4) at t = 0, with its perception feed."""
+    mission = load(FIG2)
+    pilot = Pilot(mission, "uav1")
+    pilot.start(0.0, 0.0, -4.0)
+    return mission, pilot, PerceptionFeed("uav1")
+
+
 def _fly(mission: Mission, pilot: Pilot, steps: int, others: list[np.ndarray] | None = None,
          dt_s: float | None = None) -> list[PilotDecision]:
     """Ideal moves: the vehicle is at every target at once; one observation per period."""
@@ -83,10 +91,7 @@ def test_decision_waits_for_an_observation_received_after_arrival() -> None:
 
 
 def test_arrival_triggers_a_decision_before_the_period() -> None:
-    mission = load(FIG2)
-    pilot = Pilot(mission, "uav1")
-    feed = PerceptionFeed("uav1")
-    pilot.start(0.0, 0.0, -4.0)
+    mission, pilot, feed = _started_fig2()
     now, dec = 0.0, None
     # Walk until a move action is decided.
     for k in range(50):
@@ -112,10 +117,7 @@ def test_arrival_triggers_a_decision_before_the_period() -> None:
 
 
 def test_stale_perception_holds_position_and_resumes() -> None:
-    mission = load(FIG2)
-    pilot = Pilot(mission, "uav1")
-    feed = PerceptionFeed("uav1")
-    pilot.start(0.0, 0.0, -4.0)
+    mission, pilot, feed = _started_fig2()
     pilot.on_perception(_percept(feed, mission, 0.0, 0), 0.0)
     assert pilot.poll(0.0) is not None
     pilot.on_position(0.4, -4.0, -10.0, 0.5)
@@ -138,10 +140,7 @@ def test_stale_perception_holds_position_and_resumes() -> None:
 
 
 def test_invalid_perception_holds_until_the_next_valid_one() -> None:
-    mission = load(FIG2)
-    pilot = Pilot(mission, "uav1")
-    feed = PerceptionFeed("uav1")
-    pilot.start(0.0, 0.0, -4.0)
+    mission, pilot, feed = _started_fig2()
     pilot.on_perception(_percept(feed, mission, 0.0, 0), 0.0)
     assert pilot.poll(0.0) is not None
     bad = feed.receive(datagram("uav1", 1, 0.5, [[float("nan"), 0.0]], [], [[[30, 0], [30, 1],
@@ -158,10 +157,7 @@ def test_invalid_perception_holds_until_the_next_valid_one() -> None:
 
 
 def test_replayed_seq_is_dropped_without_holding() -> None:
-    mission = load(FIG2)
-    pilot = Pilot(mission, "uav1")
-    feed = PerceptionFeed("uav1")
-    pilot.start(0.0, 0.0, -4.0)
+    mission, pilot, feed = _started_fig2()
     pilot.on_perception(_percept(feed, mission, 0.0, 3), 0.0)
     pilot.on_perception(_percept(feed, mission, 0.1, 3), 0.1)
     assert pilot.poll(0.1) is not None
@@ -169,10 +165,7 @@ def test_replayed_seq_is_dropped_without_holding() -> None:
 
 
 def test_link_loss_stops_decisions() -> None:
-    mission = load(FIG2)
-    pilot = Pilot(mission, "uav1")
-    feed = PerceptionFeed("uav1")
-    pilot.start(0.0, 0.0, -4.0)
+    mission, pilot, feed = _started_fig2()
     pilot.set_link_up(False, 0.0)
     pilot.on_perception(_percept(feed, mission, 0.0, 0), 0.0)
     assert pilot.poll(0.0) is None
@@ -183,10 +176,7 @@ def test_link_loss_stops_decisions() -> None:
 
 
 def test_release_streams_nothing_and_regain_resumes() -> None:
-    mission = load(FIG2)
-    pilot = Pilot(mission, "uav1")
-    feed = PerceptionFeed("uav1")
-    pilot.start(0.0, 0.0, -4.0)
+    mission, pilot, feed = _started_fig2()
     pilot.release(0.1, "mode POSCTL")
     assert pilot.setpoint(0.1) is None
     pilot.on_perception(_percept(feed, mission, 0.2, 0), 0.2)
