@@ -111,8 +111,7 @@ async def _fly(mission: Mission, url: str) -> dict[str, float]:
             out["latency_p50_s"] = percentile(lat, 0.50)
             out["latency_p99_s"] = percentile(lat, 0.99)
             out["decisions"] = float(len(lat))
-            comp.pilot.request_end(comp.clock(), "land", "benchmark over")
-            comp._decision_wake.set()
+            comp.on_signal("SIGTERM")  # benchmark over: hold, then land
 
         try:
             async with asyncio.TaskGroup() as tg:

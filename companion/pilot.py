@@ -5,10 +5,13 @@
     pilot.start(now_s, north_m, east_m)      bring-up done, hovering there
     pilot.on_perception(percept_or_rejection, now_s)
     pilot.on_position(north_m, east_m, down_m, now_s)   LOCAL_POSITION_NED
-    pilot.set_link_up(up, now_s); pilot.release(now_s, why); pilot.regain(now_s)
+    pilot.set_link_up(up, now_s)
     pilot.poll(now_s) -> PilotDecision | None            at most one decision per call
     pilot.setpoint(now_s) -> PositionNed | None          what the stream sends now (None: nothing)
-    pilot.end_action                                     "land" / "return" once monitoring is over
+    pilot.freeze(now_s)                                  stop deciding, hold where the vehicle is
+
+The flight's phases (bring-up, monitoring, the end, a release) are `companion.flight.Flight`'s;
+the pilot only says when it holds (`holding`) and when it has settled (`settled`).
 
 It reads no clock and does no I/O. Positions are in the vehicle's local NED frame; the mission's
 geofence is in the mission frame, reached through `FrameMap`.
@@ -29,16 +32,16 @@ stays exact and the inputs are the sweep engine's. The measured position is logg
 The uniforms are `companion.core.streams.planner_keys(seed, [0], n)[0, i]` at counters 0
 (initial phase) and k + 1 (decision k, slots 0 and 1): episode 0 of the Monte-Carlo engine.
 
-The end. Before each planner step the pilot checks whether its own cell and every drone of its
+Settling. Before each planner step the pilot checks whether its own cell and every drone of its
 view are within R_s of the observed front. After `settle_decisions` consecutive such checks it
-stops deciding, holds over its cell for `monitor_s`, then asks for `end_action`.
+stops deciding and holds over its cell (`settled`, since `settled_at_s`); the flight then
+monitors for `monitor_s` and ends.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import Enum
 from typing import Any
 
 import numpy as np
@@ -94,14 +97,6 @@ class FrameMap:
         assert self.vehicle_frame is not None
         ll = self.vehicle_frame.ne_to_latlon(arr)
         return self.mission_frame.latlon_to_ne(ll[..., 0], ll[..., 1])
-
-
-class PilotPhase(Enum):
-    WAITING = "waiting"  # bring-up not finished
-    FLYING = "flying"
-    MONITORING = "monitoring"  # settled: holding over the zone for monitor_s
-    ENDING = "ending"  # end action requested
-    RELEASED = "released"  # a pilot or ground station took the vehicle
 
 
 @dataclass(frozen=True, slots=True)
@@ -162,7 +157,7 @@ class PilotDecision:
 @dataclass(frozen=True, slots=True)
 class PilotEvent:
     time_s: float
-    kind: str  # hold | resume | clamp | settled | monitor_done | released | regained | ...
+    kind: str  # hold | resume | clamp | settled
     detail: str = ""
 
 
@@ -194,13 +189,14 @@ class Pilot:
         self.companion = mission.companion
         self.key = planner_keys(mission.seed, [0], len(mission.drones))[0, self.drone_index]
         self.down_m = -mission.altitude_m
-        self.phase = PilotPhase.WAITING
+        self.settled = False
+        self.settled_at_s: float | None = None
+        self.frozen = False
         self.counters = PilotCounters()
         self.state: PlannerState | None = None
         self.cell: FloatArray | None = None  # current target cell (vehicle frame)
         self.k = 0
         self.settled_count = 0
-        self.end_action: str | None = None
         self.start_record: dict[str, Any] | None = None
         self._events: list[PilotEvent] = []
         self._hold = _Hold()
@@ -212,8 +208,6 @@ class Pilot:
         self._invalid = False
         self._link_up = True
         self._measured: tuple[float, float, float] | None = None
-        self._monitor_start_s: float | None = None
-        self._released_from: PilotPhase | None = None
 
     # ---------------------------------------------------------------- owner feeds
     def start(self, now_s: float, north_m: float, east_m: float) -> None:
@@ -222,7 +216,6 @@ class Pilot:
         u0 = uniform(np.asarray([self.key]), 0)
         self.state = initial_state(self.params, cell[None, :], u0)
         self.cell = cell
-        self.phase = PilotPhase.FLYING
         self._due_s = now_s
         self._due_trigger = "start"
         self.start_record = {
@@ -256,32 +249,12 @@ class Pilot:
     def set_link_up(self, up: bool, now_s: float) -> None:
         self._link_up = up
 
-    def release(self, now_s: float, why: str) -> None:
-        """Someone else commands the vehicle: stop at once, stream nothing."""
-        if self.phase is PilotPhase.RELEASED:
-            return
-        self._released_from = self.phase
-        self.phase = PilotPhase.RELEASED
-        self._emit(now_s, "released", why)
-
-    def regain(self, now_s: float) -> None:
-        """Control is back (only when the mission allows retaking it)."""
-        if self.phase is not PilotPhase.RELEASED or self._released_from is None:
-            return
-        self.phase = self._released_from
-        self._released_from = None
-        self._due_s = now_s
-        self._due_trigger = "period"
-        self._emit(now_s, "regained")
-
-    def request_end(self, now_s: float, action: str, why: str) -> None:
-        """End now (a signal, a failure): hold, then `action`."""
-        if self.phase in (PilotPhase.ENDING, PilotPhase.RELEASED):
+    def freeze(self, now_s: float) -> None:
+        """Stop deciding (the flight ends): hold where the vehicle is now."""
+        if self.frozen:
             return
         self._freeze_hold(now_s)
-        self.phase = PilotPhase.ENDING
-        self.end_action = action
-        self._emit(now_s, "end", f"{action}: {why}")
+        self.frozen = True
 
     def events(self) -> list[PilotEvent]:
         out, self._events = self._events, []
@@ -302,8 +275,8 @@ class Pilot:
 
     def setpoint(self, now_s: float) -> PositionNed | None:
         """The position the stream sends now (vehicle frame), or None for nothing."""
-        if self.phase in (PilotPhase.WAITING, PilotPhase.RELEASED) or self.cell is None:
-            return None
+        if self.cell is None:
+            return None  # not started
         if self._hold.at is not None:
             n, e = self._hold.at
         else:
@@ -317,21 +290,11 @@ class Pilot:
             times.append(self._latest.receive_time_s + self.companion.stale_after_s)
         if self._last_decision_s is not None:
             times.append(self._last_decision_s + self.mission.decision_period_s)
-        if self._monitor_start_s is not None:
-            times.append(self._monitor_start_s + self.companion.monitor_s)
         return min(times) if times else None
 
     # ---------------------------------------------------------------- poll
     def poll(self, now_s: float) -> PilotDecision | None:
-        if self.phase is PilotPhase.MONITORING:
-            assert self._monitor_start_s is not None
-            # The end command needs the link: with the vehicle silent, keep holding.
-            if self._link_up and now_s - self._monitor_start_s >= self.companion.monitor_s:
-                self.phase = PilotPhase.ENDING
-                self.end_action = self.companion.end_action
-                self._emit(now_s, "monitor_done", self.companion.end_action)
-            return None
-        if self.phase is not PilotPhase.FLYING:
+        if self.state is None or self.settled or self.frozen:
             return None
         self._update_hold(now_s)
         if self.holding:
@@ -419,8 +382,8 @@ class Pilot:
         self._due_s = None
         self._last_decision_s = now_s
         if self.settled_count >= self.companion.settle_decisions:
-            self.phase = PilotPhase.MONITORING
-            self._monitor_start_s = now_s
+            self.settled = True
+            self.settled_at_s = now_s
             self._emit(now_s, "settled", f"after {self.settled_count} decisions in the zone")
             return None
         obs = Observation(

@@ -40,6 +40,9 @@ class Wire:
     send: Callable[[Message], None]  # encode, log, write
     send_frame: Callable[[bytes], None]  # log, write an already encoded frame
     wake: Callable[[], None]  # poll the link now (a command was queued)
+    #: False once the flight is released or done: nothing more may go out from us. The
+    #: flight (`companion.flight.Flight.commanding`) is its one home.
+    commanding: Callable[[], bool] = lambda: True
 
 
 class Backend(ABC):
@@ -52,7 +55,10 @@ class Backend(ABC):
         self.vehicle_wait_s = vehicle_wait_s
         self.altitude_m = altitude_m
         self.origin_required = origin_required
-        self.commanding = True  # False once released: nothing more goes out from us
+
+    @property
+    def commanding(self) -> bool:
+        return self.wire.commanding()
 
     def on_frame(self, msg: Any) -> None:  # noqa: B027 - optional hook
         """Every decoded frame from the vehicle's system (after the link accepted it)."""
@@ -61,7 +67,11 @@ class Backend(ABC):
         """Every `Link` event."""
 
     def tick(self, now_s: float) -> None:  # noqa: B027 - optional hook
-        """Called by the link task at least every 50 ms."""
+        """Called on every pump of the app (each input, each deadline)."""
+
+    def next_deadline_s(self) -> float | None:
+        """When `tick` next has work without new input (None: only on input)."""
+        return None
 
     @abstractmethod
     async def bring_up(self) -> PositionNed:
@@ -79,10 +89,6 @@ class Backend(ABC):
     @abstractmethod
     async def end(self, action: str) -> None:
         """Command "land" or "return"; return once accepted. Raises CommandError."""
-
-    def release(self) -> None:
-        """Stop commanding at once (a pilot took the vehicle)."""
-        self.commanding = False
 
     async def close(self) -> None:  # noqa: B027 - optional hook
         """Free what `bring_up` opened."""

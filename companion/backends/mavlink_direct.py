@@ -54,6 +54,9 @@ class MavlinkDirect(Backend):
         self.bringup.poll(now_s)
         self._check()
 
+    def next_deadline_s(self) -> float | None:
+        return self.bringup.next_deadline_s()
+
     def _check(self) -> None:
         if self.bringup.finished:
             self._done.set()

@@ -49,6 +49,7 @@ class MavsdkBackend(Backend):
         self.frames_from_mavsdk = 0
         self.heartbeats_dropped = 0
         self._heard = asyncio.Event()  # set on every frame from the vehicle
+        self._closed = False
 
     async def _until(self, predicate: Any) -> None:
         """Wait (unbounded: the caller bounds it) until predicate() holds after a frame."""
@@ -73,7 +74,7 @@ class MavsdkBackend(Backend):
             if msg.get_msgId() == MAVLINK_MSG_ID_HEARTBEAT:
                 self.heartbeats_dropped += 1
                 continue
-            if not self.commanding:
+            if not self.commanding or self._closed:
                 continue
             self.frames_from_mavsdk += 1
             self.wire.send_frame(bytes(msg.get_msgbuf()))
@@ -165,7 +166,7 @@ class MavsdkBackend(Backend):
         from mavsdk.asyncio.plugins.offboard import PositionNedYaw
 
         self._target = target
-        if self._offboard is not None and self.commanding:
+        if self._offboard is not None and self.commanding and not self._closed:
             await self._offboard.set_position_ned(
                 PositionNedYaw(target.north_m, target.east_m, target.down_m, 0.0))
 
@@ -191,7 +192,7 @@ class MavsdkBackend(Backend):
             raise CommandError(f"{action}: unanswered") from None
 
     async def close(self) -> None:
-        self.commanding = False
+        self._closed = True
         m, self._mavsdk = self._mavsdk, None
         if m is not None:
             await asyncio.get_running_loop().run_in_executor(None, m.destroy)

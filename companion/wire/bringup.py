@@ -34,6 +34,7 @@ construction. Altitudes are above the local NED origin (down = -altitude).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -215,6 +216,30 @@ class Bringup:
             self._enter(BringupState.PRIME_SETPOINTS, now_s)
         elif event.token in (self._mode_token, self._arm_token, self._takeoff_token):
             self._fail(now_s, event.reason)
+
+    def next_deadline_s(self) -> float | None:
+        """When `poll` next has work without new input: a state's time limit, or the next
+        origin request. Every other transition follows an input (a message from the vehicle
+        or `setpoint_sent`), after which the owner polls anyway. None: only on input."""
+        if self.finished:
+            return None
+        if self._entered_s is None:
+            return -math.inf  # never polled: at once
+        cfg = self.config
+        limit_s = {
+            BringupState.WAIT_VEHICLE: cfg.vehicle_wait_s,
+            BringupState.CONFIGURE: cfg.configure_wait_s,
+            BringupState.WAIT_POSITION: cfg.position_wait_s,
+            BringupState.PRIME_SETPOINTS: cfg.prime_s + 5.0,
+            BringupState.SET_MODE: cfg.mode_confirm_s,
+            BringupState.ARM: cfg.arm_confirm_s,
+            BringupState.CLIMB: cfg.climb_timeout_s,
+        }.get(self.state)
+        times = [] if limit_s is None else [self._entered_s + limit_s]
+        if (self.state is BringupState.WAIT_POSITION and self._origin_requested_s is not None
+                and self.link.vehicle.local_origin is None):
+            times.append(self._origin_requested_s + cfg.origin_request_period_s)
+        return min(times) if times else None
 
     # ------------------------------------------------------------------------ poll
     def poll(self, now_s: float) -> None:

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from companion.app import EXIT_BRINGUP, EXIT_RELEASED, Companion
+from companion.app import Companion
+from companion.flight import EXIT_BRINGUP, EXIT_RELEASED, Phase
 from companion.log import read_jsonl
 from companion.perception import datagram
-from companion.pilot import PilotPhase
 from companion.wire import link as L
 from companion.wire.codec import Codec
 from sim_vehicle.server import Faults, MockVehicleServer
@@ -147,8 +147,7 @@ async def test_mode_change_by_a_second_client_lets_go(tmp_path: Path) -> None:
             await until_decisions(companion)
             gcs.loiter()
             await until(lambda: vehicle.mode == Px4Mode.AUTO_LOITER, 3.0, "the pilot's mode")
-            await until(lambda: companion.pilot is not None
-                        and companion.pilot.phase is PilotPhase.RELEASED, 3.0, "the release")
+            await until(lambda: companion.flight.phase is Phase.RELEASED, 3.0, "the release")
             sends = len(companion.stats.sends)
             last = vehicle.setpoint.received_s if vehicle.setpoint else 0.0
             await asyncio.sleep(0.5)
@@ -269,7 +268,7 @@ async def test_heartbeat_stops_when_the_decision_loop_stops_reporting(tmp_path: 
             companion.link.planner_alive = lambda _now_s: None  # type: ignore[method-assign]
             stuck_at.append(time.time())
             await asyncio.sleep(companion.link.config.planner_timeout_s + 2.5)
-            companion._on_signal("SIGTERM")
+            companion.on_signal("SIGTERM")
 
         await run_companion_with_sender(companion, server, mission, 40.0, during=get_stuck)
     ours = []

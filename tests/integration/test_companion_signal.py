@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.app import EXIT_SIGNAL
+from companion.flight import EXIT_SIGNAL
 from companion.log import read_jsonl
 from sim_vehicle.server import MockVehicleServer
 from sim_vehicle.vehicle import Personality, Vehicle

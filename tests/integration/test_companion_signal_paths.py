@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from companion.app import EXIT_SIGNAL, Companion
+from companion.app import Companion
+from companion.flight import EXIT_SIGNAL, Phase
 from companion.log import read_jsonl
 from companion.mission import load
 from sim_vehicle.server import MockVehicleServer
@@ -54,7 +55,7 @@ async def test_a_signal_mid_climb_lands_without_finishing_the_climb(
         async def signal_mid_climb(_sender: PerceptionSender) -> None:
             await until(lambda: vehicle.altitude_m > 3.0, 20.0, "the climb")
             assert companion.pilot is None  # still in bring-up
-            companion._on_signal("SIGTERM")
+            companion.on_signal("SIGTERM")
 
         code = await run_companion_with_sender(companion, server, mission, 40.0,
                                                during=signal_mid_climb)
@@ -80,8 +81,8 @@ async def test_a_signal_after_a_pilot_took_over_exits_without_commanding(
         async def take_over_then_signal(_sender: PerceptionSender) -> None:
             await until_decisions(companion)
             gcs.loiter()
-            await until(lambda: companion._released, 5.0, "the release")
-            companion._on_signal("SIGTERM")
+            await until(lambda: companion.flight.phase is Phase.RELEASED, 5.0, "the release")
+            companion.on_signal("SIGTERM")
 
         try:
             async with asyncio.timeout(15.0):  # the exit must not wait for a disarm

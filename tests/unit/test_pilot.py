@@ -10,7 +10,7 @@ import pytest
 from companion.core import Action
 from companion.mission import Mission, load, loads
 from companion.perception import Percept, PerceptionFeed, Rejection, datagram
-from companion.pilot import FrameMap, Pilot, PilotDecision, PilotPhase
+from companion.pilot import FrameMap, Pilot, PilotDecision
 from sim_vehicle import episodes
 
 FIG2 = "missions/fig2.toml"
@@ -46,7 +46,7 @@ def _fly(mission: Mission, pilot: Pilot, steps: int, others: list[np.ndarray] | 
         if dec is not None:
             out.append(dec)
             pilot.on_position(float(dec.target[0]), float(dec.target[1]), dec.down_m, now)
-        if pilot.phase is not PilotPhase.FLYING:
+        if pilot.settled:
             break
         now += dt
     return out
@@ -175,17 +175,6 @@ def test_link_loss_stops_decisions() -> None:
     assert pilot.poll(0.6) is not None
 
 
-def test_release_streams_nothing_and_regain_resumes() -> None:
-    mission, pilot, feed = _started_fig2()
-    pilot.release(0.1, "mode POSCTL")
-    assert pilot.setpoint(0.1) is None
-    pilot.on_perception(_percept(feed, mission, 0.2, 0), 0.2)
-    assert pilot.poll(0.2) is None
-    pilot.regain(0.3)
-    pilot.on_perception(_percept(feed, mission, 0.4, 1), 0.4)
-    assert pilot.poll(0.4) is not None
-
-
 FENCED = """
 [mission]
 name = "fenced"
@@ -222,37 +211,32 @@ def test_targets_outside_the_geofence_are_clamped_and_logged() -> None:
         assert d.record()["clamped"] is d.clamped
 
 
-def test_settle_then_monitor_then_end_action() -> None:
+def test_settling_stops_decisions_and_holds_over_the_cell() -> None:
     far = "polygon = [[0.0, 20.0], [0.0, 30.0], [10.0, 30.0], [10.0, 20.0]]"
     near = "polygon = [[1.0, -5.0], [1.0, 5.0], [10.0, 5.0], [10.0, -5.0]]"
     mission = loads(FENCED.replace(far, near))
     pilot = Pilot(mission, "a")
     decisions = _fly(mission, pilot, 10)
-    assert pilot.phase is PilotPhase.MONITORING
+    assert pilot.settled
     assert len(decisions) == 1  # in the zone at once: one decision, then the second check settles
     assert pilot.settled_count == 2
+    assert pilot.settled_at_s == mission.decision_period_s
+    assert any(e.kind == "settled" for e in pilot.events())
     sp = pilot.setpoint(0.0)
     assert sp is not None
-    assert sp.down_m == -5.0
-    t_settled = pilot._monitor_start_s
-    assert t_settled is not None
-    assert pilot.poll(t_settled + 2.9) is None
-    assert pilot.end_action is None
-    pilot.poll(t_settled + 3.0)
-    assert pilot.phase is PilotPhase.ENDING
-    assert pilot.end_action == "return"
+    assert (sp.north_m, sp.east_m, sp.down_m) == (*decisions[0].target.tolist(), -5.0)
+    assert pilot.poll(100.0) is None  # no decision once settled
 
 
-def test_request_end_holds_where_the_vehicle_is() -> None:
+def test_freeze_holds_where_the_vehicle_is() -> None:
     mission = load(FIG2)
     pilot = Pilot(mission, "uav1")
     pilot.start(0.0, 0.0, -4.0)
     pilot.on_position(0.3, -4.2, -9.0, 0.1)
-    pilot.request_end(0.2, "land", "SIGTERM")
+    pilot.freeze(0.2)
     sp = pilot.setpoint(0.2)
     assert sp is not None
     assert (sp.north_m, sp.east_m) == (0.3, -4.2)
-    assert pilot.end_action == "land"
     assert pilot.poll(0.3) is None
 
 
@@ -288,7 +272,7 @@ def test_a_hold_outside_the_geofence_holds_inside_it() -> None:
     assert (sp.north_m, sp.east_m) == (1.0, -1.0)
     assert pilot.counters.clamps >= 1
     assert any(e.kind == "clamp" and "hold" in e.detail for e in pilot.events())
-    pilot.request_end(late + 0.1, "land", "test")  # the end's hold is clamped too
+    pilot.freeze(late + 0.1)  # the end's hold is clamped too
     sp = pilot.setpoint(late + 0.1)
     assert sp is not None
     assert (sp.north_m, sp.east_m) == (1.0, -1.0)
@@ -297,21 +281,20 @@ def test_a_hold_outside_the_geofence_holds_inside_it() -> None:
 def test_without_gps_global_origin_the_frame_comes_from_home_and_its_local_offset() -> None:
     """HOME_POSITION says home is at (x, y, z) in the vehicle frame: the mission is placed
     about the point from which home lies there, not about home itself."""
-    from companion.app import Companion, RunConfig
+    from companion.flight import Flight
     from companion.frames import GeoPoint, LocalFrame, PositionNed
-    from companion.wire.link import GlobalOrigin
+    from companion.wire.link import GlobalOrigin, Link, LinkConfig
 
     mission = load("missions/goodson.toml")
     drone = mission.drones[0]
-    app = Companion(RunConfig(mission=mission, drone_id=drone.id,
-                              connect="udpin:127.0.0.1:0", log_dir=None,
-                              install_signal_handlers=False))
+    link = Link(LinkConfig(drone.system_id, 191))
+    flight = Flight(mission, drone.id, link)
     assert mission.frame is not None
     home = mission.frame.to_geo(PositionNed(300.0, -120.0, 0.0))
-    app.link.vehicle.home = GlobalOrigin(home.lat_deg, home.lon_deg, home.alt_amsl_m,
-                                         "HOME_POSITION")
-    app.link.vehicle.home_ned = (40.0, 25.0, 0.0)
-    fm = app._frame_map()
+    link.vehicle.home = GlobalOrigin(home.lat_deg, home.lon_deg, home.alt_amsl_m,
+                                     "HOME_POSITION")
+    link.vehicle.home_ned = (40.0, 25.0, 0.0)
+    fm = flight._frame_map()
     assert fm.vehicle_frame is not None
     at = LocalFrame(fm.vehicle_frame.origin).to_ned(GeoPoint(home.lat_deg, home.lon_deg,
                                                              home.alt_amsl_m))

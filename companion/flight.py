@@ -1,0 +1,534 @@
+"""One drone's flight, as a sans-I/O state machine: every phase and transition in one table.
+
+`Flight` holds the policy of a companion process: when bring-up counts as done or failed,
+when the planner (`Pilot`) decides, what a signal, a pilot's mode change or a lost link does,
+how the flight ends, and the exit code. It reads no clock and does no I/O. Its owner (the
+asyncio app, a test, a simulation) drives it with the companion's clock:
+
+    flight.on_link_event(event, now_s)        every `Link` event (after the back end saw it)
+    flight.on_position(north_m, east_m, down_m, now_s)   LOCAL_POSITION_NED
+    flight.on_datagram(data, now_s) -> Percept | Rejection   one perception datagram
+    flight.bringup_done(hover, now_s); flight.bringup_failed(reason, now_s)
+    flight.end_accepted(now_s); flight.end_refused(reason, now_s)
+    flight.on_signal(name, now_s)             SIGINT / SIGTERM
+    flight.poll(now_s)                        timers: decisions, monitoring, the end hold
+    flight.effects() -> list[Effect]          what the owner must now do, in order
+    flight.setpoint(now_s, bringup_target) -> PositionNed | None   what the stream sends now
+    flight.next_deadline_s() -> float | None  when `poll` next has work without new input
+
+Effects: `Record` (a decisions.jsonl line), `Decided` (a new target: stream it, then log the
+decision), `CommandEnd` (send "land" or "return" and report back), `CancelBringup`, and
+`Exit` (stop, with the exit code). Commands that need no answer (retaking control) are
+queued on the `Link` directly; the owner polls the link after every input anyway.
+
+Phases (`Phase`), and `TRANSITIONS`, the only way between them:
+
+    BRINGUP -> FLYING <-> HOLDING -> MONITORING -> END_HOLD -> ENDING -> AWAITING_DISARM
+            -> DONE;  FLYING/HOLDING/MONITORING/END_HOLD -> RELEASED -> DONE
+
+* BRINGUP: the back end brings the vehicle up; its own target is streamed. A signal with the
+  vehicle armed (climbing) cuts it short and ends at once; unarmed, the process just exits.
+* FLYING / HOLDING: the pilot decides; HOLDING while it holds (stale or invalid perception,
+  vehicle link down).
+* MONITORING: settled over the zone; after `monitor_s` (and only with the link up) the end.
+* END_HOLD: hold `HOLD_BEFORE_END_S` so the vehicle stops, then the end command.
+* ENDING: the end command is out, not yet accepted (from here a mode change is ours).
+* AWAITING_DISARM: accepted; no more setpoints; wait (bounded) for the disarm.
+* RELEASED: somebody else flies the vehicle (a mode change away from OFFBOARD/GUIDED, or
+  the link back in another mode): no setpoint, no command from us, ever again; with
+  `retake_control` the mode is asked back instead and the phase does not change.
+* DONE: the exit code is decided.
+
+Exit codes: 0 done, 1 an end command refused or no disarm, 3 bring-up failed, 4 released
+and then disarmed by the pilot, 5 a signal.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any
+
+import numpy as np
+
+from companion.frames import GeoPoint, LocalFrame, PositionNed, origin_from_home
+from companion.mission import Mission
+from companion.perception import Area, Percept, PerceptionFeed, Rejection
+from companion.pilot import FrameMap, Pilot, PilotDecision
+from companion.wire.link import (
+    ArmedChanged,
+    CommandFailed,
+    Event,
+    Heartbeat,
+    LandedStateChanged,
+    Link,
+    LinkLost,
+    LinkRestored,
+    ModeChanged,
+    StatusText,
+    external_control_mode_command,
+)
+
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_BRINGUP = 3
+EXIT_RELEASED = 4
+EXIT_SIGNAL = 5
+
+HOLD_BEFORE_END_S = 0.5  # "hold, then land": let the vehicle stop before the end command
+END_TIMEOUT_S = 180.0  # after the end command is accepted, wait this long for the disarm
+
+
+class Phase(Enum):
+    BRINGUP = "bring-up"
+    FLYING = "flying"
+    HOLDING = "holding"
+    MONITORING = "monitoring"
+    END_HOLD = "end hold"
+    ENDING = "ending"
+    AWAITING_DISARM = "awaiting disarm"
+    RELEASED = "released"
+    DONE = "done"
+
+
+class Trigger(Enum):
+    BRINGUP_DONE = "bring-up done"
+    BRINGUP_FAILED = "bring-up failed"
+    HOLD = "hold"
+    RESUME = "resume"
+    SETTLED = "settled"
+    MONITOR_DONE = "monitor done"
+    SIGNAL = "signal"
+    SIGNAL_UNARMED = "signal, vehicle not armed"
+    HOLD_OVER = "end hold over"
+    NOT_ARMED = "vehicle not armed"
+    END_ACCEPTED = "end accepted"
+    END_REFUSED = "end refused"
+    DISARMED = "disarmed"
+    END_TIMEOUT = "no disarm"
+    RELEASE = "release"
+    SECOND_SIGNAL = "second signal"
+
+
+P, T = Phase, Trigger
+_ANY_LIVE = (P.BRINGUP, P.FLYING, P.HOLDING, P.MONITORING, P.END_HOLD, P.ENDING,
+             P.AWAITING_DISARM, P.RELEASED)
+
+#: (phase, trigger) -> next phase. Anything not here is a bug and raises.
+TRANSITIONS: dict[tuple[Phase, Trigger], Phase] = {
+    (P.BRINGUP, T.BRINGUP_DONE): P.FLYING,
+    (P.BRINGUP, T.BRINGUP_FAILED): P.DONE,
+    (P.BRINGUP, T.SIGNAL): P.END_HOLD,  # armed, climbing: no waiting for the climb
+    (P.BRINGUP, T.SIGNAL_UNARMED): P.DONE,
+    (P.FLYING, T.HOLD): P.HOLDING,
+    (P.HOLDING, T.RESUME): P.FLYING,
+    (P.FLYING, T.SETTLED): P.MONITORING,
+    (P.MONITORING, T.MONITOR_DONE): P.END_HOLD,
+    (P.FLYING, T.SIGNAL): P.END_HOLD,
+    (P.HOLDING, T.SIGNAL): P.END_HOLD,
+    (P.MONITORING, T.SIGNAL): P.END_HOLD,
+    (P.FLYING, T.RELEASE): P.RELEASED,
+    (P.HOLDING, T.RELEASE): P.RELEASED,
+    (P.MONITORING, T.RELEASE): P.RELEASED,
+    (P.END_HOLD, T.RELEASE): P.DONE,  # the pilot's mode change wins: nothing more from us
+    (P.END_HOLD, T.NOT_ARMED): P.DONE,
+    (P.END_HOLD, T.HOLD_OVER): P.ENDING,
+    (P.ENDING, T.END_ACCEPTED): P.AWAITING_DISARM,
+    (P.ENDING, T.END_REFUSED): P.DONE,
+    (P.AWAITING_DISARM, T.DISARMED): P.DONE,
+    (P.AWAITING_DISARM, T.END_TIMEOUT): P.DONE,
+    (P.RELEASED, T.DISARMED): P.DONE,
+    (P.RELEASED, T.SIGNAL): P.DONE,  # someone else flies it: a signal ends us, no command
+    **{(phase, T.SECOND_SIGNAL): P.DONE for phase in _ANY_LIVE},
+}
+del P, T
+
+#: Phases in which a mode change away from external control by anyone else releases us.
+#: (From ENDING on the mode change is our own end command's.)
+_RELEASABLE = frozenset({Phase.FLYING, Phase.HOLDING, Phase.MONITORING, Phase.END_HOLD})
+#: Phases in which the pilot exists and the stream sends its target.
+_PILOT_STREAMS = frozenset({Phase.FLYING, Phase.HOLDING, Phase.MONITORING, Phase.END_HOLD,
+                            Phase.ENDING})
+
+
+class TransitionError(RuntimeError):
+    """A trigger that the table does not allow in the current phase (a bug)."""
+
+
+# ---------------------------------------------------------------------------- effects
+@dataclass(frozen=True, slots=True)
+class Record:
+    """One line of decisions.jsonl: {"record": kind, "time_s": time_s, **fields}."""
+
+    kind: str  # start | event | settled | end
+    time_s: float
+    fields: dict[str, Any]
+
+
+@dataclass(frozen=True, slots=True)
+class Decided:
+    """A new target: stream it at once, then log `decision.record()`."""
+
+    decision: PilotDecision
+
+
+@dataclass(frozen=True, slots=True)
+class CommandEnd:
+    """Send the end action ("land" or "return"); answer with end_accepted / end_refused."""
+
+    action: str
+
+
+@dataclass(frozen=True, slots=True)
+class CancelBringup:
+    """Stop the back end's bring-up (a signal cut it short)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Exit:
+    code: int
+
+
+Effect = Record | Decided | CommandEnd | CancelBringup | Exit
+
+
+@dataclass(frozen=True, slots=True)
+class FlightConfig:
+    end_timeout_s: float = END_TIMEOUT_S
+    hold_before_end_s: float = HOLD_BEFORE_END_S
+
+
+class Flight:
+    """See the module docstring."""
+
+    def __init__(self, mission: Mission, drone_id: str, link: Link,
+                 config: FlightConfig | None = None,
+                 logger: logging.Logger | None = None) -> None:
+        self.mission = mission
+        self.drone_id = drone_id
+        self.link = link
+        self.config = config or FlightConfig()
+        self.log = logger or logging.getLogger(f"companion.{drone_id}")
+        co = mission.companion
+        self.feed = PerceptionFeed(drone_id, co.stale_after_s,
+                                   area=mission_area(mission, FrameMap(None, None)))
+        self.pilot: Pilot | None = None
+        self.phase = Phase.BRINGUP
+        self.exit_code = EXIT_OK
+        self.signal: str | None = None
+        self._signals_seen = 0
+        self._effects: list[Effect] = []
+        self._end_action: str | None = None
+        self._end_why = ""
+        self._phase_since_s = 0.0
+        self._monitor_since_s: float | None = None
+        self._link_up = True
+
+    # ---------------------------------------------------------------- queries
+    @property
+    def done(self) -> bool:
+        return self.phase is Phase.DONE
+
+    @property
+    def commanding(self) -> bool:
+        """False once released or done: nothing more goes out from us."""
+        return self.phase not in (Phase.RELEASED, Phase.DONE)
+
+    def effects(self) -> list[Effect]:
+        out, self._effects = self._effects, []
+        return out
+
+    def setpoint(self, now_s: float, bringup_target: PositionNed | None) -> PositionNed | None:
+        """What the stream sends now (vehicle frame); None: nothing."""
+        ph = self.phase
+        if ph is Phase.BRINGUP or (self.pilot is None and ph in (Phase.END_HOLD, Phase.ENDING)):
+            return bringup_target  # a signal cut bring-up short: its target until the end
+        if ph in _PILOT_STREAMS and self.pilot is not None:
+            return self.pilot.setpoint(now_s)
+        return None  # released, done, or the autopilot flies the end action itself
+
+    def next_deadline_s(self) -> float | None:
+        times: list[float] = []
+        ph = self.phase
+        if ph in (Phase.FLYING, Phase.HOLDING) and self.pilot is not None:
+            d = self.pilot.next_deadline_s()
+            if d is not None:
+                times.append(d)
+        elif ph is Phase.MONITORING and self._monitor_since_s is not None and self._link_up:
+            times.append(self._monitor_since_s + self.mission.companion.monitor_s)
+        elif ph is Phase.END_HOLD:
+            times.append(self._phase_since_s + self.config.hold_before_end_s)
+        elif ph is Phase.AWAITING_DISARM:
+            times.append(self._phase_since_s + self.config.end_timeout_s)
+        return min(times) if times else None
+
+    # ---------------------------------------------------------------- inputs
+    def on_datagram(self, data: bytes, now_s: float) -> Percept | Rejection:
+        item = self.feed.receive(data, now_s)
+        if isinstance(item, Rejection) and item.reason != "seq":
+            self.log.warning("perception rejected (%s): %s", item.reason, item.detail)
+        if self.pilot is not None:
+            self.pilot.on_perception(item, now_s)
+        return item
+
+    def on_position(self, north_m: float, east_m: float, down_m: float, now_s: float) -> None:
+        if self.pilot is not None:
+            self.pilot.on_position(north_m, east_m, down_m, now_s)
+
+    def on_link_event(self, event: Event, now_s: float) -> None:
+        if isinstance(event, Heartbeat):
+            return
+        if isinstance(event, StatusText):
+            self.log.info("vehicle says: %s", event.text)
+            return
+        self.log.info("link: %s", describe(event))
+        if isinstance(event, CommandFailed):
+            self.log.warning("command failed: %s", event.reason)
+        if isinstance(event, ArmedChanged) and not event.armed:
+            if self.phase is Phase.AWAITING_DISARM:
+                self._finish_end(now_s)
+            elif self.phase is Phase.RELEASED:
+                self._released_disarmed(now_s)
+            return
+        if self.pilot is None or not self.commanding:
+            return  # bring-up handles the link itself; released: not ours any more
+        if isinstance(event, LinkLost):
+            self._link_up = False
+            self.pilot.set_link_up(False, now_s)
+            self._record(now_s, "event", kind="link_lost", silent_s=event.silent_s)
+        elif isinstance(event, LinkRestored):
+            mode = self.link.vehicle.mode
+            if mode is not None and mode.is_external_control:
+                self._link_up = True
+                self.pilot.set_link_up(True, now_s)
+                self._record(now_s, "event", kind="link_restored", down_s=event.down_s)
+            elif self.phase in _RELEASABLE:
+                self._release(now_s, f"link back in mode {mode.name if mode else '?'}")
+        elif (isinstance(event, ModeChanged) and self.phase in _RELEASABLE
+              and not event.mode.is_external_control):
+            self._release(now_s, f"mode changed to {event.mode.name}")
+
+    def bringup_done(self, hover: PositionNed, now_s: float) -> None:
+        if self.phase is not Phase.BRINGUP:
+            return  # a signal already ended bring-up
+        fm = self._frame_map()
+        self.feed.area = mission_area(self.mission, fm)
+        pilot = Pilot(self.mission, self.drone_id, fm)
+        pilot.on_position(hover.north_m, hover.east_m, hover.down_m, now_s)
+        lp = self.link.vehicle.local_position
+        if lp is not None:
+            pilot.on_position(lp.north_m, lp.east_m, lp.down_m, now_s)
+        pilot.start(now_s, hover.north_m, hover.east_m)
+        if self.feed.latest is not None:
+            pilot.on_perception(self.feed.latest, self.feed.latest.receive_time_s)
+        assert pilot.start_record is not None
+        self.pilot = pilot
+        self._record(now_s, "start", **{k: v for k, v in pilot.start_record.items()
+                                         if k not in ("record", "time_s")},
+                     autopilot=self.link.vehicle.autopilot.value)
+        self.log.info("bring-up done at (%.1f, %.1f, %.1f); deciding", hover.north_m,
+                      hover.east_m, hover.down_m)
+        self._to(Trigger.BRINGUP_DONE, now_s)
+        self.poll(now_s)
+
+    def bringup_failed(self, reason: str, now_s: float) -> None:
+        if self.phase is not Phase.BRINGUP:
+            return
+        self.log.error("bring-up failed: %s", reason)
+        self._record(now_s, "end", reason=f"bring-up failed: {reason}")
+        self.exit_code = EXIT_BRINGUP
+        self._to(Trigger.BRINGUP_FAILED, now_s)
+
+    def end_accepted(self, now_s: float) -> None:
+        if self.phase is not Phase.ENDING:
+            return
+        self.log.info("%s accepted; waiting for the disarm", self._end_action)
+        self._to(Trigger.END_ACCEPTED, now_s)
+        if not self.link.vehicle.armed:
+            self._finish_end(now_s)
+
+    def end_refused(self, reason: str, now_s: float) -> None:
+        if self.phase is not Phase.ENDING:
+            return
+        self.log.error("%s refused: %s; holding", self._end_action, reason)
+        self._record(now_s, "end", reason=self._end_why, action=self._end_action, error=reason)
+        self.exit_code = EXIT_ERROR
+        self._to(Trigger.END_REFUSED, now_s)
+
+    def on_signal(self, name: str, now_s: float) -> None:
+        if self.done:
+            return
+        self._signals_seen += 1
+        if self._signals_seen > 1:
+            self.log.error("second %s: exiting now", name)
+            self._record(now_s, "end", reason=f"second signal {name}", action="none")
+            self.exit_code = EXIT_SIGNAL
+            self._to(Trigger.SECOND_SIGNAL, now_s)
+            return
+        self.signal = name
+        self.exit_code = EXIT_SIGNAL
+        on_signal = self.mission.companion.on_signal
+        ph = self.phase
+        if ph is Phase.RELEASED:
+            self.log.info("%s after release: exiting, the vehicle is left as it is", name)
+            self._record(now_s, "end", reason=f"signal {name} after release",
+                         action="none (released)")
+            self._to(Trigger.SIGNAL, now_s)
+            return
+        if ph not in (Phase.BRINGUP, Phase.FLYING, Phase.HOLDING, Phase.MONITORING):
+            return  # already ending: the end goes on
+        self.log.warning("%s: hold, then %s", name, on_signal)
+        if ph is Phase.BRINGUP:
+            self._effects.append(CancelBringup())
+            if not self.link.vehicle.armed:
+                self._record(now_s, "end", reason=f"signal {name} in bring-up, vehicle not armed",
+                             action="none")
+                self._to(Trigger.SIGNAL_UNARMED, now_s)
+                return
+        else:
+            assert self.pilot is not None
+            self.pilot.freeze(now_s)
+            self._record(now_s, "event", kind="end", detail=f"{on_signal}: {name}", at_s=now_s)
+        self._begin_end(Trigger.SIGNAL, on_signal, f"signal {name}", now_s)
+
+    # ---------------------------------------------------------------- poll
+    def poll(self, now_s: float) -> None:
+        ph = self.phase
+        if ph in (Phase.FLYING, Phase.HOLDING):
+            self._poll_pilot(now_s)
+        elif ph is Phase.MONITORING:
+            assert self._monitor_since_s is not None
+            # The end command needs the link: with the vehicle silent, keep holding.
+            if self._link_up and now_s - self._monitor_since_s >= self.mission.companion.monitor_s:
+                action = self.mission.companion.end_action
+                self._record(now_s, "event", kind="monitor_done", detail=action, at_s=now_s)
+                self._begin_end(Trigger.MONITOR_DONE, action, "mission done", now_s)
+        elif ph is Phase.END_HOLD:
+            if now_s - self._phase_since_s >= self.config.hold_before_end_s:
+                self._to(Trigger.HOLD_OVER, now_s)
+                assert self._end_action is not None
+                self._effects.append(CommandEnd(self._end_action))
+        elif ph is Phase.AWAITING_DISARM:
+            if now_s - self._phase_since_s >= self.config.end_timeout_s:
+                self.log.error("no disarm within %g s of %s", self.config.end_timeout_s,
+                               self._end_action)
+                self.exit_code = EXIT_ERROR
+                self._record(now_s, "end", reason=self._end_why, action=self._end_action,
+                             disarmed=False)
+                self.log.info("ended armed")
+                self._to(Trigger.END_TIMEOUT, now_s)
+        elif ph is Phase.RELEASED and not self.link.vehicle.armed:
+            self._released_disarmed(now_s)
+
+    def _poll_pilot(self, now_s: float) -> None:
+        pilot = self.pilot
+        assert pilot is not None
+        decision = pilot.poll(now_s)
+        for ev in pilot.events():
+            self.log.info("pilot: %s %s", ev.kind, ev.detail)
+            self._record(now_s, "settled" if ev.kind == "settled" else "event", kind=ev.kind,
+                         detail=ev.detail, at_s=ev.time_s)
+        if decision is not None:
+            self._effects.append(Decided(decision))
+        if pilot.settled:
+            self._monitor_since_s = pilot.settled_at_s
+            self._to(Trigger.SETTLED, now_s)
+        elif pilot.holding and self.phase is Phase.FLYING:
+            self._to(Trigger.HOLD, now_s)
+        elif not pilot.holding and self.phase is Phase.HOLDING:
+            self._to(Trigger.RESUME, now_s)
+
+    # ---------------------------------------------------------------- internals
+    def _begin_end(self, trigger: Trigger, action: str, why: str, now_s: float) -> None:
+        self._end_action, self._end_why = action, why
+        self._to(trigger, now_s)
+        if not self.link.vehicle.armed:
+            self.log.info("%s: vehicle not armed, nothing to end", why)
+            self._record(now_s, "end", reason=why, action="none")
+            self._to(Trigger.NOT_ARMED, now_s)
+            return
+        self.log.info("%s: holding, then %s", why, action)
+
+    def _finish_end(self, now_s: float) -> None:
+        self._record(now_s, "end", reason=self._end_why, action=self._end_action, disarmed=True)
+        self.log.info("landed and disarmed")
+        self._to(Trigger.DISARMED, now_s)
+
+    def _released_disarmed(self, now_s: float) -> None:
+        self.log.info("vehicle disarmed after release: done")
+        self.exit_code = EXIT_RELEASED
+        self._record(now_s, "end", reason="released, vehicle disarmed")
+        self._to(Trigger.DISARMED, now_s)
+
+    def _release(self, now_s: float, why: str) -> None:
+        if self.mission.companion.retake_control:
+            self.log.warning("%s: taking control back (retake_control)", why)
+            self._record(now_s, "event", kind="retake", why=why)
+            self.link.send_command(external_control_mode_command(self.link.vehicle.autopilot),
+                                   now_s)
+            return
+        self.log.warning("released control: %s; no more setpoints or commands", why)
+        self._record(now_s, "event", kind="released", why=why)
+        if self.phase is Phase.END_HOLD:
+            self._record(now_s, "end", reason=self._end_why, action="none (released)")
+        self._to(Trigger.RELEASE, now_s)
+        if self.phase is Phase.RELEASED and not self.link.vehicle.armed:
+            self._released_disarmed(now_s)
+
+    def _to(self, trigger: Trigger, now_s: float) -> None:
+        nxt = TRANSITIONS.get((self.phase, trigger))
+        if nxt is None:
+            raise TransitionError(f"{trigger.value!r} is not allowed in phase {self.phase.value!r}")
+        self.phase = nxt
+        self._phase_since_s = now_s
+        if nxt is Phase.DONE:
+            self._effects.append(Exit(self.exit_code))
+
+    def _record(self, now_s: float, record_kind: str, /, **fields: Any) -> None:
+        self._effects.append(Record(record_kind, now_s, fields))
+
+    def _frame_map(self) -> FrameMap:
+        mf = self.mission.frame
+        v = self.link.vehicle
+        vf = None
+        if v.origin is not None:
+            vf = LocalFrame(GeoPoint(v.origin.lat_deg, v.origin.lon_deg, v.origin.alt_amsl_m))
+        elif v.home is not None:  # no GPS_GLOBAL_ORIGIN: the origin is where home lies at x/y/z
+            home = GeoPoint(v.home.lat_deg, v.home.lon_deg, v.home.alt_amsl_m)
+            vf = LocalFrame(origin_from_home(home, *v.home_ned))
+            self.log.info("origin from HOME_POSITION at %s m in the local frame", v.home_ned)
+        if mf is not None and vf is None:
+            self.log.warning("no vehicle origin: mission frame taken as the vehicle's")
+        return FrameMap(mf, vf)
+
+
+def mission_area(mission: Mission, fm: FrameMap) -> Area:
+    """The mission area in the vehicle frame: the geofence grown by its own size (perception
+    outside it is impossible, not merely far)."""
+    g = mission.geofence
+    pad = max(g.max_ne[0] - g.min_ne[0], g.max_ne[1] - g.min_ne[1])
+    lo = (g.min_ne[0] - pad, g.min_ne[1] - pad)
+    hi = (g.max_ne[0] + pad, g.max_ne[1] + pad)
+    corners = np.array([[lo[0], lo[1]], [lo[0], hi[1]], [hi[0], lo[1]], [hi[0], hi[1]]])
+    v = fm.to_vehicle(corners)
+    return Area((float(v[:, 0].min()), float(v[:, 1].min())),
+                (float(v[:, 0].max()), float(v[:, 1].max())))
+
+
+def describe(event: Event) -> str:
+    """A link event for the process log."""
+    name = type(event).__name__
+    if isinstance(event, ModeChanged):
+        return f"{name} {event.previous.name if event.previous else '-'} -> {event.mode.name}"
+    if isinstance(event, LandedStateChanged):
+        return f"{name} {event.landed_state.name}"
+    fields_ = {k: getattr(event, k) for k in getattr(event, "__slots__", ()) if k != "time_s"}
+    return f"{name} {fields_}"
+
+
+__all__ = [
+    "EXIT_BRINGUP", "EXIT_ERROR", "EXIT_OK", "EXIT_RELEASED", "EXIT_SIGNAL", "TRANSITIONS",
+    "CancelBringup", "CommandEnd", "Decided", "Effect", "Exit", "Flight", "FlightConfig",
+    "Phase", "Record", "TransitionError", "Trigger", "mission_area",
+]
