@@ -16,7 +16,7 @@ geofence is in the mission frame, reached through `FrameMap`.
 When a decision is taken. Decision 0 becomes due at `start`; decision k > 0 becomes due when
 the vehicle is within `arrival_tolerance_m` (horizontal) of the current target cell, or when
 `decision_period_s` has passed since decision k-1; after a hold action (an S1 exploration or a
-greedy hold) only the period counts, because S1 costs one period of hover (PAPER_NOTES). A due
+greedy hold) only the period counts, because S1 costs one period of hover (docs/paper.md). A due
 decision is taken on the first accepted observation *received at or after* the moment it
 became due, so the observation is always taken from the new cell (as in the sweep engine).
 No decision is taken while holding: perception stale (older than `stale_after_s` since its

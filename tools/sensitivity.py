@@ -1,4 +1,4 @@
-"""How much the Fig 5 numbers depend on what the paper leaves open (PAPER_NOTES.md).
+"""How much the Fig 5 numbers depend on what the paper leaves open (docs/paper.md).
 
     python -m tools.sensitivity [--episodes 1000] [--levels 0,100] [--out DIR]
 

@@ -31,7 +31,7 @@ IntArray = NDArray[np.int8]
 
 @dataclass(frozen=True, slots=True)
 class PlannerParams:
-    """Learning and phase-chain constants; defaults from PAPER_NOTES.md."""
+    """Learning and phase-chain constants; defaults from docs/paper.md."""
 
     step_m: float = 1.0  # r
     alpha: float = 0.5

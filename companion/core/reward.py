@@ -1,4 +1,4 @@
-"""The location reward of eqs 2-5, as PAPER_NOTES.md reads them.
+"""The location reward of eqs 2-5, as docs/paper.md reads them.
 
 R(s, a) = phi(p') - phi(p) with the potential phi = a1*f1 - a2*f2 - a3*f3, so every reward
 the planner needs is a difference of phi at two points. All functions are batched: points
@@ -43,7 +43,7 @@ class Observation:
 
 @dataclass(frozen=True, slots=True)
 class RewardParams:
-    """Reward constants. Defaults are PAPER_NOTES'; every one is a mission parameter."""
+    """Reward constants. Defaults as in docs/paper.md; every one is a mission parameter."""
 
     safety_margin_m: float = 2.0  # R_s
     clearance_m: float = 2.0  # R_o = d_c

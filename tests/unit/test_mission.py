@@ -128,7 +128,7 @@ start = [0.0, 0.0]
 """
     m = load(write(tmp_path, text))
     pl = m.planner
-    # PAPER_NOTES: alpha 0.5, p0 0.2, dp 0.05, T1 = 0.05 r, T2 = -0.05 r; R_o = R_s = 2 here.
+    # docs/paper.md: alpha 0.5, p0 0.2, dp 0.05, T1 = 0.05 r, T2 = -0.05 r; R_o = R_s = 2 here.
     assert (pl.alpha, pl.p0, pl.dp) == (0.5, 0.2, 0.05)
     assert pl.t1_value == pytest.approx(0.05 * m.step_m)
     assert pl.t2_value == pytest.approx(-0.05 * m.step_m)
