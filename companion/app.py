@@ -26,7 +26,6 @@ in an event-loop callback. The mission log's records are described in docs/missi
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import contextlib
 import hashlib
@@ -47,7 +46,6 @@ from companion.backends import Backend, BringupError, CommandError, Wire, make_b
 from companion.core import Action
 from companion.flight import (
     EXIT_ERROR,
-    EXIT_SIGNAL,
     CancelBringup,
     CommandEnd,
     Decided,
@@ -59,15 +57,13 @@ from companion.flight import (
     Record,
 )
 from companion.log import PROCESS_LOG_NAME, MissionLog
-from companion.mission import Mission, MissionError, load
+from companion.mission import Mission
 from companion.perception import PerceptionFeed, Rejection
 from companion.pilot import Pilot
 from companion.transport import OpenError, UdpTransport, open_transport, parse_url
-from companion.wire.codec import Codec, Message, SigningConfig, load_signing_key
+from companion.wire.codec import Codec, Message, SigningConfig
 from companion.wire.codec import signing_timestamp_10us as _signing_ts
 from companion.wire.link import Link, LinkConfig
-
-log = logging.getLogger("companion")
 
 STATUS_PERIOD_S = 1.0  # the status line in companion.log (written when the pump runs)
 STALL_FLOOR_S = 0.001  # a deadline that is already past after a pump: never spin on it
@@ -461,45 +457,6 @@ def _process_log(logger: logging.Logger, path: Path) -> Iterator[None]:
         fh.close()
 
 
-def _setup_logging() -> None:
-    root = logging.getLogger("companion")
-    root.setLevel(logging.DEBUG)
-    err = logging.StreamHandler()
-    err.setLevel(logging.INFO)
-    err.setFormatter(_FORMAT)
-    root.addHandler(err)
-
-
-def run_from_args(args: argparse.Namespace) -> int:
-    """`companion run`: load the mission, fly, return the exit code."""
-    log_dir = Path(args.log) if args.log else None
-    _setup_logging()
-    try:
-        mission = load(args.mission)
-        mission.drone(args.drone)
-    except (MissionError, KeyError) as exc:
-        log.error("%s", exc)
-        return 2
-    key = None
-    if getattr(args, "signing_key", None):
-        try:
-            key = load_signing_key(args.signing_key)
-        except (OSError, ValueError) as exc:
-            log.error("--signing-key: %s", exc)
-            return 2
-    cfg = RunConfig(
-        mission=mission, drone_id=args.drone, connect=args.connect, backend=args.backend,
-        perception_url=args.perception, log_dir=log_dir, signing_key=key,
-        vehicle_wait_s=float(getattr(args, "vehicle_wait_s", None) or 30.0),
-    )
-    try:
-        return asyncio.run(Companion(cfg).run())
-    except KeyboardInterrupt:
-        return EXIT_SIGNAL
-    finally:
-        logging.shutdown()
-
-
 def _leaves(group: BaseExceptionGroup[Any]) -> list[BaseException]:
     """The exceptions inside a (possibly nested) exception group, in order."""
     out: list[BaseException] = []
@@ -523,4 +480,4 @@ def percentile(values: list[float], q: float) -> float:
     return float(np.quantile(values, q)) if values else math.nan
 
 
-__all__ = ["Companion", "RunConfig", "percentile", "run_from_args"]
+__all__ = ["Companion", "RunConfig", "StreamStats", "percentile"]

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 
 def _check(args: argparse.Namespace) -> int:
@@ -19,12 +21,51 @@ def _check(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run(args: argparse.Namespace) -> int:
-    # Imported here so that `companion check` needs none of the onboard stack.
-    from companion.app import run_from_args
+def _setup_logging() -> None:
+    root = logging.getLogger("companion")
+    root.setLevel(logging.DEBUG)
+    err = logging.StreamHandler()
+    err.setLevel(logging.INFO)
+    err.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    root.addHandler(err)
 
-    result = run_from_args(args)
-    return int(result) if isinstance(result, int) else 0
+
+def _run(args: argparse.Namespace) -> int:
+    """`companion run`: load the mission, fly, return the exit code (2: bad input)."""
+    # Imported here so that `companion check` needs none of the onboard stack.
+    import asyncio
+
+    from companion.app import Companion, RunConfig
+    from companion.flight import EXIT_SIGNAL
+    from companion.mission import MissionError, load
+    from companion.wire.codec import load_signing_key
+
+    log = logging.getLogger("companion")
+    _setup_logging()
+    try:
+        mission = load(args.mission)
+        mission.drone(args.drone)
+    except (MissionError, KeyError) as exc:
+        log.error("%s", exc)
+        return 2
+    key = None
+    if args.signing_key:
+        try:
+            key = load_signing_key(args.signing_key)
+        except (OSError, ValueError) as exc:
+            log.error("--signing-key: %s", exc)
+            return 2
+    cfg = RunConfig(
+        mission=mission, drone_id=args.drone, connect=args.connect, backend=args.backend,
+        perception_url=args.perception, log_dir=Path(args.log) if args.log else None,
+        signing_key=key, vehicle_wait_s=float(args.vehicle_wait_s or 30.0),
+    )
+    try:
+        return asyncio.run(Companion(cfg).run())
+    except KeyboardInterrupt:
+        return EXIT_SIGNAL
+    finally:
+        logging.shutdown()
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -90,23 +90,32 @@ def test_run_parses_its_arguments_and_calls_the_app(monkeypatch: pytest.MonkeyPa
     seen = []
     fake = types.ModuleType("companion.app")
 
-    def run_from_args(args: object) -> int:
-        seen.append(args)
-        return 0
+    class RunConfig:
+        def __init__(self, **kwargs: object) -> None:
+            self.__dict__.update(kwargs)
 
-    fake.run_from_args = run_from_args  # type: ignore[attr-defined]
+    class Companion:
+        def __init__(self, cfg: RunConfig) -> None:
+            seen.append(cfg)
+
+        async def run(self) -> int:
+            return 7
+
+    fake.RunConfig = RunConfig  # type: ignore[attr-defined]
+    fake.Companion = Companion  # type: ignore[attr-defined]
     monkeypatch.setitem(sys.modules, "companion.app", fake)
-    code = cli.main(["run", "m.toml", "--drone", "uav1", "--connect", "tcp:127.0.0.1:5760",
+    mission = str(Path(__file__).resolve().parents[2] / "missions" / "small.toml")
+    code = cli.main(["run", mission, "--drone", "a", "--connect", "tcp:127.0.0.1:5760",
                      "--backend", "mavsdk", "--perception", "udpin:0.0.0.0:15540",
                      "--log", "logs/run1"])
-    assert code == 0
-    (args,) = seen
-    assert args.mission == "m.toml"
-    assert args.drone == "uav1"
-    assert args.connect == "tcp:127.0.0.1:5760"
-    assert args.backend == "mavsdk"
-    assert args.perception == "udpin:0.0.0.0:15540"
-    assert args.log == "logs/run1"
+    assert code == 7  # the app's exit code is the process's
+    (cfg,) = seen
+    assert cfg.mission.name == "small"
+    assert cfg.drone_id == "a"
+    assert cfg.connect == "tcp:127.0.0.1:5760"
+    assert cfg.backend == "mavsdk"
+    assert cfg.perception_url == "udpin:0.0.0.0:15540"
+    assert cfg.log_dir == Path("logs/run1")
 
 
 def test_run_defaults_and_backend_choices() -> None:
