@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test lint demo bench clean
+.PHONY: venv check test lint demo bench clean
 
 venv: $(STAMP)
 
@@ -18,6 +18,13 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy companion/core companion/wire companion/transport.py companion/log.py
 
+# The fast tier: lint, types, and the unit and wire tests (no sockets, no subprocesses:
+# tests/conftest.py refuses them there). Under a minute; run it before every commit.
+check: lint
+	$(BIN)/python -m pytest -q tests/unit tests/wire
+
+# Everything CI runs: the fast tier plus the integration tests (loopback sockets,
+# processes, MAVSDK, mavutil and MAVProxy against the mock).
 test: lint
 	$(BIN)/python -m pytest -q
 

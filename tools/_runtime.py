@@ -10,7 +10,6 @@ thresholds keeps the memory in the process.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import sys
 
 _M_TRIM_THRESHOLD = -1
@@ -22,12 +21,10 @@ def tune_allocator() -> bool:
     """Keep numpy's temporaries in the heap (glibc only). Returns whether it applied."""
     if not sys.platform.startswith("linux"):
         return False
-    name = ctypes.util.find_library("c")
-    if name is None:
-        return False
     try:
-        libc = ctypes.CDLL(name)
-        mallopt = libc.mallopt
+        # The running process's own symbols: glibc's mallopt when libc is glibc. (Not
+        # ctypes.util.find_library, which runs ldconfig in a subprocess at every start.)
+        mallopt = ctypes.CDLL(None).mallopt
     except (OSError, AttributeError):
         return False
     ok = mallopt(_M_MMAP_THRESHOLD, 512 * 1024 * 1024)

@@ -36,7 +36,8 @@ def _check_log(log_dir: Path, zone_north_m: float) -> list[dict]:
     perception = read_jsonl(log_dir / "perception.jsonl")
     assert perception
     assert all("receive_time_s" in r for r in perception)
-    assert (log_dir / "companion.log").exists() or True
+    process_log = (log_dir / "companion.log").read_text(encoding="utf-8")
+    assert "bring-up done at" in process_log  # the process log is written, and closed
     # mavlogdump reads the tlog without error
     out = subprocess.run(
         [sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types",

@@ -13,6 +13,8 @@ from pathlib import Path
 import psutil
 import pytest
 
+from tests import MISSIONS
+
 pytestmark = pytest.mark.integration
 
 
@@ -30,7 +32,7 @@ def _children_of_the_run(out: Path) -> list[psutil.Process]:
 def test_sigkill_of_the_fleet_takes_its_children_down(tmp_path: Path) -> None:
     out = tmp_path / "run"
     fleet = subprocess.Popen(
-        [sys.executable, "-m", "tools.fleet", "missions/small.toml", "--out", str(out),
+        [sys.executable, "-m", "tools.fleet", str(MISSIONS / "small.toml"), "--out", str(out),
          "--speed", "4", "--param", "COM_OF_LOSS_T=3", "--timeout", "120", "--quiet"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:

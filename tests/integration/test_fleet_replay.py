@@ -17,9 +17,10 @@ import pytest
 from companion.core import distance_to_segments, ring_segments
 from companion.log import FAILSAFE_EVENT_KINDS
 from companion.mission import load
+from tests import MISSIONS
 
 pytestmark = pytest.mark.integration
-MISSION = "missions/small.toml"
+MISSION = str(MISSIONS / "small.toml")
 
 
 def _jsonl(path: Path) -> list[dict]:

@@ -20,6 +20,7 @@ from pymavlink import mavutil
 from companion.mission import load
 from sim_vehicle.cli import build_vehicles
 from sim_vehicle.server import MockVehicleServer
+from tests import MISSIONS
 from tools._ports import free_block
 
 pytestmark = pytest.mark.integration
@@ -75,7 +76,7 @@ def test_cli_serves_px4_vehicles_and_perception(tmp_path):
     mav_port = free_block(1)
     ready = tmp_path / "ready.json"
     proc = subprocess.Popen(
-        [str(BIN / "sim-vehicle"), "missions/fig2.toml", "--speed", "2",
+        [str(BIN / "sim-vehicle"), str(MISSIONS / "fig2.toml"), "--speed", "2",
          "--px4-port-base", str(mav_port), "--perception-port-base",
          str(socks[0].getsockname()[1]), "--ready-file", str(ready), "--log", str(tmp_path)],
         start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
@@ -122,7 +123,7 @@ def test_cli_rejects_a_bad_mission_with_exit_2(tmp_path):
 
 @pytest.mark.asyncio
 async def test_world_only_takes_positions_from_vehicle_telemetry(tmp_path):
-    mission = load("missions/fig2.toml")
+    mission = load(str(MISSIONS / "fig2.toml"))
     vehicles = build_vehicles(mission, "ardupilot")
     socks = _udp_block(2)
     for s in socks:
@@ -130,7 +131,7 @@ async def test_world_only_takes_positions_from_vehicle_telemetry(tmp_path):
     async with MockVehicleServer(vehicles, ports=0) as server:
         urls = [f"--vehicle={d.id}={server.client_url(i)}" for i, d in enumerate(mission.drones)]
         proc = await asyncio.create_subprocess_exec(
-            str(BIN / "sim-vehicle"), "missions/fig2.toml", "--world-only", *urls,
+            str(BIN / "sim-vehicle"), str(MISSIONS / "fig2.toml"), "--world-only", *urls,
             "--perception-port-base", str(socks[0].getsockname()[1]), "--log", str(tmp_path),
             start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         )

@@ -12,6 +12,7 @@ import pytest
 from companion.mission import load
 from sim_vehicle import episodes
 from sim_vehicle.live_world import LiveWorld
+from tests import MISSIONS
 
 
 def _positions(mission, down_m=-10.0):
@@ -19,7 +20,7 @@ def _positions(mission, down_m=-10.0):
 
 
 def test_datagram_follows_schema_1():
-    m = load("missions/fig2.toml")
+    m = load(str(MISSIONS / "fig2.toml"))
     w = LiveWorld(m)
     out = w.step(0.0, _positions(m))
     assert [i for i, _ in out] == [0, 1]
@@ -34,14 +35,14 @@ def test_datagram_follows_schema_1():
 
 
 def test_perception_rate_follows_sim_time():
-    m = load("missions/fig2.toml")  # 10 Hz perception
+    m = load(str(MISSIONS / "fig2.toml"))  # 10 Hz perception
     w = LiveWorld(m)
     sent = sum(len(w.step(t * 0.01, _positions(m))) for t in range(100))  # 1 s in 10 ms steps
     assert sent == 2 * 10
 
 
 def test_static_noise_matches_the_episode_engine():
-    m = replace(load("missions/fig4.toml"))
+    m = replace(load(str(MISSIONS / "fig4.toml")))
     w = LiveWorld(m, episode_id=0)
     r = episodes.run(m, [0], max_steps=1)
     np.testing.assert_array_equal(w.believed_t0, r.believed_obstacles[0])
@@ -50,7 +51,7 @@ def test_static_noise_matches_the_episode_engine():
 
 
 def test_case_ii_sends_only_what_is_near():
-    m = load("missions/fig7.toml")  # case II, sensing 2 m, step 1 m: send range 4 m
+    m = load(str(MISSIONS / "fig7.toml"))  # case II, sensing 2 m, step 1 m: send range 4 m
     w = LiveWorld(m)
     pos = _positions(m)
     pos[0, :2] = [8.5, -5.0]  # 2.3 m from the obstacle at (8.5, -2.7)
@@ -62,7 +63,7 @@ def test_case_ii_sends_only_what_is_near():
 
 
 def test_collision_counted_once_per_contact_and_only_airborne():
-    m = load("missions/fig2.toml")
+    m = load(str(MISSIONS / "fig2.toml"))
     w = LiveWorld(m)
     pos = _positions(m)
     ob = m.obstacles.points[0]
@@ -86,7 +87,7 @@ def test_collision_counted_once_per_contact_and_only_airborne():
 
 
 def test_mobile_obstacles_walk_once_per_decision_period():
-    m = load("missions/fig7.toml")  # decision period 1 s
+    m = load(str(MISSIONS / "fig7.toml"))  # decision period 1 s
     w = LiveWorld(m)
     start = w.obstacles.copy()
     w.step(0.5, _positions(m))
@@ -114,7 +115,7 @@ def _to_vehicle(mframe, vframe, ne):
 def test_mock_vehicles_at_the_mission_origin_get_the_mission_frame_bit_for_bit():
     from sim_vehicle.live_world import origin_as_sent
 
-    m = load("missions/goodson.toml")
+    m = load(str(MISSIONS / "goodson.toml"))
     assert m.origin is not None
     plain = LiveWorld(m)
     sent = LiveWorld(m, vehicle_origins=[origin_as_sent(m.origin)] * len(m.drones))
@@ -126,7 +127,7 @@ def test_mock_vehicles_at_the_mission_origin_get_the_mission_frame_bit_for_bit()
 def test_a_vehicle_with_its_own_origin_gets_the_mission_converted_into_its_frame():
     from companion.frames import PositionNed
 
-    m = load("missions/goodson.toml")
+    m = load(str(MISSIONS / "goodson.toml"))
     mframe = m.frame
     # Vehicle 0's origin is its launch point (as PX4 at boot), 150 m west of the mission's.
     o0 = mframe.to_geo(PositionNed(m.drones[0].start[0], m.drones[0].start[1], 0.0))
@@ -150,7 +151,7 @@ def test_a_vehicle_with_its_own_origin_gets_the_mission_converted_into_its_frame
 
 
 def test_no_perception_for_a_vehicle_whose_origin_is_unknown():
-    m = load("missions/goodson.toml")
+    m = load(str(MISSIONS / "goodson.toml"))
     n = len(m.drones)
     w = LiveWorld(m, vehicle_origins=[None] + [m.origin] * (n - 1))
     assert not w.perceiving(0)
@@ -163,7 +164,7 @@ def test_no_perception_for_a_vehicle_whose_origin_is_unknown():
 
 
 def test_a_local_mission_needs_no_vehicle_origin():
-    m = load("missions/fig2.toml")
+    m = load(str(MISSIONS / "fig2.toml"))
     w = LiveWorld(m, vehicle_origins=[None, None])
     assert w.perceiving(0)
     assert w.perceiving(1)
@@ -190,7 +191,7 @@ def test_telemetry_prefers_gps_global_origin_and_places_positions_in_the_mission
     from companion.frames import GeoPoint, LocalFrame, PositionNed
     from sim_vehicle.telemetry import VehicleTrack
 
-    m = load("missions/goodson.toml")
+    m = load(str(MISSIONS / "goodson.toml"))
     track = VehicleTrack(m, 0)
     assert track.origin is None
     mav = mavlink.MAVLink(None, srcSystem=m.drones[0].system_id, srcComponent=1)

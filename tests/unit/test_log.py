@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import math
 import struct
-import subprocess
-import sys
 from enum import IntEnum
 from pathlib import Path
 
@@ -49,20 +47,6 @@ def test_tlog_framing_is_timestamp_then_frame(tmp_path: Path) -> None:
     assert pos == len(data)
 
 
-def test_mavlogdump_reads_the_tlog(tmp_path: Path) -> None:
-    write_flight(tmp_path)
-    done = subprocess.run(
-        [sys.executable, "-m", "pymavlink.tools.mavlogdump", str(tmp_path / "vehicle.tlog")],
-        capture_output=True, text=True, timeout=60, check=False,
-    )
-    assert done.returncode == 0, done.stderr
-    lines = [line for line in done.stdout.splitlines() if line.strip()]
-    assert len(lines) == 4
-    assert "HEARTBEAT" in lines[0]
-    assert "LOCAL_POSITION_NED" in lines[2]
-    assert "SET_POSITION_TARGET_LOCAL_NED" in lines[3]
-
-
 def test_jsonl_records(tmp_path: Path) -> None:
     write_flight(tmp_path)
     [obs] = read_jsonl(tmp_path / "perception.jsonl")
@@ -76,11 +60,13 @@ def test_jsonl_records(tmp_path: Path) -> None:
 def test_records_survive_an_exception_and_close_is_idempotent(tmp_path: Path) -> None:
     log = MissionLog(tmp_path)
 
+
     def fly() -> None:
         with log:
             log.decision({"step": 1})
             log.frame(Codec(1, 1).encode(dialect.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)))
             raise RuntimeError("boom")
+
 
     with pytest.raises(RuntimeError, match="boom"):
         fly()
@@ -107,6 +93,7 @@ def test_unloggable_value_is_an_error(tmp_path: Path) -> None:
 
 def test_read_jsonl_names_a_cut_line_or_skips_it(tmp_path):
     from companion.log import read_jsonl
+
 
     path = tmp_path / "x.jsonl"
     path.write_text('{"a": 1}\n{"b": 2}\n{"c": ')

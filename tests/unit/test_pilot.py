@@ -12,8 +12,9 @@ from companion.mission import Mission, load, loads
 from companion.perception import Percept, PerceptionFeed, Rejection, datagram
 from companion.pilot import FrameMap, Pilot, PilotDecision
 from sim_vehicle import episodes
+from tests import MISSIONS
 
-FIG2 = "missions/fig2.toml"
+FIG2 = str(MISSIONS / "fig2.toml")
 
 
 def _percept(feed: PerceptionFeed, mission: Mission, now_s: float, seq: int,
@@ -285,7 +286,7 @@ def test_without_gps_global_origin_the_frame_comes_from_home_and_its_local_offse
     from companion.frames import GeoPoint, LocalFrame, PositionNed
     from companion.wire.link import GlobalOrigin, Link, LinkConfig
 
-    mission = load("missions/goodson.toml")
+    mission = load(str(MISSIONS / "goodson.toml"))
     drone = mission.drones[0]
     link = Link(LinkConfig(drone.system_id, 191))
     flight = Flight(mission, drone.id, link)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from sim_vehicle.cli import parse_args
+from tests import MISSIONS
 
 
 def test_fault_flags_parse():
@@ -30,8 +31,8 @@ def test_param_flag_sets_the_vehicles_parameters():
     from sim_vehicle.cli import build_vehicles
 
     a = parse_args(["m.toml", "--param", "COM_OF_LOSS_T=2.5", "--param", "COM_OBL_RC_ACT=4"])
-    vehicles = build_vehicles(load("missions/fig2.toml"), "px4", dict(a.param))
+    vehicles = build_vehicles(load(str(MISSIONS / "fig2.toml")), "px4", dict(a.param))
     assert [v.params["COM_OF_LOSS_T"] for v in vehicles] == [2.5, 2.5]
     assert vehicles[1].params["COM_OBL_RC_ACT"] == 4.0
     with pytest.raises(ValueError, match="NO_SUCH"):
-        build_vehicles(load("missions/fig2.toml"), "px4", {"NO_SUCH": 1.0})
+        build_vehicles(load(str(MISSIONS / "fig2.toml")), "px4", {"NO_SUCH": 1.0})

@@ -9,6 +9,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
+from tests import MISSIONS
 from tools import plot
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -75,7 +76,7 @@ def test_fleet_logdir_draws_the_flown_paths(tmp_path: Path) -> None:
     from companion.mission import load
     from sim_vehicle.live_world import LiveWorld
 
-    mission = load("missions/fig8.toml")  # mobile obstacles and a moving fire
+    mission = load(str(MISSIONS / "fig8.toml"))  # mobile obstacles and a moving fire
     world = LiveWorld(mission)
     lines = [{"event": "header", **world.header()}]
     for k in range(60):

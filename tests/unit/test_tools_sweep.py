@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import csv
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import matplotlib.image as mpimg
@@ -45,12 +43,14 @@ def test_tiny_sweep_writes_csv_and_png_and_is_byte_identical(tmp_path: Path) -> 
     text = (a / "fig5.csv").read_bytes()
     assert text == (b / "fig5.csv").read_bytes()  # also: chunking changes nothing
 
+
     rows = list(csv.reader(text.decode().splitlines()))
     assert rows[0][:4] == ["variance_m2", "drone", "mean_collisions", "success_rate"]
     body = rows[1:]
     assert len(body) == 2 * 2  # levels x drones
     assert [r[0] for r in body] == ["0", "0", "50", "50"]
     assert [r[1] for r in body] == ["uav1", "uav2", "uav1", "uav2"]
+
 
     # The numbers, recomputed from the engine with the documented id layout.
     m = load(MISSION)
@@ -62,6 +62,7 @@ def test_tiny_sweep_writes_csv_and_png_and_is_byte_identical(tmp_path: Path) -> 
             r = body[2 * li + di]
             assert math.isclose(float(r[2]), per_rep[:, di].mean(), abs_tol=5e-5)
             assert math.isclose(float(r[3]), res.success[:, di].mean(), abs_tol=5e-5)
+
 
     img = mpimg.imread(a / "fig5.png")
     assert img.shape[0] > 200
@@ -94,9 +95,11 @@ def test_path_collision_check_reaches_the_engine(tmp_path: Path) -> None:
     assert sweep.main([*args, "--out", str(tmp_path / "d")]) == 0
     assert sweep.main([*args, "--out", str(tmp_path / "p"), "--collision-check", "path"]) == 0
 
+
     def collisions(folder: str) -> float:
         rows = list(csv.reader((tmp_path / folder / "fig5.csv").read_text().splitlines()))[1:]
         return sum(float(r[2]) for r in rows)
+
 
     m = load(MISSION)
     ids = sweep.episode_ids(1, 2, 100).reshape(-1)
@@ -125,14 +128,3 @@ def test_a_mission_that_does_not_load_exits_2_with_one_line(
     assert len(lines) == 1
     assert lines[0].startswith(f"sweep: {path}")
     assert not out.exists()  # nothing written
-
-
-def test_the_command_line_prints_one_line_not_a_traceback(tmp_path: Path) -> None:
-    missing = tmp_path / "missing.toml"
-    proc = subprocess.run(
-        [sys.executable, "-m", "tools.sweep", "--figure", "5", "--out", str(tmp_path / "o"),
-         "--mission", str(missing), "--quiet"],
-        cwd=ROOT, capture_output=True, text=True, timeout=120, check=False,
-    )
-    assert proc.returncode == 2
-    assert proc.stderr == f"sweep: {missing}: (file): cannot read: No such file or directory\n"

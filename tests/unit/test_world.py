@@ -12,6 +12,7 @@ import pytest
 from companion.core import ring_segments
 from companion.mission import FireMotion, Mission, Noise, load, loads
 from sim_vehicle import episodes, world
+from tests import MISSIONS
 
 ROOT = Path(__file__).resolve().parents[2]
 FIG2 = load(ROOT / "missions" / "fig2.toml")
@@ -308,7 +309,7 @@ def test_path_distances_catch_a_swap_of_cells() -> None:
 
 
 def test_path_checking_only_adds_collisions_on_the_same_flights() -> None:
-    mission = load("missions/fig2.toml")
+    mission = load(str(MISSIONS / "fig2.toml"))
     ids = np.arange(200)
     at_decisions = episodes.run(mission, ids, variance_m2=60.0)
     on_paths = episodes.run(mission, ids, variance_m2=60.0, collision_check="path")

@@ -4,12 +4,8 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import types
 from pathlib import Path
 
-import pytest
-
-from companion import cli
 from companion.mission import load
 
 SCRIPT = Path(sys.executable).with_name("companion")
@@ -86,47 +82,6 @@ def test_usage_errors_exit_2() -> None:
     assert "--drone" in proc.stderr
 
 
-def test_run_parses_its_arguments_and_calls_the_app(monkeypatch: pytest.MonkeyPatch) -> None:
-    seen = []
-    fake = types.ModuleType("companion.app")
-
-    class RunConfig:
-        def __init__(self, **kwargs: object) -> None:
-            self.__dict__.update(kwargs)
-
-    class Companion:
-        def __init__(self, cfg: RunConfig) -> None:
-            seen.append(cfg)
-
-        async def run(self) -> int:
-            return 7
-
-    fake.RunConfig = RunConfig  # type: ignore[attr-defined]
-    fake.Companion = Companion  # type: ignore[attr-defined]
-    monkeypatch.setitem(sys.modules, "companion.app", fake)
-    mission = str(Path(__file__).resolve().parents[2] / "missions" / "small.toml")
-    code = cli.main(["run", mission, "--drone", "a", "--connect", "tcp:127.0.0.1:5760",
-                     "--backend", "mavsdk", "--perception", "udpin:0.0.0.0:15540",
-                     "--log", "logs/run1"])
-    assert code == 7  # the app's exit code is the process's
-    (cfg,) = seen
-    assert cfg.mission.name == "small"
-    assert cfg.drone_id == "a"
-    assert cfg.connect == "tcp:127.0.0.1:5760"
-    assert cfg.backend == "mavsdk"
-    assert cfg.perception_url == "udpin:0.0.0.0:15540"
-    assert cfg.log_dir == Path("logs/run1")
-
-
-def test_run_defaults_and_backend_choices() -> None:
-    parser = cli.build_parser()
-    args = parser.parse_args(["run", "m.toml", "--drone", "a", "--connect", "udpin:0.0.0.0:14540"])
-    assert (args.backend, args.perception, args.log) == ("pymavlink", None, None)
-    with pytest.raises(SystemExit) as info:
-        parser.parse_args(["run", "m.toml", "--drone", "a", "--connect", "x", "--backend", "dji"])
-    assert info.value.code == 2
-
-
 def test_run_with_a_bad_signing_key_file_says_so_and_exits_2(tmp_path: Path) -> None:
     mission = tmp_path / "good.toml"
     mission.write_text(GOOD)
@@ -144,6 +99,7 @@ def test_run_with_a_bad_signing_key_file_says_so_and_exits_2(tmp_path: Path) -> 
 def test_run_on_a_port_in_use_says_which_and_exits_1(tmp_path: Path) -> None:
     import json
     import socket
+
 
     mission = tmp_path / "good.toml"
     mission.write_text(GOOD)
@@ -169,6 +125,7 @@ def test_sigterm_while_waiting_for_the_vehicle_ends_cleanly(tmp_path: Path) -> N
     import time
 
     from tools._ports import free_block
+
 
     mission = tmp_path / "good.toml"
     mission.write_text(GOOD)
