@@ -63,7 +63,7 @@ from companion.pilot import Pilot
 from companion.transport import OpenError, UdpTransport, open_transport, parse_url
 from companion.wire.codec import Codec, Message, SigningConfig
 from companion.wire.codec import signing_timestamp_10us as _signing_ts
-from companion.wire.link import Link, LinkConfig
+from companion.wire.link import HANDLED_MESSAGES, Link, LinkConfig
 
 STATUS_PERIOD_S = 1.0  # the status line in companion.log (written when the pump runs)
 STALL_FLOOR_S = 0.001  # a deadline that is already past after a pump: never spin on it
@@ -188,6 +188,7 @@ class Companion:
 
     def _on_data(self, data: bytes) -> None:
         now = self.clock()
+        changed = False
         for msg in self.codec.feed(data):
             if self.mlog is not None:
                 self.mlog.frame(msg.get_msgbuf())
@@ -196,10 +197,15 @@ class Companion:
             if self.link.stats.messages_accepted == before:
                 continue  # another system, or before our vehicle was found
             self.backend.on_frame(msg)
-            if msg.get_type() == "LOCAL_POSITION_NED":
+            kind = msg.get_type()
+            if kind == "LOCAL_POSITION_NED":
                 self.flight.on_position(float(msg.x), float(msg.y), float(msg.z), now)
-        self._pump(now)
-        self._rearm()
+            # Only a message the link acts on can move the link, bring-up or the flight on;
+            # the rest (ATTITUDE, SYS_STATUS, ...) wait for the next deadline.
+            changed = changed or kind in HANDLED_MESSAGES
+        if changed:
+            self._pump(now)
+            self._rearm()
 
     def _on_perception(self, data: bytes) -> None:
         now = self.clock()

@@ -825,3 +825,6 @@ _HANDLERS: dict[str, Any] = {
     "STATUSTEXT": Link._on_statustext,
     "COMMAND_ACK": Link._on_command_ack,
 }
+
+#: The message types the link acts on: any other message cannot change its state.
+HANDLED_MESSAGES = frozenset(_HANDLERS)
