@@ -137,14 +137,29 @@ class MissionLog:
                 f.close()
 
 
-def read_jsonl(path: str | Path, *, skip_bad: bool = False) -> list[dict[str, Any]]:
+class LogError(ValueError):
+    """A log that cannot be read back: the message names the file (and the line at fault)."""
+
+
+def read_jsonl(
+    path: str | Path, *, skip_bad: bool = False, missing_ok: bool = False
+) -> list[dict[str, Any]]:
     """Read back a JSON-lines log (NaN/Infinity accepted as written).
 
-    A line that is not a JSON object raises ValueError naming the file, the line and whether
-    it is a cut last line (a process killed mid-write) or corruption; with ``skip_bad`` such
-    lines are skipped instead (for tools that draw or summarise what is there).
+    A missing file is a LogError, or no records with ``missing_ok`` (a log a process had not
+    begun yet). A line that is not a JSON object raises LogError naming the file, the line and
+    whether it is a cut last line (a process killed mid-write) or corruption; with
+    ``skip_bad`` such lines are skipped instead (for tools that draw or summarise what is
+    there).
     """
-    text = Path(path).read_text(encoding="utf-8")
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        if missing_ok:
+            return []
+        raise LogError(f"{path}: missing") from None
+    except UnicodeDecodeError as exc:
+        raise LogError(f"{path}: not UTF-8 text at byte {exc.start}") from None
     lines = text.split("\n")
     out: list[dict[str, Any]] = []
     for n, line in enumerate(lines, 1):
@@ -157,10 +172,10 @@ def read_jsonl(path: str | Path, *, skip_bad: bool = False) -> list[dict[str, An
                 continue
             cut = n == len(lines) and not text.endswith("\n")
             what = "truncated last line" if cut else "corrupt line"
-            raise ValueError(f"{path}:{n}: {what} ({exc.msg})") from None
+            raise LogError(f"{path}:{n}: {what} ({exc.msg})") from None
         if not isinstance(rec, dict):
             if skip_bad:
                 continue
-            raise ValueError(f"{path}:{n}: not a JSON object")
+            raise LogError(f"{path}:{n}: not a JSON object")
         out.append(rec)
     return out

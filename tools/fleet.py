@@ -94,11 +94,6 @@ def _raise_interrupt(signum: int, _frame: object) -> None:
     raise KeyboardInterrupt(f"signal {signum}")
 
 
-def _read_jsonl(path: Path) -> list[dict[str, Any]]:
-    """What a log holds so far; a line cut by a kill is skipped, a missing log is empty."""
-    return read_jsonl(path, skip_bad=True) if path.exists() else []
-
-
 def _count_lines(path: Path) -> int:
     try:
         with path.open("rb") as f:
@@ -109,7 +104,7 @@ def _count_lines(path: Path) -> int:
 
 def summarise(mission: Mission, out: Path, exit_codes: dict[str, int]) -> dict[str, Any]:
     """summary.json from the world's truth log and each companion's decisions log."""
-    records = _read_jsonl(out / "world.jsonl")
+    records = read_jsonl(out / "world.jsonl", skip_bad=True, missing_ok=True)
     header = next((r for r in records if r.get("event") == "header"), {})
     truths = [r for r in records if r.get("event") == "truth"]
     collisions = [r for r in records if r.get("event") == "collision"]
@@ -143,7 +138,7 @@ def summarise(mission: Mission, out: Path, exit_codes: dict[str, int]) -> dict[s
                     np.linalg.norm(pos[others, :2] - pos[i, :2], axis=1).min()))
     drones: dict[str, Any] = {}
     for i, did in enumerate(ids):
-        decisions = _read_jsonl(out / did / "decisions.jsonl")
+        decisions = read_jsonl(out / did / "decisions.jsonl", skip_bad=True, missing_ok=True)
         made = [d for d in decisions if d.get("record") == "decision"]
         explored = sum(1 for d in made if d.get("phase") == EXPLORE)
         failsafes = [d for d in decisions if d.get("record") == "event"

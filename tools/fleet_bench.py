@@ -25,7 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from tools.replay import LogError, read_jsonl, read_tlog
+from companion.log import LogError, read_jsonl
+from tools.replay import read_tlog
 
 PX4_OFFBOARD = 6 << 16
 SETPOINT_HZ = 20.0

@@ -35,16 +35,11 @@ import numpy as np
 from companion.core import EXPLORE, Observation, initial_state, ring_segments, step
 from companion.core.actions import Action
 from companion.core.streams import planner_keys, uniform
-from companion.log import FAILSAFE_EVENT_KINDS
-from companion.log import read_jsonl as log_jsonl
+from companion.log import FAILSAFE_EVENT_KINDS, LogError, read_jsonl
 from companion.mission import Mission, MissionError, load
 from companion.wire.codec import Codec
 
 MAV_AUTOPILOT_INVALID = 8
-
-
-class LogError(Exception):
-    """The log cannot be read: the message names the file and what is wrong."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,16 +49,6 @@ class Divergence:
     field: str
     expected: Any
     got: Any
-
-
-def read_jsonl(path: Path) -> list[dict[str, Any]]:
-    """The log's records; LogError names the file and line of a missing or broken log."""
-    if not path.exists():
-        raise LogError(f"{path}: missing")
-    try:
-        return log_jsonl(path)
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise LogError(str(exc)) from None
 
 
 def _arr(x: Any, shape_tail: tuple[int, ...]) -> np.ndarray:

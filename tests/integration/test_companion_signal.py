@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import re
 import signal
 import subprocess
@@ -99,9 +98,8 @@ async def test_sigterm_mid_flight_lands_with_an_intact_log(tmp_path: Path) -> No
     assert records[-1]["record"] == "end"
     assert records[-1]["reason"] == "signal SIGTERM"
     assert records[-1]["disarmed"] is True
-    for name in ("perception.jsonl", "decisions.jsonl"):  # every line whole
-        for line in (log_dir / name).read_text(encoding="utf-8").splitlines():
-            json.loads(line)
+    for name in ("perception.jsonl", "decisions.jsonl"):  # every line whole: else LogError
+        read_jsonl(log_dir / name)
     # DO_SET_MODE (AUTO.LAND) went out after the signal
     assert "command : 176" in _mavlogdump(log_dir / "vehicle.tlog", "COMMAND_LONG")
     assert "SIGTERM" in (log_dir / "companion.log").read_text(encoding="utf-8")

@@ -15,15 +15,11 @@ import psutil
 import pytest
 
 from companion.core import distance_to_segments, ring_segments
-from companion.log import FAILSAFE_EVENT_KINDS
+from companion.log import FAILSAFE_EVENT_KINDS, read_jsonl
 from companion.mission import load
 
 pytestmark = pytest.mark.integration
 MISSION = "missions/small.toml"
-
-
-def _jsonl(path: Path) -> list[dict]:
-    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
 
 
 @pytest.fixture(scope="module")
@@ -52,13 +48,13 @@ def test_fleet_leaves_no_process_behind(fleet_run: Path) -> None:
 def test_summary_agrees_with_the_logs(fleet_run: Path) -> None:
     mission = load(MISSION)
     summary = json.loads((fleet_run / "summary.json").read_text())
-    world = _jsonl(fleet_run / "world.jsonl")
+    world = read_jsonl(fleet_run / "world.jsonl")
     truths = [r for r in world if r["event"] == "truth"]
     collisions = [r for r in world if r["event"] == "collision"]
     seg = ring_segments([np.asarray(r) for r in mission.fire.rings])
     assert set(summary["drones"]) == {"a", "b"}
     for i, (did, d) in enumerate(summary["drones"].items()):
-        records = _jsonl(fleet_run / did / "decisions.jsonl")
+        records = read_jsonl(fleet_run / did / "decisions.jsonl")
         made = [r for r in records if r["record"] == "decision"]
         assert d["decisions"] == len(made) > 0
         explored = sum(1 for r in made if r["phase"] == 1)
@@ -130,7 +126,7 @@ def test_corrupt_tlog_byte_is_reported(log_copy: Path) -> None:
 
 def test_an_edited_decision_is_the_first_divergence(log_copy: Path) -> None:
     path = log_copy / "decisions.jsonl"
-    records = _jsonl(path)
+    records = read_jsonl(path)
     made = [r for r in records if r["record"] == "decision"]
     victim = made[2]
     victim["q"][1] += 1e-9  # the smallest edit still changes the record
@@ -193,7 +189,7 @@ def test_a_tlog_cut_at_a_frame_boundary_is_not_passed(log_copy: Path) -> None:
 @pytest.mark.parametrize("bad", [5, [], "x", None])
 def test_a_malformed_field_is_a_clear_error(log_copy: Path, bad: object) -> None:
     path = log_copy / "decisions.jsonl"
-    records = _jsonl(path)
+    records = read_jsonl(path)
     next(r for r in records if r["record"] == "decision")["perception"] = bad
     path.write_text("".join(json.dumps(r) + "\n" for r in records))
     proc = _replay(log_copy)
@@ -214,7 +210,7 @@ def test_one_drones_log_is_drawn(fleet_run: Path, tmp_path: Path) -> None:
 
 def test_replay_runs_from_another_directory_and_warns_of_a_changed_mission(
         log_copy: Path, tmp_path: Path) -> None:
-    start = next(r for r in _jsonl(log_copy / "decisions.jsonl") if r["record"] == "start")
+    start = next(r for r in read_jsonl(log_copy / "decisions.jsonl") if r["record"] == "start")
     assert Path(start["mission_path"]).is_absolute()
     assert len(start["mission_sha256"]) == 64
     elsewhere = tmp_path / "elsewhere"

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
+from companion.log import read_jsonl
 from companion.mission import load
 from sim_vehicle.cli import build_vehicles
 from sim_vehicle.server import MockVehicleServer
@@ -104,7 +105,7 @@ def test_cli_serves_px4_vehicles_and_perception(tmp_path):
         for s in socks:
             s.close()
     assert rc == 0
-    lines = [json.loads(x) for x in (tmp_path / "world.jsonl").read_text().splitlines()]
+    lines = read_jsonl(tmp_path / "world.jsonl")
     assert lines[0]["event"] == "header"
     assert lines[-1]["event"] == "end"
     assert any(x["event"] == "truth" for x in lines)
@@ -251,7 +252,7 @@ async def test_world_only_sends_perception_in_each_vehicles_own_frame(tmp_path):
         # drone's frame.
         other = mission.drones[1 - i]
         np.testing.assert_allclose(rec["drones"], [to_vehicle(i, other.start)], rtol=0, atol=0.05)
-    log = [json.loads(x) for x in (tmp_path / "world.jsonl").read_text().splitlines()]
+    log = read_jsonl(tmp_path / "world.jsonl")
     got = {r["drone"]: r for r in log if r["event"] == "origin"}
     assert set(got) == {"uav1", "uav2"}
     for i, d in enumerate(mission.drones):

@@ -121,6 +121,17 @@ def test_read_jsonl_names_a_cut_line_or_skips_it(tmp_path):
         read_jsonl(path)
 
 
+def test_read_jsonl_names_a_missing_log_unless_told_it_may_be(tmp_path: Path) -> None:
+    from companion.log import LogError, read_jsonl
+
+    with pytest.raises(LogError, match=r"nothing.jsonl: missing"):
+        read_jsonl(tmp_path / "nothing.jsonl")
+    assert read_jsonl(tmp_path / "nothing.jsonl", missing_ok=True) == []
+    (tmp_path / "bytes.jsonl").write_bytes(b'{"a": 1}\n\xff\n')
+    with pytest.raises(LogError, match=r"bytes.jsonl: not UTF-8"):
+        read_jsonl(tmp_path / "bytes.jsonl")
+
+
 def test_a_second_run_in_the_same_folder_sets_the_first_aside(tmp_path: Path) -> None:
     for run in ("first", "second", "third"):
         with MissionLog(tmp_path) as log:
