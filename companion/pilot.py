@@ -52,7 +52,7 @@ from companion.core import (
     initial_state,
     step,
 )
-from companion.core.streams import planner_keys, uniform
+from companion.core.streams import decision_uniforms, planner_keys, uniform
 from companion.frames import LocalFrame, PositionNed
 from companion.mission import Mission
 from companion.perception import Percept, Rejection
@@ -432,7 +432,7 @@ class Pilot:
             front=p.front,
         )
         keys = np.asarray([self.key])
-        u = np.stack([uniform(keys, self.k + 1, 0), uniform(keys, self.k + 1, 1)], -1)
+        u = decision_uniforms(keys, self.k)
         self.state, dec = step(self.params, self.state, obs, u)
         raw = dec.target[0].copy()
         target, clamped = self._clamp(raw)

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from companion.core import EXPLORE, PlannerState, initial_state, step
-from companion.core.streams import planner_keys, uniform
+from companion.core.streams import decision_uniforms, planner_keys, uniform
 from companion.mission import Mission
 from sim_vehicle import world
 
@@ -124,7 +124,7 @@ def run(
         if mission.noise.model == "per_step" and t > 0:
             noise = world.noise_draws(mission, ids[act], m, sigma[act], t)
         obs = world.observe(pos, obstacles, front, noise)
-        u = np.stack([uniform(keys[act], t + 1, 0), uniform(keys[act], t + 1, 1)], -1)
+        u = decision_uniforms(keys[act], t)
         state, dec = step(params, state, obs, u.reshape(-1, 2))
         explored[act] += (dec.phase == EXPLORE).reshape(-1, n)
         pos0, obstacles0 = pos, obstacles

@@ -34,7 +34,7 @@ import numpy as np
 
 from companion.core import EXPLORE, Observation, initial_state, ring_segments, step
 from companion.core.actions import Action
-from companion.core.streams import planner_keys, uniform
+from companion.core.streams import decision_uniforms, planner_keys, uniform
 from companion.log import FAILSAFE_EVENT_KINDS, LogError, read_jsonl
 from companion.mission import Mission, MissionError, load
 from companion.wire.codec import Codec
@@ -117,7 +117,7 @@ def replay(mission: Mission, drone_id: str, decisions: list[dict[str, Any]],
             drones=drones[None], drone_mask=np.ones((1, len(drones)), bool),
             front=ring_segments(rings),
         )
-        u = np.stack([uniform(keys, k + 1, 0), uniform(keys, k + 1, 1)], -1)
+        u = decision_uniforms(keys, k)
         logged_u = np.asarray(rec.get("u", u[0]), dtype=np.float64)
         if not np.array_equal(logged_u, u[0]):
             return n, Divergence(k, t, "u", u[0].tolist(), logged_u.tolist())

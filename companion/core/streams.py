@@ -64,8 +64,17 @@ PLANNER_PURPOSE = 0
 def planner_keys(seed: int, episode_ids: ArrayLike, n_drones: int) -> NDArray[np.uint64]:
     """(E, N) keys of the planners' streams; the onboard companion uses episode 0.
 
-    Initial phase: ``uniform(key, 0)``; decision k (k = 0, 1, ...): ``uniform(key, k + 1, 0)``
-    and ``uniform(key, k + 1, 1)``. One definition for the sweep engine and the live drone.
+    Initial phase: ``uniform(key, 0)``; decision k: ``decision_uniforms(key, k)``. One
+    definition for the sweep engine and the live drone.
     """
     ids = np.asarray(episode_ids).reshape(-1)
     return derive_keys(seed, ids[:, None], np.arange(n_drones)[None, :], PLANNER_PURPOSE)
+
+
+def decision_uniforms(keys: NDArray[np.uint64], k: int) -> NDArray[np.float64]:
+    """The two uniforms of decision ``k`` (k = 0, 1, ...) of each planner stream, (..., 2).
+
+    Counter k + 1, sub-draws 0 and 1 (counter 0 is the initial phase's): the one definition
+    the engine, the live drone and the replay draw from, so their decisions stay identical.
+    """
+    return np.stack([uniform(keys, k + 1, 0), uniform(keys, k + 1, 1)], -1)

@@ -11,7 +11,14 @@ import math
 import numpy as np
 import pytest
 
-from companion.core.streams import derive_keys, mix64, normal, uniform
+from companion.core.streams import (
+    decision_uniforms,
+    derive_keys,
+    mix64,
+    normal,
+    planner_keys,
+    uniform,
+)
 
 N = 1_000_000
 MASK64 = (1 << 64) - 1
@@ -150,3 +157,13 @@ def test_every_slot_is_in_range(slot: int) -> None:
     u = uniform(keys, 0, slot)
     assert u.min() >= 0.0
     assert u.max() < 1.0
+
+
+def test_decision_k_draws_counter_k_plus_1_after_the_initial_phase() -> None:
+    keys = planner_keys(7, np.arange(3), 2)  # (E, N)
+    u = decision_uniforms(keys, 4)
+    assert u.shape == (3, 2, 2)
+    assert np.array_equal(u[..., 0], uniform(keys, 5, 0))
+    assert np.array_equal(u[..., 1], uniform(keys, 5, 1))
+    # Decision 0 never reuses the initial phase's draw (counter 0).
+    assert not np.array_equal(decision_uniforms(keys, 0)[..., 0], uniform(keys, 0))
