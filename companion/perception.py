@@ -200,7 +200,8 @@ def datagram(
     front: Any,
     schema: int = SCHEMA_VERSION,
 ) -> bytes:
-    """Encode one schema-1 datagram (for senders: tests, tools, the live world)."""
+    """Encode one schema-1 datagram: the one encoder of every sender (the live world, tools,
+    tests). Compact JSON (no spaces), as it goes on the wire in one UDP datagram."""
 
     def tolist(x: Any) -> Any:
         return np.asarray(x, dtype=np.float64).tolist()
@@ -211,4 +212,4 @@ def datagram(
         "drones": tolist(drones) if len(drones) else [],
         "front": [tolist(r) for r in front],
     }
-    return json.dumps(doc, allow_nan=True).encode("utf-8")
+    return json.dumps(doc, allow_nan=True, separators=(",", ":")).encode("utf-8")

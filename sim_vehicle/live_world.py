@@ -2,10 +2,10 @@
 
 ``LiveWorld`` is sans-I/O: ``step(now_s, positions_ned)`` advances obstacles and fire to sim
 time ``now_s``, records collisions from the drones' true positions, and returns the perception
-datagrams that are due (docs/perception.md, schema 1), one per drone, each with that drone's
-own noise. The same draws as episode ``episode_id`` of ``sim_vehicle.episodes`` (the streams
-of ``world.py``): obstacle layout, noise and random walk. The I/O around it (UDP sockets, the
-truth log) lives in ``sim_vehicle.cli``.
+datagrams that are due (docs/perception.md, encoded by ``companion.perception.datagram``), one
+per drone, each with that drone's own noise. The same draws as episode ``episode_id`` of
+``sim_vehicle.episodes`` (the streams of ``world.py``): obstacle layout, noise and random walk.
+The I/O around it (UDP sockets, the truth log) lives in ``sim_vehicle.cli``.
 
 Frames. The world (obstacles, fire, true positions, collisions, the truth log) lives in the
 mission's local frame. Each drone's datagram is in ITS vehicle's local NED frame, the frame of
@@ -20,19 +20,18 @@ perception (``held`` counts what it missed) until ``set_vehicle_origin``.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from companion import perception
 from companion.frames import GeoPoint, LocalFrame
 from companion.mission import Mission
 from sim_vehicle import world
 
 FloatArray = NDArray[np.float64]
-SCHEMA_VERSION = 1
 AIRBORNE_DOWN_M = -0.5  # collisions count only once a drone is off the ground
 
 
@@ -203,16 +202,13 @@ class LiveWorld:
         near_d = np.linalg.norm(ne[others] - ne[i], axis=1) <= self.send_range_m
         shift = self.noise.front[0, i]
         self.seq[i] += 1
-        record = {
-            "schema": SCHEMA_VERSION,
-            "drone_id": drone_id,
-            "seq": self.seq[i],
-            "stamp_s": round(now_s, 6),
-            "obstacles": np.round(frame.to_vehicle(seen_obs[near]), 4).tolist(),
-            "drones": np.round(frame.to_vehicle(seen_drones[near_d]), 4).tolist(),
-            "front": [np.round(frame.to_vehicle(r + shift), 4).tolist() for r in rings],
-        }
-        return json.dumps(record, separators=(",", ":")).encode()
+        # Rounded here (the world's precision), encoded by the companion's own encoder.
+        return perception.datagram(
+            drone_id, self.seq[i], round(now_s, 6),
+            obstacles=np.round(frame.to_vehicle(seen_obs[near]), 4),
+            drones=np.round(frame.to_vehicle(seen_drones[near_d]), 4),
+            front=[np.round(frame.to_vehicle(r + shift), 4) for r in rings],
+        )
 
     def truth(self, now_s: float, positions_ned: FloatArray) -> dict[str, object]:
         """A truth snapshot for the world log."""
