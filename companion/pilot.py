@@ -48,7 +48,7 @@ from companion.core import (
     Action,
     Observation,
     PlannerState,
-    distance_to_segments,
+    all_in_zone,
     initial_state,
     step,
 )
@@ -405,8 +405,7 @@ class Pilot:
 
     def _in_zone(self, p: Percept, cell: FloatArray) -> bool:
         pts = np.concatenate([cell[None, :], p.drones.reshape(-1, 2)], axis=0)[None]
-        d = distance_to_segments(pts, p.front)
-        return bool(np.all(d <= self.mission.fire.safety_margin_m))
+        return bool(all_in_zone(pts, p.front, self.mission.fire.safety_margin_m)[0])
 
     def _decide(self, now_s: float, p: Percept) -> PilotDecision | None:
         assert self.state is not None

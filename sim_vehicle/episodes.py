@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 from companion.core import EXPLORE, PlannerState, initial_state, step
 from companion.core.streams import decision_uniforms, planner_keys, uniform
 from companion.mission import Mission
-from sim_vehicle import world
+from sim_vehicle import metrics, world
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -135,18 +135,19 @@ def run(
             front = world.fire_segments(mission, (t + 1) * period)
 
         if collision_check == "path":
-            near_obs, near_dr = world.min_path_distances(pos0, pos, obstacles0, obstacles)
+            near_obs, near_dr = metrics.min_path_distances(pos0, pos, obstacles0, obstacles)
         else:
-            near_obs, near_dr = world.min_distances(pos, obstacles)
+            near_obs, near_dr = metrics.min_distances(pos, obstacles)
         min_obs[act] = np.minimum(min_obs[act], near_obs)
         min_dr[act] = np.minimum(min_dr[act], near_dr)
-        collided[act] |= (near_obs < radius) | (near_dr < radius)
-        drone_collided[act] |= near_dr < radius
-        inside = world.in_zone(pos, front, margin)
+        hit_drone = metrics.colliding(near_dr, radius)
+        collided[act] |= metrics.colliding(near_obs, radius) | hit_drone
+        drone_collided[act] |= hit_drone
+        inside = metrics.drones_in_zone(pos, front, margin)
         first = inside & ~reached[act]
         t_zone[act] = np.where(first, t + 1, t_zone[act])
         reached[act] |= inside
-        settled[act] = np.where(inside.all(axis=1), settled[act] + 1, 0)
+        settled[act] = np.where(inside.all(axis=1), settled[act] + 1, 0)  # the whole team
         final_pos[act] = pos
         if paths is not None and obs_paths is not None and actions is not None:
             paths[t + 1:, act], obs_paths[t + 1:, act] = pos[None], obstacles[None]
@@ -154,10 +155,10 @@ def run(
 
         done = (settled[act] >= mission.settle_steps) & (t + 1 >= end_earliest)
         if t + 1 == limit:
-            coverage[act] = world.front_coverage(pos, front, sensor_m)
+            coverage[act] = metrics.front_coverage(pos, front, sensor_m)
         elif done.any():
             steps_out[act[done]] = t + 1
-            coverage[act[done]] = world.front_coverage(pos[done], front, sensor_m)
+            coverage[act[done]] = metrics.front_coverage(pos[done], front, sensor_m)
             keep = ~done
             act, pos, obstacles = act[keep], pos[keep], obstacles[keep]
             rows = (np.flatnonzero(keep)[:, None] * n + np.arange(n)[None, :]).reshape(-1)

@@ -29,10 +29,9 @@ from numpy.typing import NDArray
 from companion import perception
 from companion.frames import GeoPoint, LocalFrame
 from companion.mission import Mission
-from sim_vehicle import world
+from sim_vehicle import metrics, world
 
 FloatArray = NDArray[np.float64]
-AIRBORNE_DOWN_M = -0.5  # collisions count only once a drone is off the ground
 
 
 @dataclass(frozen=True, slots=True)
@@ -142,25 +141,16 @@ class LiveWorld:
             self.walk_steps += 1
 
     def _check_collisions(self, now_s: float, pos: FloatArray) -> None:
-        """Truth, every physics step: one vectorised pass, Python only for the contacts."""
+        """Truth, every physics step: one vectorised pass (``metrics``, a batch of one episode),
+        Python only for the contacts. Only drones off the ground count."""
         radius = self.mission.obstacles.collision_radius_m
-        airborne = pos[:, 2] < AIRBORNE_DOWN_M
-        ne = pos[:, :2]
-        if self.m:
-            d_obs = np.linalg.norm(ne[:, None, :] - self.obstacles[0][None, :, :], axis=-1)
-            d_obs[~airborne] = np.inf
-            self.min_obstacle_m = np.minimum(self.min_obstacle_m, d_obs.min(axis=1))
-        else:
-            d_obs = np.full((self.n, 0), np.inf)
-        d_dr = np.linalg.norm(ne[:, None, :] - ne[None, :, :], axis=-1)
-        d_dr[~airborne, :] = np.inf
-        d_dr[:, ~airborne] = np.inf
-        np.fill_diagonal(d_dr, np.inf)
-        if self.n > 1:
-            self.min_drone_m = np.minimum(self.min_drone_m, d_dr.min(axis=1))
+        flying = metrics.airborne(pos[None, :, 2])
+        d_obs, d_dr = metrics.distances(pos[None, :, :2], self.obstacles, flying)
+        self.min_obstacle_m = np.minimum(self.min_obstacle_m, metrics.nearest(d_obs)[0])
+        self.min_drone_m = np.minimum(self.min_drone_m, metrics.nearest(d_dr)[0])
         touching: set[tuple[int, str, int]] = set()
-        for kind, d in (("obstacle", d_obs), ("drone", d_dr)):
-            for i, j in zip(*np.nonzero(d < radius), strict=True):
+        for kind, d in (("obstacle", d_obs[0]), ("drone", d_dr[0])):
+            for i, j in zip(*np.nonzero(metrics.colliding(d, radius)), strict=True):
                 key = (int(i), kind, int(j))
                 touching.add(key)
                 if key not in self._in_contact:  # one event per contact

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.core import Observation, distance_to_segments, ring_segments
+from companion.core import Observation, ring_segments
 from companion.core.actions import UNIT_MOVES
 from companion.core.streams import PLANNER_PURPOSE, derive_keys, normal, uniform
 from companion.mission import Mission
@@ -171,84 +171,3 @@ def observe(
         front=front,
         front_offset=noise.front.reshape(e * n, 2),
     )
-
-
-def min_distances(positions: FloatArray, obstacles: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """True nearest-obstacle and nearest-other-drone distance of each drone, each (E, N)."""
-    n = positions.shape[1]
-    if obstacles.shape[1]:
-        d_obs = np.linalg.norm(positions[:, :, None, :] - obstacles[:, None, :, :], axis=-1)
-        near_obs = d_obs.min(axis=-1)
-    else:
-        near_obs = np.full(positions.shape[:2], np.inf)
-    if n > 1:
-        d_dr = np.linalg.norm(positions[:, :, None, :] - positions[:, None, :, :], axis=-1)
-        d_dr[:, np.arange(n), np.arange(n)] = np.inf
-        near_dr = d_dr.min(axis=-1)
-    else:
-        near_dr = np.full(positions.shape[:2], np.inf)
-    return near_obs, near_dr
-
-
-def _closest_approach(rel0: FloatArray, drel: FloatArray) -> FloatArray:
-    """min over s in [0, 1] of |rel0 + s drel|, over the last axis (the relative motion of two
-    points that move uniformly in a straight line during one step)."""
-    dd = (drel * drel).sum(-1)
-    moving = dd > 0.0
-    s = np.clip(-(rel0 * drel).sum(-1) / np.where(moving, dd, 1.0), 0.0, 1.0)
-    s = np.where(moving, s, 0.0)
-    out: FloatArray = np.linalg.norm(rel0 + s[..., None] * drel, axis=-1)
-    return out
-
-
-def min_path_distances(
-    positions0: FloatArray, positions1: FloatArray, obstacles0: FloatArray,
-    obstacles1: FloatArray,
-) -> tuple[FloatArray, FloatArray]:
-    """As `min_distances`, but over one step's moves instead of at its end: each drone and
-    obstacle goes in a straight line from its place at the decision to the next one, and the
-    closest approach on the way counts (a drone that passes an obstacle between two cells,
-    or swaps cells with a walking one, comes closer than either end shows). Each (E, N)."""
-    n = positions0.shape[1]
-    step = positions1 - positions0  # (E, N, 2)
-    if obstacles0.shape[1]:
-        rel0 = positions0[:, :, None, :] - obstacles0[:, None, :, :]
-        drel = step[:, :, None, :] - (obstacles1 - obstacles0)[:, None, :, :]
-        near_obs = _closest_approach(rel0, drel).min(axis=-1)
-    else:
-        near_obs = np.full(positions0.shape[:2], np.inf)
-    if n > 1:
-        rel0 = positions0[:, :, None, :] - positions0[:, None, :, :]
-        drel = step[:, :, None, :] - step[:, None, :, :]
-        d_dr = _closest_approach(rel0, drel)
-        d_dr[:, np.arange(n), np.arange(n)] = np.inf
-        near_dr = d_dr.min(axis=-1)
-    else:
-        near_dr = np.full(positions0.shape[:2], np.inf)
-    return near_obs, near_dr
-
-
-def in_zone(positions: FloatArray, front: FloatArray, safety_margin_m: float) -> NDArray[np.bool_]:
-    """True when a drone is within R_s of the true fire front, (E, N)."""
-    e, n, _ = positions.shape
-    d = distance_to_segments(positions.reshape(e * n, 1, 2), front).reshape(e, n)
-    out: NDArray[np.bool_] = d <= safety_margin_m
-    return out
-
-
-def front_coverage(
-    positions: FloatArray, front: FloatArray, radius_m: float, samples_per_m: float = 2.0
-) -> FloatArray:
-    """Share of the front's length within radius_m of some drone, per episode (E,)."""
-    seg_len = np.linalg.norm(front[:, 1] - front[:, 0], axis=1)
-    pts, weights = [], []
-    for s, length in enumerate(seg_len):
-        k = max(1, int(np.ceil(length * samples_per_m)))
-        t = (np.arange(k) + 0.5) / k
-        pts.append(front[s, 0] + t[:, None] * (front[s, 1] - front[s, 0]))
-        weights.append(np.full(k, length / k))
-    p = np.concatenate(pts)  # (Q, 2)
-    w = np.concatenate(weights)
-    d = np.linalg.norm(positions[:, :, None, :] - p[None, None, :, :], axis=-1).min(axis=1)
-    out: FloatArray = ((d <= radius_m) * w).sum(axis=-1) / w.sum()
-    return out

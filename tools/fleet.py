@@ -32,8 +32,8 @@ from tqdm import tqdm
 from companion.core import EXPLORE, distance_to_segments, ring_segments
 from companion.log import FAILSAFE_EVENT_KINDS, read_jsonl
 from companion.mission import Mission, MissionError, load
-from sim_vehicle import world
-from sim_vehicle.live_world import AIRBORNE_DOWN_M
+from sim_vehicle import metrics
+from sim_vehicle.metrics import AIRBORNE_DOWN_M
 from tools._ports import free_block
 
 BIN = Path(sys.executable).parent
@@ -164,7 +164,7 @@ def summarise(mission: Mission, out: Path, exit_codes: dict[str, int]) -> dict[s
         pos = np.asarray(last["drones"], dtype=np.float64)[:, :2]
         rings = last.get("front") or header.get("front_t0")
         seg = ring_segments([np.asarray(r) for r in rings])
-        coverage = float(world.front_coverage(pos[None], seg, mission.world.sensor_radius_m)[0])
+        coverage = float(metrics.front_coverage(pos[None], seg, mission.world.sensor_radius_m)[0])
     return {
         "mission": mission.name,
         "drones": drones,

@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from shapely.geometry import Polygon
 
 from companion.log import read_jsonl
-from sim_vehicle.live_world import AIRBORNE_DOWN_M
+from sim_vehicle.metrics import airborne
 
 FloatArray = NDArray[np.float64]
 
@@ -249,8 +249,9 @@ def scene_from_fleet(out_dir: Path) -> tuple[str, Scene]:
     tracks = []
     for rec in truths:
         pos = np.asarray(rec["drones"], dtype=np.float64)
+        flying = airborne(pos[:, 2])
         for i in range(n):
-            if pos[i, 2] < AIRBORNE_DOWN_M:  # airborne: the flown path, not the pad
+            if flying[i]:  # the flown path, not the pad
                 paths[i].append(pos[i, :2].tolist())
         tracks.append(np.asarray(rec["obstacles"], dtype=np.float64).reshape(-1, 2))
     front0 = [np.asarray(r, dtype=np.float64) for r in header["front_t0"]]

@@ -1,7 +1,13 @@
 """The paper's planner: pure numpy, batch-first (leading axis = episodes x drones), no I/O."""
 
 from companion.core.actions import MOVE_ACTIONS, N_ACTIONS, UNIT_MOVES, Action
-from companion.core.geometry import distance_to_segments, points_in_rings, ring_segments
+from companion.core.geometry import (
+    all_in_zone,
+    distance_to_segments,
+    in_zone,
+    points_in_rings,
+    ring_segments,
+)
 from companion.core.planner import (
     EXPLOIT,
     EXPLORE,
@@ -35,11 +41,13 @@ __all__ = [
     "PlannerParams",
     "PlannerState",
     "RewardParams",
+    "all_in_zone",
     "distance_to_segments",
     "eq9",
     "f1_zone",
     "f2_obstacles",
     "f3_drones",
+    "in_zone",
     "initial_state",
     "points_in_rings",
     "potential",

@@ -65,6 +65,25 @@ def distance_to_segments_pb(px: FloatArray, py: FloatArray, segments: FloatArray
     return result
 
 
+def in_zone(points: FloatArray, segments: FloatArray, safety_margin_m: float) -> NDArray[np.bool_]:
+    """Whether each point is in the safety zone: within R_s (``safety_margin_m``) of the front.
+
+    points: (B, P, 2); segments: (S, 2, 2) or (B, S, 2, 2). Returns (B, P). The one statement
+    of the zone rule: the engine, the live drone (``all_in_zone``) and the fleet summary use it.
+    """
+    inside: NDArray[np.bool_] = distance_to_segments(points, segments) <= safety_margin_m
+    return inside
+
+
+def all_in_zone(
+    points: FloatArray, segments: FloatArray, safety_margin_m: float
+) -> NDArray[np.bool_]:
+    """Whether every point of a row is in the safety zone (``in_zone``), (B,): a team is there
+    when all its drones are."""
+    every: NDArray[np.bool_] = np.all(in_zone(points, segments, safety_margin_m), axis=-1)
+    return every
+
+
 def points_in_rings(points: FloatArray, segments: FloatArray) -> NDArray[np.bool_]:
     """Even-odd rule: is each point inside the region bounded by the segments?
 

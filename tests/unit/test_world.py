@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.core import ring_segments
 from companion.mission import FireMotion, Mission, Noise, load, loads
 from sim_vehicle import episodes, world
 
@@ -175,16 +174,6 @@ def test_static_fire_never_moves() -> None:
 # --- accounting ------------------------------------------------------------------------------
 
 
-def test_min_distances_hand_case() -> None:
-    pos = np.array([[[0.0, 0.0], [3.0, 0.0], [3.0, 4.0]]])
-    obstacles = np.array([[[0.0, 0.5], [10.0, 10.0]]])
-    near_obs, near_dr = world.min_distances(pos, obstacles)
-    assert np.allclose(near_obs, [[0.5, math.hypot(3.0, 0.5), math.hypot(3.0, 3.5)]])
-    assert np.allclose(near_dr, [[3.0, 3.0, 4.0]])
-    near_obs, _ = world.min_distances(pos, np.zeros((1, 0, 2)))
-    assert np.all(np.isinf(near_obs))
-
-
 HAND = """
 [mission]
 name = "hand"
@@ -263,48 +252,6 @@ def test_collisions_recounted_from_the_recorded_paths(name: str) -> None:
         assert np.array_equal(res.collided[e], (d_obs < radius) | (d_dr < radius)), e
         assert np.allclose(res.min_obstacle_distance_m[e], d_obs)
     assert res.collided.any()  # the check saw some collisions
-
-
-def test_front_coverage_hand_case() -> None:
-    # A 10 m x 10 m square (40 m of front). A drone on the middle of one side with radius 2
-    # covers 4 m of it: 10 %. Two drones on the same spot count once; one far away adds 0.
-    front = ring_segments([[(0.0, 0.0), (0.0, 10.0), (10.0, 10.0), (10.0, 0.0)]])
-    one = np.array([[[0.0, 5.0]]])
-    assert math.isclose(world.front_coverage(one, front, 2.0)[0], 0.1)
-    both = np.array([[[0.0, 5.0], [0.0, 5.0]], [[0.0, 5.0], [50.0, 50.0]]])
-    assert np.allclose(world.front_coverage(both, front, 2.0), [0.1, 0.1])
-    # At a corner, 2 m along each side: 4 m again; two opposite mid-sides: 20 %.
-    corner = np.array([[[0.0, 0.0]]])
-    assert math.isclose(world.front_coverage(corner, front, 2.0)[0], 0.1)
-    two = np.array([[[0.0, 5.0], [10.0, 5.0]]])
-    assert math.isclose(world.front_coverage(two, front, 2.0)[0], 0.2)
-    assert world.front_coverage(np.array([[[50.0, 50.0]]]), front, 2.0)[0] == 0.0
-
-
-def test_path_distances_see_what_passes_between_the_cells() -> None:
-    p0 = np.array([[[0.0, 0.0], [2.0, 4.0]]])
-    p1 = np.array([[[2.0, 0.0], [0.0, 4.0]]])
-    static = np.array([[[1.0, 0.5]]])  # beside the first drone's move, half-way
-    near_obs, near_dr = world.min_path_distances(p0, p1, static, static)
-    end_obs, _ = world.min_distances(p1, static)
-    assert near_obs[0, 0] == pytest.approx(0.5)
-    assert end_obs[0, 0] == pytest.approx(np.hypot(1.0, 0.5))
-    assert near_dr[0, 0] == pytest.approx(4.0)  # parallel-ish: never closer than 4 m apart
-
-
-def test_path_distances_catch_a_swap_of_cells() -> None:
-    drones0 = np.array([[[0.0, 0.0], [2.0, 0.0]]])
-    drones1 = drones0[:, ::-1].copy()  # the two drones trade places
-    walker0 = np.array([[[0.0, 2.0]]])
-    walker1 = np.array([[[0.0, 0.0]]])  # walks onto the first drone's old cell as it leaves
-    near_obs, near_dr = world.min_path_distances(drones0, drones1, walker0, walker1)
-    assert near_dr[0].tolist() == pytest.approx([0.0, 0.0])
-    assert world.min_distances(drones1, walker1)[1][0].tolist() == pytest.approx([2.0, 2.0])
-    # drone at (2s, 0), walker at (0, 2 - 2s): closest at s = 1/2, sqrt(2) apart
-    assert near_obs[0, 0] == pytest.approx(np.sqrt(2.0))
-    still0 = np.array([[[5.0, 5.0], [9.0, 9.0]]])
-    near_obs, near_dr = world.min_path_distances(still0, still0, walker0, walker0)
-    assert near_obs[0].tolist() == pytest.approx(world.min_distances(still0, walker0)[0][0])
 
 
 def test_path_checking_only_adds_collisions_on_the_same_flights() -> None:
