@@ -15,7 +15,6 @@ import argparse
 import contextlib
 import ctypes
 import json
-import math
 import os
 import signal
 import socket
@@ -26,14 +25,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from tqdm import tqdm
 
-from companion.core import EXPLORE, distance_to_segments, ring_segments
-from companion.log import FAILSAFE_EVENT_KINDS, read_jsonl
-from companion.mission import Mission, MissionError, load
-from sim_vehicle import metrics
-from sim_vehicle.metrics import AIRBORNE_DOWN_M
+from companion.mission import MissionError, load
+from sim_vehicle.summary import summarise
 from tools._ports import free_block
 
 BIN = Path(sys.executable).parent
@@ -100,79 +95,6 @@ def _count_lines(path: Path) -> int:
             return sum(1 for _ in f)
     except OSError:
         return 0
-
-
-def summarise(mission: Mission, out: Path, exit_codes: dict[str, int]) -> dict[str, Any]:
-    """summary.json from the world's truth log and each companion's decisions log."""
-    records = read_jsonl(out / "world.jsonl", skip_bad=True, missing_ok=True)
-    header = next((r for r in records if r.get("event") == "header"), {})
-    truths = [r for r in records if r.get("event") == "truth"]
-    collisions = [r for r in records if r.get("event") == "collision"]
-    margin = mission.fire.safety_margin_m
-    ids = [d.id for d in mission.drones]
-    n = len(ids)
-    reached_t: list[float | None] = [None] * n
-    airborne_from: list[float | None] = [None] * n
-    min_obs = np.full(n, np.inf)
-    min_dr = np.full(n, np.inf)
-    seg0 = ring_segments([np.asarray(r) for r in header["front_t0"]]) if header else None
-    for rec in truths:
-        t = rec["t_s"]
-        pos = np.asarray(rec["drones"], dtype=np.float64)
-        # A static fire is only in the header; a moving one is in every snapshot.
-        seg = ring_segments([np.asarray(r) for r in rec["front"]]) if "front" in rec else seg0
-        d_front = distance_to_segments(pos[:, None, :2], seg)[:, 0]
-        obst = np.asarray(rec["obstacles"], dtype=np.float64).reshape(-1, 2)
-        for i in range(n):
-            if pos[i, 2] >= AIRBORNE_DOWN_M:  # on the ground
-                continue
-            if airborne_from[i] is None:
-                airborne_from[i] = t
-            if reached_t[i] is None and d_front[i] <= margin:
-                reached_t[i] = t
-            if obst.size:
-                min_obs[i] = min(min_obs[i], float(np.linalg.norm(obst - pos[i, :2], axis=1).min()))
-            others = [j for j in range(n) if j != i and pos[j, 2] < AIRBORNE_DOWN_M]
-            if others:
-                min_dr[i] = min(min_dr[i], float(
-                    np.linalg.norm(pos[others, :2] - pos[i, :2], axis=1).min()))
-    drones: dict[str, Any] = {}
-    for i, did in enumerate(ids):
-        decisions = read_jsonl(out / did / "decisions.jsonl", skip_bad=True, missing_ok=True)
-        made = [d for d in decisions if d.get("record") == "decision"]
-        explored = sum(1 for d in made if d.get("phase") == EXPLORE)
-        failsafes = [d for d in decisions if d.get("record") == "event"
-                     and d.get("kind") in FAILSAFE_EVENT_KINDS]
-        t0 = airborne_from[i]
-        drones[did] = {
-            "reached_zone": reached_t[i] is not None,
-            "time_to_zone_s": None if reached_t[i] is None or t0 is None
-            else round(reached_t[i] - t0, 2),
-            "collisions": sum(1 for c in collisions if c["drone"] == did),
-            "min_obstacle_distance_m": None if not math.isfinite(min_obs[i])
-            else round(float(min_obs[i]), 3),
-            "min_drone_distance_m": None if not math.isfinite(min_dr[i])
-            else round(float(min_dr[i]), 3),
-            "failsafes": len(failsafes),
-            "decisions": len(made),
-            "exploration_share": round(explored / len(made), 3) if made else 0.0,
-            "exit_code": exit_codes.get(did),
-        }
-    coverage = 0.0
-    if truths:
-        last = truths[-1]
-        pos = np.asarray(last["drones"], dtype=np.float64)[:, :2]
-        rings = last.get("front") or header.get("front_t0")
-        seg = ring_segments([np.asarray(r) for r in rings])
-        coverage = float(metrics.front_coverage(pos[None], seg, mission.world.sensor_radius_m)[0])
-    return {
-        "mission": mission.name,
-        "drones": drones,
-        "success": all(d["reached_zone"] and d["collisions"] == 0 for d in drones.values()),
-        "front_coverage": round(coverage, 3),
-        "sensor_radius_m": mission.world.sensor_radius_m,
-        "sim_duration_s": truths[-1]["t_s"] if truths else 0.0,
-    }
 
 
 def _table(summary: dict[str, Any]) -> str:

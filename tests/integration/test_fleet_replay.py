@@ -51,6 +51,7 @@ def test_summary_agrees_with_the_logs(fleet_run: Path) -> None:
     world = read_jsonl(fleet_run / "world.jsonl")
     truths = [r for r in world if r["event"] == "truth"]
     collisions = [r for r in world if r["event"] == "collision"]
+    [end] = [r for r in world if r["event"] == "end"]
     seg = ring_segments([np.asarray(r) for r in mission.fire.rings])
     assert set(summary["drones"]) == {"a", "b"}
     for i, (did, d) in enumerate(summary["drones"].items()):
@@ -67,7 +68,10 @@ def test_summary_agrees_with_the_logs(fleet_run: Path) -> None:
         assert records[-1]["record"] == "end"  # the companion finished its mission
         assert d["failsafes"] == sum(1 for r in records if r["record"] == "event"
                                      and r["kind"] in FAILSAFE_EVENT_KINDS)
-        # Minimum distances while airborne, recomputed from the truth log independently.
+        # Minimum distances: the world's own per-step minima, as its end record has them.
+        assert d["min_obstacle_distance_m"] == end["min_obstacle_distance_m"][i]
+        assert d["min_drone_distance_m"] == end["min_drone_distance_m"][i]
+        # The 2 Hz snapshots, recomputed independently, can only have missed closer moments.
         flying = [r for r in truths if r["drones"][i][2] < -0.5]
         obs_m = min(float(np.linalg.norm(np.asarray(r["obstacles"])[:, :2]
                                          - np.asarray(r["drones"][i][:2]), axis=1).min())
@@ -75,9 +79,9 @@ def test_summary_agrees_with_the_logs(fleet_run: Path) -> None:
         other = [j for j in range(len(summary["drones"])) if j != i]
         drone_m = min(float(np.linalg.norm(np.asarray(r["drones"])[other, :2]
                                            - np.asarray(r["drones"][i][:2]), axis=1).min())
-                      for r in flying)
-        assert d["min_obstacle_distance_m"] == pytest.approx(obs_m, abs=1e-3)
-        assert d["min_drone_distance_m"] == pytest.approx(drone_m, abs=1e-3)
+                      for r in flying if all(r["drones"][j][2] < -0.5 for j in other))
+        assert d["min_obstacle_distance_m"] <= obs_m + 1e-3
+        assert d["min_drone_distance_m"] <= drone_m + 1e-3
         assert d["time_to_zone_s"] is not None
         assert 0.0 < d["time_to_zone_s"] < summary["sim_duration_s"]
     assert summary["success"] == all(
