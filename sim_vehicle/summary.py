@@ -75,7 +75,7 @@ def summarise(mission: Mission, out: Path, exit_codes: dict[str, int] | None = N
     header = next((r for r in records if r.get("event") == "header"), {})
     truths = [r for r in records if r.get("event") == "truth"] if header else []
     collisions = [r for r in records if r.get("event") == "collision"]
-    end = next((r for r in reversed(records) if r.get("event") == "end"), {})
+    end: dict[str, Any] = next((r for r in reversed(records) if r.get("event") == "end"), {})
     ids = [d.id for d in mission.drones]
     n = len(ids)
     reached_s, airborne_from_s = _zone_times(truths, header, n, mission.fire.safety_margin_m)

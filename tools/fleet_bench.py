@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from companion.log import LogError, read_jsonl
-from tools.replay import read_tlog
+from companion.replay import read_tlog
 
 PX4_OFFBOARD = 6 << 16
 SETPOINT_HZ = 20.0

@@ -3,11 +3,9 @@
     python -m tools.replay LOGDIR [--mission FILE]
 
 LOGDIR is one drone's mission log (``companion run --log``): ``decisions.jsonl``,
-``perception.jsonl``, ``vehicle.tlog``. For decision k the replay takes the observation the
-drone received (``perception.jsonl``, matched by the datagram's seq), the cell the planner
-stood on (decision 0: the logged hover cell; then the previous decision's target after the
-geofence clamp), and the draws of the mission's planner stream at counter k + 1; it runs
-``companion.core.step`` from the initial state and compares phase, action, Q, p0 and target.
+``perception.jsonl``, ``vehicle.tlog``. The replay itself is ``companion.replay``: each
+decision re-run from the observation the drone received, its cell and its stream's draws, and
+compared (phase, action, Q, p0, target). This is its command line.
 
 Exit 0: every decision reproduced exactly. Exit 1: the first divergence (decision number,
 time, expected, got). Exit 2: a missing, truncated or corrupt log, said in one line, including
@@ -19,217 +17,14 @@ failsafes.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
-import math
-import struct
 import sys
 import time
-from collections import Counter
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
-import numpy as np
-
-from companion.core import EXPLORE, Observation, initial_state, ring_segments, step
-from companion.core.actions import Action
-from companion.core.streams import decision_uniforms, planner_keys, uniform
-from companion.log import FAILSAFE_EVENT_KINDS, LogError, read_jsonl
-from companion.mission import Mission, MissionError, load
-from companion.wire.codec import Codec
-
-MAV_AUTOPILOT_INVALID = 8
-
-
-@dataclass(frozen=True, slots=True)
-class Divergence:
-    k: int
-    time_s: float
-    field: str
-    expected: Any
-    got: Any
-
-
-def _arr(x: Any, shape_tail: tuple[int, ...]) -> np.ndarray:
-    a = np.asarray(x if x is not None else [], dtype=np.float64)
-    return a.reshape((-1, *shape_tail)) if a.size else np.zeros((0, *shape_tail))
-
-
-def _perception_by_seq(records: list[dict[str, Any]]) -> dict[int, dict[str, Any]]:
-    """seq -> the observation fields as received (the raw datagram when it was logged)."""
-    out: dict[int, dict[str, Any]] = {}
-    for rec in records:
-        doc = rec
-        raw = rec.get("datagram", rec.get("raw"))
-        if isinstance(raw, dict):
-            doc = raw
-        elif isinstance(raw, str):
-            try:
-                doc = json.loads(raw)
-            except json.JSONDecodeError:
-                continue  # a rejected datagram: it never fed a decision
-        if not isinstance(doc, dict) or not isinstance(doc.get("seq"), int):
-            continue
-        if rec.get("accepted") is False:
-            continue
-        out.setdefault(doc["seq"], doc)
-    return out
-
-
-def replay(mission: Mission, drone_id: str, decisions: list[dict[str, Any]],
-           perception: list[dict[str, Any]]) -> tuple[int, Divergence | None]:
-    """Re-run every decision. Returns (number checked, first divergence or None)."""
-    index = mission.drone_index(drone_id)
-    key = planner_keys(mission.seed, np.array([0]), len(mission.drones))[0, index]
-    keys = np.asarray([key])
-    params = mission.planner
-    by_seq = _perception_by_seq(perception)
-    made = [d for d in decisions if d.get("record", "decision") == "decision" and "k" in d]
-    if not made:
-        return 0, None
-    start = next((d for d in decisions if d.get("record") == "start"), {})
-    u0 = uniform(keys, 0)
-    if "initial_u" in start and float(start["initial_u"]) != float(u0[0]):
-        return 0, Divergence(0, math.nan, "initial_u", float(u0[0]), start["initial_u"])
-    cell = _arr(start.get("initial_position", made[0]["observation"]["position"]), (2,))[0]
-    state = initial_state(params, cell[None, :], u0)
-    if "initial_phase" in start and int(state.phase[0]) != int(start["initial_phase"]):
-        return 0, Divergence(0, math.nan, "initial_phase", int(state.phase[0]),
-                             start["initial_phase"])
-    for n, rec in enumerate(made):
-        k, t = int(rec["k"]), float(rec.get("time_s", math.nan))
-        if k != n:
-            return n, Divergence(n, t, "k", n, k)
-        logged_pos = _arr(rec["observation"]["position"], (2,))[0]
-        if not np.array_equal(logged_pos, cell):
-            return n, Divergence(k, t, "position", cell.tolist(), logged_pos.tolist())
-        seq = rec.get("perception", {}).get("seq")
-        doc = by_seq.get(seq) if seq is not None else None
-        if doc is None:
-            return n, Divergence(k, t, "perception", f"seq {seq} in perception.jsonl", "absent")
-        obstacles = _arr(doc["obstacles"], (2,))
-        drones = _arr(doc["drones"], (2,))
-        rings = [np.asarray(r, dtype=np.float64) for r in doc["front"]]
-        obs = Observation(
-            position=cell[None, :],
-            obstacles=obstacles[None], obstacle_mask=np.ones((1, len(obstacles)), bool),
-            drones=drones[None], drone_mask=np.ones((1, len(drones)), bool),
-            front=ring_segments(rings),
-        )
-        u = decision_uniforms(keys, k)
-        logged_u = np.asarray(rec.get("u", u[0]), dtype=np.float64)
-        if not np.array_equal(logged_u, u[0]):
-            return n, Divergence(k, t, "u", u[0].tolist(), logged_u.tolist())
-        state, dec = step(params, state, obs, u)
-        checks = [
-            ("phase", int(dec.phase[0]), int(rec["phase"])),
-            ("action", Action(int(dec.action[0])).name, str(rec["action"])),
-            ("q", dec.q[0].tolist(), [float(x) for x in rec["q"]]),
-            ("p0", float(dec.p0[0]), float(rec["p0"])),
-            ("target_raw", dec.target[0].tolist(), [float(x) for x in rec["target_raw"]]),
-        ]
-        for name, expected, got in checks:
-            if expected != got:
-                return n, Divergence(k, t, name, expected, got)
-        cell = _arr(rec["target"], (2,))[0]  # after the geofence clamp, as flown
-    return len(made), None
-
-
-# --- the tlog ------------------------------------------------------------------------------
-
-
-def read_tlog(path: Path) -> list[tuple[float, Any]]:
-    """(unix time s, message) for every frame; LogError on a truncated or corrupt file."""
-    if not path.exists():
-        raise LogError(f"{path}: missing")
-    data = path.read_bytes()
-    codec = Codec(255, 190)
-    out: list[tuple[float, Any]] = []
-    pos = 0
-    while pos < len(data):
-        if len(data) - pos < 8 + 12:
-            raise LogError(f"{path}: truncated at byte {pos} (a frame header is cut)")
-        (t_us,) = struct.unpack_from(">Q", data, pos)
-        start = pos + 8
-        if data[start] != 0xFD:
-            raise LogError(f"{path}: corrupt at byte {start} (no MAVLink 2 frame start)")
-        length = data[start + 1]
-        signed = data[start + 2] & 0x01
-        end = start + 12 + length + (13 if signed else 0)
-        if end > len(data):
-            raise LogError(f"{path}: truncated at byte {pos} (the last frame is cut)")
-        msgs = codec.feed(data[start:end])
-        if len(msgs) != 1:
-            raise LogError(f"{path}: corrupt frame at byte {start} (bad CRC or unknown id)")
-        out.append((t_us * 1e-6, msgs[0]))
-        pos = end
-    return out
-
-
-#: How much earlier than the decisions log's end record the tlog may stop (wall seconds):
-#: the companion records the end, then closes the link within a few hundred milliseconds.
-TLOG_END_SLACK_S = 2.0
-
-
-def completeness(decisions: list[dict[str, Any]], frames: list[tuple[float, Any]],
-                 logdir: Path) -> str | None:
-    """Why the log is incomplete, or None. Every exit path of the companion writes an ``end``
-    record last; the tlog, cut at a frame boundary, is caught by its last frame's time."""
-    if not any(d.get("record") == "end" for d in decisions):
-        return (f"{logdir}/decisions.jsonl ends without its end record: the log is cut, or "
-                "the companion died before writing it")
-    start = next((d for d in decisions if d.get("record") == "start"), None)
-    end = next(d for d in reversed(decisions) if d.get("record") == "end")
-    try:
-        end_unix_s = (float(start["unix_time_s"]) + float(end["time_s"])
-                      - float(start["time_s"])) if start is not None else None
-    except (KeyError, TypeError, ValueError):
-        end_unix_s = None
-    if end_unix_s is not None and frames and frames[-1][0] < end_unix_s - TLOG_END_SLACK_S:
-        return (f"{logdir}/vehicle.tlog stops {end_unix_s - frames[-1][0]:.1f} s before the "
-                "mission's end record: the tlog is truncated")
-    return None
-
-
-def flight_summary(frames: list[tuple[float, Any]], decisions: list[dict[str, Any]],
-                   vehicle_system_id: int) -> dict[str, Any]:
-    ours = [(t, m) for t, m in frames if m.get_srcSystem() == vehicle_system_id]
-    times = [t for t, _ in frames]
-    distance = 0.0
-    last = None
-    modes: list[tuple[float, int]] = []
-    failsafe_texts = []
-    for t, m in ours:
-        kind = m.get_type()
-        if kind == "LOCAL_POSITION_NED":
-            p = np.array([m.x, m.y, m.z])
-            if last is not None:
-                distance += float(np.linalg.norm(p - last))
-            last = p
-        elif kind == "HEARTBEAT" and m.autopilot != MAV_AUTOPILOT_INVALID:
-            if not modes or modes[-1][1] != m.custom_mode:
-                modes.append((t, int(m.custom_mode)))
-        elif kind == "STATUSTEXT":
-            text = m.text if isinstance(m.text, str) else bytes(m.text).decode(errors="replace")
-            if m.severity <= 4 or "failsafe" in text.lower():  # WARNING or worse
-                failsafe_texts.append(text.rstrip("\x00"))
-    made = [d for d in decisions if "k" in d and "phase" in d]
-    phases = Counter("S1" if d["phase"] == EXPLORE else "S2" for d in made)
-    events = [d for d in decisions if d.get("record") == "event"]
-    return {
-        "duration_s": round(times[-1] - times[0], 3) if times else 0.0,
-        "frames": len(frames),
-        "distance_flown_m": round(distance, 2),
-        "decisions": len(made),
-        "decisions_by_phase": dict(phases),
-        "mode_changes": max(0, len(modes) - 1),
-        # The companion's failsafes, counted as tools.fleet counts them; the autopilot's own
-        # warnings (STATUSTEXT WARNING or worse) beside them.
-        "failsafes": sum(1 for e in events if e.get("kind") in FAILSAFE_EVENT_KINDS),
-        "autopilot_warnings": len(failsafe_texts),
-        "warnings": failsafe_texts[:10],
-    }
+from companion.log import LogError
+from companion.mission import MissionError
+from companion.replay import completeness, flight_summary, open_log, replay
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -238,40 +33,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mission", type=Path, help="default: the mission named in the log")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
-    logdir: Path = args.logdir
     try:
-        meta_path = logdir / "meta.json"
-        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
-        mission_path = args.mission or meta.get("mission_path")
-        drone_id = meta.get("drone_id")
-        decisions = read_jsonl(logdir / "decisions.jsonl")
-        header = next((d for d in decisions if d.get("record") in ("start", "header")), {})
-        mission_path = mission_path or header.get("mission_path")
-        drone_id = drone_id or header.get("drone_id")
-        if not mission_path or not drone_id:
-            raise LogError(f"{logdir}: the log names no mission or drone; pass --mission")
-        mission = load(mission_path)
-        flown_sha = header.get("mission_sha256")
-        if flown_sha and hashlib.sha256(Path(mission_path).read_bytes()).hexdigest() != flown_sha:
-            print(f"replay: warning: {mission_path} is not the file the drone flew (its SHA-256 "
-                  "differs); decisions may diverge", file=sys.stderr)
-        perception = read_jsonl(logdir / "perception.jsonl")
-        frames = read_tlog(logdir / "vehicle.tlog")
+        log = open_log(args.logdir, args.mission)
     except (LogError, MissionError, KeyError, ValueError, OSError) as exc:
         print(f"replay: {exc}", file=sys.stderr)
         return 2
+    if not log.mission_as_flown:
+        print(f"replay: warning: {log.mission_path} is not the file the drone flew (its "
+              "SHA-256 differs); decisions may diverge", file=sys.stderr)
     try:
-        checked, div = replay(mission, drone_id, decisions, perception)
+        checked, div = replay(log.mission, log.drone_id, log.decisions, log.perception)
     except (LookupError, TypeError, ValueError, AttributeError) as exc:
-        print(f"replay: {logdir}/decisions.jsonl: a decision record is malformed ({exc!r})",
+        print(f"replay: {log.logdir}/decisions.jsonl: a decision record is malformed ({exc!r})",
               file=sys.stderr)
         return 2
-    cut = completeness(decisions, frames, logdir)
-    summary = flight_summary(frames, decisions, mission.drone(drone_id).system_id)
+    cut = completeness(log.decisions, log.frames, log.logdir)
+    summary = flight_summary(log.frames, log.decisions, log.mission.drone(log.drone_id).system_id)
     replay_s = time.perf_counter() - t_start
     summary["replay_s"] = round(replay_s, 3)
     summary["speed_vs_real_time"] = round(summary["duration_s"] / replay_s, 1) if replay_s else 0
-    print(json.dumps({"drone": drone_id, **summary}, indent=2))
+    print(json.dumps({"drone": log.drone_id, **summary}, indent=2))
     if div is not None:
         print(f"replay: decision {div.k} at t={div.time_s:.3f} s diverges in {div.field}: "
               f"expected {div.expected}, got {div.got}", file=sys.stderr)
