@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -90,3 +91,33 @@ def origin_from_home(home: GeoPoint, x_m: float, y_m: float, z_m: float) -> GeoP
         guess = guess + miss
         origin = about_home.to_geo(PositionNed(guess[0], guess[1], 0.0))
     return GeoPoint(origin.lat_deg, origin.lon_deg, alt)
+
+
+class Geodetic(Protocol):
+    """Anything with a latitude, longitude and AMSL altitude (a GeoPoint, the link's
+    GlobalOrigin)."""
+
+    @property
+    def lat_deg(self) -> float: ...
+    @property
+    def lon_deg(self) -> float: ...
+    @property
+    def alt_amsl_m(self) -> float: ...
+
+
+def vehicle_origin(
+    origin: Geodetic | None, home: Geodetic | None,
+    home_ned: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> GeoPoint | None:
+    """The vehicle's local origin, the point its LOCAL_POSITION_NED is about; None while unknown.
+
+    GPS_GLOBAL_ORIGIN (``origin``, the EKF origin) when it is known. Else HOME_POSITION: its
+    point (``home``) lies at its own local ``home_ned`` = (x, y, z), so the origin is the point
+    from which home is there (``origin_from_home``), not home itself. The one rule for the
+    companion (its frame map) and the world (perception in each vehicle's frame).
+    """
+    if origin is not None:
+        return GeoPoint(origin.lat_deg, origin.lon_deg, origin.alt_amsl_m)
+    if home is not None:
+        return origin_from_home(GeoPoint(home.lat_deg, home.lon_deg, home.alt_amsl_m), *home_ned)
+    return None

@@ -27,20 +27,15 @@ import time
 from typing import Any
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.frames import GeoPoint, origin_from_home
+from companion.frames import GeoPoint, vehicle_origin
 from companion.mission import Mission
 from companion.transport import Transport, open_transport
 from companion.wire.codec import Codec
 
 WORLD_SYSTEM_ID = 250
 WORLD_COMPONENT_ID = 196
-MSG_LOCAL_POSITION_NED = 32
-MSG_GLOBAL_POSITION_INT = 33
-MSG_GPS_GLOBAL_ORIGIN = 49
-MSG_HOME_POSITION = 242
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
 STREAM_INTERVAL_US = 50_000.0  # 20 Hz
 REQUEST_EVERY_S = 2.0
 
@@ -54,18 +49,22 @@ class VehicleTrack:
         self.frame = mission.frame  # None: a local mission
         self.position = np.array([drone.start[0], drone.start[1], 0.0])
         self.gps_origin: GeoPoint | None = None
-        self.home_origin: GeoPoint | None = None
+        self.home: GeoPoint | None = None
+        self.home_ned = (0.0, 0.0, 0.0)  # HOME_POSITION's x, y, z: home lies there
+        # Worked out when an origin message comes, not per reading: from HOME_POSITION it is
+        # an iterative fit, and the world asks for the origins every physics step.
+        self._origin: GeoPoint | None = None
         self.last_rx_s = -math.inf
         self.streaming = False
 
     @property
     def origin(self) -> tuple[GeoPoint, str] | None:
-        """The vehicle's local origin and where it came from, None while unknown."""
-        if self.gps_origin is not None:
-            return self.gps_origin, "GPS_GLOBAL_ORIGIN"
-        if self.home_origin is not None:
-            return self.home_origin, "HOME_POSITION"
-        return None
+        """The vehicle's local origin (``companion.frames.vehicle_origin``) and the message it
+        came from, None while unknown."""
+        if self._origin is None:
+            return None
+        return self._origin, (
+            "GPS_GLOBAL_ORIGIN" if self.gps_origin is not None else "HOME_POSITION")
 
     def on_message(self, msg: Any, now_s: float) -> None:
         if msg.get_srcSystem() != self.system_id:
@@ -74,10 +73,12 @@ class VehicleTrack:
         if kind == "GPS_GLOBAL_ORIGIN":
             self.gps_origin = GeoPoint(int(msg.latitude) / 1e7, int(msg.longitude) / 1e7,
                                        int(msg.altitude) / 1000.0)
+            self._origin = vehicle_origin(self.gps_origin, self.home, self.home_ned)
         elif kind == "HOME_POSITION":
-            home = GeoPoint(int(msg.latitude) / 1e7, int(msg.longitude) / 1e7,
-                            int(msg.altitude) / 1000.0)
-            self.home_origin = origin_from_home(home, float(msg.x), float(msg.y), float(msg.z))
+            self.home = GeoPoint(int(msg.latitude) / 1e7, int(msg.longitude) / 1e7,
+                                 int(msg.altitude) / 1000.0)
+            self.home_ned = (float(msg.x), float(msg.y), float(msg.z))
+            self._origin = vehicle_origin(self.gps_origin, self.home, self.home_ned)
         elif kind == "GLOBAL_POSITION_INT" and self.frame is not None:
             if msg.lat == 0 and msg.lon == 0:
                 return  # no global estimate yet
@@ -108,18 +109,24 @@ class _Feed:
 
     def heartbeat_and_requests(self) -> None:
         mav = self.codec.mav
-        self.send(mav.heartbeat_encode(18, 8, 0, 0, 4))  # ONBOARD_CONTROLLER, INVALID, ACTIVE
+        self.send(mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                       mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                       mavlink.MAV_STATE_ACTIVE))
         t = self.track
         stale = time.monotonic() - t.last_rx_s > REQUEST_EVERY_S
         if not t.streaming or stale:
-            for msg_id in (MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT):
+            for msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                           mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT):
                 self.send(mav.command_long_encode(
-                    self.system_id, 1, MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                    self.system_id, mavlink.MAV_COMP_ID_AUTOPILOT1,
+                    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                     msg_id, STREAM_INTERVAL_US, 0, 0, 0, 0, 0))
         if t.gps_origin is None:  # ArduPilot sends it only when asked (or when it is set)
-            for msg_id in (MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION):
+            for msg_id in (mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
+                           mavlink.MAVLINK_MSG_ID_HOME_POSITION):
                 self.send(mav.command_long_encode(
-                    self.system_id, 1, MAV_CMD_REQUEST_MESSAGE, 0, msg_id, 0, 0, 0, 0, 0, 0))
+                    self.system_id, mavlink.MAV_COMP_ID_AUTOPILOT1,
+                    mavlink.MAV_CMD_REQUEST_MESSAGE, 0, msg_id, 0, 0, 0, 0, 0, 0))
 
 
 class TelemetryPositions:

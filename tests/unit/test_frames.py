@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from pyproj import Geod
 
-from companion.frames import GeoPoint, LocalFrame, PositionNed
+from companion.frames import GeoPoint, LocalFrame, PositionNed, origin_from_home, vehicle_origin
 
 GEOD = Geod(ellps="WGS84")
 ORIGINS = [GeoPoint(47.3977, 8.5456, 488.0), GeoPoint(-33.9, 151.2, 20.0), GeoPoint(0.0, 0.0)]
@@ -80,3 +80,18 @@ def test_array_conversions_match_the_scalar_ones() -> None:
     latlon = frame.ne_to_latlon(ne)
     np.testing.assert_allclose(latlon[:, 0], lat, rtol=0, atol=1e-11)  # ~1 micrometre
     np.testing.assert_allclose(latlon[:, 1], lon, rtol=0, atol=1e-11)
+
+
+def test_the_vehicle_origin_is_gps_global_origin_else_where_home_puts_it() -> None:
+    from companion.wire.link import GlobalOrigin
+
+    ekf = GlobalOrigin(47.3977, 8.5456, 488.0, "GPS_GLOBAL_ORIGIN")
+    home = GeoPoint(47.3979, 8.5450, 490.0)
+    assert vehicle_origin(ekf, home, (10.0, -20.0, -2.0)) == GeoPoint(47.3977, 8.5456, 488.0)
+    got = vehicle_origin(None, home, (10.0, -20.0, -2.0))
+    assert got == origin_from_home(home, 10.0, -20.0, -2.0)
+    assert got is not None
+    at_home = LocalFrame(got).to_ned(home)  # home lies at its own x, y, z about the origin
+    assert (at_home.north_m, at_home.east_m) == pytest.approx((10.0, -20.0), abs=1e-5)
+    assert vehicle_origin(None, home) == home  # home at (0, 0, 0): the origin is home
+    assert vehicle_origin(None, None, (1.0, 2.0, 3.0)) is None
