@@ -26,7 +26,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.core import EXPLORE, Observation, initial_state, ring_segments, step
 from companion.core.actions import Action
@@ -40,7 +39,7 @@ from companion.log import (
     read_jsonl,
 )
 from companion.mission import Mission, load
-from companion.wire.codec import Codec
+from companion.wire.codec import Codec, dialect
 
 
 @dataclass(frozen=True, slots=True)
@@ -250,7 +249,7 @@ def flight_summary(frames: list[tuple[float, Any]], decisions: list[dict[str, An
             if last is not None:
                 distance += float(np.linalg.norm(p - last))
             last = p
-        elif kind == "HEARTBEAT" and m.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
+        elif kind == "HEARTBEAT" and m.autopilot != dialect.MAV_AUTOPILOT_INVALID:
             if not modes or modes[-1][1] != m.custom_mode:
                 modes.append((t, int(m.custom_mode)))
         elif kind == "STATUSTEXT":

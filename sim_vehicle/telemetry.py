@@ -27,12 +27,11 @@ import time
 from typing import Any
 
 import numpy as np
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.frames import GeoPoint, vehicle_origin
 from companion.mission import Mission
 from companion.transport import Transport, open_transport
-from companion.wire.codec import Codec
+from companion.wire.codec import Codec, dialect
 
 WORLD_SYSTEM_ID = 250
 WORLD_COMPONENT_ID = 196
@@ -109,24 +108,24 @@ class _Feed:
 
     def heartbeat_and_requests(self) -> None:
         mav = self.codec.mav
-        self.send(mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
-                                       mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                       mavlink.MAV_STATE_ACTIVE))
+        self.send(mav.heartbeat_encode(dialect.MAV_TYPE_ONBOARD_CONTROLLER,
+                                       dialect.MAV_AUTOPILOT_INVALID, 0, 0,
+                                       dialect.MAV_STATE_ACTIVE))
         t = self.track
         stale = time.monotonic() - t.last_rx_s > REQUEST_EVERY_S
         if not t.streaming or stale:
-            for msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-                           mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT):
+            for msg_id in (dialect.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                           dialect.MAVLINK_MSG_ID_GLOBAL_POSITION_INT):
                 self.send(mav.command_long_encode(
-                    self.system_id, mavlink.MAV_COMP_ID_AUTOPILOT1,
-                    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                    self.system_id, dialect.MAV_COMP_ID_AUTOPILOT1,
+                    dialect.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                     msg_id, STREAM_INTERVAL_US, 0, 0, 0, 0, 0))
         if t.gps_origin is None:  # ArduPilot sends it only when asked (or when it is set)
-            for msg_id in (mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
-                           mavlink.MAVLINK_MSG_ID_HOME_POSITION):
+            for msg_id in (dialect.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
+                           dialect.MAVLINK_MSG_ID_HOME_POSITION):
                 self.send(mav.command_long_encode(
-                    self.system_id, mavlink.MAV_COMP_ID_AUTOPILOT1,
-                    mavlink.MAV_CMD_REQUEST_MESSAGE, 0, msg_id, 0, 0, 0, 0, 0, 0))
+                    self.system_id, dialect.MAV_COMP_ID_AUTOPILOT1,
+                    dialect.MAV_CMD_REQUEST_MESSAGE, 0, msg_id, 0, 0, 0, 0, 0, 0))
 
 
 class TelemetryPositions:

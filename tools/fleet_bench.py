@@ -27,10 +27,13 @@ import numpy as np
 
 from companion.log import LogError, read_jsonl
 from companion.replay import read_tlog
+from companion.wire.codec import dialect
+from companion.wire.link import PX4_MAIN_OFFBOARD, px4_custom_mode
 
-PX4_OFFBOARD = 6 << 16
+PX4_OFFBOARD = px4_custom_mode(PX4_MAIN_OFFBOARD)
 SETPOINT_HZ = 20.0
-END_COMMANDS = frozenset({20, 21, 176})  # NAV_RETURN_TO_LAUNCH, NAV_LAND, DO_SET_MODE
+END_COMMANDS = frozenset({dialect.MAV_CMD_NAV_RETURN_TO_LAUNCH, dialect.MAV_CMD_NAV_LAND,
+                          dialect.MAV_CMD_DO_SET_MODE})
 STAGGER_S = 0.4  # between companion starts: 50 interpreters importing at once starve the mock
 
 
@@ -98,7 +101,7 @@ def check_drone(logdir: Path) -> tuple[bool, float, str, float]:
         log_error = None
     sp_times = [t for t, m in frames if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     modes = [(t, m.custom_mode) for t, m in frames
-             if m.get_type() == "HEARTBEAT" and m.autopilot == 12]
+             if m.get_type() == "HEARTBEAT" and m.autopilot == dialect.MAV_AUTOPILOT_PX4]
     offboard = [t for t, mode in modes if mode & 0xFF0000 == PX4_OFFBOARD]
     if not offboard or not sp_times:
         return False, 0.0, f"never in OFFBOARD ({log_error or _end_reason(records)})", 0.0
@@ -110,7 +113,8 @@ def check_drone(logdir: Path) -> tuple[bool, float, str, float]:
     # it got the signal (or at its first end command), so only losses before that count.
     ends = [t for t, m in frames if t > t_on and m.get_type() == "COMMAND_LONG"
             and m.command in END_COMMANDS
-            and not (m.command == 176 and int(m.param2) == PX4_OFFBOARD >> 16)]  # a retry
+            and not (m.command == dialect.MAV_CMD_DO_SET_MODE
+                     and int(m.param2) == PX4_MAIN_OFFBOARD)]  # a retry
     signalled = _signal_time_unix(records)
     if signalled is not None:
         ends.append(signalled)

@@ -20,10 +20,9 @@ from typing import Any
 from companion.backends import Backend, BringupError, CommandError, Wire
 from companion.frames import PositionNed
 from companion.wire.bringup import BringupConfig
-from companion.wire.codec import Codec
+from companion.wire.codec import Codec, dialect
 from companion.wire.link import Autopilot
 
-MAVLINK_MSG_ID_HEARTBEAT = 0
 VEHICLE_WAIT_MIN_S = 1.0
 STEP_TIMEOUT_S = 10.0
 # The same bring-up limits as the pymavlink back end's: prime 1.5 s (PX4 engages OFFBOARD
@@ -70,7 +69,7 @@ class MavsdkBackend(Backend):
 
     def _outgoing(self, data: bytes) -> None:
         for msg in self._out_codec.feed(data):
-            if msg.get_msgId() == MAVLINK_MSG_ID_HEARTBEAT:
+            if msg.get_msgId() == dialect.MAVLINK_MSG_ID_HEARTBEAT:
                 self.heartbeats_dropped += 1
                 continue
             if not self.commanding:
