@@ -8,6 +8,7 @@ default. Positions are ``[north_m, east_m]`` in the local frame unless the key e
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
@@ -103,7 +104,8 @@ class Companion:
 
     setpoint_rate_hz: float = 20.0
     stale_after_s: float = 1.0
-    arrival_tolerance_m: float = 0.5
+    #: No fixed default: it follows the grid (``default_arrival_tolerance_m``).
+    arrival_tolerance_m: float = field(kw_only=True)
     component_id: int = 191
     link_timeout_s: float = 3.0
     monitor_s: float = 10.0  # hold over the zone this long once settled, then end_action
@@ -112,6 +114,12 @@ class Companion:
     retake_control: bool = False  # take the vehicle back after a pilot changed its mode
     settle_decisions: int = 5  # decisions in the zone (and of its view) before "settled"
     perception_port_base: int = 15540  # drone i listens on base + i by default
+
+    @staticmethod
+    def default_arrival_tolerance_m(step_m: float) -> float:
+        """A quarter of the grid step, at most 0.5 m: the default every mission without
+        ``arrival_tolerance_m`` has flown (0.25 m on the 1 m grids of the figures)."""
+        return min(0.5, step_m / 4)
 
 
 @dataclass(frozen=True, slots=True)
@@ -187,6 +195,18 @@ class Mission:
             f"case {self.planner.reward.case}, sigma^2 {self.noise.variance_m2:g} m^2, "
             f"step {self.step_m:g} m, {geo} frame"
         )
+
+
+def _defaults(cls: type) -> dict[str, Any]:
+    """Each field's default, read from the dataclass: the one home of a key's default (the
+    loader writes none of its own, except those that follow other keys)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if f.default is not dataclasses.MISSING:
+            out[f.name] = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            out[f.name] = f.default_factory()
+    return out
 
 
 # --- parsing helpers ------------------------------------------------------------------------
@@ -459,6 +479,7 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
     ctx = _Ctx(path, text)
     root = _Reader(ctx, data, "")
     base = base_dir or Path(".")
+    planner_d, reward_d = _defaults(PlannerParams), _defaults(RewardParams)
 
     m = root.sub("mission")
     name = m.get("name", _str)
@@ -486,11 +507,11 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
     frame = None if origin is None else LocalFrame(origin)
 
     g = root.sub("grid")
-    step_m = g.get("step_m", _pos, 1.0)
+    step_m = g.get("step_m", _pos, planner_d["step_m"])
     g.done()
 
     ob = root.sub("obstacles")
-    clearance = ob.get("clearance_m", _pos, 2.0)
+    clearance = ob.get("clearance_m", _pos, reward_d["clearance_m"])
     collision_radius = ob.get("collision_radius_m", _pos, clearance / 2.0)
     mobile = ob.get("mobile", _bool, False)
     points = ob.get("points", _pairs, ())
@@ -514,14 +535,14 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
     obstacles = Obstacles(clearance, collision_radius, mobile, points, rnd)
 
     pl = root.sub("planner")
-    case = pl.get("case", _choice("I", "II"), "I")
+    case = pl.get("case", _choice("I", "II"), reward_d["case"])
     sensing = pl.get("sensing_range_m", _pos, clearance)
-    alpha = pl.get("alpha", _prob, 0.5)
-    p0 = pl.get("p0", _prob, 0.2)
+    alpha = pl.get("alpha", _prob, planner_d["alpha"])
+    p0 = pl.get("p0", _prob, planner_d["p0"])
     t1 = pl.opt("T1", _num)
     t2 = pl.opt("T2", _num)
-    dp = pl.get("dp", _prob, 0.05)
-    weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    dp = pl.get("dp", _prob, planner_d["dp"])
+    weights: tuple[float, float, float] = reward_d["weights"]
     if pl.has("weights"):
         w = pl.raw("weights")
         if not isinstance(w, list) or len(w) != 3:
@@ -537,12 +558,13 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
         raise ctx.error("planner.T2", f"must be < 0, got {t2:g}")
 
     nz = root.sub("noise")
-    noise = Noise(nz.get("variance_m2", _nonneg, 0.0),
-                  nz.get("model", _choice("static", "per_step"), "static"))
+    noise_d = _defaults(Noise)
+    noise = Noise(nz.get("variance_m2", _nonneg, noise_d["variance_m2"]),
+                  nz.get("model", _choice("static", "per_step"), noise_d["model"]))
     nz.done()
 
     fi = root.sub("fire")
-    margin = fi.get("safety_margin_m", _pos, 2.0)
+    margin = fi.get("safety_margin_m", _pos, reward_d["safety_margin_m"])
     rings: list[tuple[Point, ...]] = []
     source = "polygon"
     if fi.has("polygon"):
@@ -571,12 +593,13 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
     motion = FireMotion()
     if fi.has("motion"):
         mo = fi.sub("motion")
+        motion_d = _defaults(FireMotion)
         motion = FireMotion(
-            kind=mo.get("kind", _choice("static", "drift", "expand"), "static"),
-            velocity_m_s=mo.get("velocity_m_s", _pair, (0.0, 0.0)),
-            rate_m_s=mo.get("rate_m_s", _num, 0.0),
-            start_s=mo.get("start_s", _nonneg, 0.0),
-            stop_s=mo.get("stop_s", _pos, math.inf),
+            kind=mo.get("kind", _choice("static", "drift", "expand"), motion_d["kind"]),
+            velocity_m_s=mo.get("velocity_m_s", _pair, motion_d["velocity_m_s"]),
+            rate_m_s=mo.get("rate_m_s", _num, motion_d["rate_m_s"]),
+            start_s=mo.get("start_s", _nonneg, motion_d["start_s"]),
+            stop_s=mo.get("stop_s", _pos, motion_d["stop_s"]),
         )
         mo.done()
     fi.done()
@@ -618,35 +641,40 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
         start_keys.append(start_key)
 
     co = root.sub("companion")
+    companion_d = _defaults(Companion)
     companion = Companion(
-        setpoint_rate_hz=co.get("setpoint_rate_hz", _pos, 20.0),
-        stale_after_s=co.get("stale_after_s", _pos, 1.0),
-        arrival_tolerance_m=co.get("arrival_tolerance_m", _pos, min(0.5, step_m / 4)),
-        component_id=co.get("component_id", _posint, 191),
-        link_timeout_s=co.get("link_timeout_s", _pos, 3.0),
-        monitor_s=co.get("monitor_s", _nonneg, 10.0),
-        end_action=co.get("end_action", _choice("land", "return"), "land"),
-        on_signal=co.get("on_signal", _choice("land", "return"), "land"),
-        retake_control=co.get("retake_control", _bool, False),
-        settle_decisions=co.get("settle_decisions", _posint, 5),
-        perception_port_base=co.get("perception_port_base", _posint, 15540),
+        setpoint_rate_hz=co.get("setpoint_rate_hz", _pos, companion_d["setpoint_rate_hz"]),
+        stale_after_s=co.get("stale_after_s", _pos, companion_d["stale_after_s"]),
+        arrival_tolerance_m=co.get("arrival_tolerance_m", _pos,
+                                   Companion.default_arrival_tolerance_m(step_m)),
+        component_id=co.get("component_id", _posint, companion_d["component_id"]),
+        link_timeout_s=co.get("link_timeout_s", _pos, companion_d["link_timeout_s"]),
+        monitor_s=co.get("monitor_s", _nonneg, companion_d["monitor_s"]),
+        end_action=co.get("end_action", _choice("land", "return"), companion_d["end_action"]),
+        on_signal=co.get("on_signal", _choice("land", "return"), companion_d["on_signal"]),
+        retake_control=co.get("retake_control", _bool, companion_d["retake_control"]),
+        settle_decisions=co.get("settle_decisions", _posint, companion_d["settle_decisions"]),
+        perception_port_base=co.get("perception_port_base", _posint,
+                                    companion_d["perception_port_base"]),
     )
     co.done()
     if companion.setpoint_rate_hz < 5.0:
         raise ctx.error("companion.setpoint_rate_hz", "must be >= 5 Hz (PX4 needs > 2 Hz)")
 
     ve = root.sub("vehicle")
+    vehicle_d = _defaults(VehicleSpec)
     vehicle = VehicleSpec(
-        max_speed_m_s=ve.get("max_speed_m_s", _pos, 5.0),
-        max_accel_m_s2=ve.get("max_accel_m_s2", _pos, 3.0),
-        max_climb_m_s=ve.get("max_climb_m_s", _pos, 2.0),
+        max_speed_m_s=ve.get("max_speed_m_s", _pos, vehicle_d["max_speed_m_s"]),
+        max_accel_m_s2=ve.get("max_accel_m_s2", _pos, vehicle_d["max_accel_m_s2"]),
+        max_climb_m_s=ve.get("max_climb_m_s", _pos, vehicle_d["max_climb_m_s"]),
     )
     ve.done()
 
     wo = root.sub("world")
+    world_d = _defaults(World)
     world = World(
-        perception_rate_hz=wo.get("perception_rate_hz", _pos, 10.0),
-        sensor_radius_m=wo.get("sensor_radius_m", _pos, 5.0),
+        perception_rate_hz=wo.get("perception_rate_hz", _pos, world_d["perception_rate_hz"]),
+        sensor_radius_m=wo.get("sensor_radius_m", _pos, world_d["sensor_radius_m"]),
     )
     wo.done()
 

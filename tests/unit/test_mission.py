@@ -142,6 +142,41 @@ start = [0.0, 0.0]
     assert m.drones[0].system_id == 1
 
 
+def test_a_key_left_out_takes_its_dataclass_default(tmp_path: Path) -> None:
+    import dataclasses
+
+    from companion.core import PlannerParams, RewardParams
+    from companion.mission import Companion, FireMotion, Noise, VehicleSpec, World
+
+    minimal = """\
+[mission]
+name = "minimal"
+[grid]
+step_m = %s
+[fire]
+polygon = [[10.0, 0.0], [10.0, 10.0], [20.0, 10.0]]
+[[drones]]
+id = "a"
+start = [0.0, 0.0]
+"""
+    m = load(write(tmp_path, minimal % "2.0"))
+    defaults = {f.name: f.default for f in dataclasses.fields(Companion)
+                if f.default is not dataclasses.MISSING}
+    assert {k: getattr(m.companion, k) for k in defaults} == defaults
+    assert m.vehicle == VehicleSpec()
+    assert m.world == World()
+    assert m.noise == Noise()
+    assert m.fire.motion == FireMotion()
+    planner, reward = PlannerParams(), RewardParams()
+    assert (m.planner.alpha, m.planner.p0, m.planner.dp) == (planner.alpha, planner.p0, planner.dp)
+    assert (m.fire.safety_margin_m, m.obstacles.clearance_m) == (
+        reward.safety_margin_m, reward.clearance_m)
+    # The arrival tolerance follows the grid: a quarter of a step, at most 0.5 m.
+    assert m.companion.arrival_tolerance_m == 0.5
+    assert load(write(tmp_path, minimal % "1.0")).companion.arrival_tolerance_m == 0.25
+    assert Companion.default_arrival_tolerance_m(15.0) == 0.5
+
+
 def test_geodetic_positions(tmp_path: Path) -> None:
     text = edit("[grid]", "[frame]\norigin = { lat_deg = 45.0, lon_deg = 6.0, alt_amsl_m = 500.0 }"
                 "\n\n[grid]")
