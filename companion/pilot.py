@@ -51,11 +51,11 @@ from companion.core import (
     Action,
     Observation,
     PlannerState,
-    distance_to_segments,
+    all_in_zone,
     initial_state,
     step,
 )
-from companion.core.streams import planner_keys, uniform
+from companion.core.streams import decision_uniforms, planner_keys, uniform
 from companion.frames import LocalFrame, PositionNed
 from companion.mission import Mission
 from companion.perception import Percept, Rejection
@@ -368,8 +368,7 @@ class Pilot:
 
     def _in_zone(self, p: Percept, cell: FloatArray) -> bool:
         pts = np.concatenate([cell[None, :], p.drones.reshape(-1, 2)], axis=0)[None]
-        d = distance_to_segments(pts, p.front)
-        return bool(np.all(d <= self.mission.fire.safety_margin_m))
+        return bool(all_in_zone(pts, p.front, self.mission.fire.safety_margin_m)[0])
 
     def _decide(self, now_s: float, p: Percept) -> PilotDecision | None:
         assert self.state is not None
@@ -395,7 +394,7 @@ class Pilot:
             front=p.front,
         )
         keys = np.asarray([self.key])
-        u = np.stack([uniform(keys, self.k + 1, 0), uniform(keys, self.k + 1, 1)], -1)
+        u = decision_uniforms(keys, self.k)
         self.state, dec = step(self.params, self.state, obs, u)
         raw = dec.target[0].copy()
         target, clamped = self._clamp(raw)
