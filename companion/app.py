@@ -31,7 +31,6 @@ import contextlib
 import hashlib
 import itertools
 import logging
-import math
 import signal
 import time
 from collections import deque
@@ -39,8 +38,6 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from companion.backends import Backend, BringupError, CommandError, Wire, make_backend
 from companion.core import Action
@@ -481,9 +478,4 @@ def _mission_identity(m: Mission) -> dict[str, str]:
             "mission_sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
 
 
-def percentile(values: list[float], q: float) -> float:
-    """The q-quantile (0..1) by linear interpolation; NaN when empty."""
-    return float(np.quantile(values, q)) if values else math.nan
-
-
-__all__ = ["Companion", "RunConfig", "StreamStats", "percentile"]
+__all__ = ["Companion", "RunConfig", "StreamStats"]

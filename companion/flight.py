@@ -52,7 +52,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.frames import GeoPoint, LocalFrame, PositionNed, origin_from_home
+from companion.frames import LocalFrame, PositionNed, vehicle_origin
 from companion.mission import Mission
 from companion.perception import Area, Percept, PerceptionFeed, Rejection
 from companion.pilot import FrameMap, Pilot, PilotDecision
@@ -489,18 +489,13 @@ class Flight:
         self._effects.append(Record(record_kind, now_s, fields))
 
     def _frame_map(self) -> FrameMap:
-        mf = self.mission.frame
         v = self.link.vehicle
-        vf = None
-        if v.origin is not None:
-            vf = LocalFrame(GeoPoint(v.origin.lat_deg, v.origin.lon_deg, v.origin.alt_amsl_m))
-        elif v.home is not None:  # no GPS_GLOBAL_ORIGIN: the origin is where home lies at x/y/z
-            home = GeoPoint(v.home.lat_deg, v.home.lon_deg, v.home.alt_amsl_m)
-            vf = LocalFrame(origin_from_home(home, *v.home_ned))
+        origin = vehicle_origin(v.origin, v.home, v.home_ned)
+        if v.origin is None and origin is not None:
             self.log.info("origin from HOME_POSITION at %s m in the local frame", v.home_ned)
-        if mf is not None and vf is None:
+        if self.mission.frame is not None and origin is None:
             self.log.warning("no vehicle origin: mission frame taken as the vehicle's")
-        return FrameMap(mf, vf)
+        return FrameMap(self.mission.frame, None if origin is None else LocalFrame(origin))
 
 
 def mission_area(mission: Mission, fm: FrameMap) -> Area:

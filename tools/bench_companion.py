@@ -27,9 +27,15 @@ from typing import Any
 
 import numpy as np
 
-from companion.app import Companion, RunConfig, percentile
+from companion.app import Companion, RunConfig
 from companion.mission import Mission, loads
 from companion.perception import datagram
+
+
+def percentile(values: list[float], q: float) -> float:
+    """The q-quantile (0..1) by linear interpolation; NaN when empty."""
+    return float(np.quantile(values, q)) if values else math.nan
+
 
 SPEED = 3.0
 FLY_S = 8.0

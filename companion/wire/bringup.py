@@ -38,6 +38,7 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum
 
+from companion.wire.codec import dialect
 from companion.wire.link import (
     Autopilot,
     CommandAcked,
@@ -54,12 +55,12 @@ from companion.wire.link import (
     takeoff_command,
 )
 
-MSG_SYS_STATUS = 1
-MSG_GPS_GLOBAL_ORIGIN = 49
-MSG_LOCAL_POSITION_NED = 32
-MSG_GLOBAL_POSITION_INT = 33
-MSG_HOME_POSITION = 242
-MSG_EXTENDED_SYS_STATE = 245
+MSG_SYS_STATUS = dialect.MAVLINK_MSG_ID_SYS_STATUS
+MSG_GPS_GLOBAL_ORIGIN = dialect.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
+MSG_LOCAL_POSITION_NED = dialect.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+MSG_GLOBAL_POSITION_INT = dialect.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+MSG_HOME_POSITION = dialect.MAVLINK_MSG_ID_HOME_POSITION
+MSG_EXTENDED_SYS_STATE = dialect.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 
 
 class BringupState(Enum):
