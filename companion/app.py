@@ -28,13 +28,12 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import hashlib
 import itertools
 import logging
 import signal
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -53,7 +52,7 @@ from companion.flight import (
     Phase,
     Record,
 )
-from companion.log import PROCESS_LOG_NAME, MissionLog
+from companion.log import PROCESS_LOG_NAME, MissionLog, mission_identity, process_log
 from companion.mission import Mission
 from companion.perception import PerceptionFeed, Rejection
 from companion.pilot import Pilot
@@ -144,7 +143,7 @@ class Companion:
         self._actions: set[asyncio.Task[None]] = set()  # bring-up, end: cancelled at exit
         self._pending_latency: float | None = None
         self._next_status_s = 0.0
-        self._identity = _mission_identity(m)
+        self._identity = mission_identity(m.path)
 
     # ------------------------------------------------------------------ views for tests
     @property
@@ -189,9 +188,7 @@ class Companion:
         for msg in self.codec.feed(data):
             if self.mlog is not None:
                 self.mlog.frame(msg.get_msgbuf())
-            before = self.link.stats.messages_accepted
-            self.link.receive(msg, now)
-            if self.link.stats.messages_accepted == before:
+            if not self.link.receive(msg, now):
                 continue  # another system, or before our vehicle was found
             self.backend.on_frame(msg)
             kind = msg.get_type()
@@ -208,14 +205,8 @@ class Companion:
         now = self.clock()
         item = self.flight.on_datagram(data, now)
         if self.mlog is not None:
-            doc = self.feed.last_document
-            rec: dict[str, Any] = ({"datagram": doc} if doc is not None
-                                   else {"raw": data.decode("utf-8", "replace")})
-            if isinstance(item, Rejection):
-                rec.update(accepted=False, reason=item.reason, detail=item.detail)
-            else:
-                rec.update(accepted=True)
-            self.mlog.perception(rec, now)
+            self.mlog.datagram(data, self.feed.last_document, now,
+                               (item.reason, item.detail) if isinstance(item, Rejection) else None)
         self._pump(now)
         self._rearm()
 
@@ -296,13 +287,9 @@ class Companion:
                        d.target.tolist())
 
     def _status(self) -> None:
-        p, v = self.flight.pilot, self.link.vehicle
-        self.log.debug(
-            "status: mode=%s armed=%s link=%s perception ok=%d rejected=%s phase=%s%s",
-            v.mode.name if v.mode else "?", v.armed, v.link_up, self.feed.accepted,
-            dict(self.feed.rejected), self.flight.phase.value,
-            f" hold={sorted(p.hold_reasons)}" if p and p.holding else "",
-        )
+        v = self.link.vehicle
+        self.log.debug("status: mode=%s armed=%s link=%s %s", v.mode.name if v.mode else "?",
+                       v.armed, v.link_up, self.flight.status())
 
     def _spawn(self, coro: Any, name: str) -> asyncio.Task[None]:
         assert self._tg is not None
@@ -410,7 +397,7 @@ class Companion:
         with contextlib.ExitStack() as stack:
             if cfg.log_dir is not None:
                 self.mlog = stack.enter_context(MissionLog(cfg.log_dir))
-                stack.enter_context(_process_log(self.log, cfg.log_dir / PROCESS_LOG_NAME))
+                stack.enter_context(process_log(self.log, cfg.log_dir / PROCESS_LOG_NAME))
                 if self.mlog.earlier_run is not None:
                     self.log.info("an earlier run's log was moved to %s", self.mlog.earlier_run)
             if cfg.install_signal_handlers:
@@ -442,40 +429,12 @@ class Companion:
         return self.flight.exit_code if self.exit_code is None else self.exit_code
 
 
-_FORMAT = logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
-
-
-@contextlib.contextmanager
-def _process_log(logger: logging.Logger, path: Path) -> Iterator[None]:
-    """companion.log: this drone's process log, every level, closed on every exit path."""
-    logger.setLevel(logging.DEBUG)
-    fh = logging.FileHandler(path, encoding="utf-8")
-    fh.setLevel(logging.DEBUG)
-    fh.setFormatter(_FORMAT)
-    logger.addHandler(fh)
-    try:
-        yield
-    finally:
-        logger.removeHandler(fh)
-        fh.close()
-
-
 def _leaves(group: BaseExceptionGroup[Any]) -> list[BaseException]:
     """The exceptions inside a (possibly nested) exception group, in order."""
     out: list[BaseException] = []
     for exc in group.exceptions:
         out.extend(_leaves(exc) if isinstance(exc, BaseExceptionGroup) else [exc])
     return out
-
-
-def _mission_identity(m: Mission) -> dict[str, str]:
-    """Where the mission file is (absolute: replay may run from elsewhere) and its SHA-256,
-    so that a replay knows when the file has changed since the flight."""
-    path = Path(m.path)
-    if not path.is_file():
-        return {"mission_path": str(m.path)}
-    return {"mission_path": str(path.resolve()),
-            "mission_sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
 
 
 __all__ = ["Companion", "RunConfig", "StreamStats"]

@@ -235,6 +235,13 @@ class Flight:
         """False once released or done: nothing more goes out from us."""
         return self.phase not in (Phase.RELEASED, Phase.DONE)
 
+    def status(self) -> str:
+        """One line for the process log: the phase, the holds, the perception counters."""
+        p = self.pilot
+        holds = f" hold={sorted(p.hold_reasons)}" if p is not None and p.holding else ""
+        return (f"phase={self.phase.value}{holds} perception ok={self.feed.accepted} "
+                f"rejected={dict(self.feed.rejected)}")
+
     def effects(self) -> list[Effect]:
         out, self._effects = self._effects, []
         return out

@@ -18,10 +18,13 @@ NaN and Infinity allowed (invalid observations are logged as received).
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
+import logging
 import struct
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import asdict, is_dataclass
 from enum import Enum
 from pathlib import Path
@@ -115,6 +118,18 @@ class MissionLog:
     def perception(self, record: Mapping[str, Any], receive_time_s: float) -> None:
         self._line(self._perception, {"receive_time_s": receive_time_s, **record})
 
+    def datagram(self, raw: bytes, document: Any, receive_time_s: float,
+                 rejected: tuple[str, str] | None = None) -> None:
+        """One perception datagram as received: its parsed document (else its raw text),
+        and why it was rejected ((reason, detail)) when it was."""
+        rec: dict[str, Any] = ({"datagram": document} if document is not None
+                               else {"raw": raw.decode("utf-8", "replace")})
+        if rejected is None:
+            rec["accepted"] = True
+        else:
+            rec.update(accepted=False, reason=rejected[0], detail=rejected[1])
+        self.perception(rec, receive_time_s)
+
     def decision(self, record: Mapping[str, Any]) -> None:
         self._line(self._decisions, dict(record))
 
@@ -135,6 +150,31 @@ class MissionLog:
         for f in files:
             if f is not None:
                 f.close()
+
+
+@contextlib.contextmanager
+def process_log(logger: logging.Logger, path: Path) -> Iterator[None]:
+    """companion.log: one drone's process log, every level, closed on every exit path."""
+    logger.setLevel(logging.DEBUG)
+    handler = logging.FileHandler(path, encoding="utf-8")
+    handler.setLevel(logging.DEBUG)
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    logger.addHandler(handler)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        handler.close()
+
+
+def mission_identity(path: str | Path) -> dict[str, str]:
+    """Where a mission file is (absolute: a replay may run from elsewhere) and its SHA-256,
+    for the start record, so that a replay knows when the file has changed since the flight."""
+    p = Path(path)
+    if not p.is_file():
+        return {"mission_path": str(path)}
+    return {"mission_path": str(p.resolve()),
+            "mission_sha256": hashlib.sha256(p.read_bytes()).hexdigest()}
 
 
 class LogError(ValueError):

@@ -567,8 +567,9 @@ class Link:
         return out
 
     # --------------------------------------------------------------------- receive
-    def receive(self, msg: Message, now_s: float) -> None:
-        """Take one decoded message. Messages not from the vehicle are counted and dropped."""
+    def receive(self, msg: Message, now_s: float) -> bool:
+        """Take one decoded message; True when it is the vehicle's. Messages not from the
+        vehicle are counted and dropped (False)."""
         self._touch(now_s)
         src_system = int(msg.get_srcSystem())
         src_component = int(msg.get_srcComponent())
@@ -577,7 +578,7 @@ class Link:
         v = self.vehicle
         if src_system == cfg.own_system_id and src_component == cfg.own_component_id:
             self.stats.ignored_own_echo += 1
-            return
+            return False
         if v.system_id is None:
             if mtype == "HEARTBEAT" and self._is_vehicle_heartbeat(msg, src_system):
                 v.system_id = src_system
@@ -588,17 +589,18 @@ class Link:
                                            v.mav_type))
             elif cfg.vehicle_system_id is not None and src_system != cfg.vehicle_system_id:
                 self.stats.ignored_other_system += 1
-                return
+                return False
             else:
                 self.stats.ignored_before_vehicle += 1
-                return
+                return False
         if src_system != v.system_id:
             self.stats.ignored_other_system += 1
-            return
+            return False
         self.stats.messages_accepted += 1
         handler = _HANDLERS.get(mtype)
         if handler is not None:
             handler(self, msg, now_s, src_component)
+        return True
 
     def _is_vehicle_heartbeat(self, msg: Message, src_system: int) -> bool:
         want = self.config.vehicle_system_id
