@@ -7,7 +7,8 @@ The policy (bring-up done or failed, decisions, holds, releases, signals, the en
 code) is `companion.flight.Flight`'s; the link's is `companion.wire.link.Link`'s; bring-up's
 is the back end's. This module only moves bytes, runs the tasks and writes the log. Every
 input (vehicle bytes, a perception datagram, a signal, a back-end result) and the one timer
-end in `_pump`, which polls the sans-I/O pieces and carries out what they ask. Named tasks,
+end in `_pump`, which pumps the sans-I/O core (`companion.onboard.Onboard`: Link, bring-up,
+Flight) and carries out what it asks. Named tasks,
 one TaskGroup:
 
 * ``receive``     the vehicle transport; each chunk -> Codec -> tlog -> Link -> pump
@@ -54,12 +55,13 @@ from companion.flight import (
 )
 from companion.log import PROCESS_LOG_NAME, MissionLog, mission_identity, process_log
 from companion.mission import Mission
+from companion.onboard import Onboard
 from companion.perception import PerceptionFeed, Rejection
 from companion.pilot import Pilot
 from companion.transport import OpenError, UdpTransport, open_transport, parse_url
 from companion.wire.codec import Codec, Message, SigningConfig
 from companion.wire.codec import signing_timestamp_10us as _signing_ts
-from companion.wire.link import HANDLED_MESSAGES, Link, LinkConfig
+from companion.wire.link import Link, LinkConfig
 
 STATUS_PERIOD_S = 1.0  # the status line in companion.log (written when the pump runs)
 STALL_FLOOR_S = 0.001  # a deadline that is already past after a pump: never spin on it
@@ -128,6 +130,7 @@ class Companion:
                     wake=self._rearm, commanding=lambda: self.flight.commanding)
         self.backend: Backend = make_backend(cfg.backend, wire, m.altitude_m,
                                              m.origin is not None, cfg.vehicle_wait_s)
+        self.core = Onboard(self.link, self.flight, self.backend)
         self.mlog: MissionLog | None = None
         self.stats = StreamStats()
         self.exit_code: int | None = None
@@ -184,20 +187,12 @@ class Companion:
 
     def _on_data(self, data: bytes) -> None:
         now = self.clock()
-        changed = False
+        due = False
         for msg in self.codec.feed(data):
             if self.mlog is not None:
                 self.mlog.frame(msg.get_msgbuf())
-            if not self.link.receive(msg, now):
-                continue  # another system, or before our vehicle was found
-            self.backend.on_frame(msg)
-            kind = msg.get_type()
-            if kind == "LOCAL_POSITION_NED":
-                self.flight.on_position(float(msg.x), float(msg.y), float(msg.z), now)
-            # Only a message the link acts on can move the link, bring-up or the flight on;
-            # the rest (ATTITUDE, SYS_STATUS, ...) wait for the next deadline.
-            changed = changed or kind in HANDLED_MESSAGES
-        if changed:
+            due = self.core.receive(msg, now) or due
+        if due:
             self._pump(now)
             self._rearm()
 
@@ -219,39 +214,18 @@ class Companion:
 
     # ------------------------------------------------------------------ the pump
     def _pump(self, now: float) -> None:
-        """Poll every sans-I/O piece at `now` and carry out what it asks, until quiet."""
-        link, backend, flight = self.link, self.backend, self.flight
-        for _ in range(4):  # a command queued by an event goes out in the same pump
-            out = link.poll(now)
-            for msg in out:
-                self._send(msg)
-            events = link.events()
-            for event in events:
-                backend.on_event(event, now)
-                flight.on_link_event(event, now)
-            backend.tick(now)
-            if not out and not events:
-                break
-        flight.poll(now)
-        link.planner_alive(now)
-        beat = link.heartbeat(now)
-        if beat is not None:
-            self._send(beat)
-        for effect in flight.effects():
+        """Pump the sans-I/O core at `now`; send what it sends; carry out the flight's effects."""
+        for msg in self.core.pump(now):
+            self._send(msg)
+        for effect in self.flight.effects():
             self._apply(effect)
         if now >= self._next_status_s:
             self._next_status_s = now + STATUS_PERIOD_S
             self._status()
 
-    def _deadline_s(self) -> float | None:
-        times = [t for t in (self.link.next_deadline_s(), self.link.next_heartbeat_s(),
-                             self.backend.next_deadline_s(), self.flight.next_deadline_s())
-                 if t is not None]
-        return min(times) if times else None
-
     def _rearm(self) -> None:
         """Wake the timer if an input moved the earliest deadline before its sleep's end."""
-        d = self._deadline_s()
+        d = self.core.next_deadline_s()
         if d is not None and (self._sleep_until_s is None or d < self._sleep_until_s):
             self._timer_wake.set()
 
@@ -308,7 +282,7 @@ class Companion:
                 self._pump(now)
                 if self._stop.is_set():
                     return
-                d = self._deadline_s()
+                d = self.core.next_deadline_s()
                 self._sleep_until_s = d
                 self._timer_wake.clear()
                 wait = None if d is None else max(STALL_FLOOR_S if d <= now else 0.0,
