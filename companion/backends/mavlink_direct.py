@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+from typing import TYPE_CHECKING
 
 from companion.backends import Backend, BringupError, CommandError, Wire
 from companion.frames import PositionNed
@@ -15,6 +16,9 @@ from companion.wire.link import (
     land_command,
     return_command,
 )
+
+if TYPE_CHECKING:
+    from companion.wire.codec import Message
 
 COMMAND_WAIT_S = 5.0
 
@@ -61,15 +65,26 @@ class MavlinkDirect(Backend):
         if self.bringup.finished:
             self._done.set()
 
-    async def bring_up(self) -> PositionNed:
-        async with asyncio.timeout(self._budget_s):  # each state has its own, shorter limit
-            await self._done.wait()
+    def bringup_result(self) -> PositionNed | str | None:
+        """The hover point once bring-up is done, its failure reason once it failed, else
+        None: the one rule for `bring_up` and for owners that drive this back end without
+        awaiting (the in-memory tests)."""
         b = self.bringup
         if b.state is BringupState.FAILED:
-            raise BringupError(b.failure_reason or "bring-up failed")
+            return b.failure_reason or "bring-up failed"
+        if b.state is not BringupState.DONE:
+            return None
         target = b.setpoint_target
         assert target is not None
         return PositionNed(target.north_m, target.east_m, target.down_m)
+
+    async def bring_up(self) -> PositionNed:
+        async with asyncio.timeout(self._budget_s):  # each state has its own, shorter limit
+            await self._done.wait()
+        result = self.bringup_result()
+        if not isinstance(result, PositionNed):
+            raise BringupError(str(result))
+        return result
 
     def bringup_target(self) -> PositionNed | None:
         t = self.bringup.setpoint_target
@@ -77,32 +92,44 @@ class MavlinkDirect(Backend):
             return None
         return PositionNed(t.north_m, t.east_m, t.down_m)
 
-    async def send_setpoint(self, target: PositionNed, now_s: float) -> None:
+    def setpoint_message(self, target: PositionNed, now_s: float) -> Message | None:
+        """The SET_POSITION_TARGET_LOCAL_NED to send now for `target`, or None when nothing
+        may go out (released; ArduPilot's NAV_TAKEOFF climb wants no target)."""
         if not self.commanding:
-            return
+            return None
         b = self.bringup
         if not b.finished and b.setpoint_target is None:
-            return  # bring-up wants no targets now (ArduPilot: during NAV_TAKEOFF's climb)
-        link = self.wire.link
-        self.wire.send(link.setpoint(now_s, target.north_m, target.east_m, target.down_m))
-        if not self.bringup.finished:
-            self.bringup.setpoint_sent(now_s)
+            return None
+        msg = self.wire.link.setpoint(now_s, target.north_m, target.east_m, target.down_m)
+        if not b.finished:
+            b.setpoint_sent(now_s)
+        return msg
 
-    async def end(self, action: str) -> None:
+    async def send_setpoint(self, target: PositionNed, now_s: float) -> None:
+        msg = self.setpoint_message(target, now_s)
+        if msg is not None:
+            self.wire.send(msg)
+
+    def end_command(self, action: str, now_s: float) -> tuple[int, str]:
+        """Queue "land" or "return" on the link: the token its CommandAcked/Failed carries,
+        and the command's name."""
         link = self.wire.link
         if action == "return":
             spec = return_command()
         else:
             autopilot = link.vehicle.autopilot
             spec = land_command(autopilot if autopilot is not Autopilot.UNKNOWN else Autopilot.PX4)
+        return link.send_command(spec, now_s), spec.name
+
+    async def end(self, action: str) -> None:
         fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
-        token = link.send_command(spec, self.wire.now_s())
+        token, name = self.end_command(action, self.wire.now_s())
         self._waiting[token] = fut
         self.wire.wake()
         try:
             async with asyncio.timeout(COMMAND_WAIT_S):
                 await fut
         except TimeoutError:
-            raise CommandError(f"{spec.name}: no answer within {COMMAND_WAIT_S:g} s") from None
+            raise CommandError(f"{name}: no answer within {COMMAND_WAIT_S:g} s") from None
         finally:
             self._waiting.pop(token, None)
