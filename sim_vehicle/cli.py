@@ -28,7 +28,7 @@ import signal
 import socket
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -44,10 +44,12 @@ TRUTH_PERIOD_S = 0.5  # sim seconds between truth snapshots in world.jsonl
 
 
 def build_vehicles(mission: Mission, autopilot: str,
-                   params: dict[str, float] | None = None) -> list[Vehicle]:
+                   params: dict[str, float] | None = None,
+                   gps_outages: Sequence[tuple[float, float]] = ()) -> list[Vehicle]:
     """One mock vehicle per drone, at its start, sharing the mission's local frame.
 
     ``params`` overrides autopilot parameters by name; an unknown name is an error.
+    ``gps_outages``: (start_s, duration_s) windows without GPS, the same for every vehicle.
     """
     limits = VehicleLimits(
         max_speed_h_m_s=mission.vehicle.max_speed_m_s,
@@ -57,7 +59,8 @@ def build_vehicles(mission: Mission, autopilot: str,
     origin = mission.origin or DEFAULT_ORIGIN
     vehicles = [
         Vehicle(Personality(autopilot), system_id=d.system_id, origin=origin,
-                start_north_m=d.start[0], start_east_m=d.start[1], limits=limits)
+                start_north_m=d.start[0], start_east_m=d.start[1], limits=limits,
+                gps_outages=gps_outages)
         for d in mission.drones
     ]
     for name, value in (params or {}).items():
@@ -238,7 +241,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event) -> int:
-    vehicles = build_vehicles(mission, args.autopilot, dict(args.param))
+    vehicles = build_vehicles(mission, args.autopilot, dict(args.param), tuple(args.gps_loss))
     n = len(vehicles)
     if args.autopilot == "px4":
         ports: list[int] = [0] * n
@@ -251,7 +254,6 @@ async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event
         silent_start_s=args.silent[0] if args.silent else None,
         silent_duration_s=args.silent[1] if args.silent else 0.0,
         unacked_commands=frozenset(args.unacked_command),
-        gps_outages=tuple(args.gps_loss),
     )
     key = read_signing_key(args.signing_key) if args.signing_key else None
     pbase = args.perception_port_base or mission.companion.perception_port_base

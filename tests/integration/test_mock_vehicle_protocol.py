@@ -31,6 +31,10 @@ NOT_STREAMED = mavlink.MAVLINK_MSG_ID_SCALED_IMU  # a real message the mock neve
 BOTH = pytest.mark.parametrize("personality", [Personality.PX4, Personality.ARDUPILOT])
 
 # POSITION_TARGET_TYPEMASK bits ("ignore").
+def _px4(vehicle: Vehicle) -> bool:
+    return vehicle.personality is Personality.PX4
+
+
 IGNORE_POSITION = 0b0000_0000_0111
 IGNORE_ACCEL = 0b0001_1100_0000
 IGNORE_YAW = 0b0100_0000_0000
@@ -134,7 +138,7 @@ async def connect(server: MockVehicleServer, index: int = 0) -> AsyncIterator[Cl
     client.target = server.vehicles[index].system_id
     host, port = server.address(index)
     try:
-        if server.vehicles[index].is_px4:
+        if _px4(server.vehicles[index]):
             client._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             client._sock.bind(("127.0.0.1", 0))
             client._sock.setblocking(False)
@@ -196,7 +200,7 @@ def _for_client(msg: Any) -> bool:
 async def test_command_int_is_handled_like_command_long(personality: Personality) -> None:
     """DO_SET_MODE, NAV_TAKEOFF (altitude from z) and NAV_LAND as COMMAND_INT: acked, acted."""
     vehicle = Vehicle(personality)
-    px4 = vehicle.is_px4
+    px4 = _px4(vehicle)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server, \
             connect(server) as client:
         # PX4: Position mode (main 3); ArduPilot: GUIDED (4).
@@ -284,7 +288,7 @@ async def test_set_mode_message_changes_the_mode_in_the_next_heartbeat(
     no_auto_disarm = {"COM_DISARM_PRFLT": 0} if personality is Personality.PX4 else {
         "DISARM_DELAY": 0}
     vehicle = Vehicle(personality, params=no_auto_disarm)
-    if vehicle.is_px4:
+    if _px4(vehicle):
         first, second = px4_mode(3), px4_mode(4, 3)  # Position, then Hold (AUTO LOITER)
     else:
         first, second = int(CopterMode.GUIDED), int(CopterMode.LOITER)
@@ -310,7 +314,7 @@ async def test_set_mode_message_changes_the_mode_in_the_next_heartbeat(
         assert heartbeat.custom_mode == second
         assert heartbeat.base_mode & custom
         assert heartbeat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        if vehicle.is_px4:
+        if _px4(vehicle):
             assert (heartbeat.custom_mode >> 16 & 0xFF, heartbeat.custom_mode >> 24) == (4, 3)
             assert heartbeat.base_mode & mavlink.MAV_MODE_FLAG_AUTO_ENABLED
         assert vehicle.mode == second
@@ -384,7 +388,7 @@ async def test_mission_request_list_answers_every_mission_type(personality: Pers
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server, \
             connect(server) as client:
         # ArduPilot keeps home as mission item 0; fence and rally start empty on both.
-        expected = {mavlink.MAV_MISSION_TYPE_MISSION: 0 if vehicle.is_px4 else 1,
+        expected = {mavlink.MAV_MISSION_TYPE_MISSION: 0 if _px4(vehicle) else 1,
                     mavlink.MAV_MISSION_TYPE_FENCE: 0, mavlink.MAV_MISSION_TYPE_RALLY: 0}
         start = client.mark()
         for mission_type, count in expected.items():
@@ -394,7 +398,7 @@ async def test_mission_request_list_answers_every_mission_type(personality: Pers
             assert (answer.mission_type, answer.count) == (mission_type, count)
             assert _for_client(answer)
 
-        if not vehicle.is_px4:
+        if not _px4(vehicle):
             since = client.mark()
             client.send(mavlink.MAVLink_mission_request_int_message(
                 1, 1, 0, mavlink.MAV_MISSION_TYPE_MISSION))
@@ -449,13 +453,13 @@ async def test_timesync_request_is_answered_and_an_answer_is_not(
 # ---------------------------------------------------------------------- parameters
 def _wire(vehicle: Vehicle, name: str, value: float) -> float:
     """A PARAM_SET value as the personality encodes it (PX4: integers bytewise)."""
-    if vehicle.is_px4 and vehicle.param_type(name) != mavlink.MAV_PARAM_TYPE_REAL32:
+    if _px4(vehicle) and vehicle.param_type(name) != mavlink.MAV_PARAM_TYPE_REAL32:
         return struct.unpack("<f", struct.pack("<i", int(value)))[0]
     return float(value)
 
 
 def _value(vehicle: Vehicle, msg: Any) -> float:
-    if vehicle.is_px4 and msg.param_type != mavlink.MAV_PARAM_TYPE_REAL32:
+    if _px4(vehicle) and msg.param_type != mavlink.MAV_PARAM_TYPE_REAL32:
         return float(struct.unpack("<i", struct.pack("<f", msg.param_value))[0])
     return msg.param_value
 
@@ -466,10 +470,10 @@ async def test_parameter_read_set_and_list(personality: Personality) -> None:
     vehicle = Vehicle(personality)
     names = sorted(vehicle.params)
     n = len(names)
-    real_name = "COM_OF_LOSS_T" if vehicle.is_px4 else "GUID_TIMEOUT"
-    int_name = "COM_OBL_RC_ACT" if vehicle.is_px4 else "FENCE_ACTION"
+    real_name = "COM_OF_LOSS_T" if _px4(vehicle) else "GUID_TIMEOUT"
+    int_name = "COM_OBL_RC_ACT" if _px4(vehicle) else "FENCE_ACTION"
     # PX4 always reports a parameter's index; ArduPilot echoes the request's (-1 by name).
-    by_name_index = names.index(real_name) if vehicle.is_px4 else 65535
+    by_name_index = names.index(real_name) if _px4(vehicle) else 65535
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server, \
             connect(server) as client:
         since = client.mark()
@@ -529,7 +533,7 @@ async def test_unknown_parameter_is_neither_answered_nor_created(
         assert vehicle.params == before
         texts = [_text(m) for m in client.log[since:client.after(answer)]
                  if m.get_type() == "STATUSTEXT"]
-        if vehicle.is_px4:
+        if _px4(vehicle):
             assert texts == ["[pm] unknown param: NO_SUCH_PARAM", "[pm] unknown param ID: 10000"]
         else:
             assert texts == []
@@ -559,7 +563,7 @@ async def test_request_message_answers_autopilot_version_and_home_position(
         assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
         assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
         assert version.uid & 0xFF == 3
-        assert version.flight_sw_version >> 24 == (1 if vehicle.is_px4 else 4)
+        assert version.flight_sw_version >> 24 == (1 if _px4(vehicle) else 4)
 
         since = client.after(ack)
         client.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE,
