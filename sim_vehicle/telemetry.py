@@ -27,6 +27,7 @@ import time
 from typing import Any
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.frames import GeoPoint, origin_from_home
 from companion.mission import Mission
@@ -35,12 +36,12 @@ from companion.wire.codec import Codec
 
 WORLD_SYSTEM_ID = 250
 WORLD_COMPONENT_ID = 196
-MSG_LOCAL_POSITION_NED = 32
-MSG_GLOBAL_POSITION_INT = 33
-MSG_GPS_GLOBAL_ORIGIN = 49
-MSG_HOME_POSITION = 242
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
+MSG_LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+MSG_GLOBAL_POSITION_INT = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+MSG_GPS_GLOBAL_ORIGIN = mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
+MSG_HOME_POSITION = mavlink.MAVLINK_MSG_ID_HOME_POSITION
+MAV_CMD_SET_MESSAGE_INTERVAL = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+MAV_CMD_REQUEST_MESSAGE = mavlink.MAV_CMD_REQUEST_MESSAGE
 STREAM_INTERVAL_US = 50_000.0  # 20 Hz
 REQUEST_EVERY_S = 2.0
 
@@ -108,7 +109,9 @@ class _Feed:
 
     def heartbeat_and_requests(self) -> None:
         mav = self.codec.mav
-        self.send(mav.heartbeat_encode(18, 8, 0, 0, 4))  # ONBOARD_CONTROLLER, INVALID, ACTIVE
+        self.send(mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                       mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                       mavlink.MAV_STATE_ACTIVE))
         t = self.track
         stale = time.monotonic() - t.last_rx_s > REQUEST_EVERY_S
         if not t.streaming or stale:
