@@ -6,7 +6,7 @@
   ``tools.sweep`` runs it, wall time;
 - the same sweep one episode at a time (batch 1): measured on a subset of episodes spread
   over all levels and extrapolated (the row name says so), and the ratio of the two;
-- the rows of ``sim_vehicle.bench.run()``, ``companion.bench.run()`` and
+- the rows of ``tools.bench_mock.run()``, ``companion.bench.run()`` and
   ``tools.fleet_bench.run()`` (the largest fleet flown in real time) when they exist.
 """
 
@@ -27,7 +27,7 @@ from tools._runtime import tune_allocator
 
 Row = tuple[str, float | str, str]
 MISSION = "missions/fig2.toml"
-OTHER_BENCHES = ("sim_vehicle.bench", "companion.bench", "tools.fleet_bench")
+OTHER_BENCHES = ("tools.bench_mock", "companion.bench", "tools.fleet_bench")
 
 
 def _observation(mission: Mission, b: int) -> Observation:

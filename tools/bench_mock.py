@@ -7,7 +7,7 @@
 
   * *sent*: frames the server handed to its sockets (its own ``frames_out`` counter);
   * *decoded*: frames of those three streams that a real client decoded. The client is a
-    separate process (``python -m sim_vehicle.bench decode``) with one UDP socket on a free
+    separate process (``python -m tools.bench_mock decode``) with one UDP socket on a free
     port that every vehicle sends to, decoding each datagram with pymavlink's codec, so
     kernel drops, a slow reader and malformed frames all count against the fleet.
 
@@ -15,7 +15,7 @@ Every trial measures both over the same window (the decoder bins frames by the m
 time it read them, a clock both processes share). The fleet sizes are searched by doubling,
 then bisection; the machine's load average is reported too, since other work on a small
 machine makes trials fail. The decoder process is ended whatever happens.
-Run: ``python -m sim_vehicle.bench``.
+Run: ``python -m tools.bench_mock``.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ LADDER_START = 16  # trials at 1, then 16, 32, 64, ...
 MAX_FLEET = 256  # the search stops there; a pass there reads "at least"
 SEARCH_BUDGET_S = 30.0  # no new trial starts after this: the whole bench stays under ~40 s
 RCVBUF_BYTES = 1 << 22
-PROJECT_ROOT = Path(__file__).resolve().parents[1]  # where `-m sim_vehicle.bench` resolves
+PROJECT_ROOT = Path(__file__).resolve().parents[1]  # where `-m tools.bench_mock` resolves
 
 
 def _client_socket() -> socket.socket:
@@ -115,7 +115,7 @@ class _Decoder:
     @classmethod
     async def start(cls) -> _Decoder:
         proc = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "sim_vehicle.bench", "decode",
+            sys.executable, "-m", "tools.bench_mock", "decode",
             stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE,
             cwd=PROJECT_ROOT)
         try:

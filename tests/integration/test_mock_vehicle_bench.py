@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from sim_vehicle import bench
+from tools import bench_mock as bench
 
 pytestmark = pytest.mark.integration
 
