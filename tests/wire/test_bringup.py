@@ -1,4 +1,4 @@
-"""Bring-up sequencing per autopilot, against the fake autopilot."""
+"""Bring-up sequencing per autopilot, against the real mock endpoint through bytes, in sim time."""
 
 from __future__ import annotations
 
@@ -15,7 +15,8 @@ from companion.wire.bringup import (
     BringupFailed,
     BringupState,
 )
-from tests.wire.fake_autopilot import FakeAutopilot, Pair, Refusal
+from sim_vehicle.vehicle import Px4Mode, VehicleLimits
+from tests.wire.mock_pair import MockAutopilot, Pair
 
 
 def attach(pair: Pair, config: BringupConfig) -> Bringup:
@@ -26,8 +27,7 @@ def attach(pair: Pair, config: BringupConfig) -> Bringup:
         bringup.poll(p.now_s)
         target = bringup.setpoint_target
         if target is not None:
-            msg = p.link.setpoint(p.now_s, target.north_m, target.east_m, target.down_m)
-            p.fake.receive_bytes(p.codec.encode(msg), p.now_s)
+            p.send(p.link.setpoint(p.now_s, target.north_m, target.east_m, target.down_m))
             bringup.setpoint_sent(p.now_s)
 
     pair.planner_ok = True
@@ -36,13 +36,13 @@ def attach(pair: Pair, config: BringupConfig) -> Bringup:
     return bringup
 
 
-def command_order(fake: FakeAutopilot) -> list[int]:
+def command_order(ap: MockAutopilot) -> list[int]:
     order = [L.MAV_CMD_DO_SET_MODE, L.MAV_CMD_COMPONENT_ARM_DISARM, L.MAV_CMD_NAV_TAKEOFF]
-    return [int(m.command) for m in fake.commands() if int(m.command) in order]
+    return [int(m.command) for m in ap.commands() if int(m.command) in order]
 
 
-def first_index(fake: FakeAutopilot, mtype: str, command: int | None = None) -> int:
-    for i, m in enumerate(fake.received):
+def first_index(ap: MockAutopilot, mtype: str, command: int | None = None) -> int:
+    for i, m in enumerate(ap.received):
         if m.get_type() == mtype and (command is None or m.command == command):
             return i
     raise AssertionError(f"no {mtype}")
@@ -54,49 +54,50 @@ def run_until_finished(pair: Pair, bringup: Bringup, limit_s: float = 60.0) -> N
 
 
 def test_px4_offboard_arm_then_climb_by_setpoint() -> None:
-    fake = FakeAutopilot(L.Autopilot.PX4)
-    pair = Pair(fake)
+    ap = MockAutopilot.of(L.Autopilot.PX4)
+    pair = Pair(ap)
     bringup = attach(pair, BringupConfig(altitude_m=15.0))
     run_until_finished(pair, bringup)
     assert bringup.state is BringupState.DONE, bringup.failure_reason
     [done] = [e for e in bringup.events() if isinstance(e, BringupComplete)]
     assert done.autopilot is L.Autopilot.PX4
     assert done.hover.down_m == -15.0
-    assert command_order(fake) == [L.MAV_CMD_DO_SET_MODE, L.MAV_CMD_COMPONENT_ARM_DISARM]
-    [mode] = fake.commands(L.MAV_CMD_DO_SET_MODE)
+    assert command_order(ap) == [L.MAV_CMD_DO_SET_MODE, L.MAV_CMD_COMPONENT_ARM_DISARM]
+    [mode] = ap.commands(L.MAV_CMD_DO_SET_MODE)
     assert (mode.param1, mode.param2, mode.param3) == (1, L.PX4_MAIN_OFFBOARD, 0)
     # setpoints streamed for more than a second before OFFBOARD was requested
     setpoints = [
-        m for m in fake.received[: first_index(fake, "COMMAND_LONG", L.MAV_CMD_DO_SET_MODE)]
+        m for m in ap.received[: first_index(ap, "COMMAND_LONG", L.MAV_CMD_DO_SET_MODE)]
         if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
     ]
     assert len(setpoints) >= 20
     assert all(m.z == 0.0 for m in setpoints)
     assert setpoints[-1].time_boot_ms - setpoints[0].time_boot_ms > 1000
-    assert -fake.down_m >= 14.5
-    intervals = {int(m.param1) for m in fake.commands(L.MAV_CMD_SET_MESSAGE_INTERVAL)}
+    assert -ap.down_m >= 14.5
+    intervals = {int(m.param1) for m in ap.commands(L.MAV_CMD_SET_MESSAGE_INTERVAL)}
     assert {32, 245} <= intervals
 
 
 def test_ardupilot_guided_arm_takeoff_and_wait_for_altitude() -> None:
-    fake = FakeAutopilot(L.Autopilot.ARDUPILOT)
-    pair = Pair(fake)
+    ap = MockAutopilot.of(L.Autopilot.ARDUPILOT)
+    pair = Pair(ap)
     bringup = attach(pair, BringupConfig(altitude_m=12.0))
     run_until_finished(pair, bringup)
     assert bringup.state is BringupState.DONE, bringup.failure_reason
-    assert command_order(fake) == [
+    assert command_order(ap) == [
         L.MAV_CMD_DO_SET_MODE, L.MAV_CMD_COMPONENT_ARM_DISARM, L.MAV_CMD_NAV_TAKEOFF,
     ]
-    [mode] = fake.commands(L.MAV_CMD_DO_SET_MODE)
+    [mode] = ap.commands(L.MAV_CMD_DO_SET_MODE)
     assert (mode.param1, mode.param2) == (1, L.COPTER_GUIDED)
-    [takeoff] = fake.commands(L.MAV_CMD_NAV_TAKEOFF)
+    [takeoff] = ap.commands(L.MAV_CMD_NAV_TAKEOFF)
     assert takeoff.param7 == 12.0
-    assert -fake.down_m >= 11.5
+    assert -ap.down_m >= 11.5
 
 
 def test_no_vehicle_fails_with_clear_reason() -> None:
-    fake = FakeAutopilot(L.Autopilot.PX4, heartbeats_on=False)
-    pair = Pair(fake)
+    ap = MockAutopilot.of(L.Autopilot.PX4)
+    ap.heartbeats_on = False
+    pair = Pair(ap)
     bringup = attach(pair, BringupConfig(altitude_m=10.0, vehicle_wait_s=5.0))
     run_until_finished(pair, bringup)
     assert bringup.state is BringupState.FAILED
@@ -107,93 +108,92 @@ def test_no_vehicle_fails_with_clear_reason() -> None:
 
 
 def test_arming_refusal_stops_bringup_with_autopilot_reason() -> None:
-    fake = FakeAutopilot(L.Autopilot.PX4, refuse={
-        L.MAV_CMD_COMPONENT_ARM_DISARM: Refusal(2, "Arming denied: no global position"),
-    })
-    pair = Pair(fake)
+    """PX4 takes OFFBOARD but refuses to arm on a battery at 10 %."""
+    ap = MockAutopilot.of(L.Autopilot.PX4, battery_pct=10.0)
+    pair = Pair(ap)
     bringup = attach(pair, BringupConfig(altitude_m=10.0))
     run_until_finished(pair, bringup)
     assert bringup.state is BringupState.FAILED
     assert bringup.failure_reason is not None
-    assert bringup.failure_reason == "arm: DENIED: Arming denied: no global position (during arm)"
+    assert bringup.failure_reason == "arm: DENIED: Arming denied: battery low (during arm)"
     failed: list[Any] = [e for e in bringup.events() if isinstance(e, BringupFailed)]
     assert failed[0].state is BringupState.ARM
-    assert not fake.armed
+    assert not ap.armed
 
 
 def test_mode_taken_away_during_climb_fails() -> None:
-    fake = FakeAutopilot(L.Autopilot.PX4, climb_rate_m_s=0.5)
-    pair = Pair(fake)
+    ap = MockAutopilot.of(L.Autopilot.PX4, limits=VehicleLimits(max_climb_m_s=0.5))
+    pair = Pair(ap)
     bringup = attach(pair, BringupConfig(altitude_m=30.0))
     while bringup.state is not BringupState.CLIMB and pair.now_s < 30.0:
         pair.step(0.05)
     assert bringup.state is BringupState.CLIMB
-    fake.set_mode(L.px4_custom_mode(L.PX4_MAIN_POSCTL))
+    ap.set_mode(Px4Mode.POSCTL)  # a pilot takes over
     run_until_finished(pair, bringup)
     assert bringup.failure_reason == "mode changed to POSCTL by someone else (during climb)"
 
 
 def test_origin_required_waits_for_it() -> None:
-    fake = FakeAutopilot(L.Autopilot.PX4)
-    pair = Pair(fake)
+    ap = MockAutopilot.of(L.Autopilot.PX4)
+    pair = Pair(ap)
     bringup = attach(pair, BringupConfig(altitude_m=5.0, origin_required=True))
     run_until_finished(pair, bringup)
     assert bringup.state is BringupState.DONE, bringup.failure_reason
     assert pair.link.vehicle.local_origin is not None
 
 
-def _mode_requests(fake: FakeAutopilot) -> int:
-    return sum(1 for m in fake.commands() if int(m.command) == L.MAV_CMD_DO_SET_MODE)
+def _mode_requests(ap: MockAutopilot) -> int:
+    return sum(1 for m in ap.commands() if int(m.command) == L.MAV_CMD_DO_SET_MODE)
+
+
+# With COM_OF_LOSS_T below the 50 ms between setpoints, PX4 sees no setpoint stream at all
+# and refuses OFFBOARD ("Offboard rejected: no setpoints").
+SETPOINTS_NEVER_RECENT = {"COM_OF_LOSS_T": 0.01}
 
 
 def test_offboard_refused_once_is_primed_again_and_retried() -> None:
-    fake = FakeAutopilot(L.Autopilot.PX4, refuse={
-        L.MAV_CMD_DO_SET_MODE: Refusal(2, "Offboard rejected: no setpoints"),
-    })
-    pair = Pair(fake)
+    ap = MockAutopilot.of(L.Autopilot.PX4, params=SETPOINTS_NEVER_RECENT)
+    pair = Pair(ap)
     bringup = attach(pair, BringupConfig(altitude_m=10.0, prime_s=1.5))
     times: list[float] = []
 
     def lift_refusal(p: Pair) -> None:
-        n = _mode_requests(p.fake)
+        n = _mode_requests(p.ap)
         if n > len(times):
             times.append(p.now_s)
-        if n >= 1:
-            p.fake.refuse.pop(L.MAV_CMD_DO_SET_MODE, None)  # a transient refusal
+        if n >= 1:  # a transient refusal: the default (1 s) from the first request on
+            p.ap.vehicle.set_param("COM_OF_LOSS_T", 1.0)
 
     pair.on_step.append(lift_refusal)
     run_until_finished(pair, bringup)
     assert bringup.state is BringupState.DONE
-    assert _mode_requests(fake) == 2
+    assert _mode_requests(ap) == 2
     assert times[1] - times[0] >= 1.5  # a whole new priming between the two requests
     assert any("Offboard rejected: no setpoints" in w for w in bringup.warnings)
 
 
 def test_offboard_refused_every_time_fails_after_the_attempts() -> None:
-    fake = FakeAutopilot(L.Autopilot.PX4, refuse={
-        L.MAV_CMD_DO_SET_MODE: Refusal(2, "Offboard rejected: no setpoints"),
-    })
-    pair = Pair(fake)
+    ap = MockAutopilot.of(L.Autopilot.PX4, params=SETPOINTS_NEVER_RECENT)
+    pair = Pair(ap)
     bringup = attach(pair, BringupConfig(altitude_m=10.0, mode_attempts=3))
     run_until_finished(pair, bringup)
     assert bringup.state is BringupState.FAILED
-    assert _mode_requests(fake) == 3
+    assert _mode_requests(ap) == 3
     assert bringup.failure_reason is not None
     assert "Offboard rejected: no setpoints" in bringup.failure_reason
-    assert not fake.armed
-
+    assert not ap.armed
 
 
 Sent = tuple[float, BringupState, float, float]
 
 
 def record_setpoints(pair: Pair, bringup: Bringup) -> list[Sent]:
-    """(time, bring-up state, altitude of the fake, z) for each setpoint as it goes out."""
+    """(time, bring-up state, altitude of the vehicle, z) for each setpoint as it goes out."""
     seen: list[Sent] = []
 
     def hook(p: Pair) -> None:  # runs after attach's hook in the same step
-        got = [m for m in p.fake.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-        seen.extend((p.now_s, bringup.state, -p.fake.down_m, float(m.z))
+        got = [m for m in p.ap.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+        seen.extend((p.now_s, bringup.state, -p.ap.down_m, float(m.z))
                     for m in got[len(seen):])
 
     pair.on_step.append(hook)
@@ -203,8 +203,8 @@ def record_setpoints(pair: Pair, bringup: Bringup) -> list[Sent]:
 def test_ardupilot_sends_no_position_target_from_takeoff_until_the_altitude() -> None:
     """A target in GUIDED ends ArduCopter's takeoff (set_destination: TakeOff -> Pos sub-mode),
     and a copter still landed then stays on the ground: none may go out during the climb."""
-    fake = FakeAutopilot(L.Autopilot.ARDUPILOT, climb_rate_m_s=2.0)
-    pair = Pair(fake)
+    ap = MockAutopilot.of(L.Autopilot.ARDUPILOT, limits=VehicleLimits(max_climb_m_s=2.0))
+    pair = Pair(ap)
     bringup = attach(pair, BringupConfig(altitude_m=12.0))
     seen = record_setpoints(pair, bringup)
     run_until_finished(pair, bringup)
@@ -219,8 +219,8 @@ def test_ardupilot_sends_no_position_target_from_takeoff_until_the_altitude() ->
     # Nothing while NAV_TAKEOFF's climb runs (about 6 s of it) ...
     assert BringupState.TAKEOFF not in states
     assert BringupState.CLIMB not in states
-    takeoff_at = first_index(fake, "COMMAND_LONG", L.MAV_CMD_NAV_TAKEOFF)
-    after = [m for m in fake.received[takeoff_at:]
+    takeoff_at = first_index(ap, "COMMAND_LONG", L.MAV_CMD_NAV_TAKEOFF)
+    after = [m for m in ap.received[takeoff_at:]
              if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     resumed = seen[len(seen) - len(after):]
     assert resumed, "the stream did not resume at altitude"
@@ -232,8 +232,8 @@ def test_ardupilot_sends_no_position_target_from_takeoff_until_the_altitude() ->
 
 
 def test_px4_streams_from_priming_through_the_climb_without_a_gap() -> None:
-    fake = FakeAutopilot(L.Autopilot.PX4, climb_rate_m_s=2.0)
-    pair = Pair(fake)
+    ap = MockAutopilot.of(L.Autopilot.PX4, limits=VehicleLimits(max_climb_m_s=2.0))
+    pair = Pair(ap)
     bringup = attach(pair, BringupConfig(altitude_m=12.0))
     seen = record_setpoints(pair, bringup)
     run_until_finished(pair, bringup)

@@ -1,20 +1,28 @@
-"""The Link against the in-test fake autopilot, through bytes and the codec."""
+"""The Link against the real mock endpoint, through bytes, both codecs and sim time."""
 
 from __future__ import annotations
 
-import pytest
+import math
 
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.frames import GeoPoint
 from companion.wire import link as L
 from companion.wire.codec import Codec, SigningConfig, dialect
-from tests.wire.fake_autopilot import FakeAutopilot, Pair, Refusal
+from sim_vehicle.vehicle import CopterMode, Px4Mode
+from tests.wire.mock_pair import MockAutopilot, Pair, lose_all, lose_first
+
+NOT_STREAMED = mavlink.MAVLINK_MSG_ID_SCALED_IMU  # a real message the mock never builds
 
 
 @pytest.mark.parametrize(
     ("autopilot", "mode_name"),
-    [(L.Autopilot.PX4, "POSCTL"), (L.Autopilot.ARDUPILOT, "STABILIZE")],
+    [(L.Autopilot.PX4, "AUTO.LOITER"), (L.Autopilot.ARDUPILOT, "STABILIZE")],
 )
 def test_detects_personality_and_mode(autopilot: L.Autopilot, mode_name: str) -> None:
-    pair = Pair(FakeAutopilot(autopilot))
+    """The mock boots as its autopilot does: PX4 in Hold (AUTO.LOITER), Copter in STABILIZE."""
+    pair = Pair(MockAutopilot.of(autopilot))
     pair.run(1.0)
     [found] = pair.of_type(L.VehicleDetected)
     assert found.autopilot is autopilot
@@ -28,12 +36,12 @@ def test_detects_personality_and_mode(autopilot: L.Autopilot, mode_name: str) ->
 
 
 def test_heartbeat_only_while_planner_healthy() -> None:
-    pair = Pair(FakeAutopilot(L.Autopilot.PX4))
+    pair = Pair(MockAutopilot.of(L.Autopilot.PX4))
     pair.run(3.0)
     assert pair.link.stats.heartbeats_sent == 0
     pair.planner_ok = True
     pair.run(5.0)
-    heartbeats = [m for m in pair.fake.received if m.get_type() == "HEARTBEAT"]
+    heartbeats = [m for m in pair.ap.received if m.get_type() == "HEARTBEAT"]
     assert len(heartbeats) in (5, 6)  # 1 Hz
     hb = heartbeats[0]
     assert hb.type == L.MAV_TYPE_ONBOARD_CONTROLLER
@@ -50,23 +58,25 @@ def test_heartbeat_only_while_planner_healthy() -> None:
 
 
 def test_command_retried_then_acked() -> None:
-    fake = FakeAutopilot(L.Autopilot.PX4, drop_commands=2)
-    pair = Pair(fake)
+    ap = MockAutopilot.of(L.Autopilot.PX4)
+    ap.lose_to_vehicle = lose_first(2, "COMMAND_LONG")  # the link loses two commands
+    pair = Pair(ap)
     pair.run(1.0)
     token = pair.link.send_command(L.arm_command(True), pair.now_s)
     pair.run(4.0)
     [acked] = pair.of_type(L.CommandAcked)
     assert acked.token == token
     assert acked.attempts == 3
-    confirmations = [m.confirmation for m in fake.commands(L.MAV_CMD_COMPONENT_ARM_DISARM)]
+    confirmations = [m.confirmation for m in ap.commands(L.MAV_CMD_COMPONENT_ARM_DISARM)]
     assert confirmations == [0, 1, 2]
-    assert fake.armed
+    assert ap.armed
     assert pair.of_type(L.ArmedChanged)[-1].armed
 
 
 def test_command_never_acked_fails_after_attempts() -> None:
-    fake = FakeAutopilot(L.Autopilot.PX4, drop_commands=99)
-    pair = Pair(fake)
+    ap = MockAutopilot.of(L.Autopilot.PX4)
+    ap.lose_to_vehicle = lose_all("COMMAND_LONG")
+    pair = Pair(ap)
     pair.run(1.0)
     token = pair.link.send_command(L.arm_command(True), pair.now_s)
     pair.run(2.9)
@@ -81,24 +91,37 @@ def test_command_never_acked_fails_after_attempts() -> None:
 
 @pytest.mark.parametrize("text_after_ack", [False, True])
 def test_refusal_carries_statustext_reason(text_after_ack: bool) -> None:
-    fake = FakeAutopilot(L.Autopilot.PX4, refuse={
-        L.MAV_CMD_COMPONENT_ARM_DISARM: Refusal(2, "Arming denied: no GPS lock", text_after_ack),
-    })
-    pair = Pair(fake)
+    """A vehicle's refusal (arming without GPS) says why after its ACK; the endpoint's own
+    refusal (a stream it cannot send) says why before it. Either way the text is the reason."""
+    if text_after_ack:
+        ap = MockAutopilot.of(L.Autopilot.PX4, gps_outages=[(0.0, 100.0)])
+        spec, text = L.arm_command(True), "Arming denied: no global position"
+    else:
+        ap = MockAutopilot.of(L.Autopilot.PX4)
+        spec = L.message_interval_command(NOT_STREAMED, 1.0)
+        text = f"Message interval: {NOT_STREAMED} not streamed"
+    pair = Pair(ap)
     pair.run(1.0)
-    pair.link.send_command(L.arm_command(True), pair.now_s)
+    before = len(ap.sent)
+    pair.link.send_command(spec, pair.now_s)
     pair.run(1.0)
     [failed] = pair.of_type(L.CommandFailed)
     assert failed.result == 2
     assert "DENIED" in failed.reason
-    assert "Arming denied: no GPS lock" in failed.reason
-    assert len(fake.commands(L.MAV_CMD_COMPONENT_ARM_DISARM)) == 1  # refusals not retried
-    assert not fake.armed
+    assert text in failed.reason
+    assert len(ap.commands(spec.command)) == 1  # refusals not retried
+    assert not ap.armed
+    answers = [m.get_type() for m in ap.sent[before:]
+               if m.get_type() in ("COMMAND_ACK", "STATUSTEXT")]
+    assert answers == (["COMMAND_ACK", "STATUSTEXT"] if text_after_ack
+                       else ["STATUSTEXT", "COMMAND_ACK"])
 
 
 def test_refusal_without_statustext_reports_result() -> None:
-    fake = FakeAutopilot(L.Autopilot.ARDUPILOT, refuse={L.MAV_CMD_NAV_TAKEOFF: Refusal(4, None)})
-    pair = Pair(fake)
+    """Copter refuses NAV_TAKEOFF outside GUIDED (FAILED); the link loses its STATUSTEXT."""
+    ap = MockAutopilot.of(L.Autopilot.ARDUPILOT)
+    ap.lose_to_companion = lose_all("STATUSTEXT")
+    pair = Pair(ap)
     pair.run(1.0)
     pair.link.send_command(L.takeoff_command(10.0), pair.now_s)
     pair.run(1.0)
@@ -107,45 +130,52 @@ def test_refusal_without_statustext_reports_result() -> None:
 
 
 def test_commands_go_one_at_a_time_in_order() -> None:
-    fake = FakeAutopilot(L.Autopilot.PX4)
-    pair = Pair(fake)
+    ap = MockAutopilot.of(L.Autopilot.PX4)
+    pair = Pair(ap)
     pair.run(1.0)
     t1 = pair.link.send_command(L.message_interval_command(32, 10.0), pair.now_s)
     t2 = pair.link.send_command(L.message_interval_command(245, 2.0), pair.now_s)
     pair.run(1.0)
     assert [e.token for e in pair.of_type(L.CommandAcked)] == [t1, t2]
-    p1, p2 = (m for m in fake.commands(L.MAV_CMD_SET_MESSAGE_INTERVAL))
+    p1, p2 = (m for m in ap.commands(L.MAV_CMD_SET_MESSAGE_INTERVAL))
     assert (p1.param1, p1.param2) == (32, 100_000)
     assert (p2.param1, p2.param2) == (245, 500_000)
 
 
 def test_link_lost_after_3_s_and_restored() -> None:
-    fake = FakeAutopilot(L.Autopilot.PX4)
-    pair = Pair(fake)
+    ap = MockAutopilot.of(L.Autopilot.PX4)
+    pair = Pair(ap)
     pair.run(2.0)
     last_hb = pair.link.vehicle.last_heartbeat_s
     assert last_hb is not None
-    fake.heartbeats_on = False
+    ap.heartbeats_on = False
     pair.run(5.0)
     [lost] = pair.of_type(L.LinkLost)
     assert lost.time_s == pytest.approx(last_hb + 3.0, abs=0.06)
     assert not pair.link.vehicle.link_up
-    fake.heartbeats_on = True
+    ap.heartbeats_on = True
     pair.run(1.5)
     [restored] = pair.of_type(L.LinkRestored)
     assert restored.down_s > 4.0
     assert pair.link.vehicle.link_up
 
 
+def stream_setpoints(pair: Pair) -> None:
+    """Setpoints at the start point each step, as the companion streams them."""
+    pair.on_step.append(lambda p: p.send(p.link.setpoint(p.now_s, 0.0, 0.0, 0.0)))
+
+
 def test_mode_change_away_from_offboard_detected() -> None:
-    fake = FakeAutopilot(L.Autopilot.PX4)
-    pair = Pair(fake)
-    pair.run(1.0)
+    ap = MockAutopilot.of(L.Autopilot.PX4)
+    pair = Pair(ap)
+    stream_setpoints(pair)  # PX4 takes OFFBOARD only after more than 1 s of setpoints
+    pair.run(1.5)
     pair.link.send_command(L.external_control_mode_command(L.Autopilot.PX4), pair.now_s)
     pair.run(1.5)
     assert pair.link.vehicle.mode is not None
     assert pair.link.vehicle.mode.is_external_control
-    fake.set_mode(L.px4_custom_mode(L.PX4_MAIN_POSCTL))  # a pilot takes over
+    assert ap.vehicle.mode == Px4Mode.OFFBOARD
+    ap.set_mode(Px4Mode.POSCTL)  # a pilot takes over
     pair.run(1.2)
     change = pair.of_type(L.ModeChanged)[-1]
     assert change.previous is not None
@@ -155,20 +185,21 @@ def test_mode_change_away_from_offboard_detected() -> None:
 
 
 def test_mode_change_away_from_guided_detected() -> None:
-    fake = FakeAutopilot(L.Autopilot.ARDUPILOT)
-    pair = Pair(fake)
+    ap = MockAutopilot.of(L.Autopilot.ARDUPILOT)
+    pair = Pair(ap)
     pair.run(1.0)
     pair.link.send_command(L.external_control_mode_command(L.Autopilot.ARDUPILOT), pair.now_s)
     pair.run(1.5)
-    [cmd] = fake.commands(L.MAV_CMD_DO_SET_MODE)
+    [cmd] = ap.commands(L.MAV_CMD_DO_SET_MODE)
     assert (cmd.param1, cmd.param2) == (1, L.COPTER_GUIDED)
-    fake.set_mode(L.COPTER_LOITER)
+    assert ap.vehicle.mode == CopterMode.GUIDED
+    ap.set_mode(CopterMode.LOITER)
     pair.run(1.2)
     assert pair.of_type(L.ModeChanged)[-1].mode.name == "LOITER"
 
 
 def test_other_system_ids_are_ignored() -> None:
-    pair = Pair(FakeAutopilot(L.Autopilot.PX4))
+    pair = Pair(MockAutopilot.of(L.Autopilot.PX4))
     pair.run(1.0)
     intruder = Codec(7, 1)
     frames = intruder.encode(dialect.MAVLink_heartbeat_message(2, 3, 1, 9, 4, 3))
@@ -180,12 +211,12 @@ def test_other_system_ids_are_ignored() -> None:
     assert not [e for e in pair.link.events() if not isinstance(e, L.Heartbeat)]
     assert pair.link.vehicle.autopilot is L.Autopilot.PX4
     assert pair.link.vehicle.mode is not None
-    assert pair.link.vehicle.mode.name == "POSCTL"
+    assert pair.link.vehicle.mode.name == "AUTO.LOITER"
 
 
 def test_locks_onto_first_autopilot_when_system_id_not_given() -> None:
     config = L.LinkConfig(own_system_id=1, vehicle_system_id=None)
-    pair = Pair(FakeAutopilot(L.Autopilot.ARDUPILOT, system_id=4), config=config)
+    pair = Pair(MockAutopilot.of(L.Autopilot.ARDUPILOT, system_id=4), config=config)
     gcs = Codec(255, 190)
     for msg in pair.codec.feed(gcs.encode(dialect.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))):
         pair.link.receive(msg, 0.0)
@@ -196,17 +227,22 @@ def test_locks_onto_first_autopilot_when_system_id_not_given() -> None:
 
 
 def test_statustext_and_origin_and_landed_state() -> None:
-    fake = FakeAutopilot(L.Autopilot.PX4)
-    pair = Pair(fake)
+    """A pilot arms and takes off (PX4: to MIS_TAKEOFF_ALT); the link reports the vehicle's
+    STATUSTEXT, its landed states and its GPS_GLOBAL_ORIGIN."""
+    ap = MockAutopilot.of(L.Autopilot.PX4, origin=GeoPoint(38.5, -121.0, 150.0))
+    pair = Pair(ap)
+    pair.link.send_command(L.message_interval_command(245, 10.0), pair.now_s)
     pair.run(0.5)
-    fake.statustext("Takeoff detected", severity=6)
-    fake.send(dialect.MAVLink_extended_sys_state_message(0, 2))
+    assert ap.vehicle.arm(pair.now_s).result == 0
+    assert ap.vehicle.takeoff(math.nan, pair.now_s).result == 0
     pair.link.send_command(L.request_message_command(49), pair.now_s)
-    pair.run(0.5)
-    assert [e.text for e in pair.of_type(L.StatusText)] == ["Takeoff detected"]
-    [landed] = pair.of_type(L.LandedStateChanged)
-    assert landed.landed_state is L.LandedState.IN_AIR
-    [origin] = pair.of_type(L.OriginReceived)
+    pair.run(3.0)
+    assert [e.text for e in pair.of_type(L.StatusText)] == ["Armed by external command"]
+    states = [e.landed_state for e in pair.of_type(L.LandedStateChanged)]
+    assert states == [L.LandedState.ON_GROUND, L.LandedState.TAKEOFF, L.LandedState.IN_AIR]
+    # HOME_POSITION (streamed first) stands in until GPS_GLOBAL_ORIGIN comes, once.
+    [origin] = [e for e in pair.of_type(L.OriginReceived)
+                if e.origin.source == "GPS_GLOBAL_ORIGIN"]
     assert origin.origin == L.GlobalOrigin(38.5, -121.0, 150.0, "GPS_GLOBAL_ORIGIN")
     assert pair.link.vehicle.local_origin == origin.origin
 
@@ -214,10 +250,10 @@ def test_statustext_and_origin_and_landed_state() -> None:
 def test_signed_pair_works_and_unsigned_vehicle_is_rejected() -> None:
     key = bytes(range(32))
     sig = SigningConfig(key, initial_timestamp_10us=1)
-    good = Pair(FakeAutopilot(L.Autopilot.PX4, signing=sig), signing=sig)
+    good = Pair(MockAutopilot.of(L.Autopilot.PX4, signing=sig), signing=sig)
     good.run(1.0)
     assert good.link.vehicle.detected
-    unsigned = Pair(FakeAutopilot(L.Autopilot.PX4), signing=sig)
+    unsigned = Pair(MockAutopilot.of(L.Autopilot.PX4), signing=sig)
     unsigned.run(2.0)
     assert not unsigned.link.vehicle.detected
     assert unsigned.codec.stats.bad_signature > 0
@@ -226,7 +262,7 @@ def test_signed_pair_works_and_unsigned_vehicle_is_rejected() -> None:
 
 @pytest.mark.parametrize(("yaw", "mask"), [(None, 3576), (0.5, 2552)])
 def test_setpoint_message(yaw: float | None, mask: int) -> None:
-    pair = Pair(FakeAutopilot(L.Autopilot.PX4))
+    pair = Pair(MockAutopilot.of(L.Autopilot.PX4))
     pair.run(1.0)
     msg = pair.link.setpoint(pair.now_s, 10.0, -5.0, -20.0, yaw)
     [rx] = Codec(1, 1).feed(pair.codec.encode(msg))
@@ -240,7 +276,7 @@ def test_setpoint_message(yaw: float | None, mask: int) -> None:
 
 
 def test_next_deadline_tracks_timers() -> None:
-    pair = Pair(FakeAutopilot(L.Autopilot.PX4))
+    pair = Pair(MockAutopilot.of(L.Autopilot.PX4))
     pair.run(1.0)
     deadline = pair.link.next_deadline_s()
     assert deadline is not None
