@@ -144,6 +144,9 @@ class Kinematics:
 # A position target resolved by a personality to LOCAL_NED: (north_m, east_m, down_m,
 # vn_m_s, ve_m_s, vd_m_s), NaN where not controlled.
 ResolvedTarget = tuple[float, float, float, float, float, float]
+# A personality's answer for a target it took as "stop here": nothing to store (compared by
+# identity).
+TARGET_STOPPED: ResolvedTarget = (math.nan,) * 6
 
 MAV_FRAME_LOCAL_NED = 1
 MAV_FRAME_LOCAL_OFFSET_NED = 7

@@ -67,6 +67,7 @@ from sim_vehicle.model import (
     MAV_FRAME_BODY_OFFSET_NED,
     MAV_FRAME_LOCAL_NED,
     MAV_FRAME_LOCAL_OFFSET_NED,
+    TARGET_STOPPED,
     Guidance,
     LandedState,
     Outcome,
@@ -246,9 +247,9 @@ class AutopilotRules:
 
     def resolve_target(self, v: Vehicle, frame: int, type_mask: int,
                        xyz: tuple[float, float, float],
-                       vxyz: tuple[float, float, float]) -> ResolvedTarget | bool | None:
-        """A SET_POSITION_TARGET_LOCAL_NED in LOCAL_NED terms; None: ignored; True: handled
-        here (nothing to store, the vehicle stopped)."""
+                       vxyz: tuple[float, float, float]) -> ResolvedTarget | None:
+        """A SET_POSITION_TARGET_LOCAL_NED in LOCAL_NED terms; None: ignored;
+        ``TARGET_STOPPED``: taken, and handled here (the vehicle stopped, nothing to store)."""
         raise NotImplementedError
 
     def on_new_target(self, v: Vehicle, now_s: float) -> None:
@@ -390,7 +391,7 @@ class Px4Rules(AutopilotRules):
 
     def resolve_target(self, v: Vehicle, frame: int, type_mask: int,
                        xyz: tuple[float, float, float],
-                       vxyz: tuple[float, float, float]) -> ResolvedTarget | bool | None:
+                       vxyz: tuple[float, float, float]) -> ResolvedTarget | None:
         s = v.state
         c, sn = math.cos(s.yaw_rad), math.sin(s.yaw_rad)
         body = frame in (MAV_FRAME_BODY_NED, MAV_FRAME_BODY_OFFSET_NED)
@@ -564,7 +565,7 @@ class ArduPilotRules(AutopilotRules):
 
     def resolve_target(self, v: Vehicle, frame: int, type_mask: int,
                        xyz: tuple[float, float, float],
-                       vxyz: tuple[float, float, float]) -> ResolvedTarget | bool | None:
+                       vxyz: tuple[float, float, float]) -> ResolvedTarget | None:
         if not (v.mode == CopterMode.GUIDED and v.armed):
             return None  # ArduPilot ignores targets outside guided
         s = v.state
@@ -584,7 +585,7 @@ class ArduPilotRules(AutopilotRules):
             v.setpoint = None
             v.guidance = Guidance.HOLD
             v.hold_here()
-            return True
+            return TARGET_STOPPED
         return (px, py, pz, vx, vy, vz)
 
     def on_new_target(self, v: Vehicle, now_s: float) -> None:

@@ -30,6 +30,7 @@ from sim_vehicle.model import (
     MASK_YAW,
     MASK_YAW_RATE,
     SETPOINT_FRAMES,
+    TARGET_STOPPED,
     Guidance,
     Kinematics,
     LandedState,
@@ -335,7 +336,7 @@ class Vehicle:
         resolved = self.rules.resolve_target(self, frame, type_mask, xyz, vxyz)
         if resolved is None:
             return False
-        if resolved is True:
+        if resolved is TARGET_STOPPED:
             return True  # the rules took it as a stop: nothing to store
         px, py, pz, vx, vy, vz = resolved
         yaw = math.nan if type_mask & MASK_YAW else yaw_rad
