@@ -179,6 +179,7 @@ class Endpoint:
         self._upload: _MissionUpload | None = None
         self._out: list[Outgoing] = []
         self._polled_s = 0.0
+        self._streams_due_s = 0.0  # the earliest stream due (every default is due at 0)
 
     # ------------------------------------------------------------------ driving
     def receive(self, msg: Any, now_s: float) -> list[Outgoing]:
@@ -198,6 +199,7 @@ class Endpoint:
         self.vehicle.advance(now_s)
         self._polled_s = max(self._polled_s, now_s)
         self._flush_statustext()
+        next_due_s = math.inf
         for msg_id, stream in self.streams.items():
             if stream.interval_s <= 0.0:
                 continue
@@ -206,22 +208,28 @@ class Endpoint:
                 stream.next_due_s += stream.interval_s
                 if stream.next_due_s <= now_s:
                     stream.next_due_s = now_s + stream.interval_s
+            if stream.next_due_s < next_due_s:
+                next_due_s = stream.next_due_s
+        self._streams_due_s = next_due_s
         return self._take()
 
     def next_deadline_s(self) -> float | None:
         """The sim time of the next poll with work to do (None: none scheduled)."""
-        due = [s.next_due_s for s in self.streams.values() if s.interval_s > 0.0]
+        due_s = self._streams_due_s
         if self.step_s is not None:
-            due.append(self._polled_s + self.step_s)
+            due_s = min(due_s, self._polled_s + self.step_s)
         if self.vehicle.has_statustext:
-            due.append(self.vehicle.now_s)
-        return min(due, default=None)
+            due_s = min(due_s, self.vehicle.now_s)
+        return None if due_s == math.inf else due_s
 
     def set_message_interval(self, msg_id: int, interval_s: float, now_s: float) -> None:
         """Stream ``msg_id`` every ``interval_s`` (0: off) from ``now_s`` on."""
         stream = self.streams.setdefault(msg_id, Stream(0.0))
         stream.interval_s = interval_s
         stream.next_due_s = now_s
+        self._streams_due_s = min(
+            (s.next_due_s for s in self.streams.values() if s.interval_s > 0.0),
+            default=math.inf)
 
     # ------------------------------------------------------------------ output
     def _emit(self, msg: Any) -> None:
@@ -232,6 +240,8 @@ class Endpoint:
         return out
 
     def _flush_statustext(self) -> None:
+        if not self.vehicle.has_statustext:
+            return
         for text in self.vehicle.drain_statustext():
             self._emit(messages.statustext(text.severity, text.text))
 

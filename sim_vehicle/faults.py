@@ -58,6 +58,19 @@ class FaultModel:
         self.faults = faults
         self._rng = np.random.default_rng(seed)
 
+    @property
+    def faults(self) -> Faults:
+        return self._faults
+
+    @faults.setter
+    def faults(self, faults: Faults) -> None:
+        self._faults = faults
+        # No fault that acts on frames: deliver() would pass every frame at once, unchanged,
+        # drawing nothing, so a sender may skip it.
+        self.clean = (faults.loss_p <= 0.0 and faults.corrupt_p <= 0.0
+                      and faults.reorder_p <= 0.0 and faults.delay_ms <= 0.0
+                      and faults.silent_start_s is None)
+
     def _chance(self, p: float) -> bool:
         return p > 0.0 and float(self._rng.random()) < p
 

@@ -25,11 +25,11 @@ Stream intervals, fault periods and delays are sim time.
 
 Shape: per vehicle, one ``endpoint.Endpoint`` (the protocols), one ``codec.VehicleCodec``
 (framing, sequence numbers and signing: signing lives at the codec), its peers, and one
-timer re-armed from ``Endpoint.next_deadline_s()`` (the next stream due); decoded input goes
-to ``Endpoint.receive`` and what comes out is packed, passed through the shared
-``faults.FaultModel`` (per frame out, per datagram in; one seeded generator) and routed. One
-step task reads the clock every ``step_s`` of sim time, advances the vehicles, calls the
-step hooks and polls at once an endpoint whose vehicle has something to say (a failsafe).
+timer re-armed from ``Endpoint.next_deadline_s()`` (the next stream due, or the next physics
+step ``step_s``); decoded input goes to ``Endpoint.receive`` and what comes out is packed,
+passed through the shared ``faults.FaultModel`` (per frame out, per datagram in; one seeded
+generator) and routed. The timers are one heap served by one task (``_run``), which also
+calls the step hooks every ``step_s`` after polling every endpoint.
 Closing the server ends every TCP connection with EOF after what was already sent, and
 waits for them.
 """
@@ -39,6 +39,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import functools
+import heapq
+import itertools
+import math
 import time
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
@@ -57,6 +60,7 @@ PX4_LOCAL_PORT_BASE = 14580
 ARDUPILOT_TCP_PORT_BASE = 5760
 ARDUPILOT_TCP_PORT_STEP = 10
 PEER_TIMEOUT_WALL_S = 10.0
+MAX_WAIT_WALL_S = 1.0  # the loop looks at least this often, whatever the deadlines
 TCP_WRITE_BUFFER_LIMIT = 1 << 20
 
 
@@ -124,8 +128,7 @@ class _Slot:
         self.tcp_clients: dict[asyncio.Task[None], asyncio.StreamWriter] = {}
         self.bound: tuple[str, int] | None = None
         self.remote: tuple[str, int] | None = None
-        self.timer: asyncio.TimerHandle | None = None
-        self.timer_due_s: float | None = None
+        self.due_s: float | None = None  # the endpoint's timer: its armed deadline
 
 
 class _UdpProtocol(asyncio.DatagramProtocol):
@@ -172,14 +175,20 @@ class MockVehicleServer:
         epoch_unix_s = time.time()
         self._slots: list[_Slot] = []
         for i, v in enumerate(self.vehicles):
-            # No step_s for the endpoints: the step task below advances every vehicle.
-            endpoint = Endpoint(v, faults=self._fault_model, epoch_unix_s=epoch_unix_s)
+            # step_s: each endpoint asks to be polled at least every physics step, so its
+            # vehicle advances and what it says (a failsafe) goes out within one step.
+            endpoint = Endpoint(v, faults=self._fault_model, epoch_unix_s=epoch_unix_s,
+                                step_s=step_s)
             codec = VehicleCodec(v.system_id, endpoint.counters, signing_key=signing_key,
                                  link_id=i, signing_timestamp_10us=signing_timestamp_10us(
                                      epoch_unix_s))
             self._slots.append(_Slot(i, endpoint, codec))
         self._hooks: list[StepHook] = []
         self._task: asyncio.Task[None] | None = None
+        self._timers: list[tuple[float, int, _Slot]] = []  # (due_s, seq, slot), a heap
+        self._timer_seq = itertools.count()
+        self._wake = asyncio.Event()
+        self._wake_at_s = -math.inf
         self._delayed: set[asyncio.TimerHandle] = set()  # frames held back by delay/reorder
         n = len(self.vehicles)
         if ports is None:
@@ -228,9 +237,10 @@ class MockVehicleServer:
                     functools.partial(self._tcp_accept, slot), host=self.host, port=port)
                 slot.tcp_server = srv
                 slot.bound = srv.sockets[0].getsockname()[:2]
-        self._task = asyncio.create_task(self._run(), name="sim-vehicle-server")
+        now_s = self.clock.now_s()
         for slot in self._slots:
-            self._service(slot)
+            self._service(slot, now_s)  # the first heartbeat at once
+        self._task = asyncio.create_task(self._run(), name="sim-vehicle-server")
 
     async def close(self) -> None:
         if self._task is not None:
@@ -238,10 +248,9 @@ class MockVehicleServer:
             with contextlib.suppress(asyncio.CancelledError):
                 await self._task
             self._task = None
+        self._timers.clear()
         for slot in self._slots:
-            if slot.timer is not None:
-                slot.timer.cancel()
-                slot.timer = None
+            slot.due_s = None
         for handle in self._delayed:
             handle.cancel()
         self._delayed.clear()
@@ -319,47 +328,63 @@ class MockVehicleServer:
     def set_message_interval(self, index: int, msg_id: int, interval_s: float) -> None:
         slot = self._slots[index]
         slot.endpoint.set_message_interval(msg_id, interval_s, self.clock.now_s())
-        if self._task is not None:
-            self._rearm(slot)
+        self._rearm(slot)
 
     # ------------------------------------------------------------------ time
     async def _run(self) -> None:
-        """The step task: every ``step_s`` of sim time, the vehicles and then the hooks."""
+        """The server's timers: each endpoint's deadline, and the step hooks' physics step.
+
+        Every endpoint's timer is an entry in one heap, re-armed from its
+        ``next_deadline_s()`` after each poll and each message it handled; one wake serves
+        every endpoint then due (endpoints with the same stream rates come due together, and
+        one wake for them all keeps a fleet of hundreds in real time). While step hooks are
+        registered, every ``step_s`` the endpoints are polled (the vehicles advance) and then
+        the hooks run.
+        """
+        next_step_s = self.clock.now_s()
         while True:
             now_s = self.clock.now_s()
-            for slot in self._slots:
-                slot.vehicle.advance(now_s)
-            for hook in list(self._hooks):
-                hook(now_s)
-            for slot in self._slots:
-                if slot.vehicle.has_statustext:
-                    self._service(slot)  # a failsafe's text goes out now, not a step later
-            delay = self.clock.wall_s(now_s + self.step_s - self.clock.now_s())
-            await asyncio.sleep(max(delay, 0.0))
+            if self._hooks and now_s >= next_step_s:
+                for slot in self._slots:
+                    self._service(slot, now_s)
+                for hook in list(self._hooks):
+                    hook(now_s)
+                next_step_s = now_s + self.step_s
+            heap = self._timers
+            while heap and heap[0][0] <= now_s:
+                due_s, _, slot = heapq.heappop(heap)
+                if due_s == slot.due_s:  # else re-armed since: a stale entry
+                    slot.due_s = None
+                    self._service(slot, now_s)
+            while heap and heap[0][0] != heap[0][2].due_s:
+                heapq.heappop(heap)
+            wake_s = heap[0][0] if heap else math.inf
+            if self._hooks:
+                wake_s = min(wake_s, next_step_s)
+            self._wake_at_s = wake_s
+            self._wake.clear()
+            delay = self.clock.wall_s(wake_s - self.clock.now_s())
+            if delay > 0.0:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._wake.wait(), min(delay, MAX_WAIT_WALL_S))
+            else:
+                await asyncio.sleep(0)
 
-    def _service(self, slot: _Slot) -> None:
-        now_s = self.clock.now_s()
+    def _service(self, slot: _Slot, now_s: float) -> None:
         self._send(slot, slot.endpoint.poll(now_s), now_s)
         self._rearm(slot)
 
-    def _on_timer(self, slot: _Slot) -> None:
-        slot.timer = None
-        slot.timer_due_s = None
-        self._service(slot)
-
     def _rearm(self, slot: _Slot) -> None:
-        """Arm the slot's timer for its endpoint's next deadline (kept if it is unchanged)."""
+        """Re-arm the slot's timer from its endpoint's next deadline."""
         due_s = slot.endpoint.next_deadline_s()
-        if slot.timer is not None:
-            if due_s == slot.timer_due_s:
-                return
-            slot.timer.cancel()
-            slot.timer = None
-        slot.timer_due_s = due_s
+        if due_s == slot.due_s:
+            return
+        slot.due_s = due_s
         if due_s is None:
             return
-        delay = max(0.0, self.clock.wall_s(due_s - self.clock.now_s()))
-        slot.timer = asyncio.get_running_loop().call_later(delay, self._on_timer, slot)
+        heapq.heappush(self._timers, (due_s, next(self._timer_seq), slot))
+        if due_s < self._wake_at_s:
+            self._wake.set()  # sooner than the loop planned to look
 
     # ------------------------------------------------------------------ input
     def _udp_peer(self, slot: _Slot, addr: tuple[str, int], permanent: bool = False) -> _Peer:
@@ -435,20 +460,33 @@ class MockVehicleServer:
     # ------------------------------------------------------------------ output
     def _send(self, slot: _Slot, items: list[Outgoing], now_s: float) -> None:
         """Pack each message once, then deliver it to its peers through the fault model."""
+        if not items:
+            return
+        peers = slot.peers
+        wall_s = time.monotonic()
+        for key in [k for k, p in peers.items()
+                    if not p.permanent and wall_s - p.last_heard_wall_s > PEER_TIMEOUT_WALL_S]:
+            del peers[key]  # a UDP client silent too long
+        everyone = list(peers.values())
+        counters = slot.endpoint.counters
+        faults = self._fault_model
         for item in items:
             data = slot.codec.pack(item.msg)
             if data is None:
                 continue
             msg_id = item.msg.get_msgId()
-            wall = time.monotonic()
-            peers = (list(slot.peers.items()) if item.peer is None
-                     else [(item.peer, slot.peers[item.peer])] if item.peer in slot.peers
-                     else [])
-            for key, peer in peers:
-                if not peer.permanent and wall - peer.last_heard_wall_s > PEER_TIMEOUT_WALL_S:
-                    del slot.peers[key]
-                    continue
-                self._deliver(slot, peer, data, now_s, msg_id)
+            if item.peer is None:
+                targets = everyone
+            else:
+                one = peers.get(item.peer)
+                targets = [] if one is None else [one]
+            for peer in targets:
+                if faults.clean:  # the common case, without a draw or an allocation
+                    counters.frames_out += 1
+                    counters.frames_out_by_msg[msg_id] += 1
+                    peer.send(data)
+                else:
+                    self._deliver(slot, peer, data, now_s, msg_id)
 
     def _deliver(self, slot: _Slot, peer: _Peer, data: bytes, now_s: float,
                  msg_id: int) -> None:
