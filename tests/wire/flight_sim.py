@@ -1,0 +1,182 @@
+"""A whole companion flown against the real mock vehicle, in sim time, in memory.
+
+Companion side: the very core the onboard process pumps (`companion.onboard.Onboard`: the
+`Link`, the pymavlink back end's `Bringup`, the `Flight` and its `Pilot`), its codec, its
+setpoint stream at `setpoint_rate_hz` and noise-free perception at `perceive_hz`. Vehicle
+side: `tests.wire.mock_pair.MockAutopilot` (the mock's sans-I/O endpoint over a PX4 or
+ArduPilot `Vehicle`). One simulated clock; no sockets, no event loop, no wall time: a stall of
+the test machine cannot look like a protocol failure, and a minute of flight takes well under
+a second.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from companion.backends import Wire
+from companion.backends.mavlink_direct import MavlinkDirect
+from companion.flight import CancelBringup, CommandEnd, Decided, Exit, Flight, Record
+from companion.frames import PositionNed
+from companion.mission import Mission
+from companion.onboard import Onboard
+from companion.perception import datagram
+from companion.wire import link as L
+from companion.wire.codec import Codec
+from tests.wire.mock_pair import MockAutopilot
+
+
+class _Hooks:
+    """The back end's hooks, with the end command's answer seen on the way (the async app
+    awaits it; here the sim reports it to the flight)."""
+
+    def __init__(self, sim: FlightSim) -> None:
+        self.sim = sim
+
+    def on_frame(self, msg: Any) -> None:
+        self.sim.backend.on_frame(msg)
+
+    def on_event(self, event: L.Event, now_s: float) -> None:
+        self.sim.backend.on_event(event, now_s)
+        if isinstance(event, L.CommandAcked | L.CommandFailed):
+            self.sim.answered(event, now_s)
+
+    def tick(self, now_s: float) -> None:
+        self.sim.backend.tick(now_s)
+
+    def next_deadline_s(self) -> float | None:
+        return self.sim.backend.next_deadline_s()
+
+
+class FlightSim:
+    def __init__(self, mission: Mission, autopilot: L.Autopilot, *, drone: int = 0,
+                 perceive_hz: float | None = 10.0, **vehicle_kw: Any) -> None:
+        self.mission = m = mission
+        d = m.drones[drone]
+        co = m.companion
+        self.ap = MockAutopilot.of(autopilot, system_id=d.system_id, start_north_m=d.start[0],
+                                   start_east_m=d.start[1], **vehicle_kw)
+        self.codec = Codec(d.system_id, co.component_id)
+        self.link = L.Link(L.LinkConfig(
+            own_system_id=d.system_id, own_component_id=co.component_id,
+            vehicle_system_id=d.system_id, link_timeout_s=co.link_timeout_s))
+        self.flight = Flight(m, d.id, self.link)
+        wire = Wire(link=self.link, now_s=lambda: self.now_s, send=self.send,
+                    send_frame=self.send_frame, wake=lambda: None,
+                    commanding=lambda: self.flight.commanding)
+        self.backend = MavlinkDirect(wire, m.altitude_m, m.origin is not None)
+        self.core = Onboard(self.link, self.flight, _Hooks(self))
+        self.now_s = 0.0
+        self.perceive_hz = perceive_hz
+        self.perceive = True  # False: perception stops (a stalled camera pipeline)
+        self.alive = True  # False: the core is no longer pumped (a hung companion)
+        self.exit_code: int | None = None
+        self.records: list[Record] = []
+        self.decisions: list[Any] = []
+        self.setpoints: list[tuple[float, PositionNed]] = []
+        self.top_altitude_m = 0.0
+        self._seq = 0
+        self._next_setpoint_s = 0.0
+        self._next_percept_s = 0.0
+        self._bringup_reported = False
+        self._end_token: int | None = None
+
+    # ---------------------------------------------------------------- the wire
+    def send(self, msg: Any) -> None:
+        self.send_frame(self.codec.encode(msg))
+
+    def send_frame(self, frame: bytes) -> None:
+        self.ap.receive_bytes(frame, self.now_s)
+
+    def answered(self, event: L.CommandAcked | L.CommandFailed, now_s: float) -> None:
+        if event.token != self._end_token:
+            return
+        self._end_token = None
+        if isinstance(event, L.CommandAcked):
+            self.flight.end_accepted(now_s)
+        else:
+            self.flight.end_refused(event.reason, now_s)
+
+    # ---------------------------------------------------------------- time
+    def step(self, dt_s: float = 0.02) -> None:
+        self.now_s = now = round(self.now_s + dt_s, 9)
+        due = False
+        for msg in self.codec.feed(self.ap.step(now)):
+            due = self.core.receive(msg, now) or due
+        self.top_altitude_m = max(self.top_altitude_m, -self.ap.down_m)
+        if not self.alive:
+            return
+        if self.perceive and self.perceive_hz and now >= self._next_percept_s - 1e-9:
+            self._next_percept_s = now + 1.0 / self.perceive_hz
+            self._perceive(now)
+        self._pump(now)
+        if now >= self._next_setpoint_s - 1e-9:
+            self._next_setpoint_s = now + 1.0 / self.mission.companion.setpoint_rate_hz
+            target = self.flight.setpoint(now, self.backend.bringup_target())
+            if target is not None and self.flight.commanding:
+                msg = self.backend.setpoint_message(target, now)
+                if msg is not None:
+                    self.send(msg)
+                    self.setpoints.append((now, target))
+                self._pump(now)
+
+    def run(self, duration_s: float, dt_s: float = 0.02) -> None:
+        end = self.now_s + duration_s
+        while self.now_s < end - 1e-9 and self.exit_code is None:
+            self.step(dt_s)
+
+    def run_until(self, done: Any, limit_s: float, what: str, dt_s: float = 0.02) -> None:
+        end = self.now_s + limit_s
+        while not done():
+            assert self.now_s < end, f"{what}: not within {limit_s:g} s of sim time"
+            assert self.exit_code is None or done(), f"{what}: exited {self.exit_code} first"
+            self.step(dt_s)
+
+    def signal(self, name: str = "SIGTERM") -> None:
+        self.flight.on_signal(name, self.now_s)
+        self._pump(self.now_s)
+
+    # ---------------------------------------------------------------- internals
+    def _perceive(self, now: float) -> None:
+        m = self.mission
+        obstacles = np.asarray(m.obstacles.points, dtype=np.float64).reshape(-1, 2)
+        rings = [np.asarray(r) for r in m.fire.rings]
+        self._seq += 1
+        self.flight.on_datagram(datagram(self.flight.drone_id, self._seq, now, obstacles, [],
+                                         rings), now)
+
+    def _pump(self, now: float) -> None:
+        for msg in self.core.pump(now):
+            self.send(msg)
+        if not self._bringup_reported:
+            result = self.backend.bringup_result()
+            if result is not None:
+                self._bringup_reported = True
+                if isinstance(result, PositionNed):
+                    self.flight.bringup_done(result, now)
+                else:
+                    self.flight.bringup_failed(result, now)
+                for msg in self.core.pump(now):
+                    self.send(msg)
+        for effect in self.flight.effects():
+            if isinstance(effect, Record):
+                self.records.append(effect)
+            elif isinstance(effect, Decided):
+                self.decisions.append(effect.decision)
+            elif isinstance(effect, CommandEnd):
+                self._end_token, _ = self.backend.end_command(effect.action, now)
+                for msg in self.link.poll(now):
+                    self.send(msg)
+            elif isinstance(effect, CancelBringup):
+                self._bringup_reported = True  # the flight ignores a late result anyway
+            elif isinstance(effect, Exit):
+                self.exit_code = effect.code
+
+    # ---------------------------------------------------------------- what happened
+    def ends(self) -> list[dict[str, Any]]:
+        return [r.fields for r in self.records if r.kind == "end"]
+
+    def events(self, kind: str | None = None) -> list[dict[str, Any]]:
+        return [r.fields for r in self.records
+                if r.kind == "event" and (kind is None or r.fields.get("kind") == kind)]
