@@ -3,19 +3,22 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import socket
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from companion.app import Companion, RunConfig
 from companion.mission import Mission, load
 from companion.perception import datagram
-from companion.wire import link as L
-from companion.wire.codec import Codec
 from sim_vehicle.server import MockVehicleServer
+
+#: What the `mock_server` fixture gives: `async with mock_server(personality) as (server, v)`.
+MockServer = Callable[..., contextlib.AbstractAsyncContextManager[tuple[MockVehicleServer, Any]]]
 
 SPEED = 5.0  # sim seconds per wall second; 20 Hz setpoints are then 0.25 s of sim apart
 # PX4's offboard-loss timeout in sim seconds. Our timers are wall-clock: a 100 ms stall of a
@@ -164,25 +167,3 @@ async def until_decisions(companion: Companion, n: int = 1, timeout_s: float = 2
     """Until the companion has taken n decisions (bring-up done and flying)."""
     await until(lambda: companion.pilot is not None and companion.pilot.k >= n, timeout_s,
                 f"{n} decision(s)")
-
-
-class GroundStation:
-    """A second client on a PX4 mock's UDP port that sends COMMAND_LONGs, as a pilot's GCS."""
-
-    def __init__(self, server: MockVehicleServer) -> None:
-        self.codec = Codec(255, 190)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.addr = server.address(0)
-
-    def command(self, spec: L.CommandSpec) -> None:
-        msg = L.dialect.MAVLink_command_long_message(1, 1, spec.command, 0, *spec.params)
-        self.sock.sendto(self.codec.encode(msg), self.addr)
-
-    def loiter(self) -> None:
-        """Switch a PX4 vehicle to AUTO.LOITER, as a pilot taking over would."""
-        self.command(L.set_mode_command(
-            L.Autopilot.PX4, L.px4_custom_mode(L.PX4_MAIN_AUTO, L.PX4_SUB_AUTO_LOITER),
-            "AUTO.LOITER"))
-
-    def close(self) -> None:
-        self.sock.close()

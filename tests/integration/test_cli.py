@@ -100,7 +100,6 @@ def test_run_on_a_port_in_use_says_which_and_exits_1(tmp_path: Path) -> None:
     import json
     import socket
 
-
     mission = tmp_path / "good.toml"
     mission.write_text(GOOD)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
@@ -125,7 +124,6 @@ def test_sigterm_while_waiting_for_the_vehicle_ends_cleanly(tmp_path: Path) -> N
     import time
 
     from tools._ports import free_block
-
 
     mission = tmp_path / "good.toml"
     mission.write_text(GOOD)

@@ -40,20 +40,16 @@ def test_run_parses_its_arguments_and_calls_the_app(monkeypatch: pytest.MonkeyPa
     seen = []
     fake = types.ModuleType("companion.app")
 
-
     class RunConfig:
         def __init__(self, **kwargs: object) -> None:
             self.__dict__.update(kwargs)
-
 
     class Companion:
         def __init__(self, cfg: RunConfig) -> None:
             seen.append(cfg)
 
-
         async def run(self) -> int:
             return 7
-
 
     fake.RunConfig = RunConfig  # type: ignore[attr-defined]
     fake.Companion = Companion  # type: ignore[attr-defined]

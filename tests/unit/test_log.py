@@ -60,13 +60,11 @@ def test_jsonl_records(tmp_path: Path) -> None:
 def test_records_survive_an_exception_and_close_is_idempotent(tmp_path: Path) -> None:
     log = MissionLog(tmp_path)
 
-
     def fly() -> None:
         with log:
             log.decision({"step": 1})
             log.frame(Codec(1, 1).encode(dialect.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)))
             raise RuntimeError("boom")
-
 
     with pytest.raises(RuntimeError, match="boom"):
         fly()
@@ -93,7 +91,6 @@ def test_unloggable_value_is_an_error(tmp_path: Path) -> None:
 
 def test_read_jsonl_names_a_cut_line_or_skips_it(tmp_path):
     from companion.log import read_jsonl
-
 
     path = tmp_path / "x.jsonl"
     path.write_text('{"a": 1}\n{"b": 2}\n{"c": ')

@@ -43,14 +43,12 @@ def test_tiny_sweep_writes_csv_and_png_and_is_byte_identical(tmp_path: Path) -> 
     text = (a / "fig5.csv").read_bytes()
     assert text == (b / "fig5.csv").read_bytes()  # also: chunking changes nothing
 
-
     rows = list(csv.reader(text.decode().splitlines()))
     assert rows[0][:4] == ["variance_m2", "drone", "mean_collisions", "success_rate"]
     body = rows[1:]
     assert len(body) == 2 * 2  # levels x drones
     assert [r[0] for r in body] == ["0", "0", "50", "50"]
     assert [r[1] for r in body] == ["uav1", "uav2", "uav1", "uav2"]
-
 
     # The numbers, recomputed from the engine with the documented id layout.
     m = load(MISSION)
@@ -62,7 +60,6 @@ def test_tiny_sweep_writes_csv_and_png_and_is_byte_identical(tmp_path: Path) -> 
             r = body[2 * li + di]
             assert math.isclose(float(r[2]), per_rep[:, di].mean(), abs_tol=5e-5)
             assert math.isclose(float(r[3]), res.success[:, di].mean(), abs_tol=5e-5)
-
 
     img = mpimg.imread(a / "fig5.png")
     assert img.shape[0] > 200
@@ -95,11 +92,9 @@ def test_path_collision_check_reaches_the_engine(tmp_path: Path) -> None:
     assert sweep.main([*args, "--out", str(tmp_path / "d")]) == 0
     assert sweep.main([*args, "--out", str(tmp_path / "p"), "--collision-check", "path"]) == 0
 
-
     def collisions(folder: str) -> float:
         rows = list(csv.reader((tmp_path / folder / "fig5.csv").read_text().splitlines()))[1:]
         return sum(float(r[2]) for r in rows)
-
 
     m = load(MISSION)
     ids = sweep.episode_ids(1, 2, 100).reshape(-1)

@@ -185,3 +185,17 @@ def test_a_hung_companion_falls_silent_and_px4_fails_safe() -> None:
     sim.run(3.0)
     assert len(sim.ap.received) == heard
     assert not sim.ap.vehicle.mode_name().startswith("OFFBOARD")
+
+
+@pytest.mark.parametrize("autopilot", BOTH)
+def test_an_invalid_datagram_holds_until_the_next_valid_one(autopilot: L.Autopilot) -> None:
+    sim = FlightSim(mission(south_m=40.0), autopilot)
+    sim.run_until(lambda: len(sim.decisions) >= 2, 60.0, "two decisions")
+    sim.perceive = False
+    sim.flight.on_datagram(b'{"schema": 1, "drone_id": "uav1", "seq": 99999}', sim.now_s)
+    sim.step()
+    assert "invalid" in sim.flight.pilot.hold_reasons  # type: ignore[union-attr]
+    assert sim.flight.feed.rejected
+    held = len(sim.decisions)
+    sim.perceive = True
+    sim.run_until(lambda: len(sim.decisions) > held, 3.0, "the resume")
