@@ -16,6 +16,7 @@ from companion.app import Companion, RunConfig
 from companion.mission import Mission, load
 from companion.perception import datagram
 from sim_vehicle.server import MockVehicleServer
+from tests.scenes import flight_toml
 
 #: What the `mock_server` fixture gives: `async with mock_server(personality) as (server, v)`.
 MockServer = Callable[..., contextlib.AbstractAsyncContextManager[tuple[MockVehicleServer, Any]]]
@@ -25,45 +26,13 @@ SPEED = 5.0  # sim seconds per wall second; 20 Hz setpoints are then 0.25 s of s
 # loaded test machine is 0.5 s of sim at SPEED, so the 1 s default would flake under load.
 PX4_TEST_PARAMS = {"COM_OF_LOSS_T": 3.0}
 
-FLIGHT_TOML = """
-[mission]
-name = "flight"
-seed = {seed}
-decision_period_s = 0.4
-altitude_m = 4.0
-
-[grid]
-step_m = 2.0
-
-[fire]
-safety_margin_m = 3.0
-polygon = [[{south}, -10.0], [{south}, 10.0], [{north}, 10.0], [{north}, -10.0]]
-
-[obstacles]
-clearance_m = 2.0
-points = [[4.3, 5.1]]
-
-[companion]
-setpoint_rate_hz = {rate}
-stale_after_s = 0.5
-arrival_tolerance_m = 0.4
-settle_decisions = 2
-monitor_s = 0.5
-{extra}
-
-[[drones]]
-id = "uav1"
-start = [0.0, 0.0]
-system_id = 1
-"""
 
 
 def flight_mission(tmp_path: Path, seed: int = 1, rate: float = 20.0, extra: str = "",
                    fire_south_m: float = 10.0) -> Mission:
     """One drone at (0, 0); the fire's southern edge fire_south_m north of it, R_s = 3 m."""
     path = tmp_path / "flight.toml"
-    text = FLIGHT_TOML.format(seed=seed, rate=rate, extra=extra, south=fire_south_m,
-                              north=fire_south_m + 20.0)
+    text = flight_toml(seed=seed, rate=rate, extra=extra, south_m=fire_south_m)
     path.write_text(text, encoding="utf-8")
     return load(path)
 

@@ -1,6 +1,6 @@
 """The companion process on a real loopback link: signing (right and wrong key), and the
 HEARTBEAT that stops with the flight logic. Holds, releases, signals and the end are flown in
-sim time against the same mock in tests/wire/test_flight_sim.py."""
+sim time against the same mock in tests/wire/test_onboard.py."""
 
 from __future__ import annotations
 

@@ -7,23 +7,10 @@ import sys
 from pathlib import Path
 
 from companion.mission import load
+from tests.unit.test_cli import GOOD
 
 SCRIPT = Path(sys.executable).with_name("companion")
 
-GOOD = """\
-[mission]
-name = "cli"
-
-[fire]
-polygon = [[10.0, 0.0], [10.0, 10.0], [20.0, 10.0], [20.0, 0.0]]
-
-[obstacles]
-points = [[5.0, 5.0]]
-
-[[drones]]
-id = "a"
-start = [0.0, 0.0]
-"""
 
 
 def companion(*args: str) -> subprocess.CompletedProcess[str]:

@@ -10,7 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_vehicle.server import Faults, MockVehicleServer
 from sim_vehicle.vehicle import Personality, Vehicle
-from tests.integration.test_mock_vehicle_offboard_loss import RawClient
+from tests.integration.test_server_offboard_loss import RawClient
 
 pytestmark = pytest.mark.integration
 

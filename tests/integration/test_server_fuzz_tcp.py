@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_vehicle.server import MockVehicleServer
 from sim_vehicle.vehicle import Personality, Vehicle
-from tests.integration.test_mock_vehicle_fuzz import _fuzz_frames
+from tests.integration.test_server_fuzz import _fuzz_frames
 
 pytestmark = pytest.mark.integration
 

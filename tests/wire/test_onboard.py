@@ -8,6 +8,7 @@ import pytest
 from companion.flight import EXIT_OK, EXIT_RELEASED, EXIT_SIGNAL, Phase
 from companion.mission import Mission, loads
 from companion.wire import link as L
+from tests.scenes import flight_toml
 from tests.wire.flight_sim import FlightSim
 
 BOTH = [L.Autopilot.PX4, L.Autopilot.ARDUPILOT]
@@ -15,36 +16,10 @@ PX4_POSCTL = L.px4_custom_mode(L.PX4_MAIN_POSCTL)
 PX4_LOITER = L.px4_custom_mode(L.PX4_MAIN_AUTO, 3)
 COPTER_LOITER = 5
 
-TOML = """
-[mission]
-name = "sim"
-seed = 3
-decision_period_s = 0.4
-altitude_m = {altitude}
-[grid]
-step_m = 2.0
-[fire]
-safety_margin_m = 3.0
-polygon = [[{south}, -10.0], [{south}, 10.0], [{north}, 10.0], [{north}, -10.0]]
-[obstacles]
-clearance_m = 2.0
-points = [[4.3, 5.1]]
-[companion]
-stale_after_s = 0.5
-arrival_tolerance_m = 0.4
-settle_decisions = 2
-monitor_s = 0.5
-{extra}
-[[drones]]
-id = "uav1"
-start = [0.0, 0.0]
-system_id = 1
-"""
 
 
 def mission(*, south_m: float = 10.0, altitude_m: float = 4.0, extra: str = "") -> Mission:
-    return loads(TOML.format(south=south_m, north=south_m + 20.0, altitude=altitude_m,
-                             extra=extra))
+    return loads(flight_toml(seed=3, south_m=south_m, altitude_m=altitude_m, extra=extra))
 
 
 def pilot_mode(autopilot: L.Autopilot) -> int:
