@@ -17,6 +17,8 @@ $(STAMP): pyproject.toml
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy companion/core companion/wire companion/transport.py companion/log.py
+	$(BIN)/mypy --follow-imports=silent companion/flight.py companion/onboard.py companion/pilot.py \
+		companion/app.py companion/backends
 
 # The fast tier: lint, types, and the unit and wire tests (no sockets, no subprocesses:
 # tests/conftest.py refuses them there). Under a minute; run it before every commit.

@@ -42,6 +42,7 @@ from typing import Any
 from companion.backends import Backend, BringupError, CommandError, Wire, make_backend
 from companion.core import Action
 from companion.flight import (
+    END_TIMEOUT_S,
     EXIT_ERROR,
     CancelBringup,
     CommandEnd,
@@ -59,6 +60,7 @@ from companion.onboard import Onboard
 from companion.perception import PerceptionFeed, Rejection
 from companion.pilot import Pilot
 from companion.transport import OpenError, UdpTransport, open_transport, parse_url
+from companion.wire.bringup import VEHICLE_WAIT_S
 from companion.wire.codec import Codec, Message, SigningConfig
 from companion.wire.codec import signing_timestamp_10us as _signing_ts
 from companion.wire.link import Link, LinkConfig
@@ -76,8 +78,8 @@ class RunConfig:
     perception_url: str | None = None
     log_dir: Path | None = None
     signing_key: bytes | None = None
-    vehicle_wait_s: float = 30.0
-    end_timeout_s: float = 180.0  # after the end command, wait this long for the disarm
+    vehicle_wait_s: float = VEHICLE_WAIT_S
+    end_timeout_s: float = END_TIMEOUT_S  # after the end command, wait for the disarm
     install_signal_handlers: bool = True
 
 
@@ -242,7 +244,7 @@ class Companion:
             self._pending_latency = effect.decision.percept.receive_time_s
             self._setpoint_wake.set()
             # The setpoint task (woken first) sends the new target, then the log is written.
-            asyncio.get_running_loop().call_soon(self._log_decision, effect)
+            asyncio.get_running_loop().call_soon(self._guarded(self._log_decision), effect)
         elif isinstance(effect, CommandEnd):
             self._spawn(self._end_task(effect.action), "end")
         elif isinstance(effect, CancelBringup):
@@ -277,6 +279,10 @@ class Companion:
         try:
             while True:
                 if self._fault is not None:
+                    self.log.error("internal error: %r", self._fault, exc_info=self._fault)
+                    if self.mlog is not None:
+                        self.mlog.decision({"record": "end", "time_s": self.clock(),
+                                            "reason": f"internal error: {self._fault!r}"})
                     raise self._fault
                 now = self.clock()
                 self._pump(now)
@@ -345,14 +351,14 @@ class Companion:
             self._setpoint_wake.clear()
             now = self.clock()
             target = self.flight.setpoint(now, self.backend.bringup_target())
-            if target is not None and self.flight.commanding:
+            if target is not None:
                 await self.backend.send_setpoint(target, now)
                 self.stats.sends.append((now, woken))
                 if self._pending_latency is not None:
                     self.stats.latencies_s.append(self.clock() - self._pending_latency)
                     self._pending_latency = None
                 if self.flight.phase is Phase.BRINGUP:
-                    self._pump(now)  # bring-up counts its stream (PX4's priming)
+                    self._pump(self.clock())  # bring-up counts its stream (PX4's priming)
                     self._rearm()
             next_t = now + period if woken else next_t + period
             if next_t < now:  # fell behind (a stall): restart the schedule, no burst

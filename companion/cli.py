@@ -58,7 +58,8 @@ def _run(args: argparse.Namespace) -> int:
     cfg = RunConfig(
         mission=mission, drone_id=args.drone, connect=args.connect, backend=args.backend,
         perception_url=args.perception, log_dir=Path(args.log) if args.log else None,
-        signing_key=key, vehicle_wait_s=float(args.vehicle_wait_s or 30.0),
+        signing_key=key,
+        **({} if args.vehicle_wait_s is None else {"vehicle_wait_s": args.vehicle_wait_s}),
     )
     try:
         return asyncio.run(Companion(cfg).run())
@@ -112,8 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits); pymavlink back end",
     )
     run.add_argument(
-        "--vehicle-wait-s", metavar="S", type=float, default=30.0,
-        help="how long to wait for the autopilot's first HEARTBEAT (default 30)",
+        "--vehicle-wait-s", metavar="S", type=float, default=None,
+        help="how long to wait for the autopilot's first HEARTBEAT (default: bring-up's, 30 s)",
     )
     run.set_defaults(handler=_run)
     return parser

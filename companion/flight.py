@@ -216,14 +216,12 @@ class Flight:
         self.pilot: Pilot | None = None
         self.phase = Phase.BRINGUP
         self.exit_code = EXIT_OK
-        self.signal: str | None = None
         self._signals_seen = 0
         self._effects: list[Effect] = []
         self._end_action: str | None = None
         self._end_why = ""
         self._phase_since_s = 0.0
-        self._monitor_since_s: float | None = None
-        self._link_up = True
+        self._retaking = False  # a retake's mode request is out; the mode not yet back
 
     # ---------------------------------------------------------------- queries
     @property
@@ -236,10 +234,12 @@ class Flight:
         return self.phase not in (Phase.RELEASED, Phase.DONE)
 
     def status(self) -> str:
-        """One line for the process log: the phase, the holds, the perception counters."""
+        """One line for the process log: the phase, the holds, the pilot's and the
+        perception's counters."""
         p = self.pilot
         holds = f" hold={sorted(p.hold_reasons)}" if p is not None and p.holding else ""
-        return (f"phase={self.phase.value}{holds} perception ok={self.feed.accepted} "
+        counts = "" if p is None else f" {p.counters}"
+        return (f"phase={self.phase.value}{holds}{counts} perception ok={self.feed.accepted} "
                 f"rejected={dict(self.feed.rejected)}")
 
     def effects(self) -> list[Effect]:
@@ -262,8 +262,9 @@ class Flight:
             d = self.pilot.next_deadline_s()
             if d is not None:
                 times.append(d)
-        elif ph is Phase.MONITORING and self._monitor_since_s is not None and self._link_up:
-            times.append(self._monitor_since_s + self.mission.companion.monitor_s)
+        elif ph is Phase.MONITORING and self.pilot is not None and self.pilot.link_up:
+            assert self.pilot.settled_at_s is not None
+            times.append(self.pilot.settled_at_s + self.mission.companion.monitor_s)
         elif ph is Phase.END_HOLD:
             times.append(self._phase_since_s + self.config.hold_before_end_s)
         elif ph is Phase.AWAITING_DISARM:
@@ -301,19 +302,22 @@ class Flight:
         if self.pilot is None or not self.commanding:
             return  # bring-up handles the link itself; released: not ours any more
         if isinstance(event, LinkLost):
-            self._link_up = False
             self.pilot.set_link_up(False, now_s)
             self._record(now_s, "event", kind="link_lost", silent_s=event.silent_s)
         elif isinstance(event, LinkRestored):
             mode = self.link.vehicle.mode
             if mode is not None and mode.is_external_control:
-                self._link_up = True
                 self.pilot.set_link_up(True, now_s)
                 self._record(now_s, "event", kind="link_restored", down_s=event.down_s)
             elif self.phase in _RELEASABLE:
+                # Back, but in somebody else's mode: released, or (retake_control) the link
+                # counts as up again and the mode is asked back.
+                if self.mission.companion.retake_control:
+                    self.pilot.set_link_up(True, now_s)
                 self._release(now_s, f"link back in mode {mode.name if mode else '?'}")
-        elif (isinstance(event, ModeChanged) and self.phase in _RELEASABLE
-              and not event.mode.is_external_control):
+        elif isinstance(event, ModeChanged) and event.mode.is_external_control:
+            self._retaking = False
+        elif isinstance(event, ModeChanged) and self.phase in _RELEASABLE:
             self._release(now_s, f"mode changed to {event.mode.name}")
 
     def bringup_done(self, hover: PositionNed, now_s: float) -> None:
@@ -373,7 +377,6 @@ class Flight:
             self.exit_code = EXIT_SIGNAL
             self._to(Trigger.SECOND_SIGNAL, now_s)
             return
-        self.signal = name
         self.exit_code = EXIT_SIGNAL
         on_signal = self.mission.companion.on_signal
         ph = self.phase
@@ -396,6 +399,7 @@ class Flight:
         else:
             assert self.pilot is not None
             self.pilot.freeze(now_s)
+            self._drain_pilot_events(now_s)  # a hold clamped into the geofence says so
             self._record(now_s, "event", kind="end", detail=f"{on_signal}: {name}", at_s=now_s)
         self._begin_end(Trigger.SIGNAL, on_signal, f"signal {name}", now_s)
 
@@ -405,9 +409,11 @@ class Flight:
         if ph in (Phase.FLYING, Phase.HOLDING):
             self._poll_pilot(now_s)
         elif ph is Phase.MONITORING:
-            assert self._monitor_since_s is not None
+            pilot = self.pilot
+            assert pilot is not None
+            assert pilot.settled_at_s is not None
             # The end command needs the link: with the vehicle silent, keep holding.
-            if self._link_up and now_s - self._monitor_since_s >= self.mission.companion.monitor_s:
+            if pilot.link_up and now_s - pilot.settled_at_s >= self.mission.companion.monitor_s:
                 action = self.mission.companion.end_action
                 self._record(now_s, "event", kind="monitor_done", detail=action, at_s=now_s)
                 self._begin_end(Trigger.MONITOR_DONE, action, "mission done", now_s)
@@ -432,19 +438,24 @@ class Flight:
         pilot = self.pilot
         assert pilot is not None
         decision = pilot.poll(now_s)
-        for ev in pilot.events():
-            self.log.info("pilot: %s %s", ev.kind, ev.detail)
-            self._record(now_s, "settled" if ev.kind == "settled" else "event", kind=ev.kind,
-                         detail=ev.detail, at_s=ev.time_s)
+        self._drain_pilot_events(now_s)
         if decision is not None:
             self._effects.append(Decided(decision))
+        # One poll can end a hold and settle (the datagram that ends a stale hold is also the
+        # settling decision's): the resume comes first, as it happened first.
+        if not pilot.holding and self.phase is Phase.HOLDING:
+            self._to(Trigger.RESUME, now_s)
         if pilot.settled:
-            self._monitor_since_s = pilot.settled_at_s
             self._to(Trigger.SETTLED, now_s)
         elif pilot.holding and self.phase is Phase.FLYING:
             self._to(Trigger.HOLD, now_s)
-        elif not pilot.holding and self.phase is Phase.HOLDING:
-            self._to(Trigger.RESUME, now_s)
+
+    def _drain_pilot_events(self, now_s: float) -> None:
+        assert self.pilot is not None
+        for ev in self.pilot.events():
+            self.log.info("pilot: %s %s", ev.kind, ev.detail)
+            self._record(now_s, "settled" if ev.kind == "settled" else "event", kind=ev.kind,
+                         detail=ev.detail, at_s=ev.time_s)
 
     # ---------------------------------------------------------------- internals
     def _begin_end(self, trigger: Trigger, action: str, why: str, now_s: float) -> None:
@@ -470,6 +481,9 @@ class Flight:
 
     def _release(self, now_s: float, why: str) -> None:
         if self.mission.companion.retake_control:
+            if self._retaking:
+                return  # one request per departure (a heartbeat can say it twice)
+            self._retaking = True
             self.log.warning("%s: taking control back (retake_control)", why)
             self._record(now_s, "event", kind="retake", why=why)
             self.link.send_command(external_control_mode_command(self.link.vehicle.autopilot),

@@ -11,9 +11,9 @@ A folder that already holds a run's files gets the new run's; the earlier run's 
 
 `MissionLog` is a context manager; every record is flushed to the OS as it is written (a
 crash or SIGKILL loses nothing already written) and `close()` runs on every exit path of the
-`with` block. The app turns SIGINT/SIGTERM into cancellation, so the `with` block's exit
-closes the files; `close()` is idempotent. JSON lines are written by Python's `json` with
-NaN and Infinity allowed (invalid observations are logged as received).
+`with` block; `close()` is idempotent. JSON lines are written by Python's `json` with NaN and
+Infinity allowed (invalid observations are logged as received). The records themselves are
+described in docs/mission-log.md.
 """
 
 from __future__ import annotations

@@ -271,7 +271,9 @@ class Pilot:
 
     def fresh(self, now_s: float) -> bool:
         p = self._latest
-        return p is not None and now_s - p.receive_time_s <= self.companion.stale_after_s
+        # Stale from stale_after_s on (not just after it): the deadline `next_deadline_s`
+        # names is then the moment the hold begins.
+        return p is not None and now_s - p.receive_time_s < self.companion.stale_after_s
 
     def setpoint(self, now_s: float) -> PositionNed | None:
         """The position the stream sends now (vehicle frame), or None for nothing."""
@@ -283,12 +285,22 @@ class Pilot:
             n, e = float(self.cell[0]), float(self.cell[1])
         return PositionNed(n, e, self.down_m)
 
+    @property
+    def link_up(self) -> bool:
+        return self._link_up
+
     def next_deadline_s(self) -> float | None:
-        """When `poll` may next have something to do without new input."""
+        """When `poll` may next have something to do without new input; None: only on
+        input. Never a time at which `poll` would change nothing (a deadline left in the past
+        would make its owner spin): a stale hold ends only with a new datagram, a due
+        decision waits for one, and any hold ends only on input."""
+        if self.state is None or self.settled or self.frozen:
+            return None
         times = []
-        if self._latest is not None:
-            times.append(self._latest.receive_time_s + self.companion.stale_after_s)
-        if self._last_decision_s is not None:
+        p = self._latest
+        if p is not None and "stale" not in self._hold.reasons:
+            times.append(p.receive_time_s + self.companion.stale_after_s)
+        if self._last_decision_s is not None and self._due_s is None and not self.holding:
             times.append(self._last_decision_s + self.mission.decision_period_s)
         return min(times) if times else None
 

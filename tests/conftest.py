@@ -7,6 +7,8 @@ event loop's own self-pipe (a socketpair, never bound) is unaffected.
 
 from __future__ import annotations
 
+import multiprocessing
+import os
 import socket
 import subprocess
 from collections.abc import Callable
@@ -35,6 +37,9 @@ def _fast_tier_has_no_io(request: pytest.FixtureRequest,
         for name in ("bind", "connect", "connect_ex", "sendto"):
             monkeypatch.setattr(socket.socket, name, _refuse(f"socket.{name}"))
         monkeypatch.setattr(subprocess.Popen, "__init__", _refuse("a subprocess"))
+        for name in ("system", "posix_spawn", "posix_spawnp", "fork"):
+            monkeypatch.setattr(os, name, _refuse(f"os.{name}"))
+        monkeypatch.setattr(multiprocessing.Process, "start", _refuse("a process"))
 
 
 @pytest.fixture

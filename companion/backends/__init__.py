@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from companion.frames import PositionNed
+from companion.wire.bringup import VEHICLE_WAIT_S
 from companion.wire.link import Event, Link
 
 if TYPE_CHECKING:
@@ -49,7 +50,8 @@ class Backend(ABC):
     name: str = "?"
 
     def __init__(
-        self, wire: Wire, altitude_m: float, origin_required: bool, vehicle_wait_s: float = 30.0
+        self, wire: Wire, altitude_m: float, origin_required: bool,
+        vehicle_wait_s: float = VEHICLE_WAIT_S,
     ) -> None:
         self.wire = wire
         self.vehicle_wait_s = vehicle_wait_s
@@ -95,7 +97,8 @@ class Backend(ABC):
 
 
 def make_backend(
-    name: str, wire: Wire, altitude_m: float, origin_required: bool, vehicle_wait_s: float = 30.0
+    name: str, wire: Wire, altitude_m: float, origin_required: bool,
+    vehicle_wait_s: float = VEHICLE_WAIT_S,
 ) -> Backend:
     if name == "pymavlink":
         from companion.backends.mavlink_direct import MavlinkDirect

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 from companion.backends import Backend, BringupError, CommandError, Wire
 from companion.frames import PositionNed
-from companion.wire.bringup import Bringup, BringupConfig, BringupState
+from companion.wire.bringup import VEHICLE_WAIT_S, Bringup, BringupConfig, BringupState
 from companion.wire.link import (
     Autopilot,
     CommandAcked,
@@ -27,7 +27,8 @@ class MavlinkDirect(Backend):
     name = "pymavlink"
 
     def __init__(
-        self, wire: Wire, altitude_m: float, origin_required: bool, vehicle_wait_s: float = 30.0,
+        self, wire: Wire, altitude_m: float, origin_required: bool,
+        vehicle_wait_s: float = VEHICLE_WAIT_S,
         config: BringupConfig | None = None,
     ) -> None:
         super().__init__(wire, altitude_m, origin_required, vehicle_wait_s)

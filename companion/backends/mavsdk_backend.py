@@ -19,7 +19,7 @@ from typing import Any
 
 from companion.backends import Backend, BringupError, CommandError, Wire
 from companion.frames import PositionNed
-from companion.wire.bringup import BringupConfig
+from companion.wire.bringup import VEHICLE_WAIT_S, BringupConfig
 from companion.wire.codec import Codec, dialect
 from companion.wire.link import Autopilot
 
@@ -34,7 +34,7 @@ class MavsdkBackend(Backend):
     name = "mavsdk"
 
     def __init__(self, wire: Wire, altitude_m: float, origin_required: bool,
-                 vehicle_wait_s: float = 30.0) -> None:
+                 vehicle_wait_s: float = VEHICLE_WAIT_S) -> None:
         super().__init__(wire, altitude_m, origin_required, vehicle_wait_s)
         self._mavsdk: Any = None
         self._system: Any = None

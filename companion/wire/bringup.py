@@ -63,6 +63,10 @@ MSG_HOME_POSITION = dialect.MAVLINK_MSG_ID_HOME_POSITION
 MSG_EXTENDED_SYS_STATE = dialect.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 
 
+#: How long bring-up waits for the autopilot's first HEARTBEAT unless told otherwise.
+VEHICLE_WAIT_S = 30.0
+
+
 class BringupState(Enum):
     WAIT_VEHICLE = "wait_vehicle"
     CONFIGURE = "configure"
@@ -88,7 +92,7 @@ class SetpointTarget:
 @dataclass(frozen=True, slots=True)
 class BringupConfig:
     altitude_m: float
-    vehicle_wait_s: float = 30.0
+    vehicle_wait_s: float = VEHICLE_WAIT_S
     configure_wait_s: float = 10.0
     position_wait_s: float = 20.0
     origin_required: bool = False
@@ -232,8 +236,11 @@ class Bringup:
             BringupState.CONFIGURE: cfg.configure_wait_s,
             BringupState.WAIT_POSITION: cfg.position_wait_s,
             BringupState.PRIME_SETPOINTS: cfg.prime_s + 5.0,
-            BringupState.SET_MODE: cfg.mode_confirm_s,
-            BringupState.ARM: cfg.arm_confirm_s,
+            # The confirm limits count only once the command is acknowledged (as in `poll`):
+            # until then the link's retries and CommandFailed decide.
+            BringupState.SET_MODE: cfg.mode_confirm_s if self._mode_token in self._acked
+            else None,
+            BringupState.ARM: cfg.arm_confirm_s if self._arm_token in self._acked else None,
             BringupState.CLIMB: cfg.climb_timeout_s,
         }.get(self.state)
         times = [] if limit_s is None else [self._entered_s + limit_s]

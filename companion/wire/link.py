@@ -778,12 +778,12 @@ class Link:
         )
 
     def next_heartbeat_s(self) -> float | None:
-        """When `heartbeat` may next send (None: not while the planner is unhealthy)."""
-        if self._planner_alive_s is None:
+        """When `heartbeat` next sends; None when it will not without new input (before the
+        first beat, or when the planner will have stopped reporting by then)."""
+        if self._planner_alive_s is None or self._next_heartbeat_s is None:
             return None
-        stop_s = self._planner_alive_s + self.config.planner_timeout_s
         due = self._next_heartbeat_s
-        return stop_s if due is None else min(due, stop_s)
+        return due if due <= self._planner_alive_s + self.config.planner_timeout_s else None
 
     def next_deadline_s(self) -> float | None:
         """The earliest time at which `poll` has something to do (None: only on input)."""

@@ -1,4 +1,4 @@
-"""tools.sweep: a tiny sweep writes the CSV and PNG, byte-identical on a rerun."""
+"""tools.sweep as a command: a bad mission is one line on stderr and exit 2, no traceback."""
 
 from __future__ import annotations
 
@@ -6,10 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
-MISSION = str(ROOT / "missions" / "fig2.toml")
-TINY = ["--levels", "0:50:50", "--reps", "2", "--episodes", "5", "--mission", MISSION,
-        "--quiet"]
+from tests import ROOT
 
 
 def test_the_command_line_prints_one_line_not_a_traceback(tmp_path: Path) -> None:

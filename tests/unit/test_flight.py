@@ -462,3 +462,31 @@ def test_an_unarmed_vehicle_at_the_end_needs_no_command() -> None:
     assert rig.exit_code() == EXIT_OK
     assert not rig.of(CommandEnd)
     assert rig.records("end")[-1].fields["action"] == "none"
+
+
+def test_the_datagram_that_ends_a_stale_hold_can_also_settle() -> None:
+    """Resume and settle in one poll: the flight passes through FLYING to MONITORING."""
+    rig = Rig(mission(near=True))
+    rig.fly()
+    rig.run(0.05)  # the first decision, in the zone: one more in-zone check settles
+    assert len(rig.of(Decided)) == 1
+    rig.run(1.5, perceive_hz=None)  # stale: hold, and the period passes
+    assert rig.flight.phase is Phase.HOLDING
+    rig.perceive()
+    assert rig.flight.phase is Phase.MONITORING
+    kinds = [r.fields.get("kind") for r in rig.of(Record) if r.kind in ("event", "settled")]
+    assert kinds[-2:] == ["resume", "settled"]
+
+
+def test_a_signal_that_holds_outside_the_geofence_records_the_clamp() -> None:
+    rig = Rig(mission(extra="[geofence]\nmin = [-1.0, -1.0]\nmax = [1.0, 1.0]"))
+    rig.fly()
+    rig.position = (25.0, -30.0, -5.0)  # blown outside the fence
+    rig.local_position()
+    rig.flight.on_signal("SIGTERM", rig.now)
+    rig.pump()
+    kinds = [r.fields.get("kind") for r in rig.records("event")]
+    assert kinds[-2:] == ["clamp", "end"]
+    sp = rig.flight.setpoint(rig.now, None)
+    assert sp is not None
+    assert (sp.north_m, sp.east_m) == (1.0, -1.0)

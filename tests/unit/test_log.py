@@ -128,3 +128,14 @@ def test_a_second_run_in_the_same_folder_sets_the_first_aside(tmp_path: Path) ->
         "second"]
     assert (tmp_path / "earlier-2" / "companion.log").read_text() == "second\n"
     assert (tmp_path / "earlier-1" / "vehicle.tlog").exists()
+
+
+def test_a_datagram_is_logged_as_parsed_or_raw_with_its_rejection(tmp_path: Path) -> None:
+    with MissionLog(tmp_path) as log:
+        log.datagram(b'{"seq": 1}', {"seq": 1}, 2.0)
+        log.datagram(b"\xff{garbage", None, 2.5, ("json", "not JSON"))
+    good, bad = read_jsonl(tmp_path / "perception.jsonl")
+    assert good == {"receive_time_s": 2.0, "datagram": {"seq": 1}, "accepted": True}
+    assert bad["receive_time_s"] == 2.5
+    assert bad["raw"] == "\ufffd{garbage"
+    assert (bad["accepted"], bad["reason"], bad["detail"]) == (False, "json", "not JSON")

@@ -17,7 +17,7 @@ import numpy as np
 
 from companion.backends import Wire
 from companion.backends.mavlink_direct import MavlinkDirect
-from companion.flight import CancelBringup, CommandEnd, Decided, Exit, Flight, Record
+from companion.flight import CancelBringup, CommandEnd, Decided, Exit, Flight, Phase, Record
 from companion.frames import PositionNed
 from companion.mission import Mission
 from companion.onboard import Onboard
@@ -119,7 +119,8 @@ class FlightSim:
                 if msg is not None:
                     self.send(msg)
                     self.setpoints.append((now, target))
-                self._pump(now)
+                if self.flight.phase is Phase.BRINGUP:
+                    self._pump(now)  # as the app: bring-up counts its stream
 
     def run(self, duration_s: float, dt_s: float = 0.02) -> None:
         end = self.now_s + duration_s
@@ -172,6 +173,14 @@ class FlightSim:
                 self._bringup_reported = True  # the flight ignores a late result anyway
             elif isinstance(effect, Exit):
                 self.exit_code = effect.code
+        # The app sleeps until this deadline: one still in the past after a pump would make
+        # it spin (a deadline must name work that the next pump does).
+        deadline = self.core.next_deadline_s()
+        assert deadline is None or deadline > now, (
+            f"deadline {deadline} not after the pump at {now} ({self.flight.phase.value}, "
+            f"bring-up {self.backend.bringup.state.value}; link {self.link.next_deadline_s()}, "
+            f"heartbeat {self.link.next_heartbeat_s()}, bring-up "
+            f"{self.backend.next_deadline_s()}, flight {self.flight.next_deadline_s()})")
 
     # ---------------------------------------------------------------- what happened
     def ends(self) -> list[dict[str, Any]]:

@@ -140,26 +140,38 @@ def test_a_three_second_link_drop_holds_then_resumes(autopilot: L.Autopilot) -> 
     sim = FlightSim(mission(south_m=40.0), autopilot)
     sim.run_until(lambda: len(sim.decisions) >= 2, 60.0, "two decisions")
     sim.ap.lose_to_companion = lambda _msg: True
-    sim.run(3.0)
-    assert sim.events("link_lost")
-    assert "link" in sim.flight.pilot.hold_reasons  # type: ignore[union-attr]
+    sim.run_until(lambda: sim.events("link_lost"), 3.0, "the link loss")
     held = len(sim.decisions)
+    sim.run(3.0)
+    assert len(sim.decisions) == held  # no decision while the vehicle is silent
+    assert "link" in sim.flight.pilot.hold_reasons  # type: ignore[union-attr]
+    assert sim.flight.pilot.counters.holds_link == 1  # type: ignore[union-attr]
     sim.ap.lose_to_companion = None
     sim.run_until(lambda: len(sim.decisions) > held, 5.0, "the resume")
     assert sim.events("link_restored")
     assert sim.flight.phase is Phase.FLYING
 
 
-def test_a_hung_companion_falls_silent_and_px4_fails_safe() -> None:
-    """The core stops being pumped: no setpoint, no HEARTBEAT; PX4's offboard-loss failsafe
-    takes the vehicle (COM_OF_LOSS_T), which is what the autopilot must see."""
+def test_our_heartbeat_stops_when_the_flight_logic_stops_reporting() -> None:
+    """The pump no longer reports the planner alive: within planner_timeout_s the vehicle
+    hears no HEARTBEAT from the companion, whatever else still flows."""
     sim = FlightSim(mission(south_m=40.0), L.Autopilot.PX4)
     sim.run_until(lambda: len(sim.decisions) >= 2, 60.0, "two decisions")
-    heard = len(sim.ap.received)
-    sim.alive = False
+
+    def ours() -> list[float]:
+        return [sim.now_s for m in sim.ap.received[len_before:] if m.get_type() == "HEARTBEAT"]
+
+    len_before = len(sim.ap.received)
+    sim.run(2.5)
+    assert len(ours()) >= 2  # about 1 Hz while healthy
+    sim.link.planner_alive = lambda _now_s: None  # type: ignore[method-assign]
+    len_before = len(sim.ap.received)
+    sim.run(sim.link.config.planner_timeout_s)
+    grace = len(ours())
+    assert grace <= 2  # the last beats within planner_timeout_s
+    len_before = len(sim.ap.received)
     sim.run(3.0)
-    assert len(sim.ap.received) == heard
-    assert not sim.ap.vehicle.mode_name().startswith("OFFBOARD")
+    assert ours() == []
 
 
 @pytest.mark.parametrize("autopilot", BOTH)
@@ -174,3 +186,16 @@ def test_an_invalid_datagram_holds_until_the_next_valid_one(autopilot: L.Autopil
     held = len(sim.decisions)
     sim.perceive = True
     sim.run_until(lambda: len(sim.decisions) > held, 3.0, "the resume")
+
+
+def test_retake_after_the_link_comes_back_in_another_mode_flies_on() -> None:
+    sim = FlightSim(mission(extra="retake_control = true"), L.Autopilot.PX4)
+    sim.run_until(lambda: len(sim.decisions) >= 2, 60.0, "two decisions")
+    sim.ap.lose_to_companion = lambda _msg: True
+    sim.run_until(lambda: sim.events("link_lost"), 3.0, "the link loss")
+    sim.ap.set_mode(PX4_LOITER)  # someone else's mode while we hear nothing
+    sim.ap.lose_to_companion = None
+    sim.run_until(lambda: sim.events("retake"), 3.0, "the retake")
+    assert len(sim.events("retake")) == 1  # one request, though two signs of the departure
+    sim.run_until(lambda: sim.exit_code is not None, 180.0, "the end of the mission")
+    assert sim.exit_code == EXIT_OK
