@@ -24,6 +24,10 @@ from numpy.typing import NDArray
 from shapely.geometry import Polygon
 
 from companion.core import PlannerParams, RewardParams
+from companion.core.coverage import CoverageParams
+from companion.core.safe import SafeParams
+from companion.core.safety import SafetyParams
+from companion.core.tracking import TrackerParams
 from companion.frames import GeoPoint, LocalFrame
 
 T = TypeVar("T")
@@ -70,6 +74,50 @@ class Obstacles:
     mobile: bool
     points: tuple[Point, ...]
     random: RandomObstacles | None
+    #: The obstacles' speed bound, for the safe variant's tracking and prediction. No fixed
+    #: default: it follows the grid (``default_max_speed_m_s``).
+    max_speed_m_s: float = field(default=0.0, kw_only=True)
+    #: Their acceleration bound; None (the default): unbounded, as the random walk's.
+    max_accel_m_s2: float | None = field(default=None, kw_only=True)
+
+    @property
+    def count(self) -> int:
+        """How many obstacles an episode has: the listed and the random ones."""
+        return len(self.points) + (self.random.count if self.random else 0)
+
+    @staticmethod
+    def default_max_speed_m_s(mobile: bool, step_m: float, decision_period_s: float) -> float:
+        """Mobile obstacles walk one grid step per decision period (docs/paper.md, G20);
+        static ones do not move."""
+        return step_m / decision_period_s if mobile else 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class Safe:
+    """The safe variant's own keys (``[safe]``, docs/safe-planner.md); the paper variant
+    ignores them."""
+
+    #: k: margin = k * sigma of the perception. 3: a fixed offset per obstacle persists all
+    #: episode, so it must be covered with high confidence (docs/safe-planner.md, measured).
+    margin_sigmas: float = 3.0
+    margin_m: float = 0.0  # a fixed margin on top of the collision radius
+    #: Slack preferred among admissible moves; None (the default): one period of the
+    #: obstacles' motion (0 for static obstacles).
+    comfort_m: float | None = None
+    gate_sigmas: float = 3.0  # association gate, in sigmas of the noise (per-step noise)
+    forget_after_decisions: int = 3  # a track unseen this many decision periods is dropped
+    #: No fixed default: the mission's obstacle count plus four (``default_track_capacity``).
+    track_capacity: int = field(default=0, kw_only=True)
+    spread: bool = True  # spread along the front once in the zone
+    lookahead_steps: float = 2.0  # arc of front aimed at per decision while spreading
+    goal_search_cells: int = 1  # cells around the aim point considered for the goal
+    aim_weight: float = 0.25  # goal cell: distance to the front + this x distance to the aim
+
+    @staticmethod
+    def default_track_capacity(obstacle_count: int) -> int:
+        """Room for every obstacle and two more (a spare while tracks swap or are about to
+        be forgotten); at least 8, for a feed with more points than the mission lists."""
+        return max(8, obstacle_count + 2)
 
 
 @dataclass(frozen=True, slots=True)
@@ -162,6 +210,7 @@ class Mission:
     vehicle: VehicleSpec
     world: World
     comment: str = field(default="")
+    safe: Safe = field(default_factory=lambda: Safe(track_capacity=8))
 
     def drone(self, drone_id: str) -> Drone:
         for d in self.drones:
@@ -176,6 +225,19 @@ class Mission:
     @property
     def frame(self) -> LocalFrame | None:
         return None if self.origin is None else LocalFrame(self.origin)
+
+    @property
+    def variant(self) -> str:
+        return self.planner.variant
+
+    def perception_range_m(self, case: str | None = None) -> float:
+        """How far a drone perceives obstacles and drones: everything in case I; in case II
+        what lies within the sensing range of any cell the planner evaluates (its own and
+        one step further), the range the live world sends (docs/perception.md)."""
+        p = self.planner
+        if (case or p.reward.case) == "I":
+            return math.inf
+        return p.reward.sensing_range_m + 2.0 * p.step_m
 
     def fire_segments(self) -> NDArray[np.float64]:
         from companion.core import ring_segments
@@ -353,6 +415,13 @@ def _posint(r: _Reader, name: str, v: Any) -> int:
     return x
 
 
+def _nonnegint(r: _Reader, name: str, v: Any) -> int:
+    x = _int(r, name, v)
+    if x < 0:
+        raise r.fail(name, f"must be >= 0, got {x}")
+    return x
+
+
 def _str(r: _Reader, name: str, v: Any) -> str:
     if not isinstance(v, str):
         raise r.fail(name, f"expected a string, got {type(v).__name__} {v!r}")
@@ -522,6 +591,8 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
         points = points + tuple(
             _geo_to_local(ob, f"points_geo[{i}]", frame, v) for i, v in enumerate(raw)
         )
+    max_speed = ob.opt("max_speed_m_s", _nonneg)
+    max_accel = ob.opt("max_accel_m_s2", _pos)
     rnd = None
     if ob.has("random"):
         rr = ob.sub("random")
@@ -532,7 +603,10 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
         rnd = RandomObstacles(count, region[0], region[1])
         rr.done()
     ob.done()
-    obstacles = Obstacles(clearance, collision_radius, mobile, points, rnd)
+    if max_speed is None:
+        max_speed = Obstacles.default_max_speed_m_s(mobile, step_m, period)
+    obstacles = Obstacles(clearance, collision_radius, mobile, points, rnd,
+                          max_speed_m_s=max_speed, max_accel_m_s2=max_accel)
 
     pl = root.sub("planner")
     case = pl.get("case", _choice("I", "II"), reward_d["case"])
@@ -551,6 +625,7 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
             _num(pl, "weights", w[0]), _num(pl, "weights", w[1]), _num(pl, "weights", w[2])
         )
     rate = pl.get("rate_m", _pos, clearance)
+    variant = pl.get("variant", _choice("paper", "safe"), planner_d["variant"])
     pl.done()
     if t1 is not None and t1 <= 0:
         raise ctx.error("planner.T1", f"must be > 0, got {t1:g}")
@@ -670,6 +745,24 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
     )
     ve.done()
 
+    sa = root.sub("safe")
+    safe_d = _defaults(Safe)
+    safe = Safe(
+        margin_sigmas=sa.get("margin_sigmas", _nonneg, safe_d["margin_sigmas"]),
+        margin_m=sa.get("margin_m", _nonneg, safe_d["margin_m"]),
+        comfort_m=sa.opt("comfort_m", _nonneg),
+        gate_sigmas=sa.get("gate_sigmas", _pos, safe_d["gate_sigmas"]),
+        forget_after_decisions=sa.get("forget_after_decisions", _posint,
+                                      safe_d["forget_after_decisions"]),
+        track_capacity=sa.get("track_capacity", _posint,
+                              Safe.default_track_capacity(obstacles.count)),
+        spread=sa.get("spread", _bool, safe_d["spread"]),
+        lookahead_steps=sa.get("lookahead_steps", _pos, safe_d["lookahead_steps"]),
+        goal_search_cells=sa.get("goal_search_cells", _nonnegint, safe_d["goal_search_cells"]),
+        aim_weight=sa.get("aim_weight", _nonneg, safe_d["aim_weight"]),
+    )
+    sa.done()
+
     wo = root.sub("world")
     world_d = _defaults(World)
     world = World(
@@ -709,10 +802,46 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
         weights=weights,
         n_team=len(drones),
     )
-    planner = PlannerParams(step_m=step_m, alpha=alpha, p0=p0, t1=t1, t2=t2, dp=dp, reward=reward)
+    planner = PlannerParams(step_m=step_m, alpha=alpha, p0=p0, t1=t1, t2=t2, dp=dp, reward=reward,
+                            variant=variant)
     return Mission(
         path=path, name=name, seed=seed, max_steps=max_steps, decision_period_s=period,
         altitude_m=altitude, settle_steps=settle, origin=origin, step_m=step_m, planner=planner,
         noise=noise, fire=fire, obstacles=obstacles, drones=tuple(drones), geofence=geofence,
-        companion=companion, vehicle=vehicle, world=world, comment=comment,
+        companion=companion, vehicle=vehicle, world=world, comment=comment, safe=safe,
+    )
+
+
+def with_variant(mission: Mission, variant: str) -> Mission:
+    """The same mission flown by another planner variant ("paper" or "safe")."""
+    if variant not in ("paper", "safe"):
+        raise ValueError(f"variant must be 'paper' or 'safe', got {variant!r}")
+    return dataclasses.replace(
+        mission, planner=dataclasses.replace(mission.planner, variant=variant))
+
+
+def safe_params(mission: Mission, case: str | None = None,
+                noise_model: str | None = None) -> SafeParams:
+    """The safe variant's core parameters for ``mission`` (``case`` and ``noise_model``
+    override the mission's, as the sweeps do): one construction for the engine, the onboard
+    pilot and the replay."""
+    sa = mission.safe
+    ob = mission.obstacles
+    period = mission.decision_period_s
+    step = mission.step_m
+    return SafeParams(
+        safety=SafetyParams(
+            collision_radius_m=ob.collision_radius_m, margin_sigmas=sa.margin_sigmas,
+            margin_m=sa.margin_m, obstacle_speed_m_s=ob.max_speed_m_s,
+            obstacle_accel_m_s2=ob.max_accel_m_s2, horizon_s=period, drone_reach_m=step,
+            comfort_m=(ob.max_speed_m_s * period if sa.comfort_m is None else sa.comfort_m)),
+        tracker=TrackerParams(
+            capacity=sa.track_capacity, max_speed_m_s=ob.max_speed_m_s,
+            independent_noise=(noise_model or mission.noise.model) == "per_step",
+            gate_sigmas=sa.gate_sigmas, forget_after_s=sa.forget_after_decisions * period),
+        coverage=CoverageParams(lookahead_m=sa.lookahead_steps * step,
+                                search_cells=sa.goal_search_cells, aim_weight=sa.aim_weight),
+        spread=sa.spread,
+        drone_speed_m_s=step / period,
+        view_range_m=mission.perception_range_m(case),
     )

@@ -14,8 +14,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from companion.core import EXPLORE, PlannerState, initial_state, step
+from companion.core.actions import UNIT_MOVES
+from companion.core.safe import SafeInputs, initial_safe_state, safe_step
+from companion.core.safety import FALLBACK, REPLACED, inside_box
 from companion.core.streams import decision_uniforms, planner_keys, uniform
-from companion.mission import Mission
+from companion.mission import Mission, safe_params
 from sim_vehicle import metrics, world
 
 FloatArray = NDArray[np.float64]
@@ -42,6 +45,13 @@ class EpisodeResult:
     paths: FloatArray | None  # (T + 1, E, N, 2) when recorded
     obstacle_paths: FloatArray | None  # (T + 1, E, M, 2) when recorded
     actions: NDArray[np.int8] | None  # (T, E, N), -1 after the end, when recorded
+    # The safe variant's own counts (zero for the paper's), (E, N): decisions whose proposal
+    # the safety layer replaced by another admissible move, decisions with no admissible move
+    # (the widest was flown), obstacle points that jumped.
+    replaced: NDArray[np.int64]
+    fallbacks: NDArray[np.int64]
+    jumps: NDArray[np.int64]
+    coverage_over_time: FloatArray | None  # (T + 1, E), the last value held after the end
 
 
 def _take(state: PlannerState, rows: NDArray[np.intp]) -> PlannerState:
@@ -59,6 +69,7 @@ def run(
     record: bool = False,
     max_steps: int | None = None,
     collision_check: str = "decision",
+    variant: str | None = None,
 ) -> EpisodeResult:
     """Run episodes ``episode_ids`` of ``mission`` (ids fix each episode's random streams).
 
@@ -67,6 +78,11 @@ def run(
     collision_check: "decision" (the paper's grid: distances at each decision's positions) or
         "path" (the closest approach during each step's straight-line moves, as a real
         flight between cell centres would meet it); the minimum distances follow it too.
+    variant: "paper" or "safe" to override the mission's planner variant. The safe variant
+        perceives what the live world would send it (in case II only what lies within
+        ``Mission.perception_range_m``), keeps its targets inside the geofence, and an episode
+        of it ends when, on top of the paper's rule, every drone has held at its goal on the
+        front for ``settle_steps`` decisions.
     """
     if collision_check not in ("decision", "path"):
         raise ValueError(f"collision_check must be 'decision' or 'path', got {collision_check!r}")
@@ -78,6 +94,7 @@ def run(
     params = mission.planner
     if case is not None:
         params = replace(params, reward=replace(params.reward, case=case))
+    safe = (mission.variant if variant is None else variant) == "safe"
     limit = mission.max_steps if max_steps is None else max_steps
     period = mission.decision_period_s
     r = mission.step_m
@@ -90,6 +107,21 @@ def run(
     pos = np.broadcast_to(starts, (e_total, n, 2)).copy()
     keys = planner_keys(mission.seed, ids, n)  # (E, N)
     state = initial_state(params, pos.reshape(-1, 2), uniform(keys, 0).reshape(-1))
+    if safe:
+        sp = safe_params(mission, case=params.reward.case)
+        sstate = initial_safe_state(params, sp, pos.reshape(-1, 2),
+                                    uniform(keys, 0).reshape(-1), n - 1)
+        others = world.others_index(n)  # (N, N-1)
+        sysid = np.asarray([d.system_id for d in mission.drones])
+        right_of_way = sysid[others] < sysid[:, None]  # (N, N-1): the other goes first
+        view_m = sp.view_range_m
+        fence = mission.geofence
+        replaced = np.zeros((e_total, n), np.int64)
+        fallbacks = np.zeros((e_total, n), np.int64)
+        jumps = np.zeros((e_total, n), np.int64)
+        at_goal = np.zeros((e_total, n), np.int32)
+    else:
+        replaced = fallbacks = jumps = np.zeros((e_total, n), np.int64)
 
     # Outputs, indexed by episode.
     collided = np.zeros((e_total, n), bool)
@@ -108,8 +140,10 @@ def run(
     paths = np.empty((limit + 1, e_total, n, 2)) if record else None
     obs_paths = np.empty((limit + 1, e_total, m, 2)) if record else None
     actions = np.full((limit, e_total, n), -1, np.int8) if record else None
-    if paths is not None and obs_paths is not None:
+    cover_t = np.empty((limit + 1, e_total)) if record else None
+    if paths is not None and obs_paths is not None and cover_t is not None:
         paths[0], obs_paths[0] = pos, obstacles
+        cover_t[0] = metrics.front_coverage(pos, world.fire_segments(mission, 0.0), sensor_m)
 
     # A moving fire must have stopped before an episode can end (then it must be re-found).
     motion = mission.fire.motion
@@ -125,7 +159,30 @@ def run(
             noise = world.noise_draws(mission, ids[act], m, sigma[act], t)
         obs = world.observe(pos, obstacles, front, noise)
         u = decision_uniforms(keys[act], t)
-        state, dec = step(params, state, obs, u.reshape(-1, 2))
+        if safe:
+            e_now = act.size
+            if np.isfinite(view_m):
+                # What the live world sends: what lies within the perception range.
+                d_obs, d_dr = metrics.distances(pos, obstacles)
+                obs = replace(
+                    obs, obstacle_mask=(d_obs <= view_m).reshape(e_now * n, m),
+                    drone_mask=(d_dr[:, np.arange(n)[:, None], others] <= view_m
+                                ).reshape(e_now * n, n - 1))
+            cells = pos.reshape(-1, 2)
+            targets = cells[:, None, :] + r * UNIT_MOVES[None, :, :]
+            inputs = SafeInputs(
+                sigma_m=np.repeat(sigma[act], n), dt_s=np.full(e_now * n, period),
+                right_of_way=np.broadcast_to(right_of_way, (e_now, n, n - 1)).reshape(-1, n - 1),
+                allowed=inside_box(targets, fence.min_ne, fence.max_ne),
+                anonymous=np.zeros((e_now * n, 0, 2)),
+                anonymous_mask=np.zeros((e_now * n, 0), bool))
+            sstate, dec = safe_step(params, sp, sstate, obs, inputs, u.reshape(-1, 2))
+            replaced[act] += (dec.how == REPLACED).reshape(-1, n)
+            fallbacks[act] += (dec.how == FALLBACK).reshape(-1, n)
+            jumps[act] += dec.jumps.reshape(-1, n)
+            at_goal[act] = sstate.at_goal.reshape(-1, n)
+        else:
+            state, dec = step(params, state, obs, u.reshape(-1, 2))
         explored[act] += (dec.phase == EXPLORE).reshape(-1, n)
         pos0, obstacles0 = pos, obstacles
         pos = dec.target.reshape(-1, n, 2)
@@ -152,8 +209,12 @@ def run(
         if paths is not None and obs_paths is not None and actions is not None:
             paths[t + 1:, act], obs_paths[t + 1:, act] = pos[None], obstacles[None]
             actions[t, act] = dec.action.reshape(-1, n)
+        if cover_t is not None:
+            cover_t[t + 1:, act] = metrics.front_coverage(pos, front, sensor_m)[None]
 
         done = (settled[act] >= mission.settle_steps) & (t + 1 >= end_earliest)
+        if safe and sp.spread:
+            done &= at_goal[act].min(axis=1) >= mission.settle_steps
         if t + 1 == limit:
             coverage[act] = metrics.front_coverage(pos, front, sensor_m)
         elif done.any():
@@ -162,7 +223,10 @@ def run(
             keep = ~done
             act, pos, obstacles = act[keep], pos[keep], obstacles[keep]
             rows = (np.flatnonzero(keep)[:, None] * n + np.arange(n)[None, :]).reshape(-1)
-            state = _take(state, rows)
+            if safe:
+                sstate = sstate.take(rows)
+            else:
+                state = _take(state, rows)
             noise = world.NoiseDraws(noise.obstacles[keep], noise.drones[keep], noise.front[keep])
             if act.size == 0:
                 break
@@ -184,4 +248,8 @@ def run(
         paths=paths,
         obstacle_paths=obs_paths,
         actions=actions,
+        replaced=replaced,
+        fallbacks=fallbacks,
+        jumps=jumps,
+        coverage_over_time=cover_t,
     )

@@ -110,11 +110,8 @@ class LiveWorld:
         for i, o in enumerate(vehicle_origins):
             self.set_vehicle_origin(i, o)
         self.held = [0] * self.n  # datagrams not sent: the vehicle's origin was not known
-        p = mission.planner
         # Case II: send what lies within sensing range of any cell the planner evaluates.
-        self.send_range_m = (
-            math.inf if p.reward.case == "I" else p.reward.sensing_range_m + 2.0 * p.step_m
-        )
+        self.send_range_m = mission.perception_range_m()
 
     def set_vehicle_origin(self, i: int, origin: GeoPoint | None) -> None:
         """Drone i's vehicle local origin (None: unknown, so no perception for it)."""

@@ -143,7 +143,7 @@ def noise_draws(
 
 
 @functools.cache
-def _others_index(n: int) -> NDArray[np.intp]:
+def others_index(n: int) -> NDArray[np.intp]:
     """(N, N-1): row i lists every drone but i, for each decision of every episode."""
     return np.array([[j for j in range(n) if j != i] for i in range(n)],
                     dtype=np.intp).reshape(n, n - 1)
@@ -161,7 +161,7 @@ def observe(
     seen_obs = obstacles[:, None, :, :] + noise.obstacles  # (E, N, M, 2)
     seen_drones = positions[:, None, :, :] + noise.drones  # (E, N, N, 2): row i = drone i's view
     # Drop each drone's view of itself: (E, N, N-1, 2).
-    seen_others = seen_drones[:, np.arange(n)[:, None], _others_index(n)]
+    seen_others = seen_drones[:, np.arange(n)[:, None], others_index(n)]
     return Observation(
         position=positions.reshape(e * n, 2),
         obstacles=seen_obs.reshape(e * n, m, 2),

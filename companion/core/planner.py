@@ -41,6 +41,9 @@ class PlannerParams:
     dp: float = 0.05
     adapt_p0: bool = True  # eq 9 on/off (off: the plain chain, for its steady-state test)
     reward: RewardParams = field(default_factory=RewardParams)
+    #: "paper" (this module alone) or "safe" (behind companion.core.safe); the step itself is
+    #: the same for both, so the paper's decisions do not depend on this field.
+    variant: str = "paper"
 
     @property
     def t1_value(self) -> float:
@@ -102,6 +105,16 @@ def step(
     params: PlannerParams, state: PlannerState, obs: Observation, u: FloatArray
 ) -> tuple[PlannerState, Decision]:
     """One decision for every agent. u: (B, 2) uniforms in [0, 1)."""
+    new_state, decision, _ = step_with_potential(params, state, obs, u)
+    return new_state, decision
+
+
+def step_with_potential(
+    params: PlannerParams, state: PlannerState, obs: Observation, u: FloatArray
+) -> tuple[PlannerState, Decision, FloatArray]:
+    """``step``, also returning phi (B, 6) at the five targets and the previous cell: the
+    safe variant ranks the alternatives to a refused move by their reward on the newest
+    observation (``companion.core.safe``)."""
     alpha = params.alpha
     pos = obs.position
     b = pos.shape[0]
@@ -147,4 +160,4 @@ def step(
         prev_position=np.array(pos, dtype=np.float64, copy=True),
     )
     decision = Decision(action=action, phase=phase, target=target, q=q.copy(), p0=p0.copy())
-    return new_state, decision
+    return new_state, decision, phi

@@ -33,7 +33,7 @@ from sim_vehicle import episodes
 
 ROOT = Path(__file__).resolve().parents[2]
 FIELDS = [f.name for f in dataclasses.fields(episodes.EpisodeResult)]
-PER_EPISODE_AXIS1 = {"paths", "obstacle_paths", "actions"}  # (T, E, ...)
+PER_EPISODE_AXIS1 = {"paths", "obstacle_paths", "actions", "coverage_over_time"}  # (T, E, ...)
 IDS = np.arange(1000, dtype=np.int64) * 7919 + 12345  # scattered, not 0..999
 
 
@@ -70,6 +70,26 @@ ALL_1000: dict[str, Scenario] = {
     "fig8 moving fire, mobile obstacles, case II": (
         lambda: early_drift(near_zone(mission("fig8"))), "II", 10, [0.0, 1.0]),
 }
+# The safe variant on the same footing: its own tracks, right of way and end rule. All 1000
+# one at a time without spreading (the paper's end rule, so that episodes end inside the cap);
+# per-step noise, and spreading (whose episodes end only once the team has spread, so with a
+# longer cap), on a spread of 120 of the 1000: a single safe decision costs about 1 ms.
+def no_spread(m: Mission) -> Mission:
+    return dataclasses.replace(m, safe=dataclasses.replace(m.safe, spread=False))
+
+
+SAFE_1000: dict[str, Scenario] = {
+    "safe, fig3 static noise, case I": (lambda: no_spread(near_zone(mission("fig3"))), "I", 9,
+                                        [0.0, 2.0, 10.0, 50.0]),
+}
+SAFE_SPREADING: dict[str, Scenario] = {
+    "safe, fig2 per_step noise, case II, no spreading": (
+        lambda: no_spread(per_step(near_zone(mission("fig2")))), "II", 9, [0.0, 4.0, 30.0]),
+    "safe spreading, fig7 mobile obstacles, case II": (lambda: near_zone(mission("fig7")), "II",
+                                                      40, [0.0, 1.0]),
+    "safe spreading, fig8 moving fire, case II": (
+        lambda: early_drift(near_zone(mission("fig8"))), "II", 40, [0.0, 1.0]),
+}
 FULL_LENGTH: dict[str, Scenario] = {
     "fig3 static noise, case I": (lambda: mission("fig3"), "I", 70, [0.0, 2.0, 10.0, 50.0]),
     "fig2 per_step noise, case II": (lambda: per_step(mission("fig2")), "II", 70, [0, 4, 30]),
@@ -83,15 +103,16 @@ def row(res: episodes.EpisodeResult, name: str, k: int) -> np.ndarray:
     return value[:, k] if name in PER_EPISODE_AXIS1 else value[k]
 
 
-def _compare(scenario: Scenario, singles: np.ndarray) -> episodes.EpisodeResult:
+def _compare(scenario: Scenario, singles: np.ndarray,
+             variant: str = "paper") -> episodes.EpisodeResult:
     make, case, max_steps, levels = scenario
     m = make()
     variance = np.resize(np.asarray(levels, dtype=np.float64), IDS.size)
     batch = episodes.run(m, IDS, variance_m2=variance, case=case, record=True,
-                         max_steps=max_steps)
+                         max_steps=max_steps, variant=variant)
     for k in singles:
         one = episodes.run(m, IDS[k:k + 1], variance_m2=variance[k:k + 1], case=case,
-                           record=True, max_steps=max_steps)
+                           record=True, max_steps=max_steps, variant=variant)
         for name in FIELDS:
             assert np.array_equal(row(batch, name, k), row(one, name, 0)), (name, k)
     return batch
@@ -111,6 +132,30 @@ def test_batch_of_1000_equals_1000_runs_of_batch_1(scenario: str) -> None:
     assert 0.0 < batch.exploration_share.mean() < 1.0
     assert batch.collided.any()
     assert batch.reached.any()
+
+
+@pytest.mark.parametrize("scenario", list(SAFE_1000))
+def test_safe_batch_of_1000_equals_1000_runs_of_batch_1(scenario: str) -> None:
+    _, _, max_steps, _ = SAFE_1000[scenario]
+    batch = _compare(SAFE_1000[scenario], np.arange(IDS.size), variant="safe")
+    ended = batch.steps[batch.steps < max_steps]
+    assert ended.size >= 100
+    assert len(np.unique(ended)) >= 3
+    # Not trivial: the safety layer refused moves, the team spread (phase COVER), moved.
+    assert batch.actions is not None
+    assert (batch.actions > 0).any()
+    assert batch.replaced.any()
+    assert batch.reached.any()
+
+
+@pytest.mark.parametrize("scenario", list(SAFE_SPREADING))
+def test_safe_spreading_batch_equals_a_spread_of_single_runs(scenario: str) -> None:
+    _, _, max_steps, _ = SAFE_SPREADING[scenario]
+    batch = _compare(SAFE_SPREADING[scenario], np.linspace(0, 999, 120).round().astype(int),
+                     variant="safe")
+    assert (batch.steps < max_steps).sum() >= 100  # teams that ended inside the cap
+    assert batch.replaced.any()
+    assert batch.front_coverage.mean() > 0.0
 
 
 @pytest.mark.parametrize("scenario", list(FULL_LENGTH))

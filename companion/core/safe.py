@@ -1,0 +1,452 @@
+"""The safe variant: the paper's planner behind a safety layer, spreading along the front.
+
+One decision for B agents (docs/safe-planner.md):
+
+1. the perceived obstacles (unlabelled points) update the obstacle tracks
+   (``companion.core.tracking``), the perceived drones their team slots (filtered the same way
+   when the noise is drawn per observation);
+2. outside the safety zone, the paper's planner (``companion.core.planner``, unchanged) learns
+   and proposes an action from the tracked world; once a drone has been in the zone (its own
+   view), it spreads along the front instead (``companion.core.coverage``);
+3. the proposal is checked against the newest observation (``companion.core.safety``): flown
+   when admissible, else the admissible move the proposer ranks best (for the paper's planner:
+   the reward on the newest observation, not the Q it learned on older ones), else the move of
+   largest slack.
+
+The paper's learning state is kept exactly as the paper updates it, except that the action
+whose reward is realised at the next decision is the one flown. Like the rest of the core it
+reads no clock, draws nothing itself (the caller passes the paper's two uniforms) and is a
+per-agent function, so a batch equals its agents run one at a time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.core import coverage, safety, tracking
+from companion.core.actions import UNIT_MOVES, Action
+from companion.core.geometry import FloatArray, distance_to_segments_pb
+from companion.core.planner import (
+    EXPLORE,
+    NO_ACTION,
+    PlannerParams,
+    PlannerState,
+    initial_state,
+    step_with_potential,
+)
+from companion.core.reward import Observation
+
+BoolArray = NDArray[np.bool_]
+CountArray = NDArray[np.int32]
+
+COVER = 3  # the phase of a decision taken to spread along the front (S1 = 1, S2 = 2)
+
+# Of each action (hold, E, W, N, S): the move to its right, to its left, and back.
+RIGHT = np.array([0, Action.SOUTH, Action.NORTH, Action.EAST, Action.WEST], np.intp)
+LEFT = np.array([0, Action.NORTH, Action.SOUTH, Action.WEST, Action.EAST], np.intp)
+BACK = np.array([0, Action.WEST, Action.EAST, Action.SOUTH, Action.NORTH], np.intp)
+
+
+@dataclass(frozen=True, slots=True)
+class SafeParams:
+    """Everything the safe variant adds to the paper's planner; mission keys in
+    docs/safe-planner.md."""
+
+    safety: safety.SafetyParams = field(default_factory=safety.SafetyParams)
+    tracker: tracking.TrackerParams = field(default_factory=tracking.TrackerParams)
+    coverage: coverage.CoverageParams = field(default_factory=coverage.CoverageParams)
+    spread: bool = True  # spread along the front once in the zone
+    drone_speed_m_s: float = 1.0  # another drone's speed bound: one step per period
+    view_range_m: float = np.inf  # beyond this, an unseen obstacle or drone is no surprise
+
+
+@dataclass(frozen=True, slots=True)
+class Team:
+    """The other drones of the team, one slot each (team order without the agent), (K, B)."""
+
+    north_m: FloatArray
+    east_m: FloatArray
+    variance_m2: FloatArray
+    unseen_s: FloatArray
+    known: BoolArray  # seen at least once
+
+    def take(self, columns: NDArray[np.intp]) -> Team:
+        return Team(self.north_m[:, columns], self.east_m[:, columns],
+                    self.variance_m2[:, columns], self.unseen_s[:, columns],
+                    self.known[:, columns])
+
+
+@dataclass(frozen=True, slots=True)
+class Follow:
+    """Going around an obstacle after a refused move, per agent (B,): the heading (the last
+    move made while going around; 0: not going around), the sense (+1: the obstacle on the
+    left, -1: on the right) and how far from its goal the drone was when the move was refused
+    (it leaves the obstacle's edge only once the proposal is admissible and it is closer)."""
+
+    heading: NDArray[np.int8]
+    sense: NDArray[np.int8]
+    hit_m: FloatArray
+
+
+@dataclass(frozen=True, slots=True)
+class SafeState:
+    planner: PlannerState
+    tracks: tracking.Tracks
+    team: Team
+    spreading: BoolArray  # (B,) has been in the zone: spreads along the front
+    at_goal: CountArray  # (B,) consecutive decisions holding at the goal
+    follow: Follow  # going around what refused a move (``_route``)
+
+    def take(self, rows: NDArray[np.intp]) -> SafeState:
+        """The agents ``rows`` (the engine drops finished episodes)."""
+        p = self.planner
+        return SafeState(
+            planner=PlannerState(q=p.q[rows], phase=p.phase[rows], p0=p.p0[rows],
+                                 pending=p.pending[rows], prev_position=p.prev_position[rows]),
+            tracks=self.tracks.take(rows), team=self.team.take(rows),
+            spreading=self.spreading[rows], at_goal=self.at_goal[rows],
+            follow=Follow(self.follow.heading[rows], self.follow.sense[rows],
+                          self.follow.hit_m[rows]),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class SafeInputs:
+    """What a safe decision needs besides the observation, per agent.
+
+    sigma_m (B,): the perception's per-axis sigma; dt_s (B,): time since the previous
+    decision's observation; right_of_way (B, K): the other drone in slot k goes first (so we
+    yield to it); allowed (B, 5): each action's target inside the geofence; anonymous (B, A, 2)
+    and anonymous_mask (B, A): drones perceived with no identity (treated as going first,
+    unfiltered).
+    """
+
+    sigma_m: FloatArray
+    dt_s: FloatArray
+    right_of_way: BoolArray
+    allowed: BoolArray
+    anonymous: FloatArray
+    anonymous_mask: BoolArray
+
+
+@dataclass(frozen=True, slots=True)
+class SafeDecision:
+    """One safe decision for B agents; the first five fields as ``planner.Decision``."""
+
+    action: NDArray[np.int8]
+    phase: NDArray[np.int8]  # EXPLORE, EXPLOIT or COVER
+    target: FloatArray
+    q: FloatArray
+    p0: FloatArray
+    proposal: NDArray[np.int8]  # what the planner (or the spreading) proposed
+    how: NDArray[np.int8]  # safety.KEPT, REPLACED or FALLBACK
+    slack_m: FloatArray  # (B, 5) each action's slack (>= 0: admissible but for the fence)
+    goal: FloatArray  # (B, 2) the spreading goal cell (the cell itself when not spreading)
+    at_goal: BoolArray
+    jumps: CountArray  # obstacle points this decision that jumped (tracking.update)
+    front_ok: BoolArray  # False: the front collapsed (no stretch to take)
+
+
+def initial_safe_state(params: PlannerParams, safe: SafeParams, position: FloatArray,
+                       u: FloatArray, n_others: int) -> SafeState:
+    """Fresh state for B agents at ``position`` (B, 2): the paper's (``initial_state``) and
+    empty tracks."""
+    b = position.shape[0]
+    z = np.zeros((n_others, b))
+    return SafeState(
+        planner=initial_state(params, position, u),
+        tracks=tracking.empty_tracks(safe.tracker.capacity, b),
+        team=Team(z, z.copy(), z.copy(), z.copy(), np.zeros((n_others, b), bool)),
+        spreading=np.zeros(b, bool),
+        at_goal=np.zeros(b, np.int32),
+        follow=Follow(np.zeros(b, np.int8), np.zeros(b, np.int8), np.full(b, np.inf)),
+    )
+
+
+def _update_team(safe: SafeParams, team: Team, obs: Observation, sigma_m: FloatArray,
+                 dt_s: FloatArray) -> Team:
+    """The other drones' slots: the newest view where a drone is seen (filtered as obstacles
+    are when the noise is independent), the last estimate where it is not."""
+    zn = np.ascontiguousarray(obs.drones[:, :, 0].T)  # (K, B)
+    ze = np.ascontiguousarray(obs.drones[:, :, 1].T)
+    seen = np.ascontiguousarray(obs.drone_mask.T)
+    var_obs = (sigma_m * sigma_m)[None, :]
+    if safe.tracker.independent_noise:
+        move = safe.drone_speed_m_s * dt_s
+        p_pred = team.variance_m2 + (move * move)[None, :]
+        denom = p_pred + var_obs
+        gain = np.divide(p_pred, denom, out=np.ones_like(p_pred), where=denom > 0.0)
+        gain = np.where(team.known, gain, 1.0)  # the first view is taken as it is
+        new_n = team.north_m + gain * (zn - team.north_m)
+        new_e = team.east_m + gain * (ze - team.east_m)
+        new_var = np.where(team.known, (1.0 - gain) * p_pred, var_obs)
+        grown = team.variance_m2 + (move * move)[None, :]
+    else:
+        new_n, new_e = zn, ze
+        new_var = np.broadcast_to(var_obs, zn.shape)
+        grown = team.variance_m2
+    return Team(
+        north_m=np.where(seen, new_n, team.north_m),
+        east_m=np.where(seen, new_e, team.east_m),
+        variance_m2=np.where(seen, new_var, grown),
+        unseen_s=np.where(seen, 0.0, team.unseen_s + dt_s[None, :]),
+        known=team.known | seen,
+    )
+
+
+def _items(safe: SafeParams, tracks: tracking.Tracks, unstored: BoolArray,
+           obs: Observation, team: Team, inputs: SafeInputs) -> safety.Items:
+    """Everything to keep clear of, as discs that do not move (``safety.Items``), (J, B)."""
+    sp = safe.safety
+    base = sp.collision_radius_m + sp.margin_m
+    k = sp.margin_sigmas
+    reach_obs = sp.obstacle_speed_m_s * sp.horizon_s
+    seen_radius = base + k * np.sqrt(tracks.doubt_m2) + tracks.bias_m
+    radius = seen_radius + sp.obstacle_speed_m_s * tracks.unseen_s
+    # A track that took no point now stands for an obstacle that is not perceived: beyond the
+    # view range (perception sends everything within it). When the view reaches farther than
+    # such an obstacle could close in during the move (its clearance, its reach and our step),
+    # it cannot be hit, and its stale place must not block moves; otherwise it is kept, its
+    # disc grown by how far it may have gone since. (Wherever it went, it is beyond the view
+    # now: how long ago it was seen does not enter the test.)
+    vouched = safe.view_range_m >= seen_radius + reach_obs + sp.drone_reach_m
+    wanted = tracks.active & ((tracks.unseen_s == 0.0) | ~vouched)
+    north = [tracks.north_m]
+    east = [tracks.east_m]
+    radii = [radius]
+    grows = [np.full_like(radius, reach_obs)]
+    valid = [wanted]
+    sig = inputs.sigma_m[None, :]
+    if unstored.any():  # points no track could hold: avoided as they are
+        pn = np.ascontiguousarray(obs.obstacles[:, :, 0].T)
+        north.append(pn)
+        east.append(np.ascontiguousarray(obs.obstacles[:, :, 1].T))
+        radii.append(base + k * sig + np.zeros_like(pn))
+        grows.append(np.full_like(pn, reach_obs))
+        valid.append(unstored)
+    # Other drones: the right-of-way rule of companion.core.safety.
+    north.append(team.north_m)
+    east.append(team.east_m)
+    radii.append(base + k * np.sqrt(team.variance_m2))
+    grows.append(np.where(inputs.right_of_way.T, sp.drone_reach_m, 0.0))
+    valid.append((team.unseen_s == 0.0) & team.known)
+    if inputs.anonymous.shape[1]:
+        an = np.ascontiguousarray(inputs.anonymous[:, :, 0].T)
+        north.append(an)
+        east.append(np.ascontiguousarray(inputs.anonymous[:, :, 1].T))
+        radii.append(base + k * sig + np.zeros_like(an))
+        grows.append(np.full_like(an, sp.drone_reach_m))
+        valid.append(np.ascontiguousarray(inputs.anonymous_mask.T))
+    zeros = np.zeros((sum(len(x) for x in north), radius.shape[1]))
+    return safety.Items(np.concatenate(north), np.concatenate(east), zeros, zeros,
+                        np.concatenate(radii), np.concatenate(grows), np.concatenate(valid))
+
+
+def _cv_slack(safe: SafeParams, tracks: tracking.Tracks, position: FloatArray, step_m: float,
+              dt_s: FloatArray) -> FloatArray | None:
+    """With an acceleration bound, a track with a velocity also lies in a disc around its
+    constant-velocity prediction: (5, K, B) slack against that disc, or None."""
+    sp = safe.safety
+    if sp.obstacle_accel_m_s2 is None or not tracks.has_velocity.any():
+        return None
+    horizon = sp.horizon_s
+    k = sp.margin_sigmas
+    # The velocity from two estimates is off by up to k sigma sqrt(2) / dt, and by a dt / 2
+    # of acceleration; over the horizon the obstacle deviates by a T^2 / 2 more (the
+    # quadratic growth bounded by a linear one: s^2 <= s on [0, 1]).
+    dt = np.maximum(dt_s, 1e-9)[None, :]
+    sigma, bias = tracks.uncertainty
+    v_err = (k * np.sqrt(2.0) * sigma + 2.0 * bias) / dt + sp.obstacle_accel_m_s2 * dt / 2.0
+    grow = v_err * horizon + 0.5 * sp.obstacle_accel_m_s2 * horizon * horizon
+    base = sp.collision_radius_m + sp.margin_m + k * sigma + bias
+    items = safety.Items(
+        tracks.north_m, tracks.east_m, tracks.vel_north_m_s * horizon,
+        tracks.vel_east_m_s * horizon, base, grow, tracks.has_velocity)
+    return safety.slack(position, step_m, items)
+
+
+def _route(safe: SafeParams, state: SafeState, proposal: NDArray[np.int8], score: FloatArray,
+           reward_score: FloatArray, slack: FloatArray, allowed: BoolArray,
+           to_goal: FloatArray) -> tuple[NDArray[np.int8], NDArray[np.int8], Follow]:
+    """The move to fly: the proposal when admissible, else around what refuses it.
+
+    A refused move starts going around the obstacle's edge (the Bug2 rule on the grid): turn
+    to the side whose move the newest reward prefers, then keep the obstacle on that side,
+    trying at each decision to turn towards it, go straight, turn away, go back, in that
+    order. The drone leaves the edge when the proposal is admissible again and it is closer to
+    its goal than where it was refused, so it does not swing back into the same pocket, or
+    when no move is constrained any more (the edge is lost). A
+    refused hold (something closing in) takes the admissible move of best reward. With nothing
+    admissible, the move of largest slack (``safety.choose``).
+    """
+    b = proposal.shape[0]
+    rows = np.arange(b)
+    comfort = safe.safety.comfort_m
+    admissible = allowed & (slack >= 0.0)
+    comfortable = allowed & (slack >= comfort)
+    prop = proposal.astype(np.intp)
+    prop_ok = comfortable[rows, prop] | (admissible[rows, prop] & ~comfortable.any(axis=1))
+    following = state.follow.heading != 0
+    # Nothing to go around any more (every move has a step of room to spare): the edge was
+    # lost, as when what refused the move was another drone that has moved on.
+    open_all = (allowed[:, 1:] & (slack[:, 1:] >= comfort + safe.safety.drone_reach_m)).all(axis=1)
+    leave = following & prop_ok & ((to_goal < state.follow.hit_m) | open_all)
+    start = ~following & (proposal != Action.HOLD) & ~prop_ok
+    going = (following & ~leave) | start
+    # Turn to the side that is open (the better rewarded if both are, or neither).
+    r_ok, l_ok = admissible[rows, RIGHT[prop]], admissible[rows, LEFT[prop]]
+    to_right = np.where(r_ok != l_ok, r_ok,
+                        reward_score[rows, RIGHT[prop]] >= reward_score[rows, LEFT[prop]])
+    sense = np.where(start, np.where(to_right, 1, -1), state.follow.sense).astype(np.int8)
+    right = sense > 0
+    heading = np.where(start, np.where(right, RIGHT[prop], LEFT[prop]),
+                       state.follow.heading).astype(np.intp)
+    toward = np.where(right, LEFT[heading], RIGHT[heading])
+    away = np.where(right, RIGHT[heading], LEFT[heading])
+    order = np.zeros((b, 5))
+    order[rows, 0] = 0.5
+    order[rows, BACK[heading]] = 1.0
+    order[rows, away] = 2.0
+    order[rows, heading] = 3.0
+    order[rows, toward] = 4.0
+    action, _ = safety.choose(np.where(going, toward, proposal).astype(np.int8),
+                              np.where(going[:, None], order, score), slack, allowed, comfort)
+    how = np.where(~admissible.any(axis=1), safety.FALLBACK,
+                   np.where(action == proposal, safety.KEPT, safety.REPLACED)).astype(np.int8)
+    new_heading = np.where(going, np.where(action != Action.HOLD, action, heading), 0)
+    follow = Follow(
+        heading=new_heading.astype(np.int8),
+        sense=np.where(going, sense, 0).astype(np.int8),
+        hit_m=np.where(start, to_goal, np.where(going, state.follow.hit_m, np.inf)),
+    )
+    return action, how, follow
+
+
+def front_distance(cell: FloatArray, obs: Observation) -> FloatArray:
+    """(B,) each agent's distance to the front as it perceives it."""
+    px = cell[None, :, 0].copy()
+    py = cell[None, :, 1].copy()
+    if obs.front_offset is not None:
+        px = px - obs.front_offset[None, :, 0]
+        py = py - obs.front_offset[None, :, 1]
+    out: FloatArray = distance_to_segments_pb(px, py, obs.front)[0]
+    return out
+
+
+def safe_step(
+    params: PlannerParams, safe: SafeParams, state: SafeState, obs: Observation,
+    inputs: SafeInputs, u: FloatArray,
+) -> tuple[SafeState, SafeDecision]:
+    """One safe decision for every agent. u: (B, 2) the paper's uniforms."""
+    cell = obs.position
+    b = cell.shape[0]
+    r = params.step_m
+    tracks, tu = tracking.update(safe.tracker, state.tracks, obs.obstacles, obs.obstacle_mask,
+                                 inputs.sigma_m, inputs.dt_s, cell, safe.view_range_m)
+    team = _update_team(safe, state.team, obs, inputs.sigma_m, inputs.dt_s)
+
+    # 2. The proposal. With noise drawn per observation the paper's planner learns on the
+    # tracked world (the filtered obstacle tracks, the drones seen now at their filtered
+    # place, those without identity); otherwise on the observation itself, which then is
+    # what the tracks hold for everything in view (and, without noise, the truth: the
+    # paper's own inputs, so that its proposals are the paper's decisions).
+    if safe.tracker.independent_noise:
+        seen_now = (team.unseen_s == 0.0) & team.known
+        planner_obs = Observation(
+            position=cell,
+            obstacles=np.stack([tracks.north_m.T, tracks.east_m.T], axis=-1),
+            obstacle_mask=np.ascontiguousarray(tracks.active.T),
+            drones=np.concatenate([np.stack([team.north_m.T, team.east_m.T], axis=-1),
+                                   inputs.anonymous], axis=1),
+            drone_mask=np.concatenate([seen_now.T, inputs.anonymous_mask], axis=1),
+            front=obs.front, front_offset=obs.front_offset,
+        )
+    elif inputs.anonymous.shape[1]:
+        planner_obs = Observation(
+            position=cell, obstacles=obs.obstacles, obstacle_mask=obs.obstacle_mask,
+            drones=np.concatenate([obs.drones, inputs.anonymous], axis=1),
+            drone_mask=np.concatenate([obs.drone_mask, inputs.anonymous_mask], axis=1),
+            front=obs.front, front_offset=obs.front_offset)
+    else:
+        planner_obs = obs
+    paper_state, paper, phi = step_with_potential(params, state.planner, planner_obs, u)
+    d_front = front_distance(cell, obs)
+    in_zone = d_front <= params.reward.safety_margin_m
+    spreading = state.spreading | in_zone if safe.spread else state.spreading
+    reward_score = phi[:, 0:5] - phi[:, 0:1]  # the move's reward on the newest observation
+    proposal = paper.action
+    score = reward_score
+    goal_cell = cell.copy()
+    at_goal = np.zeros(b, bool)
+    front_ok = np.ones(b, bool)
+    if spreading.any():
+        # Only the spreading agents: the front split costs (S x drones) per agent.
+        ix = np.flatnonzero(spreading)
+        if obs.front.ndim != 3:
+            raise ValueError("spreading needs one front shared by the batch, (S, 2, 2)")
+        first = np.ascontiguousarray(inputs.right_of_way[ix])
+        cg = coverage.goal(
+            safe.coverage, r, cell[ix], np.stack([team.north_m.T, team.east_m.T], -1)[ix],
+            team.known.T[ix], first, obs.front,
+            None if obs.front_offset is None else obs.front_offset[ix])
+        proposal = proposal.copy()
+        score = score.copy()
+        proposal[ix] = cg.proposal
+        score[ix] = cg.score
+        goal_cell[ix] = cg.goal
+        at_goal[ix] = cg.at_goal
+        front_ok[ix] = cg.front_ok
+
+    # 3. The safety layer, on the newest observation.
+    items = _items(safe, tracks, tu.unstored, obs, team, inputs)
+    cv = _cv_slack(safe, tracks, cell, r, inputs.dt_s)
+    if cv is None:
+        slack = safety.still_slack(cell, r, items).T  # (B, 5)
+    else:
+        # A track in two sound discs lies in their intersection: against it the larger of
+        # the two slacks holds.
+        per = safety.slack(cell, r, items)
+        k_n = tracks.north_m.shape[0]
+        per[:, :k_n] = np.maximum(per[:, :k_n], cv)
+        slack = per.min(axis=1, initial=np.inf).T
+    # Where the drone is heading: the zone (paper's planner) or its goal cell (spreading).
+    to_zone = np.maximum(d_front - params.reward.safety_margin_m, 0.0)
+    to_goal = np.where(spreading, np.sqrt(((cell - goal_cell) ** 2).sum(axis=1)), to_zone)
+    action, how, follow = _route(safe, state, proposal, score, reward_score, slack,
+                                 inputs.allowed, to_goal)
+    act_ix = action.astype(np.intp)
+    target = cell + r * UNIT_MOVES[act_ix]
+    at_goal &= action == Action.HOLD
+
+    # The paper's state, except that the reward realised next is the flown action's. A
+    # spreading agent no longer learns: its state stays as it was when it reached the zone.
+    explore = paper.phase == EXPLORE
+    pending = np.where(explore & (action == Action.HOLD), NO_ACTION, action).astype(np.int8)
+    learned = PlannerState(q=paper_state.q, phase=paper_state.phase, p0=paper_state.p0,
+                           pending=pending, prev_position=paper_state.prev_position)
+    keep = state.spreading
+    planner = PlannerState(
+        q=np.where(keep[:, None], state.planner.q, learned.q),
+        phase=np.where(keep, state.planner.phase, learned.phase).astype(np.int8),
+        p0=np.where(keep, state.planner.p0, learned.p0),
+        pending=np.where(keep, NO_ACTION, learned.pending).astype(np.int8),
+        prev_position=np.where(keep[:, None], state.planner.prev_position,
+                               learned.prev_position),
+    )
+    phase = np.where(spreading, COVER, paper.phase).astype(np.int8)
+    new_state = SafeState(
+        planner=planner, tracks=tracks, team=team, spreading=spreading,
+        at_goal=np.where(at_goal, state.at_goal + 1, 0).astype(np.int32),
+        follow=follow,
+    )
+    decision = SafeDecision(
+        action=action, phase=phase, target=target,
+        q=np.where(keep[:, None], state.planner.q, paper.q),
+        p0=np.where(keep, state.planner.p0, paper.p0),
+        proposal=proposal.astype(np.int8), how=how, slack_m=slack, goal=goal_cell,
+        at_goal=at_goal, jumps=tu.jumps, front_ok=front_ok,
+    )
+    return new_state, decision

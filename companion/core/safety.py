@@ -1,0 +1,180 @@
+"""Which grid moves are admissible, and which one to fly (the safe variant), batched.
+
+A move from the current cell ``p`` to ``p + a`` (one of the five actions, ``a = 0`` for hold)
+is flown in a straight line during one decision period. Every perceived thing that could be hit
+is an *item*: a disc whose centre moves uniformly by ``w`` during the move and whose radius
+grows linearly from ``r0`` to ``r0 + g``:
+
+- an obstacle track: centre its estimate, ``r0`` = collision radius + margin (+ how far it may
+  have gone while unseen), ``g`` = how far it may go during the move (its speed bound times the
+  horizon), ``w`` = 0; with an acceleration bound and a velocity, a second, tighter disc
+  centred on the constant-velocity prediction (``w`` = velocity x horizon);
+- another drone: centre where it is perceived, ``g`` = one grid step when it has the right of
+  way over us (or we cannot tell), 0 when we have it over it (it yields to us: see below).
+
+The *slack* of a move against an item is the smallest, over the move, of the distance between
+the drone and the item's centre minus the item's radius; a move is admissible when its slack
+against every item is >= 0 and its target lies inside the geofence (a box, so the whole
+straight path does). The smallest of a moving point's distance to a moving point minus a
+linearly growing radius is convex in time, so it has a closed form (``_min_gap``).
+
+Right of way between drones. The drone that yields keeps ``collision radius + margin +
+step`` from the other's perceived cell along its whole move; the one with the right of way
+only keeps ``collision radius + margin`` from the yielder's cell. Two drones deciding at the
+same moment then stay apart even when both move: at any time s of the move, |y(s) - h(s)| >=
+|y(s) - h| - |h(s) - h| >= (R + s r) - s r = R. Two drones facing each other: the one with
+the right of way goes, the other steps aside, so they neither both wait nor both go.
+
+Choosing. The planner proposes an action and a score for each of the five; the proposal is
+flown when admissible, else the best-scored admissible move, else (nothing admissible) the
+move with the largest slack: the one that keeps farthest from what is predicted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.core.actions import UNIT_MOVES
+from companion.core.geometry import FloatArray
+
+BoolArray = NDArray[np.bool_]
+ActionArray = NDArray[np.int8]
+
+KEPT = 0  # the proposal was admissible and is flown
+REPLACED = 1  # another admissible move is flown
+FALLBACK = 2  # nothing admissible: the move of largest slack
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyParams:
+    """What the safety layer keeps clear of; every field is a mission key."""
+
+    collision_radius_m: float = 1.0
+    margin_sigmas: float = 3.0  # k: the margin is k * sigma of the perception
+    margin_m: float = 0.0  # a fixed margin on top
+    obstacle_speed_m_s: float = 0.0  # the obstacles' speed bound
+    obstacle_accel_m_s2: float | None = None  # None: unbounded (the velocity cannot help)
+    horizon_s: float = 1.0  # how long a move lasts at most: one decision period
+    drone_reach_m: float = 1.0  # how far another drone gets during one move: one step
+    comfort_m: float = 0.0  # slack preferred when there is a choice (``choose``)
+
+
+def _min_gap(dn: FloatArray, de: FloatArray, vn: FloatArray, ve: FloatArray,
+             grow: FloatArray) -> FloatArray:
+    """min over s in [0, 1] of |d + s v| - s * grow, elementwise.
+
+    d: the drone's offset from the item's centre at the start; v: their relative motion over
+    the move; grow: how much the item's radius grows over it. Along v, with t the coordinate
+    of the closest point, the gap is sqrt(t^2 + h^2) - kappa (t - t0) (kappa = grow / |v|):
+    convex, stationary at t = kappa h / sqrt(1 - kappa^2) when kappa < 1, else decreasing.
+    """
+    speed = np.sqrt(vn * vn + ve * ve)
+    moving = speed > 0.0
+    inv = np.divide(1.0, speed, out=np.zeros_like(speed), where=moving)
+    t0 = (dn * vn + de * ve) * inv
+    h = np.abs(dn * ve - de * vn) * inv
+    kappa = grow * inv
+    slow = kappa < 1.0
+    root = np.sqrt(np.where(slow, 1.0 - kappa * kappa, 1.0))
+    t_star = np.where(slow, kappa * h / root, np.inf)
+    t = np.clip(t_star, t0, t0 + speed)
+    along = np.sqrt(t * t + h * h) - kappa * (t - t0)
+    # Not moving relative to the item: the gap only shrinks as the radius grows.
+    still = np.sqrt(dn * dn + de * de) - grow
+    out: FloatArray = np.where(moving, along, still)
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class Items:
+    """J discs per agent, each (J, B): centre, its motion over the move, radius, growth."""
+
+    north_m: FloatArray
+    east_m: FloatArray
+    move_north_m: FloatArray
+    move_east_m: FloatArray
+    radius_m: FloatArray
+    grow_m: FloatArray
+    valid: BoolArray
+
+
+def slack(position: FloatArray, step_m: float, items: Items) -> FloatArray:
+    """(5, J, B): each action's slack against each item (inf for invalid items).
+
+    position (B, 2): the current cell.
+    """
+    dn = position[None, :, 0] - items.north_m  # (J, B)
+    de = position[None, :, 1] - items.east_m
+    out = np.empty((5, *dn.shape))
+    for a in range(5):
+        vn = step_m * UNIT_MOVES[a, 0] - items.move_north_m
+        ve = step_m * UNIT_MOVES[a, 1] - items.move_east_m
+        out[a] = _min_gap(dn, de, vn, ve, items.grow_m) - items.radius_m
+    out[:, ~items.valid] = np.inf
+    return out
+
+
+def still_slack(position: FloatArray, step_m: float, items: Items) -> FloatArray:
+    """(5, B): each action's smallest slack over items whose centres do not move (``w`` = 0,
+    every item but the constant-velocity discs): ``slack(...).min(axis=1)``, specialised to
+    the axis-aligned moves of one step, where t0 and h are one offset component each."""
+    dn = position[None, :, 0] - items.north_m  # (J, B)
+    de = position[None, :, 1] - items.east_m
+    radius = np.where(items.valid, items.radius_m, -np.inf)
+    kappa = items.grow_m / step_m
+    slow = kappa < 1.0
+    c = np.where(slow, kappa / np.sqrt(np.where(slow, 1.0 - kappa * kappa, 1.0)), 0.0)
+    out = np.empty((5, dn.shape[1]))
+    h2_ns, h2_ew = de * de, dn * dn  # N and S moves run along north: h is the east offset
+    out[0] = (np.sqrt(h2_ns + h2_ew) - items.grow_m - radius).min(axis=0, initial=np.inf)
+    for a, t0, h2 in ((1, de, h2_ew), (2, -de, h2_ew), (3, dn, h2_ns), (4, -dn, h2_ns)):
+        # Not slow (the disc grows as fast as the drone moves): the gap only shrinks, the
+        # minimum is at the end of the move.
+        t_star = np.where(slow, c * np.sqrt(h2), np.inf)
+        t = np.minimum(np.maximum(t_star, t0), t0 + step_m)
+        gap = np.sqrt(t * t + h2) - kappa * (t - t0) - radius
+        out[a] = gap.min(axis=0, initial=np.inf)
+    return out
+
+
+def inside_box(targets: FloatArray, lo: tuple[float, float],
+               hi: tuple[float, float]) -> BoolArray:
+    """(B, 5, 2) targets -> (B, 5): inside the axis-aligned geofence (edges included)."""
+    n, e = targets[..., 0], targets[..., 1]
+    out: BoolArray = (n >= lo[0]) & (n <= hi[0]) & (e >= lo[1]) & (e <= hi[1])
+    return out
+
+
+def choose(proposal: ActionArray, score: FloatArray, move_slack: FloatArray,
+           allowed: BoolArray, comfort_m: float = 0.0) -> tuple[ActionArray, NDArray[np.int8]]:
+    """The action to fly and how it was chosen (KEPT, REPLACED, FALLBACK), each (B,).
+
+    proposal (B,); score, move_slack, allowed (B, 5) (allowed: the geofence). Ties go to the
+    lower action number (hold first), as the paper's argmax.
+
+    One safe move can end where the next has no way out (two walkers closing in from both
+    sides). So among the admissible moves, those with at least ``comfort_m`` of slack (room
+    for one more step of what moves) come first: the proposal if it is one, else the best
+    scored of them; only then the proposal or the best of the merely admissible.
+    """
+    b = proposal.shape[0]
+    rows = np.arange(b)
+    prop = proposal.astype(np.intp)
+    admissible = allowed & (move_slack >= 0.0)
+    comfortable = allowed & (move_slack >= comfort_m)
+    fence_any = allowed.any(axis=1, keepdims=True)
+    widest = np.argmax(np.where(allowed | ~fence_any, move_slack, -np.inf), axis=1)
+    best_adm = np.argmax(np.where(admissible, score, -np.inf), axis=1)
+    best_com = np.argmax(np.where(comfortable, score, -np.inf), axis=1)
+    prop_com = comfortable[rows, prop]
+    prop_adm = admissible[rows, prop]
+    any_com = comfortable.any(axis=1)
+    any_adm = admissible.any(axis=1)
+    action = np.where(prop_com, proposal, np.where(
+        any_com, best_com, np.where(prop_adm, proposal, np.where(any_adm, best_adm, widest))))
+    how = np.where(prop_com | (~any_com & prop_adm), KEPT,
+                   np.where(any_adm, REPLACED, FALLBACK))
+    return action.astype(np.int8), how.astype(np.int8)
