@@ -101,9 +101,6 @@ class Safe:
     #: episode, so it must be covered with high confidence (docs/safe-planner.md, measured).
     margin_sigmas: float = 3.0
     margin_m: float = 0.0  # a fixed margin on top of the collision radius
-    #: Slack preferred among admissible moves; None (the default): one period of the
-    #: obstacles' motion (0 for static obstacles).
-    comfort_m: float | None = None
     gate_sigmas: float = 3.0  # association gate, in sigmas of the noise (per-step noise)
     forget_after_decisions: int = 3  # a track unseen this many decision periods is dropped
     #: No fixed default: the mission's obstacle count plus four (``default_track_capacity``).
@@ -750,7 +747,6 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
     safe = Safe(
         margin_sigmas=sa.get("margin_sigmas", _nonneg, safe_d["margin_sigmas"]),
         margin_m=sa.get("margin_m", _nonneg, safe_d["margin_m"]),
-        comfort_m=sa.opt("comfort_m", _nonneg),
         gate_sigmas=sa.get("gate_sigmas", _pos, safe_d["gate_sigmas"]),
         forget_after_decisions=sa.get("forget_after_decisions", _posint,
                                       safe_d["forget_after_decisions"]),
@@ -833,12 +829,12 @@ def safe_params(mission: Mission, case: str | None = None,
         safety=SafetyParams(
             collision_radius_m=ob.collision_radius_m, margin_sigmas=sa.margin_sigmas,
             margin_m=sa.margin_m, obstacle_speed_m_s=ob.max_speed_m_s,
-            obstacle_accel_m_s2=ob.max_accel_m_s2, horizon_s=period, drone_reach_m=step,
-            comfort_m=(ob.max_speed_m_s * period if sa.comfort_m is None else sa.comfort_m)),
+            obstacle_accel_m_s2=ob.max_accel_m_s2, horizon_s=period, drone_reach_m=step),
         tracker=TrackerParams(
             capacity=sa.track_capacity, max_speed_m_s=ob.max_speed_m_s,
             independent_noise=(noise_model or mission.noise.model) == "per_step",
-            gate_sigmas=sa.gate_sigmas, forget_after_s=sa.forget_after_decisions * period),
+            gate_sigmas=sa.gate_sigmas, forget_after_s=sa.forget_after_decisions * period,
+            min_window_s=period),
         coverage=CoverageParams(lookahead_m=sa.lookahead_steps * step,
                                 search_cells=sa.goal_search_cells, aim_weight=sa.aim_weight),
         spread=sa.spread,

@@ -1,5 +1,9 @@
 """The perception feed (docs/perception.md, schema 1): decoding, validation, staleness.
 
+Optional keys: ``sigma_m`` (the sender's position uncertainty, which sizes the safe
+variant's margins) and ``drone_ids`` (which drone each entry of ``drones`` is, for the safe
+variant's right of way). A malformed one rejects the datagram, like any bad key.
+
 Sans-I/O: `PerceptionFeed.receive(datagram, now_s)` takes the bytes of one datagram and the
 companion's clock at receipt, and returns a `Percept` (accepted) or a `Rejection` (counted,
 never a setpoint). `fresh(now_s)` says whether the newest accepted observation is younger
@@ -59,6 +63,11 @@ class Percept:
     drones: FloatArray
     rings: tuple[FloatArray, ...]
     front: FloatArray
+    #: The sender's per-axis sigma of every position (optional ``sigma_m``), metres.
+    sigma_m: float | None = None
+    #: The MAVLink system id of each entry of ``drones`` (optional ``drone_ids``, as Remote ID
+    #: broadcasts it); None when the sender cannot tell the drones apart.
+    drone_ids: tuple[int, ...] | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,7 +75,8 @@ class Rejection:
     """A datagram dropped, with the reason (a short code) and a readable detail."""
 
     receive_time_s: float
-    reason: str  # json | schema | key | type | non_finite | drone_id | area | seq
+    reason: str  # json | schema | key | type | non_finite | drone_id | area | front | sigma
+    #              | drone_ids | seq
     detail: str
     seq: int | None = None
 
@@ -137,7 +147,27 @@ def _validate(doc: dict[str, Any], drone_id: str, area: Area | None, now_s: floa
     for i, ring in enumerate(front_raw):
         if not isinstance(ring, list) or len(ring) < 3:
             raise _Invalid("type", f"front[{i}]: a ring needs >= 3 points")
-        rings.append(_pairs(ring, f"front[{i}]"))
+        pts = _pairs(ring, f"front[{i}]")
+        # A ring whose points collapse to fewer than three distinct places has no inside and
+        # no length to split: a sender fault, never a front to fly to.
+        if len(np.unique(pts, axis=0)) < 3:
+            raise _Invalid("front", f"front[{i}]: fewer than 3 distinct points")
+        rings.append(pts)
+    sigma = doc.get("sigma_m")
+    if sigma is not None:
+        if isinstance(sigma, bool) or not isinstance(sigma, int | float):
+            raise _Invalid("sigma", f"sigma_m must be a number, got {sigma!r}")
+        if not math.isfinite(sigma) or sigma < 0.0:
+            raise _Invalid("sigma", f"sigma_m must be finite and >= 0, got {sigma!r}")
+        sigma = float(sigma)
+    ids = doc.get("drone_ids")
+    if ids is not None:
+        if (not isinstance(ids, list) or len(ids) != len(drones)
+                or any(isinstance(x, bool) or not isinstance(x, int) or not 1 <= x <= 255
+                       for x in ids) or len(set(ids)) != len(ids)):
+            raise _Invalid("drone_ids", "drone_ids must list one distinct system id (1..255) "
+                                        f"per entry of drones, got {ids!r}")
+        ids = tuple(ids)
     if area is not None:
         for name, arr in (("obstacles", obstacles), ("drones", drones),
                           *((f"front[{i}]", r) for i, r in enumerate(rings))):
@@ -146,6 +176,7 @@ def _validate(doc: dict[str, Any], drone_id: str, area: Area | None, now_s: floa
     return Percept(
         drone_id=drone_id, seq=seq, stamp_s=float(stamp), receive_time_s=now_s,
         obstacles=obstacles, drones=drones, rings=tuple(rings), front=ring_segments(rings),
+        sigma_m=sigma, drone_ids=ids,
     )
 
 
@@ -199,9 +230,12 @@ def datagram(
     drones: Any,
     front: Any,
     schema: int = SCHEMA_VERSION,
+    sigma_m: float | None = None,
+    drone_ids: Any = None,
 ) -> bytes:
     """Encode one schema-1 datagram: the one encoder of every sender (the live world, tools,
-    tests). Compact JSON (no spaces), as it goes on the wire in one UDP datagram."""
+    tests). Compact JSON (no spaces), as it goes on the wire in one UDP datagram. The optional
+    keys are written only when given, so a datagram without them is what it always was."""
 
     def tolist(x: Any) -> Any:
         return np.asarray(x, dtype=np.float64).tolist()
@@ -212,4 +246,8 @@ def datagram(
         "drones": tolist(drones) if len(drones) else [],
         "front": [tolist(r) for r in front],
     }
+    if sigma_m is not None:
+        doc["sigma_m"] = sigma_m
+    if drone_ids is not None:
+        doc["drone_ids"] = [int(x) for x in drone_ids]
     return json.dumps(doc, allow_nan=True, separators=(",", ":")).encode("utf-8")

@@ -36,6 +36,16 @@ Settling. Before each planner step the pilot checks whether its own cell and eve
 view are within R_s of the observed front. After `settle_decisions` consecutive such checks it
 stops deciding and holds over its cell (`settled`, since `settled_at_s`); the flight then
 monitors for `monitor_s` and ends.
+
+The safe variant (`[planner] variant = "safe"`, docs/safe-planner.md) runs
+`companion.core.safe.safe_step` at batch 1 instead, on inputs built by `safe_inputs` (the one
+construction the replay uses too): the datagram's `sigma_m` (else the mission's sigma), its
+`drone_ids` (perceived drones without them are anonymous: treated as going first), the time
+since the previous decision's observation, and each move's target tested against the
+geofence through the frame map. It settles once it has held at its goal on the front for
+`settle_decisions` decisions in the zone. Its record carries what it keeps (tracks, team,
+spreading) and what it decided from (`safe`); jumps, decisions with no admissible move and a
+front it cannot split are events.
 """
 
 from __future__ import annotations
@@ -55,9 +65,19 @@ from companion.core import (
     initial_state,
     step,
 )
+from companion.core.actions import UNIT_MOVES
+from companion.core.safe import (
+    SafeDecision,
+    SafeInputs,
+    SafeParams,
+    SafeState,
+    initial_safe_state,
+    safe_step,
+)
+from companion.core.safety import FALLBACK
 from companion.core.streams import decision_uniforms, planner_keys, uniform
 from companion.frames import LocalFrame, PositionNed
-from companion.mission import Mission
+from companion.mission import Mission, safe_params
 from companion.perception import Percept, Rejection
 
 FloatArray = NDArray[np.float64]
@@ -121,6 +141,8 @@ class PilotDecision:
     down_m: float
     in_zone: bool
     settled_count: int
+    #: The safe variant's inputs, decision and state after it (``safe_record``); None: paper.
+    safe: dict[str, Any] | None = None
 
     def record(self) -> dict[str, Any]:
         p = self.percept
@@ -151,6 +173,7 @@ class PilotDecision:
             "down_m": self.down_m,
             "in_zone": self.in_zone,
             "settled_count": self.settled_count,
+            **({} if self.safe is None else {"safe": self.safe}),
         }
 
 
@@ -169,6 +192,89 @@ class PilotCounters:
     holds_link: int = 0
     clamps: int = 0
     rejections: int = 0
+    # The safe variant's: obstacle points that jumped, decisions with no admissible move,
+    # decisions on a front that could not be split.
+    track_jumps: int = 0
+    no_admissible: int = 0
+    front_collapsed: int = 0
+
+
+def safe_inputs(mission: Mission, drone_index: int, cell: FloatArray, obstacles: FloatArray,
+                drones: FloatArray, drone_ids: tuple[int, ...] | None, sigma_m: float | None,
+                dt_s: float, front: FloatArray, allowed: NDArray[np.bool_]
+                ) -> tuple[Observation, SafeInputs]:
+    """One drone's safe-variant inputs at batch 1 (the pilot's and the replay's).
+
+    The other drones take their team slots (mission order without this drone) by system id
+    when the datagram names them; unnamed ones are anonymous. Without ``sigma_m`` the
+    mission's noise sigma sizes the margins.
+    """
+    me = mission.drones[drone_index]
+    others = [d for i, d in enumerate(mission.drones) if i != drone_index]
+    slot_of = {d.system_id: k for k, d in enumerate(others)}
+    k_n = len(others)
+    team = np.zeros((1, k_n, 2))
+    seen = np.zeros((1, k_n), bool)
+    anonymous = np.zeros((1, 0, 2))
+    pts = drones.reshape(-1, 2)
+    if drone_ids is None:
+        anonymous = pts[None].copy()
+    else:
+        strangers = []
+        for sysid, p in zip(drone_ids, pts, strict=True):
+            k = slot_of.get(sysid)
+            if k is None:  # not of this mission's team (or itself): still avoided
+                strangers.append(p)
+            else:
+                team[0, k] = p
+                seen[0, k] = True
+        if strangers:
+            anonymous = np.asarray(strangers, dtype=np.float64)[None]
+    sigma = math.sqrt(mission.noise.variance_m2) if sigma_m is None else sigma_m
+    obs = Observation(
+        position=cell[None, :].copy(),
+        obstacles=obstacles.reshape(1, -1, 2),
+        obstacle_mask=np.ones((1, obstacles.reshape(-1, 2).shape[0]), dtype=bool),
+        drones=team, drone_mask=seen, front=front,
+    )
+    inputs = SafeInputs(
+        sigma_m=np.array([sigma]), dt_s=np.array([dt_s]),
+        right_of_way=np.array([[d.system_id < me.system_id for d in others]], dtype=bool),
+        allowed=allowed.reshape(1, 5).copy(), anonymous=anonymous,
+        anonymous_mask=np.ones(anonymous.shape[:2], dtype=bool),
+    )
+    return obs, inputs
+
+
+def safe_record(state: SafeState, dec: SafeDecision, sigma_m: float, dt_s: float,
+                allowed: NDArray[np.bool_]) -> dict[str, Any]:
+    """What a safe decision adds to its log record: its inputs besides the observation, what
+    the safety layer decided, and the state it keeps (each agent's row 0)."""
+    t = state.tracks
+    live = t.active[:, 0]
+    tm = state.team
+    return {
+        "sigma_m": sigma_m, "dt_s": dt_s, "allowed": allowed.reshape(5).tolist(),
+        "proposal": int(dec.proposal[0]), "how": int(dec.how[0]),
+        "slack_m": dec.slack_m[0].tolist(), "goal": dec.goal[0].tolist(),
+        "at_goal": bool(dec.at_goal[0]), "jumps": int(dec.jumps[0]),
+        "front_ok": bool(dec.front_ok[0]),
+        "tracks": {
+            "slot": np.flatnonzero(live).tolist(),
+            "north_m": t.north_m[live, 0].tolist(), "east_m": t.east_m[live, 0].tolist(),
+            "vel_north_m_s": t.vel_north_m_s[live, 0].tolist(),
+            "vel_east_m_s": t.vel_east_m_s[live, 0].tolist(),
+            "variance_m2": t.variance_m2[live, 0].tolist(),
+            "doubt_m2": t.doubt_m2[live, 0].tolist(), "bias_m": t.bias_m[live, 0].tolist(),
+            "count": t.count[live, 0].tolist(), "unseen_s": t.unseen_s[live, 0].tolist(),
+        },
+        "team": {"north_m": tm.north_m[:, 0].tolist(), "east_m": tm.east_m[:, 0].tolist(),
+                 "variance_m2": tm.variance_m2[:, 0].tolist(),
+                 "unseen_s": tm.unseen_s[:, 0].tolist(), "known": tm.known[:, 0].tolist()},
+        "spreading": bool(state.spreading[0]), "at_goal_count": int(state.at_goal[0]),
+        "follow": [int(state.follow.heading[0]), int(state.follow.sense[0]),
+                   float(state.follow.hit_m[0])],
+    }
 
 
 @dataclass(slots=True)
@@ -193,6 +299,11 @@ class Pilot:
         self.settled_at_s: float | None = None
         self.frozen = False
         self.counters = PilotCounters()
+        self.variant = mission.variant
+        self.safe_params: SafeParams | None = (
+            safe_params(mission) if self.variant == "safe" else None)
+        self.safe_state: SafeState | None = None
+        self._last_percept_s: float | None = None  # receive time of the last decision's
         self.state: PlannerState | None = None
         self.cell: FloatArray | None = None  # current target cell (vehicle frame)
         self.k = 0
@@ -215,6 +326,9 @@ class Pilot:
         cell = np.array([north_m, east_m], dtype=np.float64)
         u0 = uniform(np.asarray([self.key]), 0)
         self.state = initial_state(self.params, cell[None, :], u0)
+        if self.safe_params is not None:
+            self.safe_state = initial_safe_state(self.params, self.safe_params, cell[None, :],
+                                                 u0, len(self.mission.drones) - 1)
         self.cell = cell
         self._due_s = now_s
         self._due_trigger = "start"
@@ -232,6 +346,8 @@ class Pilot:
             "initial_phase": int(self.state.phase[0]),
             "down_m": self.down_m,
             "frame_identity": self.frame_map.identity,
+            # A log without it is a paper log (the only variant before the safe one).
+            "variant": self.variant,
         }
 
     def on_perception(self, item: Percept | Rejection, now_s: float) -> None:
@@ -380,6 +496,8 @@ class Pilot:
         assert due_s is not None
         self._due_s = None
         self._last_decision_s = now_s
+        if self.safe_params is not None:
+            return self._decide_safe(now_s, p, cell, in_zone, due_s, trigger)
         if self.settled_count >= self.companion.settle_decisions:
             self.settled = True
             self.settled_at_s = now_s
@@ -413,6 +531,68 @@ class Pilot:
         self.cell = target
         self._last_action = decision.action
         return decision
+
+    def _decide_safe(self, now_s: float, p: Percept, cell: FloatArray, in_zone: bool,
+                     due_s: float, trigger: str) -> PilotDecision | None:
+        """A decision of the safe variant; it settles once held at its goal long enough."""
+        assert self.safe_state is not None
+        assert self.safe_params is not None
+        held = int(self.safe_state.at_goal[0])
+        if in_zone and self.safe_state.spreading[0] and held >= self.companion.settle_decisions:
+            self.settled = True
+            self.settled_at_s = now_s
+            self._emit(now_s, "settled", f"held at its goal for {held} decisions")
+            return None
+        period = self.mission.decision_period_s
+        dt = period if self._last_percept_s is None else max(
+            p.receive_time_s - self._last_percept_s, 1e-3)
+        allowed = self.allowed_moves(cell)
+        obs, inputs = safe_inputs(self.mission, self.drone_index, cell, p.obstacles, p.drones,
+                                  p.drone_ids, p.sigma_m, dt, p.front, allowed)
+        u = decision_uniforms(np.asarray([self.key]), self.k)
+        self.safe_state, dec = safe_step(self.params, self.safe_params, self.safe_state, obs,
+                                         inputs, u)
+        self._last_percept_s = p.receive_time_s
+        if dec.jumps[0]:
+            self.counters.track_jumps += int(dec.jumps[0])
+            self._emit(now_s, "track_jump",
+                       f"{int(dec.jumps[0])} obstacle point(s) moved faster than "
+                       f"{self.mission.obstacles.max_speed_m_s:g} m/s allows")
+        if dec.how[0] == FALLBACK:
+            self.counters.no_admissible += 1
+            self._emit(now_s, "no_admissible_move",
+                       f"widest move {Action(int(dec.action[0])).name}, slack "
+                       f"{float(dec.slack_m[0].max()):.2f} m")
+        if not dec.front_ok[0]:
+            self.counters.front_collapsed += 1
+            self._emit(now_s, "front_collapsed", "no stretch of front to take: holding")
+        raw = dec.target[0].copy()
+        target, clamped = self._clamp(raw)  # never clamps: every flown move is allowed
+        if clamped:
+            self.counters.clamps += 1
+            self._emit(now_s, "clamp", f"target {raw.tolist()} clamped to {target.tolist()}")
+        sigma = float(inputs.sigma_m[0])
+        decision = PilotDecision(
+            index=self.k, time_s=now_s, trigger=trigger, due_s=due_s, percept=p,
+            position=cell.copy(), measured=self._measured, u=u[0], phase=int(dec.phase[0]),
+            action=int(dec.action[0]), q=dec.q[0], p0=float(dec.p0[0]), target_raw=raw,
+            target=target, clamped=clamped, down_m=self.down_m, in_zone=in_zone,
+            settled_count=self.settled_count,
+            safe=safe_record(self.safe_state, dec, sigma, dt, allowed),
+        )
+        self.k += 1
+        self.counters.decisions += 1
+        self.cell = target
+        self._last_action = decision.action  # a hold costs a period; a move ends on arrival
+        return decision
+
+    def allowed_moves(self, cell: FloatArray) -> NDArray[np.bool_]:
+        """(5,) each action's target from ``cell`` inside the geofence (in the mission frame,
+        through the frame map: in the vehicle's frame the fence need not be a box)."""
+        targets = cell[None, :] + self.mission.step_m * UNIT_MOVES
+        fence = self.mission.geofence
+        ne = self.frame_map.to_mission(targets)
+        return np.array([fence.contains(float(n), float(e)) for n, e in ne], dtype=bool)
 
     def _clamp(self, target: FloatArray) -> tuple[FloatArray, bool]:
         fence = self.mission.geofence

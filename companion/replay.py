@@ -5,6 +5,8 @@ matched by the datagram's seq), the cell the planner stood on (decision 0: the l
 cell; then the previous decision's target after the geofence clamp), and the draws of the
 mission's planner stream for decision k (``companion.core.streams.decision_uniforms``); it runs
 ``companion.core.step`` from the initial state and compares phase, action, Q, p0 and target.
+A safe-variant log (its start record says so) re-runs ``companion.core.safe.safe_step`` and
+also compares what the variant keeps and decided from (``companion.pilot.safe_record``).
 
 ``open_log`` reads a log folder (``companion run --log``: ``decisions.jsonl``,
 ``perception.jsonl``, ``vehicle.tlog``) and the mission it names; ``replay`` re-runs it and
@@ -28,7 +30,8 @@ from typing import Any
 import numpy as np
 
 from companion.core import EXPLORE, Observation, initial_state, ring_segments, step
-from companion.core.actions import Action
+from companion.core.actions import UNIT_MOVES, Action
+from companion.core.safe import initial_safe_state, safe_step
 from companion.core.streams import decision_uniforms, planner_keys, uniform
 from companion.log import (
     DECISIONS_NAME,
@@ -38,7 +41,8 @@ from companion.log import (
     LogError,
     read_jsonl,
 )
-from companion.mission import Mission, load
+from companion.mission import Mission, load, safe_params, with_variant
+from companion.pilot import safe_inputs, safe_record
 from companion.wire.codec import Codec, dialect
 
 
@@ -121,7 +125,19 @@ def _perception_by_seq(records: list[dict[str, Any]]) -> dict[int, dict[str, Any
 
 def replay(mission: Mission, drone_id: str, decisions: list[dict[str, Any]],
            perception: list[dict[str, Any]]) -> tuple[int, Divergence | None]:
-    """Re-run every decision. Returns (number checked, first divergence or None)."""
+    """Re-run every decision. Returns (number checked, first divergence or None).
+
+    The variant is the log's (its start record's ``variant``; a log without one is a paper
+    log, from before there was another), not the mission file's: a file that now says
+    "safe" still replays the paper flights logged under it.
+    """
+    start = next((d for d in decisions if d.get("record") == "start"), {})
+    variant = start.get("variant", "paper")
+    if variant == "safe":
+        return _replay_safe(with_variant(mission, "safe"), drone_id, decisions, perception)
+    if variant != "paper":
+        return 0, Divergence(0, math.nan, "variant", "paper or safe", variant)
+    mission = with_variant(mission, "paper")
     index = mission.drone_index(drone_id)
     key = planner_keys(mission.seed, np.array([0]), len(mission.drones))[0, index]
     keys = np.asarray([key])
@@ -171,6 +187,80 @@ def replay(mission: Mission, drone_id: str, decisions: list[dict[str, Any]],
             ("p0", float(dec.p0[0]), float(rec["p0"])),
             ("target_raw", dec.target[0].tolist(), [float(x) for x in rec["target_raw"]]),
         ]
+        for name, expected, got in checks:
+            if expected != got:
+                return n, Divergence(k, t, name, expected, got)
+        cell = _arr(rec["target"], (2,))[0]  # after the geofence clamp, as flown
+    return len(made), None
+
+
+def _replay_safe(mission: Mission, drone_id: str, decisions: list[dict[str, Any]],
+                 perception: list[dict[str, Any]]) -> tuple[int, Divergence | None]:
+    """The safe variant's replay: ``safe_step`` at batch 1 from its initial state, on the
+    inputs ``companion.pilot.safe_inputs`` builds, compared decision by decision with the log,
+    the state it keeps (tracks, team, spreading) included."""
+    index = mission.drone_index(drone_id)
+    key = planner_keys(mission.seed, np.array([0]), len(mission.drones))[0, index]
+    keys = np.asarray([key])
+    params = mission.planner
+    sp = safe_params(mission)
+    by_seq = _perception_by_seq(perception)
+    made = [d for d in decisions if d.get("record", "decision") == "decision" and "k" in d]
+    if not made:
+        return 0, None
+    start = next((d for d in decisions if d.get("record") == "start"), {})
+    u0 = uniform(keys, 0)
+    if "initial_u" in start and float(start["initial_u"]) != float(u0[0]):
+        return 0, Divergence(0, math.nan, "initial_u", float(u0[0]), start["initial_u"])
+    cell = _arr(start.get("initial_position", made[0]["observation"]["position"]), (2,))[0]
+    state = initial_safe_state(params, sp, cell[None, :], u0, len(mission.drones) - 1)
+    identity = bool(start.get("frame_identity", True))
+    fence = mission.geofence
+    last_receive: float | None = None
+    for n, rec in enumerate(made):
+        k, t = int(rec["k"]), float(rec.get("time_s", math.nan))
+        if k != n:
+            return n, Divergence(n, t, "k", n, k)
+        logged_pos = _arr(rec["observation"]["position"], (2,))[0]
+        if not np.array_equal(logged_pos, cell):
+            return n, Divergence(k, t, "position", cell.tolist(), logged_pos.tolist())
+        seq = rec.get("perception", {}).get("seq")
+        doc = by_seq.get(seq) if seq is not None else None
+        if doc is None:
+            return n, Divergence(k, t, "perception", f"seq {seq} in perception.jsonl", "absent")
+        logged = rec.get("safe")
+        if not isinstance(logged, dict):
+            return n, Divergence(k, t, "safe", "a safe record", logged)
+        receive = float(rec["perception"]["receive_time_s"])
+        dt = mission.decision_period_s if last_receive is None else max(
+            receive - last_receive, 1e-3)
+        last_receive = receive
+        if identity:  # the vehicle's frame is the mission's: the fence test is recomputed
+            targets = cell[None, :] + mission.step_m * UNIT_MOVES
+            allowed = np.array([fence.contains(float(a), float(b)) for a, b in targets])
+        else:  # it needed the vehicle's origin, which the log does not hold: as logged
+            allowed = np.asarray(logged["allowed"], dtype=bool)
+        rings = [np.asarray(r, dtype=np.float64) for r in doc["front"]]
+        ids = doc.get("drone_ids")
+        obs, inputs = safe_inputs(
+            mission, index, cell, _arr(doc["obstacles"], (2,)), _arr(doc["drones"], (2,)),
+            None if ids is None else tuple(int(x) for x in ids), doc.get("sigma_m"), dt,
+            ring_segments(rings), allowed)
+        u = decision_uniforms(keys, k)
+        logged_u = np.asarray(rec.get("u", u[0]), dtype=np.float64)
+        if not np.array_equal(logged_u, u[0]):
+            return n, Divergence(k, t, "u", u[0].tolist(), logged_u.tolist())
+        state, dec = safe_step(params, sp, state, obs, inputs, u)
+        checks = [
+            ("phase", int(dec.phase[0]), int(rec["phase"])),
+            ("action", Action(int(dec.action[0])).name, str(rec["action"])),
+            ("q", dec.q[0].tolist(), [float(x) for x in rec["q"]]),
+            ("p0", float(dec.p0[0]), float(rec["p0"])),
+            ("target_raw", dec.target[0].tolist(), [float(x) for x in rec["target_raw"]]),
+        ]
+        again = json.loads(json.dumps(
+            safe_record(state, dec, float(inputs.sigma_m[0]), dt, allowed), allow_nan=True))
+        checks += [(f"safe.{name}", again[name], logged.get(name)) for name in again]
         for name, expected, got in checks:
             if expected != got:
                 return n, Divergence(k, t, name, expected, got)

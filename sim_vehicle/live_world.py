@@ -189,12 +189,20 @@ class LiveWorld:
         near_d = np.linalg.norm(ne[others] - ne[i], axis=1) <= self.send_range_m
         shift = self.noise.front[0, i]
         self.seq[i] += 1
+        # A safe mission's datagrams also say how uncertain they are and which drone is which
+        # (as Remote ID broadcasts it); a paper mission's stay what they always were.
+        extra: dict[str, object] = {}
+        if self.mission.variant == "safe":
+            extra["sigma_m"] = float(self.sigma[0])
+            extra["drone_ids"] = [self.mission.drones[j].system_id
+                                  for j, ok in zip(others, near_d, strict=True) if ok]
         # Rounded here (the world's precision), encoded by the companion's own encoder.
         return perception.datagram(
             drone_id, self.seq[i], round(now_s, 6),
             obstacles=np.round(frame.to_vehicle(seen_obs[near]), 4),
             drones=np.round(frame.to_vehicle(seen_drones[near_d]), 4),
             front=[np.round(frame.to_vehicle(r + shift), 4) for r in rings],
+            **extra,  # type: ignore[arg-type]
         )
 
     def truth(self, now_s: float, positions_ned: FloatArray) -> dict[str, object]:

@@ -1,7 +1,7 @@
 """Figs 5 and 6 of the paper: collisions against the localisation-error variance.
 
     python -m tools.sweep --figure 5|6 --out DIR [--levels 0:100:2] [--reps 10]
-        [--episodes 100] [--seed S] [--mission FILE] [--chunk 2000]
+        [--episodes 100] [--seed S] [--mission FILE] [--chunk 2000] [--variant paper|safe]
 
 Figure 5 is case I (every obstacle and drone visible), figure 6 case II (only within the
 sensing range). For each variance level, ``reps`` repetitions of ``episodes`` episodes; per
@@ -114,9 +114,10 @@ def run_sweep(
     chunk: int = 2000,
     progress: bool = True,
     collision_check: str = "decision",
+    variant: str | None = None,
 ) -> SweepResult:
     """All levels x reps x episodes of ``mission`` in batches of ``chunk`` episodes
-    (``collision_check``: see ``sim_vehicle.episodes.run``)."""
+    (``collision_check``, ``variant``: see ``sim_vehicle.episodes.run``)."""
     from tqdm import tqdm
 
     ids = episode_ids(levels.size, reps, n_episodes).reshape(-1)
@@ -133,7 +134,7 @@ def run_sweep(
         for lo in range(0, total, chunk):
             hi = min(lo + chunk, total)
             res = episodes.run(mission, ids[lo:hi], variance_m2=variance[lo:hi], case=case,
-                               collision_check=collision_check)
+                               collision_check=collision_check, variant=variant)
             collided[lo:hi] = res.collided
             drone_collided[lo:hi] = res.drone_collided
             reached[lo:hi] = res.reached
@@ -232,6 +233,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--collision-check", choices=["decision", "path"], default="decision",
                    help="collisions at each decision's positions (the paper's grid, default) or "
                         "anywhere on the straight moves between them")
+    p.add_argument("--variant", choices=["paper", "safe"], default=None,
+                   help="planner variant (default: the mission's [planner] variant)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -256,7 +259,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         mission = dataclasses.replace(mission, seed=args.seed)
     case = FIGURE_CASE[args.figure]
     result = run_sweep(mission, levels, args.reps, args.episodes, case, args.chunk,
-                       progress=not args.quiet, collision_check=args.collision_check)
+                       progress=not args.quiet, collision_check=args.collision_check,
+                       variant=args.variant)
     args.out.mkdir(parents=True, exist_ok=True)
     csv_path = args.out / f"fig{args.figure}.csv"
     png_path = args.out / f"fig{args.figure}.png"
@@ -265,7 +269,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     for line in summary_lines(result):
         print(line)
     print(f"{levels.size} levels x {args.reps} reps x {args.episodes} episodes, "
-          f"{len(mission.drones)} drones, seed {mission.seed}: {result.wall_s:.1f} s")
+          f"{len(mission.drones)} drones, seed {mission.seed}, variant "
+          f"{args.variant or mission.variant}: {result.wall_s:.1f} s")
     print(csv_path)
     print(png_path)
     return 0

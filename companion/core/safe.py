@@ -197,7 +197,7 @@ def _update_team(safe: SafeParams, team: Team, obs: Observation, sigma_m: FloatA
     )
 
 
-def _items(safe: SafeParams, tracks: tracking.Tracks, unstored: BoolArray,
+def _items(safe: SafeParams, tracks: tracking.Tracks, tu: tracking.TrackUpdate,
            obs: Observation, team: Team, inputs: SafeInputs) -> safety.Items:
     """Everything to keep clear of, as discs that do not move (``safety.Items``), (J, B)."""
     sp = safe.safety
@@ -213,7 +213,9 @@ def _items(safe: SafeParams, tracks: tracking.Tracks, unstored: BoolArray,
     # disc grown by how far it may have gone since. (Wherever it went, it is beyond the view
     # now: how long ago it was seen does not enter the test.)
     vouched = safe.view_range_m >= seen_radius + reach_obs + sp.drone_reach_m
-    wanted = tracks.active & ((tracks.unseen_s == 0.0) | ~vouched)
+    # Where a point jumped, the view is not trusted: the place it jumped from stays avoided.
+    wanted = tracks.active & ((tracks.unseen_s == 0.0) | ~vouched | tu.suspect)
+    unstored = tu.unstored
     north = [tracks.north_m]
     east = [tracks.east_m]
     radii = [radius]
@@ -270,7 +272,8 @@ def _cv_slack(safe: SafeParams, tracks: tracking.Tracks, position: FloatArray, s
 
 def _route(safe: SafeParams, state: SafeState, proposal: NDArray[np.int8], score: FloatArray,
            reward_score: FloatArray, slack: FloatArray, allowed: BoolArray,
-           to_goal: FloatArray) -> tuple[NDArray[np.int8], NDArray[np.int8], Follow]:
+           preferred: BoolArray, to_goal: FloatArray
+           ) -> tuple[NDArray[np.int8], NDArray[np.int8], Follow]:
     """The move to fly: the proposal when admissible, else around what refuses it.
 
     A refused move starts going around the obstacle's edge (the Bug2 rule on the grid): turn
@@ -284,15 +287,14 @@ def _route(safe: SafeParams, state: SafeState, proposal: NDArray[np.int8], score
     """
     b = proposal.shape[0]
     rows = np.arange(b)
-    comfort = safe.safety.comfort_m
     admissible = allowed & (slack >= 0.0)
-    comfortable = allowed & (slack >= comfort)
+    comfortable = admissible & preferred
     prop = proposal.astype(np.intp)
     prop_ok = comfortable[rows, prop] | (admissible[rows, prop] & ~comfortable.any(axis=1))
     following = state.follow.heading != 0
     # Nothing to go around any more (every move has a step of room to spare): the edge was
     # lost, as when what refused the move was another drone that has moved on.
-    open_all = (allowed[:, 1:] & (slack[:, 1:] >= comfort + safe.safety.drone_reach_m)).all(axis=1)
+    open_all = (allowed[:, 1:] & (slack[:, 1:] >= safe.safety.drone_reach_m)).all(axis=1)
     leave = following & prop_ok & ((to_goal < state.follow.hit_m) | open_all)
     start = ~following & (proposal != Action.HOLD) & ~prop_ok
     going = (following & ~leave) | start
@@ -313,7 +315,8 @@ def _route(safe: SafeParams, state: SafeState, proposal: NDArray[np.int8], score
     order[rows, heading] = 3.0
     order[rows, toward] = 4.0
     action, _ = safety.choose(np.where(going, toward, proposal).astype(np.int8),
-                              np.where(going[:, None], order, score), slack, allowed, comfort)
+                              np.where(going[:, None], order, score), slack, allowed,
+                              preferred)
     how = np.where(~admissible.any(axis=1), safety.FALLBACK,
                    np.where(action == proposal, safety.KEPT, safety.REPLACED)).astype(np.int8)
     new_heading = np.where(going, np.where(action != Action.HOLD, action, heading), 0)
@@ -401,7 +404,7 @@ def safe_step(
         front_ok[ix] = cg.front_ok
 
     # 3. The safety layer, on the newest observation.
-    items = _items(safe, tracks, tu.unstored, obs, team, inputs)
+    items = _items(safe, tracks, tu, obs, team, inputs)
     cv = _cv_slack(safe, tracks, cell, r, inputs.dt_s)
     if cv is None:
         slack = safety.still_slack(cell, r, items).T  # (B, 5)
@@ -415,8 +418,20 @@ def safe_step(
     # Where the drone is heading: the zone (paper's planner) or its goal cell (spreading).
     to_zone = np.maximum(d_front - params.reward.safety_margin_m, 0.0)
     to_goal = np.where(spreading, np.sqrt(((cell - goal_cell) ** 2).sum(axis=1)), to_zone)
+    # Moves with a way out at the next decision come first; only where something that moves
+    # is near enough to matter (the test costs five more slack evaluations).
+    preferred = np.ones((b, 5), bool)
+    near = np.isfinite(slack).any(axis=1) & (
+        slack.min(axis=1) < 2.0 * (safe.safety.obstacle_speed_m_s * safe.safety.horizon_s
+                                   + safe.safety.drone_reach_m))
+    if near.any():
+        ix = np.flatnonzero(near)
+        sub = safety.Items(items.north_m[:, ix], items.east_m[:, ix], items.move_north_m[:, ix],
+                           items.move_east_m[:, ix], items.radius_m[:, ix], items.grow_m[:, ix],
+                           items.valid[:, ix])
+        preferred[ix] = safety.escapable(cell[ix], r, sub)
     action, how, follow = _route(safe, state, proposal, score, reward_score, slack,
-                                 inputs.allowed, to_goal)
+                                 inputs.allowed, preferred, to_goal)
     act_ix = action.astype(np.intp)
     target = cell + r * UNIT_MOVES[act_ix]
     at_goal &= action == Action.HOLD

@@ -59,7 +59,6 @@ class SafetyParams:
     obstacle_accel_m_s2: float | None = None  # None: unbounded (the velocity cannot help)
     horizon_s: float = 1.0  # how long a move lasts at most: one decision period
     drone_reach_m: float = 1.0  # how far another drone gets during one move: one step
-    comfort_m: float = 0.0  # slack preferred when there is a choice (``choose``)
 
 
 def _min_gap(dn: FloatArray, de: FloatArray, vn: FloatArray, ve: FloatArray,
@@ -148,23 +147,38 @@ def inside_box(targets: FloatArray, lo: tuple[float, float],
     return out
 
 
+def escapable(position: FloatArray, step_m: float, items: Items) -> BoolArray:
+    """(B, 5): after each action, whether some action of the next decision is still admissible
+    against what may have come one move closer meanwhile (each disc grown by its reach).
+
+    One admissible move can end where the next has no way out (two walkers closing in from
+    both sides); the moves from which there is one are preferred (``choose``). Against things
+    that do not move this is plain admissibility.
+    """
+    grown = Items(items.north_m, items.east_m, items.move_north_m, items.move_east_m,
+                  items.radius_m + items.grow_m, items.grow_m, items.valid)
+    out = np.empty((position.shape[0], 5), bool)
+    for a in range(5):
+        after = position + step_m * UNIT_MOVES[a]
+        out[:, a] = still_slack(after, step_m, grown).max(axis=0) >= 0.0
+    return out
+
+
 def choose(proposal: ActionArray, score: FloatArray, move_slack: FloatArray,
-           allowed: BoolArray, comfort_m: float = 0.0) -> tuple[ActionArray, NDArray[np.int8]]:
+           allowed: BoolArray, preferred: BoolArray | None = None
+           ) -> tuple[ActionArray, NDArray[np.int8]]:
     """The action to fly and how it was chosen (KEPT, REPLACED, FALLBACK), each (B,).
 
     proposal (B,); score, move_slack, allowed (B, 5) (allowed: the geofence). Ties go to the
-    lower action number (hold first), as the paper's argmax.
-
-    One safe move can end where the next has no way out (two walkers closing in from both
-    sides). So among the admissible moves, those with at least ``comfort_m`` of slack (room
-    for one more step of what moves) come first: the proposal if it is one, else the best
-    scored of them; only then the proposal or the best of the merely admissible.
+    lower action number (hold first), as the paper's argmax. ``preferred`` (B, 5): among the
+    admissible moves these come first (``escapable``): the proposal if it is one, else the
+    best scored of them; only then the proposal or the best of the merely admissible.
     """
     b = proposal.shape[0]
     rows = np.arange(b)
     prop = proposal.astype(np.intp)
     admissible = allowed & (move_slack >= 0.0)
-    comfortable = allowed & (move_slack >= comfort_m)
+    comfortable = admissible if preferred is None else admissible & preferred
     fence_any = allowed.any(axis=1, keepdims=True)
     widest = np.argmax(np.where(allowed | ~fence_any, move_slack, -np.inf), axis=1)
     best_adm = np.argmax(np.where(admissible, score, -np.inf), axis=1)

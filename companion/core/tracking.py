@@ -55,6 +55,10 @@ class TrackerParams:
     independent_noise: bool = False  # the noise is drawn anew at every observation
     gate_sigmas: float = 3.0  # gate = this many sigmas of the noise, plus the motion bound
     forget_after_s: float = 3.0  # a track unseen this long is dropped
+    #: The shortest window the speed bound is counted over: obstacles that walk a whole step
+    #: at once (the simulated world's, every decision period) move that far even between two
+    #: observations closer together than the period.
+    min_window_s: float = 0.0
     velocity_gain: float = 0.5  # smoothing of the velocity after the second observation
 
 
@@ -103,9 +107,12 @@ class Tracks:
 @dataclass(frozen=True, slots=True)
 class TrackUpdate:
     """What one update saw. jumps: (B,) points that appeared as an expected track vanished;
-    unstored: (M, B) points no slot could hold (the safety layer still avoids them)."""
+    suspect: (K, B) those vanished tracks where there was a jump (the safety layer keeps
+    clear of their old place too, whatever the view says); unstored: (M, B) points no slot
+    could hold (the safety layer still avoids them)."""
 
     jumps: CountArray
+    suspect: BoolArray
     unstored: BoolArray
 
 
@@ -123,7 +130,8 @@ def gate_m(params: TrackerParams, tracks: Tracks, sigma_m: FloatArray,
            dt_s: FloatArray) -> FloatArray:
     """(K, B): how far from a track a point may lie and still be that obstacle: as far as it
     can have moved since the track last took a point, plus what the noise allows."""
-    motion = params.max_speed_m_s * (dt_s[None, :] + tracks.unseen_s) + GATE_SLACK_M
+    window = np.maximum(dt_s[None, :] + tracks.unseen_s, params.min_window_s)
+    motion = params.max_speed_m_s * window + GATE_SLACK_M
     if not params.independent_noise:
         # A fixed offset moves with the obstacle: frame to frame only the motion shows.
         out: FloatArray = np.broadcast_to(motion, tracks.north_m.shape).copy()
@@ -274,6 +282,7 @@ def update(
     in_view = np.sqrt(far_n * far_n + far_e * far_e) + gate < view_range_m
     vanished = active & ~matched & in_view
     jumps = np.minimum(fresh.sum(axis=0), vanished.sum(axis=0)).astype(np.int32)
+    suspect = vanished & (jumps > 0)[None, :]
 
     # Forget what has been unseen too long (a static obstacle is never forgotten while seen).
     count = np.where(unseen > params.forget_after_s, 0, count).astype(np.int32)
@@ -314,4 +323,4 @@ def update(
         unseen_s=np.where(live, unseen, 0.0), doubt_m2=np.where(live, doubt, 0.0),
         bias_m=np.where(live, bias, 0.0),
     )
-    return out, TrackUpdate(jumps=jumps, unstored=unstored)
+    return out, TrackUpdate(jumps=jumps, suspect=suspect & live, unstored=unstored)

@@ -12,6 +12,7 @@ from pyproj import Geod
 
 from companion import cli
 from companion.mission import MissionError, load
+from tests import MISSIONS
 
 POLYGON = "polygon = [[10.0, 0.0], [10.0, 10.0], [20.0, 10.0], [20.0, 0.0]]"
 GOOD = """\
@@ -405,3 +406,33 @@ def test_companion_check_on_a_geojson_without_coordinates_exits_2_with_one_line(
     line = line_of(text, "geojson")
     assert out.err == (f"{path}:{line}: fire.geojson: fire.geojson: feature 0 Polygon has no "
                        '"coordinates"\n')
+
+
+def test_the_planner_variant_defaults_to_paper_and_is_validated() -> None:
+    from companion.mission import loads
+
+    base = '[mission]\nname = "v"\n[fire]\npolygon = [[10, 0], [10, 5], [15, 5]]\n' \
+           '[[drones]]\nid = "a"\nstart = [0, 0]\n'
+    assert loads(base).variant == "paper"
+    assert loads(base.replace("[fire]", '[planner]\nvariant = "safe"\n[fire]')).variant == "safe"
+    with pytest.raises(MissionError) as err:
+        loads(base.replace("[fire]", '[planner]\nvariant = "careful"\n[fire]'), "m.toml")
+    assert "m.toml:4: planner.variant: must be one of 'paper', 'safe'" in str(err.value)
+    with pytest.raises(MissionError) as err:
+        loads(base.replace("[fire]", '[safe]\nmargin_sigma = 2\n[fire]'), "m.toml")
+    assert "safe.margin_sigma: unknown key" in str(err.value)
+
+
+def test_the_shipped_missions_say_which_variant_flies_them() -> None:
+    for name in ("fig2", "fig3", "fig4", "fig7", "fig8", "small"):
+        assert load(str(MISSIONS / f"{name}.toml")).variant == "paper", name
+    for name in ("default", "goodson"):
+        assert load(str(MISSIONS / f"{name}.toml")).variant == "safe", name
+
+
+def test_safe_keys_and_their_derived_defaults() -> None:
+    m = load(str(MISSIONS / "fig7.toml"))
+    assert m.obstacles.max_speed_m_s == m.step_m / m.decision_period_s  # mobile: a step a period
+    assert load(str(MISSIONS / "fig2.toml")).obstacles.max_speed_m_s == 0.0  # static
+    assert m.safe.track_capacity == max(8, len(m.obstacles.points) + 2)
+    assert m.safe.margin_sigmas == 3.0

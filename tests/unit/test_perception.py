@@ -71,6 +71,21 @@ def test_empty_lists_are_fine() -> None:
         (_bytes(_doc(front=[[[0.0, 0.0], [1.0, 1.0]]])), "type"),
         (_bytes(_doc(obstacles=[[1.0e6, 0.0]])), "area"),
         (_bytes(_doc(front=[[[0.0, 0.0], [0.0, 9e5], [1.0, 1.0]]])), "area"),
+        # A front that collapses to fewer than three distinct points.
+        (_bytes(_doc(front=[[[5.0, 5.0], [5.0, 5.0], [5.0, 5.0]]])), "front"),
+        (_bytes(_doc(front=[[[5.0, 5.0], [6.0, 5.0], [5.0, 5.0], [6.0, 5.0]]])), "front"),
+        # A malformed sigma_m.
+        (_bytes(_doc(sigma_m="2")), "sigma"),
+        (_bytes(_doc(sigma_m=True)), "sigma"),
+        (_bytes(_doc(sigma_m=-0.5)), "sigma"),
+        (_bytes(_doc(sigma_m=float("nan"))), "sigma"),
+        (_bytes(_doc(sigma_m=float("inf"))), "sigma"),
+        (_bytes(_doc(sigma_m=[1.0])), "sigma"),
+        # drone_ids that do not say which drone each entry is.
+        (_bytes(_doc(drone_ids=[2, 3])), "drone_ids"),
+        (_bytes(_doc(drone_ids=["uav2"])), "drone_ids"),
+        (_bytes(_doc(drone_ids=[0])), "drone_ids"),
+        (_bytes(_doc(drone_ids=2)), "drone_ids"),
     ],
 )
 def test_bad_datagrams_are_counted_and_dropped(data: bytes, reason: str) -> None:
@@ -125,3 +140,28 @@ def test_the_last_document_is_kept_for_the_log_accepted_or_not() -> None:
     assert feed.last_document["drone_id"] == "uav2"
     feed.receive(b"{not json", 1.2)
     assert feed.last_document is None
+
+
+def test_the_optional_keys_are_decoded_and_absent_by_default() -> None:
+    feed = PerceptionFeed("uav1", area=AREA)
+    plain = feed.receive(_bytes(_doc(seq=1)), 0.0)
+    assert isinstance(plain, Percept)
+    assert plain.sigma_m is None
+    assert plain.drone_ids is None
+    full = feed.receive(_bytes(_doc(seq=2, sigma_m=1.5, drone_ids=[3])), 0.1)
+    assert isinstance(full, Percept)
+    assert full.sigma_m == 1.5
+    assert full.drone_ids == (3,)
+    zero = feed.receive(_bytes(_doc(seq=3, sigma_m=0)), 0.2)
+    assert isinstance(zero, Percept)
+    assert zero.sigma_m == 0.0
+
+
+def test_the_encoder_writes_the_optional_keys_only_when_given() -> None:
+    plain = datagram("uav1", 1, 0.0, [], [[1.0, 2.0]], [RING])
+    assert b"sigma_m" not in plain
+    assert b"drone_ids" not in plain
+    full = datagram("uav1", 1, 0.0, [], [[1.0, 2.0]], [RING], sigma_m=0.5, drone_ids=[2])
+    got = PerceptionFeed("uav1").receive(full, 0.0)
+    assert isinstance(got, Percept)
+    assert (got.sigma_m, got.drone_ids) == (0.5, (2,))

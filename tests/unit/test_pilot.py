@@ -303,3 +303,191 @@ def test_without_gps_global_origin_the_frame_comes_from_home_and_its_local_offse
     # The mission point under home comes out at home's local place, not at (0, 0).
     np.testing.assert_allclose(fm.to_vehicle(np.array([300.0, -120.0])), [40.0, 25.0],
                                atol=1e-3)
+
+
+# --- the safe variant at batch 1 ------------------------------------------------------------
+
+
+def _fly_safe(mission: Mission, drone: str, steps: int, others: list[np.ndarray],
+              ids: list[int]) -> tuple[Pilot, list[PilotDecision]]:
+    """As _fly, with datagrams that name the other drones (drone_ids) and carry sigma_m."""
+    pilot = Pilot(mission, drone)
+    feed = PerceptionFeed(drone, mission.companion.stale_after_s)
+    now = 0.0
+    pilot.start(now, *mission.drone(drone).start)
+    out: list[PilotDecision] = []
+    sigma = float(np.sqrt(mission.noise.variance_m2))
+    for k in range(steps):
+        obstacles = np.asarray(mission.obstacles.points)
+        rings = [np.asarray(r) for r in mission.fire.rings]
+        item = feed.receive(datagram(drone, k, now, obstacles, others[len(out)], rings,
+                                     sigma_m=sigma, drone_ids=ids), now)
+        pilot.on_perception(item, now)
+        dec = pilot.poll(now)
+        if dec is not None:
+            out.append(dec)
+            pilot.on_position(float(dec.target[0]), float(dec.target[1]), dec.down_m, now)
+        if pilot.settled:
+            break
+        now += mission.decision_period_s
+    return pilot, out
+
+
+def test_safe_pilot_takes_the_decisions_of_episode_zero_of_the_engine() -> None:
+    mission = dataclasses.replace(load(FIG2), noise=dataclasses.replace(load(FIG2).noise))
+    from companion.mission import with_variant
+
+    mission = with_variant(mission, "safe")
+    run = episodes.run(mission, [0], record=True)
+    assert run.paths is not None
+    assert run.actions is not None
+    n = int(run.steps[0])
+    others = [run.paths[t, 0, 1][None, :] for t in range(n)]
+    pilot, decisions = _fly_safe(mission, "uav1", n, others, [2])
+    assert len(decisions) == n
+    assert [d.action for d in decisions] == run.actions[:n, 0, 0].tolist()
+    assert [d.phase for d in decisions][-1] == 3  # it spread along the front at the end
+    np.testing.assert_array_equal(decisions[-1].target, run.paths[n, 0, 0])
+    rec = decisions[-1].record()
+    assert rec["safe"]["spreading"] is True
+    assert len(rec["safe"]["tracks"]["north_m"]) == len(mission.obstacles.points)
+    assert pilot.start_record is not None
+    assert pilot.start_record["variant"] == "safe"
+
+
+def test_a_paper_pilot_logs_no_safe_fields() -> None:
+    mission = load(FIG2)
+    decisions = _fly(mission, Pilot(mission, "uav1"), 3)
+    assert "safe" not in decisions[0].record()
+
+
+def test_safe_pilot_never_steps_into_an_obstacle_that_jumped() -> None:
+    # A mobile obstacle 2.5 m north of the drone jumps to 1.5 m north-east in one period (far
+    # faster than its 1 m/s): counted, logged, and the move taken keeps clear of both places.
+    from companion.mission import with_variant
+
+    mission = with_variant(load(str(MISSIONS / "fig7.toml")), "safe")
+    mission = dataclasses.replace(mission, obstacles=dataclasses.replace(
+        mission.obstacles, points=((2.5, -4.0),)))
+    pilot = Pilot(mission, "uav1")
+    feed = PerceptionFeed("uav1")
+    pilot.start(0.0, 0.0, -4.0)
+    rings = [np.asarray(r) for r in mission.fire.rings]
+    decisions = []
+    for k, (t, obst) in enumerate([(0.0, [[2.5, -4.0]]), (1.0, [[1.3, -3.2]])]):
+        item = feed.receive(datagram("uav1", k, t, obst, [[0.0, 4.0]], rings, sigma_m=0.0,
+                                     drone_ids=[2]), t)
+        pilot.on_perception(item, t)
+        dec = pilot.poll(t)
+        assert dec is not None
+        decisions.append(dec)
+        pilot.on_position(float(dec.target[0]), float(dec.target[1]), dec.down_m, t)
+    assert pilot.counters.track_jumps == 1
+    assert any(e.kind == "track_jump" for e in pilot.events())
+    last = decisions[-1]
+    assert last.record()["safe"]["how"] != 0  # the planner's proposal was not what flew
+    for place in ([2.5, -4.0], [1.3, -3.2]):  # the old place is still avoided, as the new
+        # (each may be reached by 1 m during the move: 2 m of clearance at its end)
+        assert np.linalg.norm(last.target - np.asarray(place)) >= 2.0
+    assert last.record()["safe"]["jumps"] == 1
+
+
+def test_a_malformed_sigma_m_holds_the_safe_pilot() -> None:
+    from companion.mission import with_variant
+
+    mission = with_variant(load(FIG2), "safe")
+    pilot = Pilot(mission, "uav1")
+    feed = PerceptionFeed("uav1")
+    pilot.start(0.0, 0.0, -4.0)
+    rings = [np.asarray(r) for r in mission.fire.rings]
+    good = feed.receive(datagram("uav1", 0, 0.0, [], [], rings, sigma_m=0.5), 0.0)
+    pilot.on_perception(good, 0.0)
+    assert pilot.poll(0.0) is not None
+    bad = feed.receive(datagram("uav1", 1, 0.5, [], [], rings, sigma_m=float("nan")), 0.5)
+    assert isinstance(bad, Rejection)
+    assert bad.reason == "sigma"
+    pilot.on_perception(bad, 0.5)
+    assert pilot.poll(0.8) is None
+    assert pilot.hold_reasons == {"invalid"}
+    assert pilot.counters.rejections == 1
+
+
+def _logged(pilot: Pilot, decisions: list[PilotDecision], feed_docs: list[dict[str, object]]
+            ) -> tuple[list[dict[str, object]], list[dict[str, object]]]:
+    """decisions.jsonl and perception.jsonl as the app writes them (through JSON)."""
+    import json
+
+    assert pilot.start_record is not None
+    recs = [pilot.start_record, *(d.record() for d in decisions)]
+    dec = [json.loads(json.dumps(r, default=lambda x: x.tolist(), allow_nan=True)) for r in recs]
+    per = [{"receive_time_s": 0.0, "datagram": d, "accepted": True} for d in feed_docs]
+    return dec, per
+
+
+def test_a_safe_flight_replays_exactly_and_a_changed_track_is_caught() -> None:
+    import json
+
+    from companion.mission import with_variant
+    from companion.replay import replay
+
+    mission = with_variant(load(str(MISSIONS / "fig7.toml")), "safe")
+    pilot = Pilot(mission, "uav2")
+    feed = PerceptionFeed("uav2")
+    pilot.start(0.0, 0.0, 4.0)
+    rings = [np.asarray(r) for r in mission.fire.rings]
+    docs, decisions = [], []
+    obstacles = np.asarray(mission.obstacles.points)
+    rng = np.random.default_rng(0)
+    now = 0.0
+    for k in range(25):
+        obstacles = obstacles + rng.integers(-1, 2, obstacles.shape) * (rng.random(
+            obstacles.shape) < 0.5)
+        data = datagram("uav2", k, now, obstacles, [[0.0, -4.0]], rings, sigma_m=0.0,
+                        drone_ids=[1])
+        docs.append(json.loads(data))
+        pilot.on_perception(feed.receive(data, now), now)
+        dec = pilot.poll(now)
+        if dec is not None:
+            decisions.append(dec)
+            pilot.on_position(float(dec.target[0]), float(dec.target[1]), dec.down_m, now)
+        now += 0.7  # neither the period nor constant: dt comes from the receive times
+    assert len(decisions) > 5
+    logged, per = _logged(pilot, decisions, docs)
+    checked, div = replay(mission, "uav2", logged, per)
+    assert div is None
+    assert checked == len(decisions)
+    # The same log replayed against the mission file as a paper one still replays as safe.
+    assert replay(with_variant(mission, "paper"), "uav2", logged, per)[1] is None
+    bad = json.loads(json.dumps(logged))
+    bad[3]["safe"]["tracks"]["north_m"][0] += 1e-9
+    checked, div = replay(mission, "uav2", bad, per)
+    assert div is not None
+    assert div.field == "safe.tracks"
+    assert div.k == 2
+
+
+def test_a_log_without_a_variant_is_a_paper_log() -> None:
+    import json
+
+    from companion.mission import with_variant
+    from companion.replay import replay
+
+    mission = load(FIG2)
+    pilot = Pilot(mission, "uav1")
+    feed = PerceptionFeed("uav1")
+    pilot.start(0.0, 0.0, -4.0)
+    rings = [np.asarray(r) for r in mission.fire.rings]
+    docs, decisions = [], []
+    for k in range(20):
+        data = datagram("uav1", k, float(k), np.asarray(mission.obstacles.points), [], rings)
+        docs.append(json.loads(data))
+        pilot.on_perception(feed.receive(data, float(k)), float(k))
+        dec = pilot.poll(float(k))
+        if dec is not None:
+            decisions.append(dec)
+    logged, per = _logged(pilot, decisions, docs)
+    del logged[0]["variant"]  # as every log written before the safe variant
+    # The mission file now says "safe": the log still replays, as the paper flight it was.
+    checked, div = replay(with_variant(mission, "safe"), "uav1", logged, per)
+    assert div is None
+    assert checked == len(decisions)

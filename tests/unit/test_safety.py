@@ -158,17 +158,35 @@ def test_choose_keeps_an_admissible_proposal_else_the_best_admissible_else_the_w
     assert how.tolist() == [safety.KEPT, safety.REPLACED, safety.FALLBACK, safety.REPLACED]
 
 
-def test_choose_prefers_room_to_spare_when_there_is_a_choice() -> None:
+def test_choose_prefers_a_move_with_a_way_out() -> None:
     slack = np.array([[0.2, 0.1, 1.5, 0.3, 0.0]])
     allowed = np.ones((1, 5), bool)
     score = np.array([[0.0, 3.0, 1.0, 2.0, 0.0]])
-    # Comfort 1 m: only west has it, so west, although east is proposed and admissible.
-    action, _ = safety.choose(np.array([1], np.int8), score, slack, allowed, comfort_m=1.0)
+    only_west = np.array([[False, False, True, False, False]])
+    # East is proposed and admissible but leads nowhere: west, which has a way out.
+    action, _ = safety.choose(np.array([1], np.int8), score, slack, allowed, only_west)
     assert action.tolist() == [2]
-    # Without a comfortable move the admissible proposal stands.
-    action, how = safety.choose(np.array([1], np.int8), score, slack, allowed, comfort_m=2.0)
+    # With no move that has a way out, the admissible proposal stands.
+    action, how = safety.choose(np.array([1], np.int8), score, slack, allowed,
+                                np.zeros((1, 5), bool))
     assert action.tolist() == [1]
     assert how.tolist() == [safety.KEPT]
+
+
+def test_escapable_sees_the_pinch_between_two_walkers() -> None:
+    # Walkers at east -2.6 and +2.6 (reach 1 m, R = 1 m), the drone at 0 on a 1 m grid: holding
+    # is admissible now (2.6 - 1 - 1 >= 0) but they may both close in by a step, and then no
+    # move escapes both; north or south, away from the line between them, keeps a way out.
+    b = 1
+    z = np.zeros((2, b))
+    it = safety.Items(z, np.array([[-2.6], [2.6]]), z, z, z + 1.0, z + 1.0, np.ones((2, b), bool))
+    pos = np.zeros((b, 2))
+    sl = safety.still_slack(pos, 1.0, it)[:, 0]
+    esc = safety.escapable(pos, 1.0, it)[0]
+    assert sl[0] >= 0.0  # holding is admissible now
+    assert not esc[0]  # but leads nowhere
+    assert esc[3]  # north and south lead out of the pinch
+    assert esc[4]
 
 
 def test_the_geofence_box_includes_its_edges() -> None:
