@@ -108,7 +108,8 @@ class Safe:
     spread: bool = True  # spread along the front once in the zone
     lookahead_steps: float = 2.0  # arc of front aimed at per decision while spreading
     goal_search_cells: int = 1  # cells around the aim point considered for the goal
-    aim_weight: float = 0.25  # goal cell: distance to the front + this x distance to the aim
+    settle_span_steps: int = 3  # at the middle: cells up to this many steps of arc either side
+    aim_weight: float = 0.05  # there: distance to the front + this x distance to the middle
 
     @staticmethod
     def default_track_capacity(obstacle_count: int) -> int:
@@ -755,6 +756,7 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
         spread=sa.get("spread", _bool, safe_d["spread"]),
         lookahead_steps=sa.get("lookahead_steps", _pos, safe_d["lookahead_steps"]),
         goal_search_cells=sa.get("goal_search_cells", _nonnegint, safe_d["goal_search_cells"]),
+        settle_span_steps=sa.get("settle_span_steps", _nonnegint, safe_d["settle_span_steps"]),
         aim_weight=sa.get("aim_weight", _nonneg, safe_d["aim_weight"]),
     )
     sa.done()
@@ -836,7 +838,8 @@ def safe_params(mission: Mission, case: str | None = None,
             gate_sigmas=sa.gate_sigmas, forget_after_s=sa.forget_after_decisions * period,
             min_window_s=period),
         coverage=CoverageParams(lookahead_m=sa.lookahead_steps * step,
-                                search_cells=sa.goal_search_cells, aim_weight=sa.aim_weight),
+                                search_cells=sa.goal_search_cells,
+                                settle_span_steps=sa.settle_span_steps, aim_weight=sa.aim_weight),
         spread=sa.spread,
         drone_speed_m_s=step / period,
         view_range_m=mission.perception_range_m(case),

@@ -272,6 +272,7 @@ def safe_record(state: SafeState, dec: SafeDecision, sigma_m: float, dt_s: float
                  "variance_m2": tm.variance_m2[:, 0].tolist(),
                  "unseen_s": tm.unseen_s[:, 0].tolist(), "known": tm.known[:, 0].tolist()},
         "spreading": bool(state.spreading[0]), "at_goal_count": int(state.at_goal[0]),
+        "settle_goal": state.goal[0].tolist(),
         "follow": [int(state.follow.heading[0]), int(state.follow.sense[0]),
                    float(state.follow.hit_m[0])],
     }

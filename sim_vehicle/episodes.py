@@ -81,8 +81,8 @@ def run(
     variant: "paper" or "safe" to override the mission's planner variant. The safe variant
         perceives what the live world would send it (in case II only what lies within
         ``Mission.perception_range_m``), keeps its targets inside the geofence, and an episode
-        of it ends when, on top of the paper's rule, every drone has held at its goal on the
-        front for ``settle_steps`` decisions.
+        of it ends when every drone has held at its goal on the front (its own view, as the
+        onboard pilot settles) for ``settle_steps`` decisions and the fire has stopped.
     """
     if collision_check not in ("decision", "path"):
         raise ValueError(f"collision_check must be 'decision' or 'path', got {collision_check!r}")
@@ -172,7 +172,8 @@ def run(
             targets = cells[:, None, :] + r * UNIT_MOVES[None, :, :]
             inputs = SafeInputs(
                 sigma_m=np.repeat(sigma[act], n), dt_s=np.full(e_now * n, period),
-                right_of_way=np.broadcast_to(right_of_way, (e_now, n, n - 1)).reshape(-1, n - 1),
+                right_of_way=np.broadcast_to(right_of_way, (e_now, n, n - 1)).reshape(
+                    e_now * n, n - 1),
                 allowed=inside_box(targets, fence.min_ne, fence.max_ne),
                 anonymous=np.zeros((e_now * n, 0, 2)),
                 anonymous_mask=np.zeros((e_now * n, 0), bool))
@@ -214,7 +215,10 @@ def run(
 
         done = (settled[act] >= mission.settle_steps) & (t + 1 >= end_earliest)
         if safe and sp.spread:
-            done &= at_goal[act].min(axis=1) >= mission.settle_steps
+            # As onboard: every drone has held at its goal on the front (its own view) for
+            # settle_steps decisions. A goal on a front perceived with an offset may lie outside
+            # the true zone, where the paper's rule would keep a settled team flying to the cap.
+            done = (at_goal[act].min(axis=1) >= mission.settle_steps) & (t + 1 >= end_earliest)
         if t + 1 == limit:
             coverage[act] = metrics.front_coverage(pos, front, sensor_m)
         elif done.any():

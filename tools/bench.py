@@ -1,11 +1,13 @@
 """Benchmarks: ``make bench`` = ``python -m tools.bench``. Prints a (name, value, unit) table.
 
 - planner drone-decisions per second (``companion.core.step`` alone, on fixed observations
-  of the fig2 scene) at batch 1 and at batch 1000;
+  of the fig2 scene) at batch 1 and at batch 1000, and the same of the safe variant
+  (``companion.core.safe.safe_step``);
 - the full Fig 5 sweep (51 levels x 10 reps x 100 episodes, 2 drones, case I) batched as
   ``tools.sweep`` runs it, wall time;
 - the same sweep one episode at a time (batch 1): measured on a subset of episodes spread
   over all levels and extrapolated (the row name says so), and the ratio of the two;
+- the full Fig 5 sweep flown by the safe variant, batched;
 - the rows of ``sim_vehicle.bench.run()``, ``tools.bench_companion.run()`` and
   ``tools.fleet_bench.run()`` (the largest fleet flown in real time) when they exist.
 """
@@ -20,7 +22,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from companion.core import Observation, initial_state, step
-from companion.mission import Mission, load
+from companion.core.actions import UNIT_MOVES
+from companion.core.safe import SafeInputs, initial_safe_state, safe_step
+from companion.core.safety import inside_box
+from companion.mission import Mission, load, safe_params
 from sim_vehicle import episodes, world
 from tools import sweep
 from tools._runtime import tune_allocator
@@ -67,6 +72,47 @@ def planner_rate(mission: Mission, b: int, budget_s: float = 1.0) -> float:
         elapsed = time.perf_counter() - t0
         if elapsed >= budget_s:
             return b * calls / elapsed
+
+
+def safe_rate(mission: Mission, b: int, budget_s: float = 1.0) -> float:
+    """Drone-decisions per second of the safe variant (``companion.core.safe.safe_step``:
+    tracking, the paper's step, the safety layer) on the same fixed observations, the team
+    slots filled, the geofence tested."""
+    params = mission.planner
+    sp = safe_params(mission)
+    obs = _observation(mission, b)
+    rng = np.random.default_rng(0)
+    u_all = rng.random((64, b, 2))
+    n = len(mission.drones)
+    sysid = np.asarray([d.system_id for d in mission.drones])
+    others = world.others_index(n)
+    right = np.resize(sysid[others] < sysid[:, None], (b, n - 1))
+    targets = obs.position[:, None, :] + mission.step_m * UNIT_MOVES[None]
+    inputs = SafeInputs(
+        sigma_m=np.full(b, np.sqrt(2.0)), dt_s=np.full(b, mission.decision_period_s),
+        right_of_way=right, allowed=inside_box(targets, mission.geofence.min_ne,
+                                               mission.geofence.max_ne),
+        anonymous=np.zeros((b, 0, 2)), anonymous_mask=np.zeros((b, 0), bool))
+    state = initial_safe_state(params, sp, obs.position, rng.random(b), n - 1)
+    for k in range(5):  # warm-up (and the tracks take their first points)
+        state, _ = safe_step(params, sp, state, obs, inputs, u_all[k])
+    calls = 0
+    t0 = time.perf_counter()
+    while True:
+        for _ in range(16):
+            state, _ = safe_step(params, sp, state, obs, inputs, u_all[calls % 64])
+            calls += 1
+        elapsed = time.perf_counter() - t0
+        if elapsed >= budget_s:
+            return b * calls / elapsed
+
+
+def safe_sweep_row(mission: Mission) -> Row:
+    """The full Fig 5 sweep flown by the safe variant, batched as ``tools.sweep`` runs it."""
+    levels = sweep.parse_levels("0:100:2")
+    result = sweep.run_sweep(mission, levels, 10, 100, "I", progress=False, variant="safe")
+    return (f"Fig 5 sweep, safe variant, batched ({levels.size * 1000} episodes)",
+            result.wall_s, "s")
 
 
 def sweep_rows(mission: Mission, subset: int) -> list[Row]:
@@ -139,9 +185,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     rows: list[Row] = [
         ("planner drone-decisions, batch 1", planner_rate(mission, 1), "decisions/s"),
         ("planner drone-decisions, batch 1000", planner_rate(mission, 1000), "decisions/s"),
+        ("safe variant drone-decisions, batch 1", safe_rate(mission, 1), "decisions/s"),
+        ("safe variant drone-decisions, batch 1000", safe_rate(mission, 1000), "decisions/s"),
     ]
     if not args.no_sweep:
         rows += sweep_rows(mission, args.subset)
+        rows.append(safe_sweep_row(mission))
     rows += other_rows()
     print_table(rows)
     return 0

@@ -10,9 +10,10 @@ the drone aims at the point of its ring at most ``lookahead_m`` of arc ahead, so
 around a concave front instead of across the fire.
 
 On the grid, the aim is a lattice cell: of the cells within ``search_cells`` steps of the
-cell nearest the aim point, the one that minimises (distance to the front) + ``aim_weight`` x
-(distance to the aim point), because a drone watches the front best from right above it and
-a coarse grid may have no cell near the middle itself.
+cell nearest the aim point (and, once the aim is the middle itself, of those near points of
+the front up to ``settle_span_steps`` steps of arc either side of it), the one nearest the
+front, then the aim, because a drone watches the front best from right above it and a coarse
+grid may have no cell near the middle itself.
 """
 
 from __future__ import annotations
@@ -31,11 +32,17 @@ BoolArray = NDArray[np.bool_]
 MIN_RING_M = 1e-6
 
 
+#: On the way along the front: distance to the aim point against distance to the front.
+TRAVEL_AIM_WEIGHT = 0.25
+
+
 @dataclass(frozen=True, slots=True)
 class CoverageParams:
     lookahead_m: float = 2.0  # arc aimed at per decision, ahead of the drone's place
     search_cells: int = 1  # cells around the aim point considered as the goal cell
-    aim_weight: float = 0.25  # distance to the aim point against distance to the front
+    settle_span_steps: int = 3  # at the middle: candidates this many steps of arc either side
+    aim_weight: float = 0.05  # at the middle: distance to it against distance to the front
+    stay_bonus_steps: float = 0.1  # the own cell needs another this much nearer to leave it
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,17 +133,21 @@ class CoverageGoal:
     goal: FloatArray
     at_goal: BoolArray
     front_ok: BoolArray
+    final: BoolArray  # the aim is the middle of the stretch itself
 
 
 def goal(params: CoverageParams, step_m: float, cell: FloatArray, others: FloatArray,
          others_known: BoolArray, others_first: BoolArray, segments: FloatArray,
-         offset: FloatArray | None) -> CoverageGoal:
+         offset: FloatArray | None, previous: FloatArray | None = None) -> CoverageGoal:
     """Where each drone goes to spread along the front.
 
     cell (B, 2); others (B, K, 2) the other drones as last known, others_known (B, K);
     others_first (B, K): at an exactly shared place, whether the other counts as ahead (a
     deterministic tie-break by right of way). segments (S, 2, 2) the front, shared; offset
-    (B, 2) each agent's perceived shift of it, or None.
+    (B, 2) each agent's perceived shift of it, or None. previous (B, 2): the goal cell chosen
+    at the middle last time (NaN: none); it is kept while it stays within the settle span of
+    the middle, because the drone's own place on the front jumps where it passes a corner and
+    the middle with it, and a fresh choice each decision can then swing between two cells.
     """
     b = cell.shape[0]
     rings = rings_of(segments)
@@ -170,19 +181,53 @@ def goal(params: CoverageParams, step_m: float, cell: FloatArray, others: FloatA
     aim_arc = np.mod(s_i + step_arc, safe_len)
     aim = _point_at(aim_arc, my_ring, rings) + shift  # (B, 2) back in the perceived frame
 
-    # The goal cell: lattice cells around the aim, nearest the front, then the aim.
+    # The goal cell. On the way: of the lattice cells around the aim, the one nearest the
+    # front, then the aim. At the middle: cells along the front around it too (the nearest
+    # lattice cells to points one step of arc apart, and their neighbours), because on a
+    # coarse grid the cell nearest the front may be a few steps of arc off the middle and that
+    # costs no coverage; the drone's own cell is kept unless another is clearly nearer.
     w = params.search_cells
     span = np.arange(-w, w + 1, dtype=np.float64) * step_m
     grid_n, grid_e = np.meshgrid(span, span, indexing="ij")
     offs = np.stack([grid_n.reshape(-1), grid_e.reshape(-1)], axis=1)  # (C, 2)
-    base = cell + step_m * np.round((aim - cell) / step_m)
-    cand = base[None, :, :] + offs[:, None, :]  # (C, B, 2)
+    along = np.arange(-params.settle_span_steps, params.settle_span_steps + 1) * step_m
+    centres = [aim]
+    if params.settle_span_steps and final.any():
+        centres = [_point_at(np.mod(s_i + shift_arc + a, safe_len), my_ring, rings) + shift
+                   if a else aim for a in along]
+    cand = np.concatenate(
+        [(cell + step_m * np.round((c - cell) / step_m))[None, :, :] + offs[:, None, :]
+         for c in centres] + [cell[None]], axis=0)  # (C', B, 2), the own cell last
     cx = np.ascontiguousarray(cand[:, :, 0] - shift[None, :, 0])
     cy = np.ascontiguousarray(cand[:, :, 1] - shift[None, :, 1])
-    d_front = distance_to_segments_pb(cx, cy, segments)  # (C, B)
+    d_front = distance_to_segments_pb(cx, cy, segments)  # (C', B)
     to_aim = np.sqrt(((cand - aim[None]) ** 2).sum(axis=-1))
-    best = np.argmin(d_front + params.aim_weight * to_aim, axis=0)
+    n_window = len(offs)
+    on_way = np.arange(len(cand)) < n_window  # the window around the aim only
+    travel = d_front + TRAVEL_AIM_WEIGHT * to_aim
+    # On the way, the own cell is no goal: the aim is ahead, and staying would be a stop
+    # short of the middle that never counts as having reached it.
+    here = np.all(cand == cell[None], axis=-1)
+    travel = np.where(here, np.inf, travel)
+    settle = d_front + params.aim_weight * to_aim
+    settle[-1] -= params.stay_bonus_steps * step_m  # the own cell
+    score_c = np.where(final[None, :], settle, np.where(on_way[:, None], travel, np.inf))
+    best = np.argmin(score_c, axis=0)
     goal_cell = cand[best, np.arange(b)]  # (B, 2)
+    if previous is not None and np.isfinite(previous).any():
+        had: BoolArray = np.all(np.isfinite(previous), axis=1)
+        prev = np.where(had[:, None], previous, cell)
+        qx = np.ascontiguousarray((prev - shift)[None, :, 0])
+        qy = np.ascontiguousarray((prev - shift)[None, :, 1])
+        allowed = np.broadcast_to(same_ring, (len(rings.ring), 1, b))
+        _, arc_prev, _ = _project(qx, qy, rings, allowed)
+        middle = np.mod(s_i + shift_arc, safe_len)
+        off = np.abs(np.mod(arc_prev[0] - middle + safe_len / 2.0, safe_len) - safe_len / 2.0)
+        # Kept even where the drone's place has just jumped to the far side of a corner and
+        # the middle looks out of reach: that is the swing this prevents.
+        keep = had & (off <= params.settle_span_steps * step_m + params.lookahead_m)
+        goal_cell = np.where(keep[:, None], prev, goal_cell)
+        final = final | keep
 
     targets = cell[:, None, :] + step_m * UNIT_MOVES[None, :, :]  # (B, 5, 2)
     dist = np.sqrt(((targets - goal_cell[:, None, :]) ** 2).sum(axis=-1))
@@ -194,4 +239,4 @@ def goal(params: CoverageParams, step_m: float, cell: FloatArray, others: FloatA
     score = np.where(front_ok[:, None], score, np.where(np.arange(5) == 0, 0.0, -1.0)[None])
     goal_cell = np.where(front_ok[:, None], goal_cell, cell)
     return CoverageGoal(proposal=proposal, score=score, goal=goal_cell, at_goal=at_goal,
-                        front_ok=front_ok)
+                        front_ok=front_ok, final=final & front_ok)

@@ -99,6 +99,7 @@ class SafeState:
     spreading: BoolArray  # (B,) has been in the zone: spreads along the front
     at_goal: CountArray  # (B,) consecutive decisions holding at the goal
     follow: Follow  # going around what refused a move (``_route``)
+    goal: FloatArray  # (B, 2) the goal cell chosen at the middle of its stretch (NaN: none)
 
     def take(self, rows: NDArray[np.intp]) -> SafeState:
         """The agents ``rows`` (the engine drops finished episodes)."""
@@ -110,6 +111,7 @@ class SafeState:
             spreading=self.spreading[rows], at_goal=self.at_goal[rows],
             follow=Follow(self.follow.heading[rows], self.follow.sense[rows],
                           self.follow.hit_m[rows]),
+            goal=self.goal[rows],
         )
 
 
@@ -163,6 +165,7 @@ def initial_safe_state(params: PlannerParams, safe: SafeParams, position: FloatA
         spreading=np.zeros(b, bool),
         at_goal=np.zeros(b, np.int32),
         follow=Follow(np.zeros(b, np.int8), np.zeros(b, np.int8), np.full(b, np.inf)),
+        goal=np.full((b, 2), np.nan),
     )
 
 
@@ -298,6 +301,12 @@ def _route(safe: SafeParams, state: SafeState, proposal: NDArray[np.int8], score
     leave = following & prop_ok & ((to_goal < state.follow.hit_m) | open_all)
     start = ~following & (proposal != Action.HOLD) & ~prop_ok
     going = (following & ~leave) | start
+    if not going.any():  # nobody goes around anything: the proposals, through the safety
+        action, _ = safety.choose(proposal, score, slack, allowed, preferred)
+        how = np.where(~admissible.any(axis=1), safety.FALLBACK,
+                       np.where(action == proposal, safety.KEPT, safety.REPLACED))
+        zero = np.zeros(b, np.int8)
+        return action, how.astype(np.int8), Follow(zero, zero.copy(), np.full(b, np.inf))
     # Turn to the side that is open (the better rewarded if both are, or neither).
     r_ok, l_ok = admissible[rows, RIGHT[prop]], admissible[rows, LEFT[prop]]
     to_right = np.where(r_ok != l_ok, r_ok,
@@ -385,6 +394,7 @@ def safe_step(
     goal_cell = cell.copy()
     at_goal = np.zeros(b, bool)
     front_ok = np.ones(b, bool)
+    settling = np.zeros(b, bool)  # spreading, aimed at the middle of its stretch itself
     if spreading.any():
         # Only the spreading agents: the front split costs (S x drones) per agent.
         ix = np.flatnonzero(spreading)
@@ -394,7 +404,7 @@ def safe_step(
         cg = coverage.goal(
             safe.coverage, r, cell[ix], np.stack([team.north_m.T, team.east_m.T], -1)[ix],
             team.known.T[ix], first, obs.front,
-            None if obs.front_offset is None else obs.front_offset[ix])
+            None if obs.front_offset is None else obs.front_offset[ix], state.goal[ix])
         proposal = proposal.copy()
         score = score.copy()
         proposal[ix] = cg.proposal
@@ -402,6 +412,7 @@ def safe_step(
         goal_cell[ix] = cg.goal
         at_goal[ix] = cg.at_goal
         front_ok[ix] = cg.front_ok
+        settling[ix] = cg.final
 
     # 3. The safety layer, on the newest observation.
     items = _items(safe, tracks, tu, obs, team, inputs)
@@ -419,16 +430,32 @@ def safe_step(
     to_zone = np.maximum(d_front - params.reward.safety_margin_m, 0.0)
     to_goal = np.where(spreading, np.sqrt(((cell - goal_cell) ** 2).sum(axis=1)), to_zone)
     # Moves with a way out at the next decision come first; only where something that moves
-    # is near enough to matter (the test costs five more slack evaluations).
+    # is near enough to matter (the test costs five more slack evaluations; against what does
+    # not move, a way out is admissibility itself).
     preferred = np.ones((b, 5), bool)
-    near = np.isfinite(slack).any(axis=1) & (
-        slack.min(axis=1) < 2.0 * (safe.safety.obstacle_speed_m_s * safe.safety.horizon_s
-                                   + safe.safety.drone_reach_m))
+    moving = items.valid & (items.grow_m > 0.0)
+    near = np.zeros(b, bool)
+    if moving.any():
+        # One thing alone cannot pinch: away from it is always a way out (what the fence or
+        # another thing may block); so only where a moving thing and another are close.
+        gap = np.hypot(cell[None, :, 0] - items.north_m, cell[None, :, 1] - items.east_m)
+        close = items.valid & (gap - items.radius_m < 2.0 * (items.grow_m + r))
+        near = (close & moving).any(axis=0) & (close.sum(axis=0) >= 2)
     if near.any():
+        # Only the close things can close a way out within two moves (a farther one keeps
+        # >= 0 slack after both): they are gathered first, the rest left out.
         ix = np.flatnonzero(near)
-        sub = safety.Items(items.north_m[:, ix], items.east_m[:, ix], items.move_north_m[:, ix],
-                           items.move_east_m[:, ix], items.radius_m[:, ix], items.grow_m[:, ix],
-                           items.valid[:, ix])
+        sel = close[:, ix]
+        j_n = int(sel.sum(axis=0).max())
+        order = np.argsort(~sel, axis=0, kind="stable")[:j_n]
+
+        def pick(a: FloatArray) -> FloatArray:
+            out: FloatArray = np.take_along_axis(a[:, ix], order, axis=0)
+            return out
+
+        sub = safety.Items(pick(items.north_m), pick(items.east_m), pick(items.move_north_m),
+                           pick(items.move_east_m), pick(items.radius_m), pick(items.grow_m),
+                           np.take_along_axis(sel, order, axis=0))
         preferred[ix] = safety.escapable(cell[ix], r, sub)
     action, how, follow = _route(safe, state, proposal, score, reward_score, slack,
                                  inputs.allowed, preferred, to_goal)
@@ -455,7 +482,7 @@ def safe_step(
     new_state = SafeState(
         planner=planner, tracks=tracks, team=team, spreading=spreading,
         at_goal=np.where(at_goal, state.at_goal + 1, 0).astype(np.int32),
-        follow=follow,
+        follow=follow, goal=np.where(settling[:, None], goal_cell, np.nan),
     )
     decision = SafeDecision(
         action=action, phase=phase, target=target,

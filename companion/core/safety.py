@@ -129,10 +129,12 @@ def still_slack(position: FloatArray, step_m: float, items: Items) -> FloatArray
     out = np.empty((5, dn.shape[1]))
     h2_ns, h2_ew = de * de, dn * dn  # N and S moves run along north: h is the east offset
     out[0] = (np.sqrt(h2_ns + h2_ew) - items.grow_m - radius).min(axis=0, initial=np.inf)
-    for a, t0, h2 in ((1, de, h2_ew), (2, -de, h2_ew), (3, dn, h2_ns), (4, -dn, h2_ns)):
-        # Not slow (the disc grows as fast as the drone moves): the gap only shrinks, the
-        # minimum is at the end of the move.
-        t_star = np.where(slow, c * np.sqrt(h2), np.inf)
+    # Not slow (the disc grows as fast as the drone moves): the gap only shrinks, the minimum
+    # is at the end of the move (t* = inf).
+    star_ns = np.where(slow, c * np.abs(de), np.inf)
+    star_ew = np.where(slow, c * np.abs(dn), np.inf)
+    for a, t0, h2, t_star in ((1, de, h2_ew, star_ew), (2, -de, h2_ew, star_ew),
+                              (3, dn, h2_ns, star_ns), (4, -dn, h2_ns, star_ns)):
         t = np.minimum(np.maximum(t_star, t0), t0 + step_m)
         gap = np.sqrt(t * t + h2) - kappa * (t - t0) - radius
         out[a] = gap.min(axis=0, initial=np.inf)

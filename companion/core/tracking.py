@@ -207,9 +207,14 @@ def update(
     assigned = _associate(d2, valid)
     matched: BoolArray = np.any(assigned, axis=1)  # (K, B)
     taken: BoolArray = np.any(assigned, axis=0)  # (M, B)
-    one = assigned.astype(np.float64)
-    z_n = (one * zn[None, :, :]).sum(axis=1)  # (K, B): the point each track took (0 if none)
-    z_e = (one * ze[None, :, :]).sum(axis=1)
+    # The point each track took (0 where none): gathered, not summed over a one-hot.
+    if zn.shape[0]:
+        took = np.argmax(assigned, axis=1)  # (K, B)
+        z_n = np.where(matched, np.take_along_axis(zn, took, axis=0), 0.0)
+        z_e = np.where(matched, np.take_along_axis(ze, took, axis=0), 0.0)
+    else:  # nothing perceived: nothing taken
+        took = np.zeros(matched.shape, np.intp)
+        z_n = z_e = np.zeros(matched.shape)
 
     # 2. The filter. Independent noise: a random-walk Kalman filter (process noise from the
     # speed bound; none for a static obstacle, whose estimate then is the running mean).
@@ -235,7 +240,8 @@ def update(
         new_doubt = kept * kept * c_pred + gain * gain * var_obs[None, :]
         per_track = valid.sum(axis=1)  # (K, B)
         per_point = valid.sum(axis=0)  # (M, B)
-        clear = (per_track == 1) & ((one * (per_point == 1)[None, :, :]).sum(axis=1) > 0.0)
+        clear = (per_track == 1) & matched & (
+            np.take_along_axis(per_point == 1, took, axis=0) if zn.shape[0] else False)
         sep_n = tracks.north_m[:, None, :] - tracks.north_m[None, :, :]
         sep_e = tracks.east_m[:, None, :] - tracks.east_m[None, :, :]
         others = active[None, :, :] & ~np.eye(len(active), dtype=bool)[:, :, None]
@@ -288,32 +294,36 @@ def update(
     count = np.where(unseen > params.forget_after_s, 0, count).astype(np.int32)
 
     # 4. New tracks for the points nobody took: the j-th such point goes to the j-th free slot.
-    free = count == 0
-    rank_m = np.cumsum(fresh, axis=0) - 1  # (M, B)
-    rank_k = np.cumsum(free, axis=0) - 1  # (K, B)
-    place = fresh[None, :, :] & free[:, None, :] & (rank_m[None, :, :] == rank_k[:, None, :])
-    spawned: BoolArray = np.any(place, axis=1)  # (K, B)
-    unstored: BoolArray = fresh & ~np.any(place, axis=0)
-    if unstored.any():
-        # More new points than free slots (rare): evict the longest-unseen tracks that took
-        # nothing now, column by column. Each column alone, so batching changes nothing.
-        for b in np.flatnonzero(unstored.any(axis=0)):
-            spare = np.flatnonzero(~matched[:, b] & ~spawned[:, b])
-            order = spare[np.argsort(-unseen[spare, b], kind="stable")]
-            for m, k in zip(np.flatnonzero(unstored[:, b]), order, strict=False):
-                place[k, m, b] = True
-                spawned[k, b] = True
-                unstored[m, b] = False
-    put = place.astype(np.float64)
-    north = np.where(spawned, (put * zn[None, :, :]).sum(axis=1), north)
-    east = np.where(spawned, (put * ze[None, :, :]).sum(axis=1), east)
-    vel_n = np.where(spawned, 0.0, vel_n)
-    vel_e = np.where(spawned, 0.0, vel_e)
-    variance = np.where(spawned, var_obs[None, :], variance)
-    doubt = np.where(spawned, var_obs[None, :], doubt)
-    bias = np.where(spawned, 0.0, bias)
-    count = np.where(spawned, 1, count).astype(np.int32)
-    unseen = np.where(spawned, 0.0, unseen)
+    # (Nothing to do where no point is new, as in the steady state: skipped then, which
+    # changes no column.)
+    unstored: BoolArray = np.zeros_like(fresh)
+    if fresh.any():
+        free = count == 0
+        rank_m = np.cumsum(fresh, axis=0) - 1  # (M, B)
+        rank_k = np.cumsum(free, axis=0) - 1  # (K, B)
+        place = fresh[None, :, :] & free[:, None, :] & (rank_m[None, :, :] == rank_k[:, None, :])
+        spawned: BoolArray = np.any(place, axis=1)  # (K, B)
+        unstored = fresh & ~np.any(place, axis=0)
+        if unstored.any():
+            # More new points than free slots (rare): evict the longest-unseen tracks that
+            # took nothing now, column by column. Each column alone: batching changes nothing.
+            for b in np.flatnonzero(unstored.any(axis=0)):
+                spare = np.flatnonzero(~matched[:, b] & ~spawned[:, b])
+                order = spare[np.argsort(-unseen[spare, b], kind="stable")]
+                for m, k in zip(np.flatnonzero(unstored[:, b]), order, strict=False):
+                    place[k, m, b] = True
+                    spawned[k, b] = True
+                    unstored[m, b] = False
+        put = place.astype(np.float64)
+        north = np.where(spawned, (put * zn[None, :, :]).sum(axis=1), north)
+        east = np.where(spawned, (put * ze[None, :, :]).sum(axis=1), east)
+        vel_n = np.where(spawned, 0.0, vel_n)
+        vel_e = np.where(spawned, 0.0, vel_e)
+        variance = np.where(spawned, var_obs[None, :], variance)
+        doubt = np.where(spawned, var_obs[None, :], doubt)
+        bias = np.where(spawned, 0.0, bias)
+        count = np.where(spawned, 1, count).astype(np.int32)
+        unseen = np.where(spawned, 0.0, unseen)
     # Free slots carry zeros, so that a track's history never leaks into its successor.
     live = count > 0
     out = Tracks(

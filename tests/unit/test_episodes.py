@@ -212,3 +212,16 @@ def test_variance_override_and_case_override_take_effect() -> None:
     case2 = episodes.run(m, ids, case="II", record=True)
     case1 = episodes.run(m, ids, case="I", record=True)
     assert not np.array_equal(case1.actions, case2.actions)
+
+
+def test_safe_variant_runs_without_obstacles_and_with_a_lone_drone() -> None:
+    from companion.mission import with_variant
+
+    m = with_variant(mission("fig2"), "safe")
+    empty = dataclasses.replace(m, obstacles=dataclasses.replace(m.obstacles, points=()))
+    for scene in (empty, per_step(empty), dataclasses.replace(empty, drones=m.drones[:1])):
+        res = episodes.run(scene, np.arange(40), variance_m2=0.5)
+        assert not res.collided.any()
+        assert res.success.mean() >= 0.9  # (noise on the front may hide the true zone)
+        # Most teams settle at their goals before the cap (measured 89 %, 100 %, 100 %).
+        assert (res.steps < scene.max_steps).mean() >= 0.8
