@@ -568,7 +568,8 @@ class Pilot:
             self.counters.front_collapsed += 1
             self._emit(now_s, "front_collapsed", "no stretch of front to take: holding")
         raw = dec.target[0].copy()
-        target, clamped = self._clamp(raw)  # never clamps: every flown move is allowed
+        # Clamps only when no move was inside the geofence (the widest was flown).
+        target, clamped = self._clamp(raw)
         if clamped:
             self.counters.clamps += 1
             self._emit(now_s, "clamp", f"target {raw.tolist()} clamped to {target.tolist()}")

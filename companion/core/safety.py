@@ -50,7 +50,8 @@ FALLBACK = 2  # nothing admissible: the move of largest slack
 
 @dataclass(frozen=True, slots=True)
 class SafetyParams:
-    """What the safety layer keeps clear of; every field is a mission key."""
+    """What the safety layer keeps clear of; built from the mission by
+    ``companion.mission.safe_params`` (docs/safe-planner.md has the keys)."""
 
     collision_radius_m: float = 1.0
     margin_sigmas: float = 3.0  # k: the margin is k * sigma of the perception

@@ -48,7 +48,8 @@ GATE_SLACK_M = 1e-3
 
 @dataclass(frozen=True, slots=True)
 class TrackerParams:
-    """How obstacles are tracked; every field is a mission key (docs/safe-planner.md)."""
+    """How obstacles are tracked; built from the mission by ``companion.mission.safe_params``
+    (docs/safe-planner.md has the keys)."""
 
     capacity: int = 16  # tracks per agent
     max_speed_m_s: float = 0.0  # the obstacles' speed bound (0: they do not move)
