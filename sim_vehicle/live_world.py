@@ -110,11 +110,8 @@ class LiveWorld:
         for i, o in enumerate(vehicle_origins):
             self.set_vehicle_origin(i, o)
         self.held = [0] * self.n  # datagrams not sent: the vehicle's origin was not known
-        p = mission.planner
         # Case II: send what lies within sensing range of any cell the planner evaluates.
-        self.send_range_m = (
-            math.inf if p.reward.case == "I" else p.reward.sensing_range_m + 2.0 * p.step_m
-        )
+        self.send_range_m = mission.perception_range_m()
 
     def set_vehicle_origin(self, i: int, origin: GeoPoint | None) -> None:
         """Drone i's vehicle local origin (None: unknown, so no perception for it)."""
@@ -192,12 +189,20 @@ class LiveWorld:
         near_d = np.linalg.norm(ne[others] - ne[i], axis=1) <= self.send_range_m
         shift = self.noise.front[0, i]
         self.seq[i] += 1
+        # A safe mission's datagrams also say how uncertain they are and which drone is which
+        # (as Remote ID broadcasts it); a paper mission's stay what they always were.
+        extra: dict[str, object] = {}
+        if self.mission.variant == "safe":
+            extra["sigma_m"] = float(self.sigma[0])
+            extra["drone_ids"] = [self.mission.drones[j].system_id
+                                  for j, ok in zip(others, near_d, strict=True) if ok]
         # Rounded here (the world's precision), encoded by the companion's own encoder.
         return perception.datagram(
             drone_id, self.seq[i], round(now_s, 6),
             obstacles=np.round(frame.to_vehicle(seen_obs[near]), 4),
             drones=np.round(frame.to_vehicle(seen_drones[near_d]), 4),
             front=[np.round(frame.to_vehicle(r + shift), 4) for r in rings],
+            **extra,  # type: ignore[arg-type]
         )
 
     def truth(self, now_s: float, positions_ned: FloatArray) -> dict[str, object]:
