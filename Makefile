@@ -21,9 +21,10 @@ lint: $(STAMP)
 		companion/app.py companion/backends
 
 # The fast tier: lint, types, and the unit and wire tests (no sockets, no subprocesses:
-# tests/conftest.py refuses them there). Under a minute; run it before every commit.
+# tests/conftest.py refuses them there), without the slow batch-equivalence tests (make test
+# runs them). Under a minute; run it before every commit.
 check: lint
-	$(BIN)/python -m pytest -q tests/unit tests/wire
+	$(BIN)/python -m pytest -q -m 'not slow' tests/unit tests/wire
 
 # Everything CI runs: the fast tier plus the integration tests (loopback sockets,
 # processes, MAVSDK, mavutil and MAVProxy against the mock).

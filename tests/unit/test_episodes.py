@@ -118,6 +118,7 @@ def _compare(scenario: Scenario, singles: np.ndarray,
     return batch
 
 
+@pytest.mark.slow  # 1000 single runs: in make test, not in make check
 @pytest.mark.parametrize("scenario", list(ALL_1000))
 def test_batch_of_1000_equals_1000_runs_of_batch_1(scenario: str) -> None:
     _, _, max_steps, _ = ALL_1000[scenario]
@@ -134,6 +135,7 @@ def test_batch_of_1000_equals_1000_runs_of_batch_1(scenario: str) -> None:
     assert batch.reached.any()
 
 
+@pytest.mark.slow  # 1000 single runs: in make test, not in make check
 @pytest.mark.parametrize("scenario", list(SAFE_1000))
 def test_safe_batch_of_1000_equals_1000_runs_of_batch_1(scenario: str) -> None:
     _, _, max_steps, _ = SAFE_1000[scenario]
@@ -148,6 +150,7 @@ def test_safe_batch_of_1000_equals_1000_runs_of_batch_1(scenario: str) -> None:
     assert batch.reached.any()
 
 
+@pytest.mark.slow  # 1000 single runs: in make test, not in make check
 @pytest.mark.parametrize("scenario", list(SAFE_SPREADING))
 def test_safe_spreading_batch_equals_a_spread_of_single_runs(scenario: str) -> None:
     _, _, max_steps, _ = SAFE_SPREADING[scenario]

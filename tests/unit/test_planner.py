@@ -380,6 +380,7 @@ def test_seeded_determinism() -> None:
     assert any(not np.array_equal(da[0], dc[0]) for da, dc in zip(a, c, strict=True))
 
 
+@pytest.mark.slow  # 1000 single runs: in make test, not in make check
 @pytest.mark.parametrize("case", ["I", "II"])
 def test_batch_of_1000_equals_1000_runs_of_one(case: str) -> None:
     params = PlannerParams(
