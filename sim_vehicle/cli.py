@@ -1,15 +1,18 @@
 """``sim-vehicle``: one mock vehicle per drone of a mission, and the world around them.
 
-    sim-vehicle MISSION [--autopilot px4|ardupilot] [--speed K] [--loss P] [--delay-ms D]
-                [--corrupt P] [--seed S] [--log DIR] [--ready-file F]
+    sim-vehicle MISSION [--autopilot px4|ardupilot] [--speed K] [--startup-s S] [--loss P]
+                [--delay-ms D] [--corrupt P] [--seed S] [--log DIR] [--ready-file F]
     sim-vehicle MISSION --world-only --vehicle ID=URL [--vehicle ID=URL ...]
 
 PX4 vehicles send to 127.0.0.1:14540+i as PX4 SITL does (``udpin:0.0.0.0:14540+i`` finds
-them); ArduPilot vehicles listen on TCP 5760+10i as SITL ``-I i``. The world sends drone i's
-perception datagrams (docs/perception.md) to 127.0.0.1:<perception port base + i>. With
-``--world-only`` no mock vehicle runs: each drone's true position comes from its vehicle's
-own telemetry (SITL or a real drone against a virtual fire), and the vehicle is never
-commanded: the world only asks for position streams and the vehicle's local origin.
+them); ArduPilot vehicles listen on TCP 5760+10i as SITL ``-I i``. Each vehicle boots cold,
+with its autopilot's real start-up (ArduPilot armable after about 39 s, PX4 after 14 s; see
+``sim_vehicle.startup``); ``--startup-s S`` makes it S seconds of sim time (0: ready at once).
+The world sends drone i's perception datagrams (docs/perception.md) to 127.0.0.1:<perception
+port base + i>. With ``--world-only`` no mock vehicle runs: each drone's true position comes
+from its vehicle's own telemetry (SITL or a real drone against a virtual fire), and the
+vehicle is never commanded: the world only asks for position streams and the vehicle's local
+origin.
 
 Frames: the world runs in the mission frame; drone i's perception is sent in its vehicle's
 local NED frame (docs/perception.md). The mock vehicles' local origin is the mission's origin,
@@ -45,11 +48,13 @@ TRUTH_PERIOD_S = 0.5  # sim seconds between truth snapshots in world.jsonl
 
 def build_vehicles(mission: Mission, autopilot: str,
                    params: dict[str, float] | None = None,
-                   gps_outages: Sequence[tuple[float, float]] = ()) -> list[Vehicle]:
+                   gps_outages: Sequence[tuple[float, float]] = (),
+                   startup_s: float | None = None) -> list[Vehicle]:
     """One mock vehicle per drone, at its start, sharing the mission's local frame.
 
     ``params`` overrides autopilot parameters by name; an unknown name is an error.
     ``gps_outages``: (start_s, duration_s) windows without GPS, the same for every vehicle.
+    ``startup_s``: boot to armable (None: the autopilot's real start-up).
     """
     limits = VehicleLimits(
         max_speed_h_m_s=mission.vehicle.max_speed_m_s,
@@ -60,7 +65,7 @@ def build_vehicles(mission: Mission, autopilot: str,
     vehicles = [
         Vehicle(Personality(autopilot), system_id=d.system_id, origin=origin,
                 start_north_m=d.start[0], start_east_m=d.start[1], limits=limits,
-                gps_outages=gps_outages)
+                gps_outages=gps_outages, startup_s=startup_s)
         for d in mission.drones
     ]
     for name, value in (params or {}).items():
@@ -206,11 +211,24 @@ def _window(text: str) -> tuple[float, float]:
     return window
 
 
+def _non_negative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not value >= 0.0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return value
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="sim-vehicle", description=__doc__.split("\n\n")[0])
     ap.add_argument("mission")
     ap.add_argument("--autopilot", choices=["px4", "ardupilot"], default="px4")
     ap.add_argument("--speed", type=float, default=1.0, help="sim time / wall time")
+    ap.add_argument("--startup-s", type=_non_negative, default=None, metavar="S",
+                    help="sim seconds from boot until the vehicles are armable (default: the "
+                         "autopilot's real start-up; 0: ready at once)")
     ap.add_argument("--loss", type=float, default=0.0, help="packet loss probability")
     ap.add_argument("--delay-ms", type=float, default=0.0)
     ap.add_argument("--corrupt", type=float, default=0.0, help="byte corruption probability")
@@ -241,7 +259,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event) -> int:
-    vehicles = build_vehicles(mission, args.autopilot, dict(args.param), tuple(args.gps_loss))
+    vehicles = build_vehicles(mission, args.autopilot, dict(args.param), tuple(args.gps_loss),
+                              args.startup_s)
     n = len(vehicles)
     if args.autopilot == "px4":
         ports: list[int] = [0] * n

@@ -7,10 +7,14 @@ The endpoint is driven by its caller and never reads a clock, touches a socket o
     out += endpoint.poll(now_s)         # the vehicle advanced to now_s, texts, streams due
     endpoint.next_deadline_s()          # when poll() has something to do next (sim s)
 
-Inputs: pymavlink messages (already decoded and signature-checked by ``codec``) and sim
-time. Outputs: ``Outgoing`` items, each a pymavlink message and the peer it goes to (None:
-every peer; every answer goes to every peer, as PX4 and ArduPilot SITL send on all their
-links, so a ground station watching sees the companion's ACKs too). The caller packs them
+Inputs: pymavlink messages (already decoded and signature-checked by ``codec``), the peer
+each came from (any hashable key of the caller's; None when there is one) and sim time.
+Outputs: ``Outgoing`` items, each a pymavlink message and the peer it goes to (None: every
+peer). Telemetry, STATUSTEXT and HEARTBEAT go to every peer. Answers (COMMAND_ACK, a requested
+message, parameter and mission replies) go where the personality sends them: PX4 serves every
+client of a port from one mavlink instance, so they all see every answer; ArduPilot answers
+on the link the request came on only, so a second ground station's ACKs never reach the
+companion. The caller packs them
 (``codec.VehicleCodec``: sequence numbers, signing), passes them through its fault model
 (``faults.FaultModel``) and routes them. Counters the endpoint keeps (``not_for_us``,
 ``acks_withheld``, ``ftp_naks``) are in ``counters``; the codec and the transport count into
@@ -19,15 +23,22 @@ the same object.
 Protocols:
 
 Streams
-    ``DEFAULT_INTERVALS_S`` until a client changes them (SET_MESSAGE_INTERVAL, the legacy
-    REQUEST_DATA_STREAM groups that MAVProxy still uses, or ``set_message_interval``);
-    messages are built by ``messages.BUILDERS``. STATUSTEXT the vehicle has to say goes out
-    at the next poll or after the message that caused it.
+    The personality's defaults (``rules.default_intervals_s``: PX4's onboard-link rates,
+    ArduPilot's HEARTBEAT alone) until a client changes them (SET_MESSAGE_INTERVAL, the
+    legacy REQUEST_DATA_STREAM groups that MAVProxy still uses, or ``set_message_interval``);
+    the rates are the vehicle's, shared by every peer (ArduPilot keeps them per link: a
+    client that asks for its streams sees no difference). Messages are built by
+    ``messages.BUILDERS``; one not available yet (the start-up) is skipped. STATUSTEXT the
+    vehicle has to say goes out at the next poll or after the message that caused it; a mode
+    change goes out in a HEARTBEAT at once where the personality does that (ArduPilot), and
+    ArduPilot announces HOME_POSITION and GPS_GLOBAL_ORIGIN when its EKF origin is set.
 Commands
     COMMAND_INT is handled like COMMAND_LONG (x, y, z as params 5-7). A command the mock
     does not know gets COMMAND_ACK UNSUPPORTED and no STATUSTEXT (as the real autopilots
-    answer commands they lack); every other rejection comes with a STATUSTEXT saying why
-    (a vehicle's rejection after its ACK, one by the endpoint itself before it).
+    answer commands they lack); other rejections come with the STATUSTEXTs the personality
+    sends (ArduPilot's "Arm: ..." after the ACK; PX4 none: it reports through events).
+    REQUEST_MESSAGE of a message that does not exist yet: DENIED (PX4) or ACCEPTED and no
+    reply (ArduPilot, the origin and home before its EKF origin).
 Parameters
     A read of an unknown name or index is not answered and a set of an unknown name changes
     nothing, as on the real autopilots; the personality's rules give the STATUSTEXT, if any,
@@ -63,28 +74,13 @@ from sim_vehicle.vehicle import Vehicle
 
 AUTOPILOT_COMPONENT = 1
 
-# Default stream intervals in sim seconds (0: off until a client asks).
-DEFAULT_INTERVALS_S: dict[int, float] = {
-    mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
-    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
-    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
-    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.1,
-    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.1,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE: 0.1,
-    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
-    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
-    mavlink.MAVLINK_MSG_ID_HOME_POSITION: 2.0,
-    mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 10.0,
-    mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 0.1,
-    mavlink.MAVLINK_MSG_ID_VFR_HUD: 0.25,
-}
 
 # ArduPilot's legacy REQUEST_DATA_STREAM groups (MAVProxy still uses them).
 DATA_STREAM_GROUPS: dict[int, tuple[int, ...]] = {
     mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: (
         mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
-        mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED),
+        mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+        mavlink.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT),
     mavlink.MAV_DATA_STREAM_POSITION: (
         mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
     mavlink.MAV_DATA_STREAM_EXTRA1: (mavlink.MAVLINK_MSG_ID_ATTITUDE,),
@@ -174,24 +170,31 @@ class Endpoint:
         self.epoch_unix_s = epoch_unix_s
         self.step_s = step_s
         self.counters = Counters()
-        self.streams = {mid: Stream(iv) for mid, iv in DEFAULT_INTERVALS_S.items()}
+        self.defaults_s = vehicle.rules.default_intervals_s
+        self.streams = {mid: Stream(iv) for mid, iv in self.defaults_s.items()}
         self.missions: dict[int, list[Any]] = {k: [] for k in MISSION_TYPES}
         self._upload: _MissionUpload | None = None
         self._out: list[Outgoing] = []
+        self._reply_to: Hashable | None = None  # the peer of the message being handled
         self._polled_s = 0.0
         self._streams_due_s = 0.0  # the earliest stream due (every default is due at 0)
 
     # ------------------------------------------------------------------ driving
-    def receive(self, msg: Any, now_s: float) -> list[Outgoing]:
-        """Handle one decoded message from a peer at sim time ``now_s``."""
+    def receive(self, msg: Any, now_s: float, peer: Hashable | None = None) -> list[Outgoing]:
+        """Handle one decoded message from ``peer`` at sim time ``now_s``."""
         handler = _HANDLERS.get(msg.get_type())
         if handler is None:
             return []
         if (msg.get_srcSystem() == self.vehicle.system_id
                 and msg.get_srcComponent() == AUTOPILOT_COMPONENT):
             return []  # our own frames echoed back
-        handler(self, msg, now_s)
+        self._reply_to = peer if self.vehicle.rules.replies_to_sender else None
+        try:
+            handler(self, msg, now_s)
+        finally:
+            self._reply_to = None
         self._flush_statustext()
+        self._flush_news(now_s)
         return self._take()
 
     def poll(self, now_s: float) -> list[Outgoing]:
@@ -199,6 +202,7 @@ class Endpoint:
         self.vehicle.advance(now_s)
         self._polled_s = max(self._polled_s, now_s)
         self._flush_statustext()
+        self._flush_news(now_s)
         next_due_s = math.inf
         for msg_id, stream in self.streams.items():
             if stream.interval_s <= 0.0:
@@ -233,7 +237,24 @@ class Endpoint:
 
     # ------------------------------------------------------------------ output
     def _emit(self, msg: Any) -> None:
+        """To every peer."""
         self._out.append(Outgoing(msg))
+
+    def _answer(self, msg: Any) -> None:
+        """An answer to the message being handled: to its peer where the personality answers
+        the sender only, else to every peer."""
+        self._out.append(Outgoing(msg, self._reply_to))
+
+    def _flush_news(self, now_s: float) -> None:
+        v = self.vehicle
+        mode_changed, origin_set = v.take_news()
+        if mode_changed and v.rules.heartbeat_on_mode_change:
+            self._emit(messages.heartbeat(v, now_s, self.epoch_unix_s))
+        if origin_set and v.rules.announces_origin:
+            for builder in (messages.gps_global_origin, messages.home_position):
+                msg = builder(v, now_s, self.epoch_unix_s)
+                if msg is not None:
+                    self._emit(msg)
 
     def _take(self) -> list[Outgoing]:
         out, self._out = self._out, []
@@ -265,15 +286,17 @@ class Endpoint:
 
     # ------------------------------------------------------------------ commands
     def _refuse(self, result: Result, text: str) -> Outcome:
-        """A rejection by the endpoint (not the vehicle), explained in a STATUSTEXT."""
-        self._emit(messages.warning(text))
+        """A rejection by the endpoint (not the vehicle), explained in a STATUSTEXT where the
+        personality sends them."""
+        if self.vehicle.rules.sends_statustext:
+            self._emit(messages.warning(text))
         return Outcome(result, text)
 
     def _ack(self, msg: Any, command: int, outcome: Outcome) -> None:
         if self.faults.withholds_ack(command):
             self.counters.acks_withheld += 1
             return
-        self._emit(mavlink.MAVLink_command_ack_message(
+        self._answer(mavlink.MAVLink_command_ack_message(
             command, int(outcome.result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
 
     def _on_command(self, msg: Any, now_s: float) -> None:
@@ -313,7 +336,7 @@ class Endpoint:
             if interval_us < 0:
                 interval_s = 0.0  # -1: off
             elif interval_us == 0:
-                interval_s = DEFAULT_INTERVALS_S.get(msg_id, 0.0)  # 0: the default rate
+                interval_s = self.defaults_s.get(msg_id, 0.0)  # 0: the default rate
             else:
                 interval_s = interval_us / 1e6
             self.set_message_interval(msg_id, interval_s, now_s)
@@ -323,7 +346,7 @@ class Endpoint:
             current = self.streams.get(msg_id)
             interval_us = (int(current.interval_s * 1e6)
                            if current is not None and current.interval_s > 0 else -1)
-            self._emit(mavlink.MAVLink_message_interval_message(msg_id, interval_us))
+            self._answer(mavlink.MAVLink_message_interval_message(msg_id, interval_us))
             return Outcome(Result.ACCEPTED)
         if command == mavlink.MAV_CMD_GET_HOME_POSITION:
             return self._request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION, now_s)
@@ -339,10 +362,12 @@ class Endpoint:
             return self._refuse(Result.UNSUPPORTED, f"Request message: {msg_id} unsupported")
         msg = builder(self.vehicle, now_s, self.epoch_unix_s)
         if msg is None:
-            return self._refuse(Result.TEMPORARILY_REJECTED,
-                                f"Request message: {msg_id} not available now")
+            result = self.vehicle.rules.request_unavailable
+            if result is Result.ACCEPTED:
+                return Outcome(result)  # queued, and nothing to send (ArduPilot)
+            return self._refuse(result, f"Request message: {msg_id} not available now")
         # The ACK goes first in real autopilots only sometimes; clients accept either order.
-        self._emit(msg)
+        self._answer(msg)
         return Outcome(Result.ACCEPTED)
 
     def _on_set_mode(self, msg: Any, now_s: float) -> None:
@@ -368,7 +393,7 @@ class Endpoint:
             return
         # tc1 = 0 marks a request, so the answer never carries 0 (sim time 0 is boot).
         now_ns = max(1, int(now_s * 1e9))
-        self._emit(mavlink.MAVLink_timesync_message(now_ns, msg.ts1))
+        self._answer(mavlink.MAVLink_timesync_message(now_ns, msg.ts1))
 
     def _on_data_stream(self, msg: Any, now_s: float) -> None:
         if not self._for_us(msg):
@@ -395,7 +420,7 @@ class Endpoint:
         self.counters.ftp_naks += 1
         reply = FTP_HEADER.pack((seq + 1) & 0xFFFF, session, FTP_OP_NAK, 1, opcode, 0, 0, 0)
         reply += bytes([error])
-        self._emit(mavlink.MAVLink_file_transfer_protocol_message(
+        self._answer(mavlink.MAVLink_file_transfer_protocol_message(
             0, msg.get_srcSystem(), msg.get_srcComponent(),
             list(reply.ljust(FTP_PAYLOAD_LEN, b"\0"))))
 
@@ -423,7 +448,7 @@ class Endpoint:
         if not self._for_us(msg):
             return
         for name in self._param_names():
-            self._emit(self._param_value(name))
+            self._answer(self._param_value(name))
 
     def _on_param_request_read(self, msg: Any, now_s: float) -> None:
         """A read of an unknown name gets no answer (PX4 and ArduPilot alike); an index out
@@ -435,11 +460,11 @@ class Endpoint:
             if msg.param_index >= len(names):
                 self._param_info(self.vehicle.rules.unknown_param_index_text(msg.param_index))
                 return
-            self._emit(self._param_value(names[msg.param_index]))
+            self._answer(self._param_value(names[msg.param_index]))
             return
         name = _param_id(msg.param_id)
         if name in self.vehicle.params:
-            self._emit(self._param_value(name, by_name=True))
+            self._answer(self._param_value(name, by_name=True))
 
     def _on_param_set(self, msg: Any, now_s: float) -> None:
         """Set and answer with PARAM_VALUE. An unknown name changes nothing and gets no
@@ -455,7 +480,10 @@ class Endpoint:
         if not math.isfinite(value):
             return
         v.set_param(name, value)
-        self._emit(self._param_value(name, by_name=True))
+        # A changed parameter is announced on every link (PX4 twice: the set's answer and
+        # the change notification, as measured).
+        for _ in range(v.rules.param_set_echoes):
+            self._emit(self._param_value(name, by_name=True))
 
     # ------------------------------------------------------------------ missions
     def _mission_items(self, mission_type: int) -> list[Any]:
@@ -473,7 +501,7 @@ class Endpoint:
         if not self._for_us(msg):
             return
         count = len(self._mission_items(msg.mission_type))
-        self._emit(mavlink.MAVLink_mission_count_message(
+        self._answer(mavlink.MAVLink_mission_count_message(
             msg.get_srcSystem(), msg.get_srcComponent(), count, msg.mission_type))
 
     def _on_mission_request(self, msg: Any, now_s: float) -> None:
@@ -486,17 +514,17 @@ class Endpoint:
         it = items[msg.seq]
         src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
         if msg.get_type() == "MISSION_REQUEST":
-            self._emit(mavlink.MAVLink_mission_item_message(
+            self._answer(mavlink.MAVLink_mission_item_message(
                 src_sys, src_comp, msg.seq, it.frame, it.command, int(msg.seq == 0), 1,
                 it.param1, it.param2, it.param3, it.param4, it.x / 1e7, it.y / 1e7, it.z,
                 msg.mission_type))
         else:
-            self._emit(mavlink.MAVLink_mission_item_int_message(
+            self._answer(mavlink.MAVLink_mission_item_int_message(
                 src_sys, src_comp, msg.seq, it.frame, it.command, int(msg.seq == 0), 1,
                 it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, msg.mission_type))
 
     def _mission_ack(self, msg: Any, result: int, mission_type: int) -> None:
-        self._emit(mavlink.MAVLink_mission_ack_message(
+        self._answer(mavlink.MAVLink_mission_ack_message(
             msg.get_srcSystem(), msg.get_srcComponent(), result, mission_type))
 
     def _on_mission_count(self, msg: Any, now_s: float) -> None:
@@ -518,7 +546,7 @@ class Endpoint:
             self._upload = None
             self._mission_ack(msg, mavlink.MAV_MISSION_ACCEPTED, up.mission_type)
             return
-        self._emit(mavlink.MAVLink_mission_request_int_message(
+        self._answer(mavlink.MAVLink_mission_request_int_message(
             msg.get_srcSystem(), msg.get_srcComponent(), len(up.items), up.mission_type))
 
     def _on_mission_item(self, msg: Any, now_s: float) -> None:
@@ -573,7 +601,6 @@ _HANDLERS: dict[str, Callable[[Endpoint, Any, float], None]] = {
 __all__ = [
     "AUTOPILOT_COMPONENT",
     "DATA_STREAM_GROUPS",
-    "DEFAULT_INTERVALS_S",
     "Counters",
     "Endpoint",
     "Outgoing",

@@ -3,7 +3,8 @@
 Every telemetry builder is ``build(vehicle, now_s, epoch_unix_s) -> message | None``: the
 vehicle as it is (already advanced to ``now_s`` by the caller), the sim time to stamp (boot
 time = sim time 0), and the Unix time at which sim time 0 fell (for SYSTEM_TIME only). None
-means "not available now" (no global position without GPS, no target before the first).
+means "not available now" (no global position without GPS, nothing the start-up has not
+reached yet, no target before the first).
 ``BUILDERS`` maps message ids to them: what can be streamed and what REQUEST_MESSAGE offers.
 The messages are pymavlink's generated classes, to be packed by the caller's codec.
 """
@@ -16,7 +17,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sim_vehicle.model import Severity
+from companion.frames import PositionNed
+from sim_vehicle.model import Personality, Severity
 from sim_vehicle.vehicle import Vehicle
 
 Builder = Callable[[Vehicle, float, float], Any]
@@ -49,15 +51,9 @@ def warning(text: str) -> Any:
 
 
 def heartbeat(v: Vehicle, now_s: float, epoch_unix_s: float) -> Any:
-    base = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
-            | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED)
-    if v.armed:
-        base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    if v.rules.auto_mode(v.mode):
-        base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
-    status = mavlink.MAV_STATE_ACTIVE if v.armed else mavlink.MAV_STATE_STANDBY
     return mavlink.MAVLink_heartbeat_message(
-        mavlink.MAV_TYPE_QUADROTOR, v.rules.mav_autopilot, base, v.mode, status, 3)
+        mavlink.MAV_TYPE_QUADROTOR, v.rules.mav_autopilot, v.rules.base_mode(v), v.mode,
+        v.rules.system_status(v, now_s), 3)
 
 
 def battery_electrics(v: Vehicle) -> tuple[int, int]:
@@ -68,19 +64,27 @@ def battery_electrics(v: Vehicle) -> tuple[int, int]:
 
 
 def sys_status(v: Vehicle, now_s: float, epoch_unix_s: float) -> Any:
+    present = SENSORS_PRESENT
+    if v.rules.personality is Personality.PX4:
+        # Measured: PX4 sets the pre-arm bit in health only, ArduPilot in all three.
+        present &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
     health = SENSORS_PRESENT
-    if not v.gps_ok():
-        health &= ~(mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_PREARM_CHECK)
-    if v.battery_pct <= 10.0:
+    if not v.gps_ok(now_s):
+        health &= ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    if v.rules.arming_refusal(v, now_s) is not None:
         health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
     voltage_mv, current_ca = battery_electrics(v)
     return mavlink.MAVLink_sys_status_message(
-        SENSORS_PRESENT, SENSORS_PRESENT, health, 200, voltage_mv, current_ca,
+        present, SENSORS_PRESENT, health, 200, voltage_mv, current_ca,
         round(v.battery_pct), 0, 0, 0, 0, 0, 0)
 
 
 def global_position_int(v: Vehicle, now_s: float, epoch_unix_s: float) -> Any:
-    if not v.gps_ok():
+    if not v.origin_ok(now_s) and v.rules.position_before_origin:
+        # ArduPilot sends it whatever get_location answered: zeros before the EKF origin.
+        return mavlink.MAVLink_global_position_int_message(
+            time_boot_ms(now_s), 0, 0, 0, 0, 0, 0, 0, 0)
+    if not v.gps_ok(now_s) or not v.origin_ok(now_s):
         return None  # no global estimate without GPS
     geo = v.geodetic()
     s = v.state
@@ -93,6 +97,8 @@ def global_position_int(v: Vehicle, now_s: float, epoch_unix_s: float) -> Any:
 
 
 def local_position_ned(v: Vehicle, now_s: float, epoch_unix_s: float) -> Any:
+    if not v.local_position_ok(now_s):
+        return None  # the estimator has no position yet (start-up)
     s = v.state
     return mavlink.MAVLink_local_position_ned_message(
         time_boot_ms(now_s), s.north_m, s.east_m, s.down_m, s.vn_m_s, s.ve_m_s, s.vd_m_s)
@@ -109,6 +115,8 @@ def extended_sys_state(v: Vehicle, now_s: float, epoch_unix_s: float) -> Any:
 
 
 def home_position(v: Vehicle, now_s: float, epoch_unix_s: float) -> Any:
+    if not v.home_ok(now_s):
+        return None
     home = v.home_geodetic()
     n, e, d = v.home_ned
     return mavlink.MAVLink_home_position_message(
@@ -118,6 +126,8 @@ def home_position(v: Vehicle, now_s: float, epoch_unix_s: float) -> Any:
 
 
 def gps_global_origin(v: Vehicle, now_s: float, epoch_unix_s: float) -> Any:
+    if not v.origin_ok(now_s):
+        return None
     o = v.origin
     return mavlink.MAVLink_gps_global_origin_message(
         round(o.lat_deg * 1e7), round(o.lon_deg * 1e7),
@@ -126,7 +136,7 @@ def gps_global_origin(v: Vehicle, now_s: float, epoch_unix_s: float) -> Any:
 
 def gps_raw_int(v: Vehicle, now_s: float, epoch_unix_s: float) -> Any:
     now_us = int(now_s * 1e6)
-    if not v.gps_ok():
+    if not v.gps_ok(now_s):
         return mavlink.MAVLink_gps_raw_int_message(
             now_us, mavlink.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535, 65535, 65535, 0)
     geo = v.geodetic()
@@ -153,18 +163,59 @@ def system_time(v: Vehicle, now_s: float, epoch_unix_s: float) -> Any:
     return mavlink.MAVLink_system_time_message(unix_us, time_boot_ms(now_s))
 
 
+def _z(x: float) -> float:
+    return 0.0 if math.isnan(x) else x
+
+
+# Velocity, acceleration, yaw and yaw rate ignored: a position target.
+POSITION_ONLY_TYPE_MASK = 3576
+
+
 def position_target_local_ned(v: Vehicle, now_s: float, epoch_unix_s: float) -> Any:
+    """The position target being flown. PX4: its trajectory setpoint, always (a hold point
+    too), every field filled (type_mask 0); ArduPilot: in GUIDED only, the target as sent, or
+    before one the stopping point its Pos sub-mode holds (position only)."""
     sp = v.setpoint
-    if sp is None:
+    s = v.state
+    if v.rules.echoes_trajectory:
+        if not v.local_position_ok(now_s):
+            return None
+        n, e, d = v.controller_target()
+        yaw = sp.yaw_rad if sp is not None and not math.isnan(sp.yaw_rad) else s.yaw_rad
+        return mavlink.MAVLink_position_target_local_ned_message(
+            time_boot_ms(now_s), mavlink.MAV_FRAME_LOCAL_NED, 0, n, e, d, s.vn_m_s, s.ve_m_s,
+            s.vd_m_s, 0.0, 0.0, 0.0, yaw, 0.0)
+    if not v.rules.in_guided(v):
         return None
-
-    def z(x: float) -> float:
-        return 0.0 if math.isnan(x) else x
-
+    if sp is None:
+        n, e, d = v.controller_target()
+        return mavlink.MAVLink_position_target_local_ned_message(
+            time_boot_ms(now_s), mavlink.MAV_FRAME_LOCAL_NED, POSITION_ONLY_TYPE_MASK, n, e, d,
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    mask = v.rules.echoed_type_mask(sp.type_mask)
     return mavlink.MAVLink_position_target_local_ned_message(
-        time_boot_ms(now_s), mavlink.MAV_FRAME_LOCAL_NED, sp.type_mask, z(sp.north_m),
-        z(sp.east_m), z(sp.down_m), z(sp.vn_m_s), z(sp.ve_m_s), z(sp.vd_m_s), 0.0, 0.0, 0.0,
-        z(sp.yaw_rad), z(sp.yaw_rate_rad_s))
+        time_boot_ms(now_s), mavlink.MAV_FRAME_LOCAL_NED, mask, _z(sp.north_m),
+        _z(sp.east_m), _z(sp.down_m), _z(sp.vn_m_s), _z(sp.ve_m_s), _z(sp.vd_m_s), 0.0, 0.0,
+        0.0, _z(sp.yaw_rad), _z(sp.yaw_rate_rad_s))
+
+
+# ArduPilot's POSITION_TARGET_GLOBAL_INT of a position target: position only (as measured:
+# 65016, the velocity, acceleration and yaw bits and the upper reserved ones set).
+GLOBAL_TARGET_TYPE_MASK = 65016
+
+
+def position_target_global_int(v: Vehicle, now_s: float, epoch_unix_s: float) -> Any:
+    sp = v.setpoint
+    if not v.rules.echoes_global_target or not v.rules.in_guided(v) or not v.origin_ok(now_s):
+        return None
+    if sp is not None and not sp.has_position:
+        return None  # a velocity target has no point to show
+    n, e, d = v.controller_target()
+    geo = v.frame.to_geo(PositionNed(n, e, d))
+    return mavlink.MAVLink_position_target_global_int_message(
+        time_boot_ms(now_s), mavlink.MAV_FRAME_GLOBAL, GLOBAL_TARGET_TYPE_MASK,
+        round(geo.lat_deg * 1e7), round(geo.lon_deg * 1e7), geo.alt_amsl_m, 0.0, 0.0, 0.0,
+        0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 def vfr_hud(v: Vehicle, now_s: float, epoch_unix_s: float) -> Any:
@@ -195,6 +246,7 @@ BUILDERS: dict[int, Builder] = {
     mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: battery_status,
     mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: system_time,
     mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: position_target_local_ned,
+    mavlink.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT: position_target_global_int,
     mavlink.MAVLINK_MSG_ID_VFR_HUD: vfr_hud,
     mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: autopilot_version,
 }

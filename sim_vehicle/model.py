@@ -57,6 +57,9 @@ class Guidance(StrEnum):
     LAND = "land"
     RTL = "rtl"
     TRACK = "track"  # following external setpoints (OFFBOARD / GUIDED)
+    # A pilot mode with no pilot: no RC, so no stick input, and the vehicle sinks to the
+    # ground holding its horizontal position (each personality says how fast).
+    SINK = "sink"
 
 
 class ParamType(IntEnum):
@@ -94,6 +97,16 @@ class Outcome:
 
     result: Result
     text: str | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Refusal:
+    """Why a personality refuses a command: the MAV_RESULT and the STATUSTEXTs it sends
+    (none: a silent refusal; ``reason`` still says why, for logs and tests)."""
+
+    result: Result
+    reason: str
+    texts: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True, slots=True)

@@ -24,12 +24,12 @@ A host stall longer than 0.1 s pauses sim time instead of skipping it (see ``Sim
 Stream intervals, fault periods and delays are sim time.
 
 Shape: per vehicle, one ``endpoint.Endpoint`` (the protocols), one ``codec.VehicleCodec``
-(framing, sequence numbers and signing: signing lives at the codec), its peers, and one
-timer re-armed from ``Endpoint.next_deadline_s()`` (the next stream due, or the next physics
-step ``step_s``); decoded input goes to ``Endpoint.receive`` and what comes out is packed,
-passed through the shared ``faults.FaultModel`` (per frame out, per datagram in; one seeded
-generator) and routed. The timers are one heap served by one task (``_run``), which also
-calls the step hooks every ``step_s`` after polling every endpoint.
+(framing, sequence numbers and signing: signing lives at the codec), its peers, and one timer
+re-armed from ``Endpoint.next_deadline_s()`` (the next stream due, or the next physics step
+``step_s``); decoded input goes to ``Endpoint.receive`` with its peer, and what comes out is
+packed, passed through the shared ``faults.FaultModel`` (per frame out, per datagram in; one
+seeded generator) and routed. The timers are one heap served by one task (``_run``), which
+also calls the step hooks every ``step_s`` after polling every endpoint.
 Closing the server ends every TCP connection with EOF after what was already sent, and
 waits for them.
 """
@@ -407,12 +407,14 @@ class MockVehicleServer:
             peer = self._udp_peer(slot, addr)
             slot.peers[addr] = peer
         peer.last_heard_wall_s = time.monotonic()
-        self._receive(slot, msgs)
+        self._receive(slot, msgs, addr)
 
-    def _receive(self, slot: _Slot, msgs: list[Any]) -> None:
+    def _receive(self, slot: _Slot, msgs: list[Any], peer: Hashable) -> None:
+        """Messages from one peer: the endpoint's answers go where it says (to that peer,
+        or to every peer)."""
         for msg in msgs:
             now_s = self.clock.now_s()
-            self._send(slot, slot.endpoint.receive(msg, now_s), now_s)
+            self._send(slot, slot.endpoint.receive(msg, now_s, peer), now_s)
         self._rearm(slot)
 
     def _tcp_accept(self, slot: _Slot, reader: asyncio.StreamReader,
@@ -450,7 +452,7 @@ class MockVehicleServer:
                 if self._fault_model.silent(self.clock.now_s()):
                     counters.dropped_in += 1
                     continue
-                self._receive(slot, parser.feed(data))
+                self._receive(slot, parser.feed(data), key)
         except (ConnectionError, OSError):
             pass
         finally:

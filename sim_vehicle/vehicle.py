@@ -12,10 +12,20 @@ setpoint stream, battery, fence, GPS outages) and one ``rules`` object
 (``sim_vehicle.rules.Px4Rules`` or ``ArduPilotRules``) that answers every question whose
 answer depends on the firmware; the rules' module docstring says what each personality does.
 
+Start-up: a vehicle boots cold (``sim_vehicle.startup``): no GPS, no origin, no position
+and no arming until its personality's milestones, with the real timing by default;
+``startup_s`` squeezes or stretches the whole start-up (0: ready at boot, for tests that are
+not about it).
+
 Both: battery drain while armed, land at 0 %; a cylinder fence (PX4 GF_*, ArduPilot FENCE_*)
 whose breach triggers the configured action; GPS outages (``gps_outages``: (start_s,
 duration_s) windows with no global position: arming denied, position targets rejected, the
 airborne vehicle lands).
+
+Dynamics: the horizontal approach is a sqrt controller (``position_gain_1_s``, the
+personality's horizontal acceleration); vertically each personality gives its controller's
+speeds, accelerations and gain for what the vehicle does (``rules.vertical_control``), and
+``VehicleLimits`` (the mission's airframe) caps them all.
 """
 
 from __future__ import annotations
@@ -37,6 +47,7 @@ from sim_vehicle.model import (
     Outcome,
     ParamType,
     Personality,
+    Refusal,
     Result,
     Setpoint,
     Severity,
@@ -53,10 +64,10 @@ from sim_vehicle.rules import (
     px4_mode,
     rules_for,
 )
+from sim_vehicle.startup import PREARM_REPORT_PERIOD_S, StartupTimeline
 
 GRAVITY_M_S2 = 9.80665
 
-OFFBOARD_STREAM_MIN_S = 1.0
 LANDED_ALT_M = 0.05
 INTEGRATION_STEP_S = 0.01
 
@@ -75,6 +86,12 @@ def _limit_norm(x: float, y: float, limit: float) -> tuple[float, float]:
 def _approach_speed(distance_m: float, gain: float, accel: float) -> float:
     """Speed towards a target that can still stop in time (sqrt controller near far)."""
     return min(gain * distance_m, math.sqrt(2.0 * 0.5 * accel * distance_m))
+
+
+def _vertical_approach_speed(distance_m: float, gain: float, accel: float) -> float:
+    """The vertical sqrt controller (PX4's and ArduPilot's position controllers alike):
+    proportional near the target, braking at ``accel`` further out."""
+    return min(gain * distance_m, math.sqrt(2.0 * accel * distance_m))
 
 
 def _wrap_pi(angle_rad: float) -> float:
@@ -106,9 +123,14 @@ class Vehicle:
         params: dict[str, float] | None = None,
         gps_outages: Sequence[tuple[float, float]] = (),
         battery_pct: float = 100.0,
+        startup_s: float | None = None,
     ) -> None:
+        """``startup_s``: seconds from boot until armable (None: the personality's real
+        start-up; 0: ready at boot and silent about it)."""
         self.personality = personality
         self.rules: AutopilotRules = rules_for(personality)
+        real = self.rules.startup
+        self.startup: StartupTimeline = real if startup_s is None else real.scaled(startup_s)
         self.system_id = system_id
         self.limits = limits
         self.origin = origin
@@ -131,15 +153,27 @@ class Vehicle:
         self.hold_ned: tuple[float, float, float] = self.home_ned
         self.takeoff_alt_m = 0.0
         self.spool_until_s = 0.0  # ArduPilot: the motors spool up until then
+        self.armed_s: float | None = None  # when it was last armed
+        self.took_off = False  # airborne since it was last armed
+        self.takeoff_ramp_s: float | None = None  # PX4: the climb-limit ramp began
+        self.climb_wanted = False  # the controller asked to go up at the last step
+        self.failsafe_active = False  # until a commanded mode change or the disarm
+        self.mode_after_disarm = self.mode  # PX4: the user intention restored after a disarm
         self._rtl_phase = "climb"
         self._now_s = 0.0
         self.landed_since_s: float | None = 0.0
-        self._sp_stream_start_s: float | None = None
+        self._touchdown_s: float | None = None  # on the ground, the land detector not done
         self.setpoint_last_s: float | None = None
         self._fence_breached = False
         self._battery_warned = False
-        self._gps_was_ok = True
+        self._in_outage = self.in_gps_outage(0.0)
         self._texts: list[StatusText] = []
+        self._next_startup_text = 0
+        self._origin_was_set = self.origin_ok(0.0)
+        self._next_prearm_report_s = self.startup.prearm_report_s
+        # News for the MAVLink side: a mode change, the origin just set (see take_news).
+        self._mode_news = False
+        self._origin_news = False
         self.mission_counts: dict[int, int] = {0: 0, 1: 0, 2: 0}
         # Events the world or tests may want to see, with their sim time.
         self.events: list[tuple[float, str]] = []
@@ -160,9 +194,35 @@ class Vehicle:
         """Height above home."""
         return -self.state.down_m
 
-    def gps_ok(self, now_s: float | None = None) -> bool:
+    def in_gps_outage(self, now_s: float | None = None) -> bool:
         t = self._now_s if now_s is None else now_s
-        return not any(start <= t < start + dur for start, dur in self.gps_outages)
+        return any(start <= t < start + dur for start, dur in self.gps_outages)
+
+    def gps_ok(self, now_s: float | None = None) -> bool:
+        """A GPS fix: found at start-up and not in an outage."""
+        t = self._now_s if now_s is None else now_s
+        return t >= self.startup.gps_s and not self.in_gps_outage(t)
+
+    def origin_ok(self, now_s: float | None = None) -> bool:
+        """The EKF origin is set (GPS_GLOBAL_ORIGIN exists)."""
+        return (self._now_s if now_s is None else now_s) >= self.startup.origin_s
+
+    def home_ok(self, now_s: float | None = None) -> bool:
+        """Home is set (HOME_POSITION exists)."""
+        return (self._now_s if now_s is None else now_s) >= self.startup.home_s
+
+    def local_position_ok(self, now_s: float | None = None) -> bool:
+        """The estimator has a position (LOCAL_POSITION_NED is sent)."""
+        return (self._now_s if now_s is None else now_s) >= self.startup.position_s
+
+    def position_ok(self, now_s: float | None = None) -> bool:
+        """A global position estimate: the estimator's position and a GPS fix."""
+        t = self._now_s if now_s is None else now_s
+        return self.local_position_ok(t) and self.gps_ok(t)
+
+    def started(self, now_s: float | None = None) -> bool:
+        """The start-up is over: the pre-arm checks of the start-up pass."""
+        return (self._now_s if now_s is None else now_s) >= self.startup.armable_s
 
     def geodetic(self) -> GeoPoint:
         s = self.state
@@ -187,19 +247,49 @@ class Vehicle:
         return bool(self._texts)
 
     def offboard_stream_ok(self, now_s: float) -> bool:
-        """True while setpoints have streamed, none older than COM_OF_LOSS_T, for over 1 s."""
-        if self.setpoint_last_s is None or self._sp_stream_start_s is None:
+        """True while the last setpoint is no older than COM_OF_LOSS_T and the estimator has
+        a position (PX4's offboardCheck.cpp: one recent setpoint is a signal)."""
+        if self.setpoint_last_s is None or not self.local_position_ok(now_s):
             return False
-        fresh = now_s - self.setpoint_last_s <= self.rules.setpoint_gap_s(self.params)
-        return fresh and (now_s - self._sp_stream_start_s) > OFFBOARD_STREAM_MIN_S
+        return now_s - self.setpoint_last_s <= self.rules.setpoint_gap_s(self.params)
+
+    def controller_target(self) -> tuple[float, float, float]:
+        """The position the controller flies to now (NaN axes of a target: where it is)."""
+        s = self.state
+        sp = self.setpoint
+        if self.guidance is Guidance.TRACK and sp is not None:
+            return (s.north_m if math.isnan(sp.north_m) else sp.north_m,
+                    s.east_m if math.isnan(sp.east_m) else sp.east_m,
+                    s.down_m if math.isnan(sp.down_m) else sp.down_m)
+        if self.guidance is Guidance.TAKEOFF:
+            return (self.hold_ned[0], self.hold_ned[1], -self.takeoff_alt_m)
+        return self.hold_ned
+
+    def take_news(self) -> tuple[bool, bool]:
+        """(the mode changed, the origin was just set) since the last call."""
+        news = (self._mode_news, self._origin_news)
+        self._mode_news = self._origin_news = False
+        return news
 
     # ----------------------------------------------------------------- for the rules
     def say(self, severity: Severity, text: str) -> None:
-        self._texts.append(StatusText(severity, text[:50]))
+        """A STATUSTEXT, if the personality sends any (PX4 reports through events)."""
+        if self.rules.sends_statustext:
+            self._texts.append(StatusText(severity, text[:50]))
 
     def reject(self, text: str, result: Result = Result.DENIED) -> Outcome:
         self.say(Severity.CRITICAL, text)
         return Outcome(result, text)
+
+    def refuse(self, refusal: Refusal) -> Outcome:
+        """Answer with a personality's refusal: its result, its texts (maybe none)."""
+        for text in refusal.texts:
+            self.say(Severity.CRITICAL, text)
+        return Outcome(refusal.result, refusal.reason)
+
+    def mode_changed(self) -> None:
+        """For the rules: the mode changed outside ``enter`` (PX4's restore after a disarm)."""
+        self._mode_news = True
 
     def event(self, now_s: float, name: str) -> None:
         self.events.append((now_s, name))
@@ -213,6 +303,8 @@ class Vehicle:
 
     def enter(self, mode: int, now_s: float) -> None:
         """Switch mode and the guidance it implies."""
+        if int(mode) != self.mode:
+            self._mode_news = True
         self.mode = int(mode)
         guidance = self.rules.guidance_for(mode, has_setpoint=self.setpoint is not None)
         # On the ground only a takeoff or external setpoints move it.
@@ -227,23 +319,36 @@ class Vehicle:
             self.landed_state = LandedState.IN_AIR
         self._rtl_phase = "climb"
         self.guidance = guidance
+        self.rules.on_enter(self, self.mode)
         self.event(now_s, f"mode {self.mode_name()}")
 
     def failsafe(self, now_s: float, action: str, why: str) -> None:
         self.say(Severity.CRITICAL, f"Failsafe: {why}, {action}")
         self.event(now_s, f"failsafe {why} {action}")
+        self.failsafe_active = True
         self.enter(self.rules.failsafe_mode(action), now_s)
+
+    def start_takeoff(self, now_s: float) -> None:
+        """A takeoff from where it stands, to ``takeoff_alt_m`` (PX4's AUTO.TAKEOFF)."""
+        self.guidance = Guidance.TAKEOFF
+        self.landed_state = LandedState.TAKEOFF
+        self.landed_since_s = None
+        self.hold_here()
+        self.event(now_s, "takeoff")
 
     def disarm_now(self, now_s: float, why: str) -> None:
         self.armed = False
         self.guidance = Guidance.IDLE
+        self.failsafe_active = False
         if not self.rules.disarm_keeps_setpoint:
             self.setpoint = None
         s = self.state
         self.state = replace(s, vn_m_s=0.0, ve_m_s=0.0, vd_m_s=0.0, an_m_s2=0.0, ae_m_s2=0.0)
         self.landed_state = LandedState.ON_GROUND
+        self._touchdown_s = None
         self.say(Severity.INFO, self.rules.disarmed_text(why))
         self.event(now_s, f"disarmed {why}")
+        self.rules.on_disarmed(self, now_s)
 
     # ----------------------------------------------------------------- params
     def set_param(self, name: str, value: float) -> bool:
@@ -259,16 +364,20 @@ class Vehicle:
         if self.armed:
             return Outcome(Result.ACCEPTED)
         if not force:
-            why = self.rules.arming_refusal(self, now_s)
-            if why is not None:
-                return self.reject(why)
+            refusal = self.rules.arming_refusal(self, now_s)
+            if refusal is not None:
+                return self.refuse(refusal)
         self.armed = True
+        self.armed_s = now_s
+        self.took_off = False
+        self.takeoff_ramp_s = None
         self.landed_since_s = now_s
         self.home_ned = (self.state.north_m, self.state.east_m, 0.0)
         self.hold_here()
         self.say(Severity.INFO, self.rules.armed_text)
         self.event(now_s, "armed")
         self.enter(self.mode, now_s)
+        self.rules.on_armed(self, now_s)
         return Outcome(Result.ACCEPTED)
 
     def disarm(
@@ -287,6 +396,7 @@ class Vehicle:
         answer = self.rules.screen_mode(self, mode, now_s)
         if answer is not None:
             return answer
+        self.failsafe_active = False  # a commanded mode ends the failsafe's
         if mode != self.mode or self.guidance is Guidance.IDLE:
             if self.rules.clears_setpoint_on_entry(mode, self.mode):
                 self.setpoint = None
@@ -296,23 +406,23 @@ class Vehicle:
     def takeoff(self, altitude_param: float, now_s: float) -> Outcome:
         """NAV_TAKEOFF. PX4: param7 AMSL (NaN: MIS_TAKEOFF_ALT); ArduPilot: param7 above home."""
         self.advance(now_s)
-        if not self.gps_ok(now_s):
-            return self.reject("Takeoff denied: no global position")
         return self.rules.takeoff(self, altitude_param, now_s)
 
     def land(self, now_s: float) -> Outcome:
         self.advance(now_s)
         if not self.armed:
             return self.reject(self.rules.land_disarmed_text)
+        self.failsafe_active = False
         self.enter(self.rules.land_mode, now_s)
         return Outcome(Result.ACCEPTED)
 
     def return_to_launch(self, now_s: float) -> Outcome:
         self.advance(now_s)
-        if not self.gps_ok(now_s):
+        if not self.position_ok(now_s):
             return self.reject("Return denied: no global position")
         if not self.armed:
             return self.reject("Return denied: disarmed")
+        self.failsafe_active = False
         self.enter(self.rules.rtl_mode, now_s)
         return Outcome(Result.ACCEPTED)
 
@@ -331,7 +441,7 @@ class Vehicle:
         self.advance(now_s)
         if frame not in SETPOINT_FRAMES:
             return False
-        if not self.gps_ok(now_s):
+        if self.in_gps_outage(now_s):
             return False
         resolved = self.rules.resolve_target(self, frame, type_mask, xyz, vxyz)
         if resolved is None:
@@ -342,9 +452,6 @@ class Vehicle:
         yaw = math.nan if type_mask & MASK_YAW else yaw_rad
         yaw_rate = math.nan if type_mask & MASK_YAW_RATE else yaw_rate_rad_s
         self.setpoint = Setpoint(px, py, pz, vx, vy, vz, yaw, yaw_rate, type_mask, frame, now_s)
-        gap_s = self.rules.setpoint_gap_s(self.params)
-        if self.setpoint_last_s is None or now_s - self.setpoint_last_s > gap_s:
-            self._sp_stream_start_s = now_s
         self.setpoint_last_s = now_s
         self.rules.on_new_target(self, now_s)
         return True
@@ -361,21 +468,47 @@ class Vehicle:
             self._integrate(dt)
 
     def _supervise(self, now_s: float) -> None:
-        gps = self.gps_ok(now_s)
-        if gps != self._gps_was_ok:
-            self._gps_was_ok = gps
-            self.say(Severity.CRITICAL if not gps else Severity.INFO,
-                     "GPS lost" if not gps else "GPS regained")
-            self.event(now_s, "gps lost" if not gps else "gps regained")
-            if not gps and self.armed and self.in_air() and self.guidance is not Guidance.LAND:
+        self._startup_step(now_s)
+        outage = self.in_gps_outage(now_s)
+        if outage != self._in_outage:
+            self._in_outage = outage
+            self.say(Severity.CRITICAL if outage else Severity.INFO,
+                     "GPS lost" if outage else "GPS regained")
+            self.event(now_s, "gps lost" if outage else "gps regained")
+            if outage and self.armed and self.in_air() and self.guidance is not Guidance.LAND:
                 self.failsafe(now_s, "land", "no global position")
         if not self.armed:
+            self._prearm_report(now_s)
             return
         if self.rules.supervise(self, now_s):
             return
         self._check_fence(now_s)
         self._check_battery(now_s)
         self._check_landed(now_s)
+
+    def _startup_step(self, now_s: float) -> None:
+        """What the start-up says at ``now_s``, and the origin's news once it is set."""
+        texts = self.startup.texts
+        while self._next_startup_text < len(texts) and texts[self._next_startup_text].at_s <= now_s:
+            t = texts[self._next_startup_text]
+            self._next_startup_text += 1
+            elevation = f"{self.home_geodetic().alt_amsl_m:.0f}"
+            self.say(t.severity, t.text.replace("{field_elevation_m}", elevation))
+        if not self._origin_was_set and self.origin_ok(now_s):
+            self._origin_was_set = True
+            self._origin_news = True
+            self.event(now_s, "origin set")
+
+    def _prearm_report(self, now_s: float) -> None:
+        """ArduPilot: the failing pre-arm checks again, every PREARM_REPORT_PERIOD_S."""
+        due = self._next_prearm_report_s
+        if due is None or now_s < due:
+            return
+        self._next_prearm_report_s = due + PREARM_REPORT_PERIOD_S
+        refusal = self.rules.arming_refusal(self, now_s)
+        if refusal is not None:
+            for text in self.rules.prearm_report(refusal):
+                self.say(Severity.CRITICAL, text)
 
     def _check_fence(self, now_s: float) -> None:
         enabled, radius, height, action = self.rules.fence(self.params)
@@ -404,18 +537,31 @@ class Vehicle:
     def _check_landed(self, now_s: float) -> None:
         on_ground = -self.state.down_m <= LANDED_ALT_M and self.state.vd_m_s >= -0.05
         if self.landed_state is LandedState.TAKEOFF:
+            self.took_off = True
             return
         touched_down = self.in_air() and on_ground and (
-            self.guidance in (Guidance.LAND, Guidance.RTL)
+            self.guidance in (Guidance.LAND, Guidance.RTL, Guidance.SINK)
             or (self.state.vd_m_s >= 0.0 and self._descending_cmd())
         )
-        if touched_down:
+        if not touched_down:
+            self._touchdown_s = None
+        elif self._touchdown_s is None:
+            self._touchdown_s = now_s
+            self.event(now_s, "touchdown")
+        if self._touchdown_s is not None and now_s - self._touchdown_s >= self.rules.land_detect_s:
+            # The land detector has seen it long enough.
             self.landed_state = LandedState.ON_GROUND
             self.landed_since_s = now_s
+            self._touchdown_s = None
             self.event(now_s, "landed")
         elif not self.in_air() and not on_ground:
             self.landed_state = LandedState.IN_AIR
             self.landed_since_s = None
+            self.took_off = True
+        if self.in_air():
+            landing = self.guidance is Guidance.LAND or (
+                self.guidance is Guidance.RTL and self._rtl_phase == "land")
+            self.landed_state = LandedState.LANDING if landing else LandedState.IN_AIR
         if self.landed_state is LandedState.ON_GROUND and self.landed_since_s is not None:
             after_landing, delay = self.rules.landed_disarm(self)
             # The rules say whether a climb setpoint keeps a landed vehicle armed.
@@ -458,7 +604,10 @@ class Vehicle:
             target = (self.hold_ned[0], self.hold_ned[1], -self.takeoff_alt_m)
         elif g is Guidance.LAND:
             target = (self.hold_ned[0], self.hold_ned[1], s.down_m)
-            vd_override = min(self.rules.land_speed_m_s(self.params), lim.max_descent_m_s)
+            vd_override = self.rules.land_speed_m_s(self.params, -s.down_m)
+        elif g is Guidance.SINK:
+            target = (self.hold_ned[0], self.hold_ned[1], s.down_m)
+            vd_override = self.rules.sink_speed_m_s(self)
         elif g is Guidance.RTL:
             rtl_alt = self.rules.rtl_altitude_m(self.params)
             hn, he, _ = self.home_ned
@@ -492,17 +641,22 @@ class Vehicle:
         assert target is not None
         en, ee, ed = target[0] - s.north_m, target[1] - s.east_m, target[2] - s.down_m
         dist_h = math.hypot(en, ee)
-        speed_h = _approach_speed(dist_h, lim.position_gain_1_s, lim.max_accel_h_m_s2)
+        accel_h = min(lim.max_accel_h_m_s2, self.rules.horizontal_accel_m_s2(self.params))
+        speed_h = _approach_speed(dist_h, lim.position_gain_1_s, accel_h)
         vn = en / dist_h * speed_h if dist_h > 1e-9 else 0.0
         ve = ee / dist_h * speed_h if dist_h > 1e-9 else 0.0
         vn, ve = _limit_norm(vn + ff[0], ve + ff[1], lim.max_speed_h_m_s)
+        vc = self.rules.vertical_control(self, self._now_s)
         if vd_override is not None:
             vd = vd_override
         else:
+            brake = vc.accel_down_m_s2 if ed < 0.0 else vc.accel_up_m_s2
             vd = math.copysign(
-                _approach_speed(abs(ed), lim.position_gain_1_s, lim.max_accel_v_m_s2), ed
-            ) + ff[2]
-        vd = min(max(vd, -lim.max_climb_m_s), lim.max_descent_m_s)
+                _vertical_approach_speed(abs(ed), vc.gain_1_s, min(brake, lim.max_accel_v_m_s2)),
+                ed) + ff[2]
+        self.climb_wanted = vd < -0.1
+        vd = min(max(vd, -min(lim.max_climb_m_s, vc.up_m_s)),
+                 min(lim.max_descent_m_s, vc.down_m_s))
         yaw_rate = 0.0
         if not math.isnan(yaw_target):
             yaw_rate = max(-lim.max_yaw_rate_rad_s,
@@ -526,7 +680,12 @@ class Vehicle:
         vn_cmd, ve_cmd, vd_cmd, yaw_rate = self._desired_velocity()
         an, ae = _limit_norm((vn_cmd - s.vn_m_s) / dt, (ve_cmd - s.ve_m_s) / dt,
                              lim.max_accel_h_m_s2)
-        ad = max(-lim.max_accel_v_m_s2, min(lim.max_accel_v_m_s2, (vd_cmd - s.vd_m_s) / dt))
+        vc = self.rules.vertical_control(self, self._now_s)
+        # Accelerating upwards (vd falling) is limited by the up acceleration, downwards by
+        # the down one.
+        up_m_s2 = min(lim.max_accel_v_m_s2, vc.accel_up_m_s2)
+        down_m_s2 = min(lim.max_accel_v_m_s2, vc.accel_down_m_s2)
+        ad = max(-up_m_s2, min(down_m_s2, (vd_cmd - s.vd_m_s) / dt))
         vn, ve, vd = s.vn_m_s + an * dt, s.ve_m_s + ae * dt, s.vd_m_s + ad * dt
         north = s.north_m + vn * dt
         east = s.east_m + ve * dt

@@ -70,7 +70,7 @@ def _mock_process(conn: Any, speed: float) -> None:
     from sim_vehicle.vehicle import Personality, Vehicle
 
     async def main() -> None:
-        vehicle = Vehicle(Personality.PX4, system_id=1)
+        vehicle = Vehicle(Personality.PX4, startup_s=0.0, system_id=1)
         async with MockVehicleServer([vehicle], ports=0, speed=speed) as server:
             conn.send(server.client_url(0))
             loop = asyncio.get_running_loop()

@@ -150,7 +150,7 @@ async def _first_heartbeat_s() -> float:
     parser.robust_parsing = True
     try:
         t0 = time.perf_counter()
-        server = MockVehicleServer([Vehicle(Personality.PX4)], ports=0,
+        server = MockVehicleServer([Vehicle(Personality.PX4, startup_s=0.0)], ports=0,
                                    remote_ports=[sock.getsockname()[1]])
         await server.start()
         try:
@@ -185,7 +185,8 @@ def _sent(server: MockVehicleServer, count: int) -> int:
 
 
 async def _trial(decoder: _Decoder, count: int) -> Trial:
-    vehicles = [Vehicle(Personality.PX4, system_id=i % 255 + 1) for i in range(count)]
+    vehicles = [Vehicle(Personality.PX4, startup_s=0.0, system_id=i % 255 + 1)
+                for i in range(count)]
     server = MockVehicleServer(vehicles, ports=0, remote_ports=[decoder.port] * count)
     await server.start()
     loop = asyncio.get_running_loop()

@@ -23,7 +23,7 @@ def mock_server() -> MockServer:
     async def serve(personality: Personality = Personality.PX4,
                     **server_kw: Any) -> AsyncIterator[tuple[MockVehicleServer, Vehicle]]:
         params = PX4_TEST_PARAMS if personality is Personality.PX4 else None
-        vehicle = Vehicle(personality, system_id=1, params=params)
+        vehicle = Vehicle(personality, startup_s=0.0, system_id=1, params=params)
         async with MockVehicleServer([vehicle], ports=0, speed=SPEED, **server_kw) as server:
             yield server, vehicle
 

@@ -57,7 +57,7 @@ def _check_log(log_dir: Path, zone_north_m: float) -> list[dict]:
 ])
 async def test_full_flight(tmp_path: Path, personality: Personality, backend: str) -> None:
     mission = flight_mission(tmp_path)
-    vehicle = Vehicle(personality, system_id=1,
+    vehicle = Vehicle(personality, startup_s=0.0, system_id=1,
                       params=PX4_TEST_PARAMS if personality is Personality.PX4 else None)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
         companion = Companion(run_config(mission, server, tmp_path / "log", backend=backend))

@@ -40,7 +40,7 @@ async def test_goodson_four_drones_reach_the_front(tmp_path: Path) -> None:
     vehicles = []
     for d in mission.drones:
         home = base.frame.to_geo(PositionNed(d.start[0], d.start[1], 0.0))
-        vehicles.append(Vehicle(Personality.PX4, system_id=d.system_id, origin=home,
+        vehicles.append(Vehicle(Personality.PX4, startup_s=0.0, system_id=d.system_id, origin=home,
                                 params={"COM_OF_LOSS_T": 5.0}))  # see PX4_TEST_PARAMS
     mframe = base.frame
     async with MockVehicleServer(vehicles, ports=0, speed=SPEED) as server:

@@ -37,7 +37,7 @@ def _decisions(log_dir: Path) -> list[dict]:
 async def test_signed_link_flies(tmp_path: Path) -> None:
     key = bytes(range(32))
     mission = flight_mission(tmp_path, seed=3)
-    vehicle = Vehicle(Personality.PX4, system_id=1, params=PX4_TEST_PARAMS)
+    vehicle = Vehicle(Personality.PX4, startup_s=0.0, system_id=1, params=PX4_TEST_PARAMS)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED, signing_key=key) as server:
         companion = Companion(run_config(mission, server, tmp_path / "log", signing_key=key))
         code = await run_companion_with_sender(companion, server, mission, 40.0)
@@ -52,7 +52,7 @@ async def test_signed_link_flies(tmp_path: Path) -> None:
 async def test_a_wrong_signing_key_never_brings_the_vehicle_up(tmp_path: Path) -> None:
     """Vehicle and companion with different keys: each drops the other's frames, nothing arms."""
     mission = flight_mission(tmp_path, seed=3)
-    vehicle = Vehicle(Personality.PX4, system_id=1, params=PX4_TEST_PARAMS)
+    vehicle = Vehicle(Personality.PX4, startup_s=0.0, system_id=1, params=PX4_TEST_PARAMS)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED,
                                  signing_key=bytes(range(32))) as server:
         companion = Companion(run_config(mission, server, tmp_path / "log",

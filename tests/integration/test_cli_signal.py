@@ -38,7 +38,7 @@ def _mavlogdump(tlog: Path, types: str) -> str:
 async def test_sigterm_mid_flight_lands_with_an_intact_log(tmp_path: Path) -> None:
     mission = flight_mission(tmp_path, seed=3, fire_south_m=40.0)  # still flying at the signal
     log_dir = tmp_path / "log"
-    vehicle = Vehicle(Personality.PX4, system_id=1, params=PX4_TEST_PARAMS)
+    vehicle = Vehicle(Personality.PX4, startup_s=0.0, system_id=1, params=PX4_TEST_PARAMS)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
         proc = await asyncio.create_subprocess_exec(
             str(COMPANION), "run", mission.path, "--drone", "uav1",

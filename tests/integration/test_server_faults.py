@@ -31,7 +31,7 @@ async def _collect(client: RawClient, wall_s: float) -> list:
 async def test_loss_silence_and_unacked_command() -> None:
     faults = Faults(loss_p=0.3, silent_start_s=2.0, silent_duration_s=2.0,
                     unacked_commands=frozenset({ARM}))
-    vehicle = Vehicle(Personality.PX4)
+    vehicle = Vehicle(Personality.PX4, startup_s=0.0)
     async with MockVehicleServer([vehicle], ports=0, speed=4.0, faults=faults, seed=1) as server:
         client = RawClient(server.address(0))
         try:
@@ -54,7 +54,7 @@ async def test_loss_silence_and_unacked_command() -> None:
 @pytest.mark.asyncio
 async def test_signing_rejects_unsigned_and_wrongly_signed_commands() -> None:
     key = os.urandom(32)
-    vehicle = Vehicle(Personality.PX4)
+    vehicle = Vehicle(Personality.PX4, startup_s=0.0)
     async with MockVehicleServer([vehicle], ports=0, speed=4.0, signing_key=key) as server:
         client = RawClient(server.address(0))
         try:
@@ -82,7 +82,7 @@ async def test_signing_rejects_unsigned_and_wrongly_signed_commands() -> None:
 
 @pytest.mark.asyncio
 async def test_commands_for_another_system_are_ignored() -> None:
-    vehicle = Vehicle(Personality.PX4, system_id=3)
+    vehicle = Vehicle(Personality.PX4, startup_s=0.0, system_id=3)
     async with MockVehicleServer([vehicle], ports=0, speed=4.0) as server:
         client = RawClient(server.address(0))
         try:

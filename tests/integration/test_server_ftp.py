@@ -51,7 +51,8 @@ async def _replies(client: RawClient, wall_s: float) -> list[tuple[int, ...]]:
 
 @pytest.mark.asyncio
 async def test_every_ftp_request_gets_a_nak_with_the_right_header() -> None:
-    async with MockVehicleServer([Vehicle(Personality.PX4)], ports=0, speed=4.0) as server:
+    vehicles = [Vehicle(Personality.PX4, startup_s=0.0)]
+    async with MockVehicleServer(vehicles, ports=0, speed=4.0) as server:
         client = RawClient(server.address(0))
         try:
             _request(client, 7, OPEN_FILE_RO, b"@PARAM/param.pck", session=3)
@@ -83,7 +84,8 @@ async def test_every_ftp_request_gets_a_nak_with_the_right_header() -> None:
 
 @pytest.mark.asyncio
 async def test_mavsdk_ftp_fails_fast_instead_of_timing_out() -> None:
-    async with MockVehicleServer([Vehicle(Personality.PX4)], ports=0, speed=4.0) as server:
+    vehicles = [Vehicle(Personality.PX4, startup_s=0.0)]
+    async with MockVehicleServer(vehicles, ports=0, speed=4.0) as server:
         host, port = server.address(0)
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         async with Mavsdk(config) as mavsdk:

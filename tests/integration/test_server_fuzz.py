@@ -72,7 +72,7 @@ def _fuzz_frames(rng: np.random.Generator, count: int) -> list[bytes]:
 @pytest.mark.asyncio
 async def test_fuzz_does_not_crash_and_good_client_keeps_flying() -> None:
     rng = np.random.default_rng(5)
-    vehicle = Vehicle(Personality.PX4)
+    vehicle = Vehicle(Personality.PX4, startup_s=0.0)
     frames = _fuzz_frames(rng, FRAMES)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
         good = RawClient(server.address(0))

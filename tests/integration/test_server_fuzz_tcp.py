@@ -123,7 +123,7 @@ async def _fuzz(address: tuple[str, int], chunks: list[bytes], rng: np.random.Ge
 async def test_tcp_fuzz_never_crashes_and_good_client_keeps_heartbeats() -> None:
     rng = np.random.default_rng(11)
     chunks = _hostile_chunks(rng)
-    vehicle = Vehicle(Personality.ARDUPILOT, params={"DISARM_DELAY": 0})
+    vehicle = Vehicle(Personality.ARDUPILOT, startup_s=0.0, params={"DISARM_DELAY": 0})
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
         address = server.address(0)
         good = GoodTcpClient(*await asyncio.open_connection(*address), server)

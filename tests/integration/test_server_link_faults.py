@@ -87,7 +87,7 @@ class TimestampingClient:
 
 async def _record(faults: Faults, wall_s: float, seed: int = 3) -> tuple[
         TimestampingClient, MockVehicleServer]:
-    vehicle = Vehicle(Personality.PX4)
+    vehicle = Vehicle(Personality.PX4, startup_s=0.0)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED, faults=faults,
                                  seed=seed) as server:
         client = TimestampingClient(server)

@@ -38,7 +38,7 @@ async def _read_until(stream: asyncio.StreamReader, pattern: str, log: list[str]
 @pytest.mark.asyncio
 async def test_mavproxy_connects_lists_params_arms_and_reports_mode(tmp_path: Path) -> None:
     # DISARM_DELAY 0: no auto-disarm on the ground while the test looks.
-    vehicle = Vehicle(Personality.ARDUPILOT, system_id=1, params={"DISARM_DELAY": 0})
+    vehicle = Vehicle(Personality.ARDUPILOT, startup_s=0.0, system_id=1, params={"DISARM_DELAY": 0})
     async with MockVehicleServer([vehicle], ports=0, speed=4.0) as server:
         proc = await asyncio.create_subprocess_exec(
             # MAVProxy tries MAVLink FTP for parameters first (param_ftp on by default); the

@@ -31,7 +31,7 @@ async def _until(agen, predicate, timeout_s: float):
 
 @pytest.mark.asyncio
 async def test_mavsdk_arm_takeoff_offboard_land_disarm() -> None:
-    vehicle = Vehicle(Personality.PX4, system_id=1)
+    vehicle = Vehicle(Personality.PX4, startup_s=0.0, system_id=1)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
         host, port = server.address(0)
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)

@@ -41,6 +41,9 @@ def _fly(url: str) -> dict[str, object]:
         heartbeat = master.wait_heartbeat(timeout=5)
         assert heartbeat is not None
         assert heartbeat.autopilot == mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+        # ArduPilot streams nothing but HEARTBEAT until asked (as MAVProxy asks).
+        master.mav.request_data_stream_send(master.target_system, master.target_component,
+                                            mavutil.mavlink.MAV_DATA_STREAM_ALL, 10, 1)
 
         master.mav.command_long_send(master.target_system, master.target_component,
                                      mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 8)
@@ -69,7 +72,7 @@ def _fly(url: str) -> dict[str, object]:
 
 @pytest.mark.asyncio
 async def test_mavutil_guided_takeoff_and_position_target() -> None:
-    vehicle = Vehicle(Personality.ARDUPILOT, system_id=1)
+    vehicle = Vehicle(Personality.ARDUPILOT, startup_s=0.0, system_id=1)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
         result = await asyncio.wait_for(asyncio.to_thread(_fly, server.client_url(0)), 60)
     assert result["refused"] == mavutil.mavlink.MAV_RESULT_FAILED

@@ -1,4 +1,5 @@
-"""PX4 offboard loss over real UDP: setpoints stop, COM_OBL_RC_ACT runs after COM_OF_LOSS_T."""
+"""PX4 offboard loss over real UDP: setpoints stop, COM_OBL_RC_ACT runs after COM_OF_LOSS_T.
+(The default, 0 Position, with no RC to fly it: tests/wire/test_conformance.py, P20.)"""
 
 from __future__ import annotations
 
@@ -66,7 +67,8 @@ async def _wait(server: MockVehicleServer, predicate, timeout_s: float) -> None:
 @pytest.mark.parametrize(("action", "expected"), [(4, Px4Mode.AUTO_LAND), (5, Px4Mode.AUTO_LOITER),
                                                   (3, Px4Mode.AUTO_RTL)])
 async def test_offboard_loss_triggers_configured_action(action: int, expected: Px4Mode) -> None:
-    vehicle = Vehicle(Personality.PX4, params={"COM_OBL_RC_ACT": action, "COM_OF_LOSS_T": 1.0})
+    vehicle = Vehicle(Personality.PX4, startup_s=0.0,
+                      params={"COM_OBL_RC_ACT": action, "COM_OF_LOSS_T": 1.0})
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
         client = RawClient(server.address(0))
         try:
@@ -75,12 +77,16 @@ async def test_offboard_loss_triggers_configured_action(action: int, expected: P
             client.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, float("nan"))
             await _wait(server, lambda: vehicle.altitude_m > 2.0, 10.0)
 
-            # Too early: less than 1 s of setpoints.
-            client.setpoint(3.0, 0.0, -3.0)
+            # Armed, OFFBOARD is taken only when it can run: no setpoint yet, refused (and,
+            # PX4 reporting through events, without a STATUSTEXT).
+            client.drain()  # the telemetry so far (PX4's rates fill a socket in seconds)
             client.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0)
             await asyncio.sleep(0.1)
-            texts = [m.text for m in client.drain() if m.get_type() == "STATUSTEXT"]
-            assert "Offboard rejected: no setpoints" in texts
+            got = client.drain()
+            [ack] = [m for m in got if m.get_type() == "COMMAND_ACK"
+                     and m.command == mavlink.MAV_CMD_DO_SET_MODE]
+            assert ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+            assert not [m for m in got if m.get_type() == "STATUSTEXT"]
             assert vehicle.mode != Px4Mode.OFFBOARD
 
             start_s = server.now_s()
@@ -105,7 +111,7 @@ async def test_offboard_loss_triggers_configured_action(action: int, expected: P
 async def test_a_host_stall_pauses_sim_time_instead_of_failing_offboard() -> None:
     """The event loop blocked for 0.6 s wall (2.4 s of sim at speed 4, past COM_OF_LOSS_T)
     while the client streams from the same loop: the vehicle stays in OFFBOARD."""
-    vehicle = Vehicle(Personality.PX4, params={"COM_OF_LOSS_T": 1.0})
+    vehicle = Vehicle(Personality.PX4, startup_s=0.0, params={"COM_OF_LOSS_T": 1.0})
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
         client = RawClient(server.address(0))
         try:

@@ -199,7 +199,7 @@ def _for_client(msg: Any) -> bool:
 @pytest.mark.asyncio
 async def test_command_int_is_handled_like_command_long(personality: Personality) -> None:
     """DO_SET_MODE, NAV_TAKEOFF (altitude from z) and NAV_LAND as COMMAND_INT: acked, acted."""
-    vehicle = Vehicle(personality)
+    vehicle = Vehicle(personality, startup_s=0.0)
     px4 = _px4(vehicle)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server, \
             connect(server) as client:
@@ -234,7 +234,8 @@ async def test_command_int_is_handled_like_command_long(personality: Personality
 @pytest.mark.asyncio
 async def test_unknown_command_is_unsupported_as_long_and_as_int(
         personality: Personality) -> None:
-    async with MockVehicleServer([Vehicle(personality)], ports=0, speed=SPEED) as server, \
+    vehicles = [Vehicle(personality, startup_s=0.0)]
+    async with MockVehicleServer(vehicles, ports=0, speed=SPEED) as server, \
             connect(server) as client:
         start = client.mark()
         client.command_long(UNKNOWN_COMMAND, 1, 2, 3)
@@ -250,10 +251,12 @@ async def test_unknown_command_is_unsupported_as_long_and_as_int(
 
 @BOTH
 @pytest.mark.asyncio
-async def test_each_rejection_comes_with_a_statustext(personality: Personality) -> None:
+async def test_each_rejection_says_why_as_its_autopilot_does(personality: Personality) -> None:
     """SET_MESSAGE_INTERVAL denied, DO_SET_MODE / SET_MODE without the custom-mode flag and
-    REQUEST_MESSAGE of a message the mock lacks: each ACK has a STATUSTEXT saying why."""
-    async with MockVehicleServer([Vehicle(personality)], ports=0, speed=SPEED) as server, \
+    REQUEST_MESSAGE of a message the mock lacks: on ArduPilot each ACK has a STATUSTEXT saying
+    why; PX4 sends none (it reports through its events protocol)."""
+    vehicles = [Vehicle(personality, startup_s=0.0)]
+    async with MockVehicleServer(vehicles, ports=0, speed=SPEED) as server, \
             connect(server) as client:
         cases = [
             (lambda: client.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, NOT_STREAMED, 1e5),
@@ -275,7 +278,10 @@ async def test_each_rejection_comes_with_a_statustext(personality: Personality) 
             ack = await client.ack(command, since=start)
             assert ack.result == result, text
             texts = [_text(m) for m in client.seen("STATUSTEXT", since=start)]
-            assert text in texts
+            if personality is Personality.PX4:
+                assert texts == []
+            else:
+                assert text in texts
 
 
 # ---------------------------------------------------------------------- modes
@@ -287,7 +293,7 @@ async def test_set_mode_message_changes_the_mode_in_the_next_heartbeat(
     << 24, ArduPilot's the Copter mode number; base_mode says custom mode, and armed."""
     no_auto_disarm = {"COM_DISARM_PRFLT": 0} if personality is Personality.PX4 else {
         "DISARM_DELAY": 0}
-    vehicle = Vehicle(personality, params=no_auto_disarm)
+    vehicle = Vehicle(personality, startup_s=0.0, params=no_auto_disarm)
     if _px4(vehicle):
         first, second = px4_mode(3), px4_mode(4, 3)  # Position, then Hold (AUTO LOITER)
     else:
@@ -325,7 +331,7 @@ async def test_set_mode_message_changes_the_mode_in_the_next_heartbeat(
 async def test_body_ned_velocity_is_rotated_by_yaw_and_ignore_bits_hold() -> None:
     """PX4 facing east: a BODY_NED forward velocity flies east. Ignored fields carry values
     that would show if they were used (a position 100 m off, a yaw back to north)."""
-    vehicle = Vehicle(Personality.PX4)
+    vehicle = Vehicle(Personality.PX4, startup_s=0.0)
     east = math.pi / 2
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server, \
             connect(server) as client:
@@ -372,11 +378,13 @@ async def test_body_ned_velocity_is_rotated_by_yaw_and_ignore_bits_hold() -> Non
         assert s.yaw_rad == pytest.approx(east, abs=0.02)  # the ignored yaw 0 does nothing
 
         echo = client.seen("POSITION_TARGET_LOCAL_NED", since=since)[-1]  # 10 Hz sim stream
-        assert echo.type_mask == body_mask
+        # PX4 echoes its trajectory setpoint, every field filled (type_mask 0, as measured).
+        assert echo.type_mask == 0
         assert echo.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED  # resolved to local NED
         yaw = s.yaw_rad  # held since the target came: it is the yaw it was rotated by
-        assert (echo.vx, echo.vy, echo.vz) == (pytest.approx(2.0 * math.cos(yaw), abs=1e-4),
-                                               pytest.approx(2.0 * math.sin(yaw), abs=1e-4), 0.0)
+        assert (echo.vx, echo.vy, echo.vz) == (pytest.approx(2.0 * math.cos(yaw), abs=0.1),
+                                               pytest.approx(2.0 * math.sin(yaw), abs=0.1),
+                                               pytest.approx(0.0, abs=0.1))
         assert echo.yaw_rate == 0.0
 
 
@@ -384,7 +392,7 @@ async def test_body_ned_velocity_is_rotated_by_yaw_and_ignore_bits_hold() -> Non
 @BOTH
 @pytest.mark.asyncio
 async def test_mission_request_list_answers_every_mission_type(personality: Personality) -> None:
-    vehicle = Vehicle(personality)
+    vehicle = Vehicle(personality, startup_s=0.0)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server, \
             connect(server) as client:
         # ArduPilot keeps home as mission item 0; fence and rally start empty on both.
@@ -430,7 +438,8 @@ async def test_mission_request_list_answers_every_mission_type(personality: Pers
 @pytest.mark.asyncio
 async def test_timesync_request_is_answered_and_an_answer_is_not(
         personality: Personality) -> None:
-    async with MockVehicleServer([Vehicle(personality)], ports=0, speed=SPEED) as server, \
+    vehicles = [Vehicle(personality, startup_s=0.0)]
+    async with MockVehicleServer(vehicles, ports=0, speed=SPEED) as server, \
             connect(server) as client:
         ts1 = 1_234_567_890_123
         since = client.mark()
@@ -467,7 +476,7 @@ def _value(vehicle: Vehicle, msg: Any) -> float:
 @BOTH
 @pytest.mark.asyncio
 async def test_parameter_read_set_and_list(personality: Personality) -> None:
-    vehicle = Vehicle(personality)
+    vehicle = Vehicle(personality, startup_s=0.0)
     names = sorted(vehicle.params)
     n = len(names)
     real_name = "COM_OF_LOSS_T" if _px4(vehicle) else "GUID_TIMEOUT"
@@ -515,7 +524,7 @@ async def test_unknown_parameter_is_neither_answered_nor_created(
         personality: Personality) -> None:
     """Like the real autopilots: no PARAM_VALUE for an unknown read or set, nothing changes;
     PX4 says "[pm] unknown param" for a set, ArduPilot says nothing."""
-    vehicle = Vehicle(personality)
+    vehicle = Vehicle(personality, startup_s=0.0)
     before = dict(vehicle.params)
     marker = sorted(vehicle.params)[0]
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server, \
@@ -544,7 +553,7 @@ async def test_unknown_parameter_is_neither_answered_nor_created(
 @pytest.mark.asyncio
 async def test_request_message_answers_autopilot_version_and_home_position(
         personality: Personality) -> None:
-    vehicle = Vehicle(personality, system_id=3)
+    vehicle = Vehicle(personality, startup_s=0.0, system_id=3)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server, \
             connect(server) as client:
         # HOME_POSITION streams too: stop it, so what comes next answers the request.
@@ -594,7 +603,8 @@ async def test_closing_the_server_ends_a_tcp_client_cleanly() -> None:
     previous = loop.get_exception_handler()
     loop.set_exception_handler(lambda _loop, context: errors.append(context))
     try:
-        server = MockVehicleServer([Vehicle(Personality.ARDUPILOT)], ports=0, speed=SPEED)
+        server = MockVehicleServer([Vehicle(Personality.ARDUPILOT, startup_s=0.0)], ports=0,
+                                   speed=SPEED)
         await server.start()
         try:
             async with connect(server) as client:

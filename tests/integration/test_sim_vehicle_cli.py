@@ -125,7 +125,8 @@ def test_cli_rejects_a_bad_mission_with_exit_2(tmp_path):
 @pytest.mark.asyncio
 async def test_world_only_takes_positions_from_vehicle_telemetry(tmp_path):
     mission = load(str(MISSIONS / "fig2.toml"))
-    vehicles = build_vehicles(mission, "ardupilot")
+    # Vehicles just booted (a short start-up): the world asks for streams until they flow.
+    vehicles = build_vehicles(mission, "ardupilot", startup_s=2.0)
     socks = _udp_block(2)
     for s in socks:
         s.setblocking(False)
@@ -217,7 +218,8 @@ async def test_world_only_sends_perception_in_each_vehicles_own_frame(tmp_path):
     vehicles = []
     for i, d in enumerate(mission.drones):
         start = to_vehicle(i, d.start)
-        vehicles.append(Vehicle(Personality.ARDUPILOT, system_id=d.system_id, origin=origins[i],
+        vehicles.append(Vehicle(Personality.ARDUPILOT, startup_s=0.0, system_id=d.system_id,
+                                origin=origins[i],
                                 start_north_m=float(start[0]), start_east_m=float(start[1])))
     socks = _udp_block(2)
     for s in socks:

@@ -36,38 +36,93 @@ def _stream(v: Vehicle, t0: float, t1: float, xyz=(0.0, 0.0, -3.0), hz: float = 
     return t
 
 
-def test_px4_offboard_needs_more_than_one_second_of_setpoints() -> None:
-    v = Vehicle(Personality.PX4)
-    assert v.arm(0.0).result is Result.ACCEPTED
-    t = _stream(v, 0.0, 0.5)
-    outcome = v.set_mode(Px4Mode.OFFBOARD, t)
-    assert outcome.result is Result.DENIED
-    assert outcome.text == "Offboard rejected: no setpoints"
-    t = _stream(v, t, 1.3)
-    assert v.set_mode(Px4Mode.OFFBOARD, t).result is Result.ACCEPTED
+def test_px4_takes_offboard_disarmed_without_setpoints_and_refuses_the_arming() -> None:
+    """UserModeIntention::change: always allowed while disarmed; canArm(OFFBOARD) then needs
+    a recent setpoint (offboardCheck.cpp), and says nothing (events, not STATUSTEXT)."""
+    v = Vehicle(Personality.PX4, startup_s=0.0)
+    assert v.set_mode(Px4Mode.OFFBOARD, 0.0).result is Result.ACCEPTED
+    assert v.mode == Px4Mode.OFFBOARD
+    refused = v.arm(0.1)
+    assert refused.result is Result.TEMPORARILY_REJECTED
+    assert refused.text == "Arming denied: offboard signal lost"
+    assert not v.armed
+    assert not v.drain_statustext()
+    v.position_target(0.2, frame=1, type_mask=POS_ONLY, xyz=(0, 0, -3), vxyz=(0, 0, 0))
+    assert v.arm(0.3).result is Result.ACCEPTED
 
 
-def test_px4_slow_setpoints_do_not_count_as_a_stream() -> None:
-    v = Vehicle(Personality.PX4)  # COM_OF_LOSS_T = 1 s: setpoints must come within 1 s
-    v.arm(0.0)
-    t = _stream(v, 0.0, 4.0, hz=0.8)  # 1.25 s apart: each one is a lost signal
-    assert v.set_mode(Px4Mode.OFFBOARD, t).result is Result.DENIED
+def test_px4_armed_takes_offboard_with_one_recent_setpoint() -> None:
+    """No minimum stream: one setpoint younger than COM_OF_LOSS_T makes OFFBOARD available."""
+    v = Vehicle(Personality.PX4, startup_s=0.0)
+    assert v.arm(0.0).result is Result.ACCEPTED  # in Hold
+    refused = v.set_mode(Px4Mode.OFFBOARD, 0.1)
+    assert refused.result is Result.TEMPORARILY_REJECTED  # armed: the mode must be able to run
+    assert v.mode == Px4Mode.AUTO_LOITER
+    v.position_target(0.2, frame=1, type_mask=POS_ONLY, xyz=(0, 0, -3), vxyz=(0, 0, 0))
+    assert v.set_mode(Px4Mode.OFFBOARD, 0.25).result is Result.ACCEPTED
 
 
 def test_px4_stream_freshness_follows_com_of_loss_t() -> None:
-    strict = Vehicle(Personality.PX4, params={"COM_OF_LOSS_T": 0.3})
+    strict = Vehicle(Personality.PX4, startup_s=0.0, params={"COM_OF_LOSS_T": 0.3})
     strict.arm(0.0)
-    t = _stream(strict, 0.0, 3.0, hz=2.5)  # 0.4 s apart: over the 0.3 s limit
-    assert strict.set_mode(Px4Mode.OFFBOARD, t).result is Result.DENIED
-    lax = Vehicle(Personality.PX4, params={"COM_OF_LOSS_T": 3.0})
+    strict.position_target(0.0, frame=1, type_mask=POS_ONLY, xyz=(0, 0, -3), vxyz=(0, 0, 0))
+    assert strict.set_mode(Px4Mode.OFFBOARD, 0.4).result is Result.TEMPORARILY_REJECTED
+    lax = Vehicle(Personality.PX4, startup_s=0.0, params={"COM_OF_LOSS_T": 3.0})
     lax.arm(0.0)
-    t = _stream(lax, 0.0, 3.0, hz=1.0)
-    assert lax.set_mode(Px4Mode.OFFBOARD, t).result is Result.ACCEPTED
+    lax.position_target(0.0, frame=1, type_mask=POS_ONLY, xyz=(0, 0, -3), vxyz=(0, 0, 0))
+    assert lax.set_mode(Px4Mode.OFFBOARD, 2.9).result is Result.ACCEPTED
+
+
+def test_px4_takeoff_disarmed_selects_the_mode_and_the_arming_takes_off() -> None:
+    v = Vehicle(Personality.PX4, startup_s=0.0)
+    assert v.takeoff(math.nan, 0.0).result is Result.ACCEPTED
+    assert v.mode == Px4Mode.AUTO_TAKEOFF
+    assert not v.armed
+    v.advance(2.0)
+    assert v.altitude_m == 0.0
+    assert v.arm(2.0).result is Result.ACCEPTED
+    assert v.landed_state is LandedState.TAKEOFF
+    v.advance(20.0)
+    assert v.altitude_m == pytest.approx(2.5, abs=0.15)  # MIS_TAKEOFF_ALT
+    assert v.mode == Px4Mode.AUTO_LOITER
+
+
+def test_px4_restores_the_last_armable_mode_after_a_disarm() -> None:
+    """UserModeIntention::onDisarm: landed from OFFBOARD by AUTO.LAND, it is in OFFBOARD."""
+    v = Vehicle(Personality.PX4, startup_s=0.0)
+    t = _stream(v, 0.0, 0.3, xyz=(0.0, 0.0, -4.0))
+    assert v.set_mode(Px4Mode.OFFBOARD, t).result is Result.ACCEPTED
+    assert v.arm(t).result is Result.ACCEPTED
+    t = _stream(v, t, 10.0, xyz=(0.0, 0.0, -4.0))
+    assert v.land(t).result is Result.ACCEPTED
+    assert v.mode == Px4Mode.AUTO_LAND
+    v.advance(t + 40.0)
+    assert not v.armed
+    assert v.mode == Px4Mode.OFFBOARD
+
+
+@pytest.mark.parametrize(("personality", "refused"), [
+    (Personality.PX4, Result.TEMPORARILY_REJECTED), (Personality.ARDUPILOT, Result.FAILED)])
+def test_a_cold_vehicle_refuses_to_arm_until_its_start_up_is_over(
+        personality: Personality, refused: Result) -> None:
+    v = Vehicle(personality)  # the real start-up
+    ready_s = v.startup.armable_s
+    assert ready_s > 10.0
+    assert v.arm(ready_s - 0.1).result is refused
+    assert not v.local_position_ok(v.startup.position_s - 0.1)
+    assert v.arm(ready_s + 0.1).result is Result.ACCEPTED
+
+
+def test_the_start_up_scales_to_startup_s() -> None:
+    v = Vehicle(Personality.ARDUPILOT, startup_s=3.0)
+    assert v.startup.armable_s == 3.0
+    assert 0.0 < v.startup.origin_s < v.startup.position_s < 3.0
+    assert Vehicle(Personality.ARDUPILOT, startup_s=0.0).started(0.0)
 
 
 def test_limits_bound_speed_and_climb() -> None:
     limits = VehicleLimits(max_speed_h_m_s=3.0, max_climb_m_s=1.0)
-    v = Vehicle(Personality.PX4, limits=limits)
+    v = Vehicle(Personality.PX4, startup_s=0.0, limits=limits)
     v.arm(0.0)
     t = _stream(v, 0.0, 1.2, xyz=(100.0, 0.0, -20.0))
     v.set_mode(Px4Mode.OFFBOARD, t)
@@ -81,7 +136,7 @@ def test_limits_bound_speed_and_climb() -> None:
 
 
 def test_ardupilot_takeoff_only_in_guided_and_velocity_times_out() -> None:
-    v = Vehicle(Personality.ARDUPILOT)
+    v = Vehicle(Personality.ARDUPILOT, startup_s=0.0)
     v.arm(0.0)
     assert v.takeoff(5.0, 0.1).result is Result.FAILED  # STABILIZE
     v.set_mode(CopterMode.GUIDED, 0.2)
@@ -97,7 +152,7 @@ def test_ardupilot_takeoff_only_in_guided_and_velocity_times_out() -> None:
 
 
 def test_ardupilot_ignores_a_position_group_with_any_bit_set() -> None:
-    v = Vehicle(Personality.ARDUPILOT)
+    v = Vehicle(Personality.ARDUPILOT, startup_s=0.0)
     v.set_mode(CopterMode.GUIDED, 0.0)
     v.arm(0.0)
     v.takeoff(3.0, 0.0)
@@ -109,7 +164,7 @@ def test_ardupilot_ignores_a_position_group_with_any_bit_set() -> None:
 
 
 def test_fence_breach_returns_home_and_lands() -> None:
-    v = Vehicle(Personality.PX4, params={"GF_MAX_HOR_DIST": 10.0, "GF_ACTION": 3})
+    v = Vehicle(Personality.PX4, startup_s=0.0, params={"GF_MAX_HOR_DIST": 10.0, "GF_ACTION": 3})
     v.arm(0.0)
     t = _stream(v, 0.0, 1.2, xyz=(30.0, 0.0, -5.0))
     v.set_mode(Px4Mode.OFFBOARD, t)
@@ -121,8 +176,8 @@ def test_fence_breach_returns_home_and_lands() -> None:
 
 
 def test_gps_loss_denies_arming_and_lands_a_flying_vehicle() -> None:
-    v = Vehicle(Personality.ARDUPILOT, gps_outages=[(0.0, 1.0), (10.0, 100.0)])
-    assert v.arm(0.5).result is Result.DENIED
+    v = Vehicle(Personality.ARDUPILOT, startup_s=0.0, gps_outages=[(0.0, 1.0), (10.0, 100.0)])
+    assert v.arm(0.5).result is Result.FAILED
     v.advance(1.5)
     v.set_mode(CopterMode.GUIDED, 1.5)
     v.arm(1.5)
@@ -133,7 +188,7 @@ def test_gps_loss_denies_arming_and_lands_a_flying_vehicle() -> None:
 
 
 def test_battery_drains_while_armed() -> None:
-    v = Vehicle(Personality.PX4, limits=VehicleLimits(battery_drain_pct_s=1.0))
+    v = Vehicle(Personality.PX4, startup_s=0.0, limits=VehicleLimits(battery_drain_pct_s=1.0))
     v.advance(5.0)
     assert v.battery_pct == 100.0
     v.arm(5.0)
@@ -144,7 +199,7 @@ def test_battery_drains_while_armed() -> None:
 
 def test_two_runs_are_identical() -> None:
     def run() -> tuple[float, float, float]:
-        v = Vehicle(Personality.PX4)
+        v = Vehicle(Personality.PX4, startup_s=0.0)
         v.arm(0.0)
         t = _stream(v, 0.0, 1.2, xyz=(7.0, -3.0, -4.0))
         v.set_mode(Px4Mode.OFFBOARD, t)
@@ -162,7 +217,7 @@ def _guided_takeoff(v: Vehicle, altitude_m: float, t: float = 0.0) -> float:
 
 
 def test_ardupilot_takeoff_stays_landed_while_the_motors_spool_up() -> None:
-    v = Vehicle(Personality.ARDUPILOT)
+    v = Vehicle(Personality.ARDUPILOT, startup_s=0.0)
     _guided_takeoff(v, 10.0)
     v.advance(ARDUPILOT_SPOOL_UP_S - 0.1)
     assert v.landed_state is LandedState.ON_GROUND  # as ArduCopter reports land_complete
@@ -174,7 +229,7 @@ def test_ardupilot_takeoff_stays_landed_while_the_motors_spool_up() -> None:
 
 def test_ardupilot_position_target_on_the_ground_ends_the_takeoff_and_it_stays_down() -> None:
     """ArduCopter: set_destination leaves the TakeOff sub-mode; landed, Pos only ground-handles."""
-    v = Vehicle(Personality.ARDUPILOT)  # DISARM_DELAY 10 s
+    v = Vehicle(Personality.ARDUPILOT, startup_s=0.0)  # DISARM_DELAY 10 s
     _guided_takeoff(v, 10.0)
     # The bug this guards against: a companion streaming its hover target through the takeoff.
     t = _stream(v, 0.05, 8.0, xyz=(0.0, 0.0, -10.0), hz=20.0)
@@ -189,7 +244,7 @@ def test_ardupilot_position_target_on_the_ground_ends_the_takeoff_and_it_stays_d
 
 
 def test_ardupilot_takeoff_then_position_target_flies_to_it() -> None:
-    v = Vehicle(Personality.ARDUPILOT)
+    v = Vehicle(Personality.ARDUPILOT, startup_s=0.0)
     _guided_takeoff(v, 10.0)
     v.advance(12.0)
     assert v.altitude_m == pytest.approx(10.0, abs=0.15)
@@ -201,7 +256,7 @@ def test_ardupilot_takeoff_then_position_target_flies_to_it() -> None:
 
 
 def test_ardupilot_position_target_airborne_in_the_takeoff_takes_over() -> None:
-    v = Vehicle(Personality.ARDUPILOT)
+    v = Vehicle(Personality.ARDUPILOT, startup_s=0.0)
     _guided_takeoff(v, 20.0)
     v.advance(ARDUPILOT_SPOOL_UP_S + 1.5)
     assert v.landed_state is LandedState.TAKEOFF
@@ -212,7 +267,7 @@ def test_ardupilot_position_target_airborne_in_the_takeoff_takes_over() -> None:
 
 
 def test_px4_offboard_still_climbs_from_the_ground_by_setpoint() -> None:
-    v = Vehicle(Personality.PX4)
+    v = Vehicle(Personality.PX4, startup_s=0.0)
     t = _stream(v, 0.0, 1.2, xyz=(0.0, 0.0, -6.0))
     assert v.set_mode(Px4Mode.OFFBOARD, t).result is Result.ACCEPTED
     assert v.arm(t).result is Result.ACCEPTED
@@ -222,7 +277,7 @@ def test_px4_offboard_still_climbs_from_the_ground_by_setpoint() -> None:
 
 @pytest.mark.parametrize("personality", [Personality.PX4, Personality.ARDUPILOT])
 def test_a_land_mid_takeoff_touches_down_and_disarms(personality: Personality) -> None:
-    v = Vehicle(personality)
+    v = Vehicle(personality, startup_s=0.0)
     t = 0.0
     if personality is Personality.ARDUPILOT:
         v.set_mode(int(CopterMode.GUIDED), t)
@@ -248,7 +303,7 @@ def test_a_land_mid_takeoff_touches_down_and_disarms(personality: Personality) -
 def test_px4_offboard_loss_disarm_action_disarms_in_the_air() -> None:
     """COM_OBL_RC_ACT 7: PX4's failsafe Disarm is forced, airborne too (Commander disarms with
     forced=true; the framework gives Disarm no fallback mode and no COM_FAIL_ACT_T hold)."""
-    v = Vehicle(Personality.PX4, params={"COM_OBL_RC_ACT": 7, "COM_OF_LOSS_T": 1.0})
+    v = Vehicle(Personality.PX4, startup_s=0.0, params={"COM_OBL_RC_ACT": 7, "COM_OF_LOSS_T": 1.0})
     v.arm(0.0)
     t = _stream(v, 0.0, 1.2, xyz=(0.0, 0.0, -8.0))
     assert v.set_mode(Px4Mode.OFFBOARD, t).result is Result.ACCEPTED
@@ -262,8 +317,8 @@ def test_px4_offboard_loss_disarm_action_disarms_in_the_air() -> None:
     assert not v.armed
     failsafe_s = next(s for s, name in v.events if name == "failsafe offboard lost disarm")
     assert failsafe_s - last_s == pytest.approx(1.0, abs=0.02)
-    assert v.mode not in (Px4Mode.AUTO_LAND, Px4Mode.AUTO_LOITER, Px4Mode.AUTO_RTL)
-    assert "Failsafe: offboard lost, disarm" in [s.text for s in v.drain_statustext()]
+    assert v.mode == Px4Mode.OFFBOARD  # no fallback mode; the intention stays
+    assert not v.drain_statustext()  # PX4 says it through events
     falling_from = v.altitude_m
     v.advance(last_s + 2.0)
     assert v.altitude_m < falling_from - 1.0  # motors off: it drops
@@ -275,7 +330,7 @@ def test_px4_offboard_loss_disarm_action_disarms_in_the_air() -> None:
 def test_ardupilot_guid_timeout_keeps_the_position_of_a_position_velocity_target() -> None:
     """ArduCopter's PosVelAccel sub-mode: after GUID_TIMEOUT velocity and acceleration go to
     zero and a yaw rate stops, but the position target stays and is flown to and held."""
-    v = Vehicle(Personality.ARDUPILOT)  # GUID_TIMEOUT 3 s
+    v = Vehicle(Personality.ARDUPILOT, startup_s=0.0)  # GUID_TIMEOUT 3 s
     _guided_takeoff(v, 5.0)
     v.advance(10.0)
     mask = MASK_ACCEL | MASK_YAW  # position, velocity and yaw rate used
@@ -301,7 +356,7 @@ def test_ardupilot_guid_timeout_keeps_the_position_of_a_position_velocity_target
 
 
 def test_ardupilot_guid_timeout_stops_a_velocity_only_target_where_it_is() -> None:
-    v = Vehicle(Personality.ARDUPILOT)
+    v = Vehicle(Personality.ARDUPILOT, startup_s=0.0)
     _guided_takeoff(v, 5.0)
     v.advance(10.0)
     v.position_target(10.0, frame=1, type_mask=VEL_ONLY, xyz=(0, 0, 0), vxyz=(0.0, 2.0, 0.0))
@@ -316,7 +371,7 @@ def test_ardupilot_guid_timeout_stops_a_velocity_only_target_where_it_is() -> No
 def test_px4_body_ned_has_no_position_and_one_velocity_group() -> None:
     """PX4's mavlink_receiver: BODY_NED positions are dropped; the velocity is used whole,
     rotated by yaw, or (any of its ignore bits set) not at all."""
-    v = Vehicle(Personality.PX4)
+    v = Vehicle(Personality.PX4, startup_s=0.0)
     v.state = replace(v.state, yaw_rad=math.pi / 2)  # facing east
     vel_and_pos = MASK_ACCEL | MASK_YAW | 0b1000_0000_0000  # yaw rate ignored too
     assert v.position_target(0.0, frame=8, type_mask=vel_and_pos, xyz=(5.0, 6.0, -7.0),
@@ -329,7 +384,7 @@ def test_px4_body_ned_has_no_position_and_one_velocity_group() -> None:
     assert not v.position_target(0.1, frame=8, type_mask=vel_and_pos | 0b10_0000,
                                  xyz=(5.0, 6.0, -7.0), vxyz=(2.0, 1.0, 0.5))
     assert v.setpoint is sp
-    assert [s.text for s in v.drain_statustext()] == ["SET_POSITION_TARGET_LOCAL_NED invalid"]
+    assert v.events[-1][1] == "invalid position target"
     # In LOCAL_NED each axis stands alone.
     assert v.position_target(0.2, frame=1, type_mask=vel_and_pos | 0b10_0000 | 0b011,
                              xyz=(5.0, 6.0, -7.0), vxyz=(2.0, 1.0, 0.5))

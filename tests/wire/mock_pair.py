@@ -66,8 +66,11 @@ class MockAutopilot:
 
     @classmethod
     def of(cls, autopilot: L.Autopilot, *, signing: SigningConfig | None = None,
-           **vehicle_kw: Any) -> MockAutopilot:
-        return cls(Vehicle(PERSONALITY[autopilot], **vehicle_kw), signing=signing)
+           startup_s: float | None = 0.0, **vehicle_kw: Any) -> MockAutopilot:
+        """A mock vehicle ready at boot (``startup_s=0``) unless a test asks for a start-up
+        (None: the autopilot's real one; a number: that long until armable)."""
+        return cls(Vehicle(PERSONALITY[autopilot], startup_s=startup_s, **vehicle_kw),
+                   signing=signing)
 
     # --------------------------------------------------------------- from companion
     def receive_bytes(self, data: bytes, now_s: float) -> None:

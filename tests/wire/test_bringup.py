@@ -108,14 +108,14 @@ def test_no_vehicle_fails_with_clear_reason() -> None:
 
 
 def test_arming_refusal_stops_bringup_with_autopilot_reason() -> None:
-    """PX4 takes OFFBOARD but refuses to arm on a battery at 10 %."""
-    ap = MockAutopilot.of(L.Autopilot.PX4, battery_pct=10.0)
+    """Copter takes GUIDED but refuses to arm on a battery at 10 %."""
+    ap = MockAutopilot.of(L.Autopilot.ARDUPILOT, battery_pct=10.0)
     pair = Pair(ap)
     bringup = attach(pair, BringupConfig(altitude_m=10.0))
     run_until_finished(pair, bringup)
     assert bringup.state is BringupState.FAILED
     assert bringup.failure_reason is not None
-    assert bringup.failure_reason == "arm: DENIED: Arming denied: battery low (during arm)"
+    assert bringup.failure_reason == "arm: FAILED: Arm: Battery 1 below minimum (during arm)"
     failed: list[Any] = [e for e in bringup.events() if isinstance(e, BringupFailed)]
     assert failed[0].state is BringupState.ARM
     assert not ap.armed
@@ -128,9 +128,9 @@ def test_mode_taken_away_during_climb_fails() -> None:
     while bringup.state is not BringupState.CLIMB and pair.now_s < 30.0:
         pair.step(0.05)
     assert bringup.state is BringupState.CLIMB
-    ap.set_mode(Px4Mode.POSCTL)  # a pilot takes over
+    ap.set_mode(Px4Mode.AUTO_LOITER)  # a ground station takes over (Hold)
     run_until_finished(pair, bringup)
-    assert bringup.failure_reason == "mode changed to POSCTL by someone else (during climb)"
+    assert bringup.failure_reason == "mode changed to AUTO.LOITER by someone else (during climb)"
 
 
 def test_origin_required_waits_for_it() -> None:
@@ -146,42 +146,42 @@ def _mode_requests(ap: MockAutopilot) -> int:
     return sum(1 for m in ap.commands() if int(m.command) == L.MAV_CMD_DO_SET_MODE)
 
 
-# With COM_OF_LOSS_T below the 50 ms between setpoints, PX4 sees no setpoint stream at all
-# and refuses OFFBOARD ("Offboard rejected: no setpoints").
-SETPOINTS_NEVER_RECENT = {"COM_OF_LOSS_T": 0.01}
+def _armed_without_signal(outage_s: float) -> MockAutopilot:
+    """A PX4 someone armed on the ground (in Hold), without GPS for ``outage_s``: its
+    setpoints are ignored meanwhile, and armed, PX4 takes OFFBOARD only when it can run."""
+    ap = MockAutopilot.of(L.Autopilot.PX4, params={"COM_DISARM_PRFLT": 0.0},
+                          gps_outages=[(0.0, outage_s)])
+    assert ap.vehicle.arm(0.0, force=True).result == 0
+    return ap
 
 
 def test_offboard_refused_once_is_primed_again_and_retried() -> None:
-    ap = MockAutopilot.of(L.Autopilot.PX4, params=SETPOINTS_NEVER_RECENT)
+    ap = _armed_without_signal(3.0)
     pair = Pair(ap)
     bringup = attach(pair, BringupConfig(altitude_m=10.0, prime_s=1.5))
     times: list[float] = []
 
-    def lift_refusal(p: Pair) -> None:
-        n = _mode_requests(p.ap)
-        if n > len(times):
+    def record(p: Pair) -> None:
+        if _mode_requests(p.ap) > len(times):
             times.append(p.now_s)
-        if n >= 1:  # a transient refusal: the default (1 s) from the first request on
-            p.ap.vehicle.set_param("COM_OF_LOSS_T", 1.0)
 
-    pair.on_step.append(lift_refusal)
+    pair.on_step.append(record)
     run_until_finished(pair, bringup)
     assert bringup.state is BringupState.DONE
     assert _mode_requests(ap) == 2
     assert times[1] - times[0] >= 1.5  # a whole new priming between the two requests
-    assert any("Offboard rejected: no setpoints" in w for w in bringup.warnings)
+    assert any("set mode OFFBOARD: TEMPORARILY_REJECTED" in w for w in bringup.warnings)
 
 
 def test_offboard_refused_every_time_fails_after_the_attempts() -> None:
-    ap = MockAutopilot.of(L.Autopilot.PX4, params=SETPOINTS_NEVER_RECENT)
+    ap = _armed_without_signal(100.0)
     pair = Pair(ap)
     bringup = attach(pair, BringupConfig(altitude_m=10.0, mode_attempts=3))
     run_until_finished(pair, bringup)
     assert bringup.state is BringupState.FAILED
     assert _mode_requests(ap) == 3
-    assert bringup.failure_reason is not None
-    assert "Offboard rejected: no setpoints" in bringup.failure_reason
-    assert not ap.armed
+    assert bringup.failure_reason == (
+        "set mode OFFBOARD: TEMPORARILY_REJECTED (during set_mode)")
 
 
 Sent = tuple[float, BringupState, float, float]

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -21,8 +19,11 @@ NOT_STREAMED = mavlink.MAVLINK_MSG_ID_SCALED_IMU  # a real message the mock neve
     [(L.Autopilot.PX4, "AUTO.LOITER"), (L.Autopilot.ARDUPILOT, "STABILIZE")],
 )
 def test_detects_personality_and_mode(autopilot: L.Autopilot, mode_name: str) -> None:
-    """The mock boots as its autopilot does: PX4 in Hold (AUTO.LOITER), Copter in STABILIZE."""
+    """The mock boots as its autopilot does: PX4 in Hold (AUTO.LOITER), Copter in STABILIZE.
+    (Copter streams nothing but HEARTBEAT until asked: the position is asked for here.)"""
     pair = Pair(MockAutopilot.of(autopilot))
+    pair.link.send_command(L.message_interval_command(dialect.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                                                      10.0), pair.now_s)
     pair.run(1.0)
     [found] = pair.of_type(L.VehicleDetected)
     assert found.autopilot is autopilot
@@ -91,23 +92,24 @@ def test_command_never_acked_fails_after_attempts() -> None:
 
 @pytest.mark.parametrize("text_after_ack", [False, True])
 def test_refusal_carries_statustext_reason(text_after_ack: bool) -> None:
-    """A vehicle's refusal (arming without GPS) says why after its ACK; the endpoint's own
-    refusal (a stream it cannot send) says why before it. Either way the text is the reason."""
+    """A vehicle's refusal (Copter arming without GPS) says why after its ACK; the endpoint's
+    own refusal (a stream it cannot send) says why before it. Either way the text is the
+    reason. (PX4 sends no STATUSTEXT: see test_refusal_of_px4_is_silent.)"""
     if text_after_ack:
-        ap = MockAutopilot.of(L.Autopilot.PX4, gps_outages=[(0.0, 100.0)])
-        spec, text = L.arm_command(True), "Arming denied: no global position"
+        ap = MockAutopilot.of(L.Autopilot.ARDUPILOT, gps_outages=[(0.0, 100.0)])
+        spec, text, result = L.arm_command(True), "Arm: GPS 1: Bad fix", "FAILED"
     else:
-        ap = MockAutopilot.of(L.Autopilot.PX4)
+        ap = MockAutopilot.of(L.Autopilot.ARDUPILOT)
         spec = L.message_interval_command(NOT_STREAMED, 1.0)
-        text = f"Message interval: {NOT_STREAMED} not streamed"
+        text, result = f"Message interval: {NOT_STREAMED} not streamed", "DENIED"
     pair = Pair(ap)
     pair.run(1.0)
     before = len(ap.sent)
     pair.link.send_command(spec, pair.now_s)
     pair.run(1.0)
     [failed] = pair.of_type(L.CommandFailed)
-    assert failed.result == 2
-    assert "DENIED" in failed.reason
+    assert L.MAV_RESULT_NAMES[failed.result or 0] == result
+    assert result in failed.reason
     assert text in failed.reason
     assert len(ap.commands(spec.command)) == 1  # refusals not retried
     assert not ap.armed
@@ -115,6 +117,19 @@ def test_refusal_carries_statustext_reason(text_after_ack: bool) -> None:
                if m.get_type() in ("COMMAND_ACK", "STATUSTEXT")]
     assert answers == (["COMMAND_ACK", "STATUSTEXT"] if text_after_ack
                        else ["STATUSTEXT", "COMMAND_ACK"])
+
+
+def test_refusal_of_px4_is_silent() -> None:
+    """PX4 reports refusals through its events protocol, not STATUSTEXT: the link waits its
+    grace for a text, then fails with the result alone."""
+    ap = MockAutopilot.of(L.Autopilot.PX4, gps_outages=[(0.0, 100.0)])
+    pair = Pair(ap)
+    pair.run(1.0)
+    pair.link.send_command(L.arm_command(True), pair.now_s)
+    pair.run(1.0)
+    [failed] = pair.of_type(L.CommandFailed)
+    assert failed.reason == "arm: TEMPORARILY_REJECTED"
+    assert not pair.of_type(L.StatusText)
 
 
 def test_refusal_without_statustext_reports_result() -> None:
@@ -168,7 +183,7 @@ def stream_setpoints(pair: Pair) -> None:
 def test_mode_change_away_from_offboard_detected() -> None:
     ap = MockAutopilot.of(L.Autopilot.PX4)
     pair = Pair(ap)
-    stream_setpoints(pair)  # PX4 takes OFFBOARD only after more than 1 s of setpoints
+    stream_setpoints(pair)  # armed or not, OFFBOARD can run only with a recent setpoint
     pair.run(1.5)
     pair.link.send_command(L.external_control_mode_command(L.Autopilot.PX4), pair.now_s)
     pair.run(1.5)
@@ -227,20 +242,22 @@ def test_locks_onto_first_autopilot_when_system_id_not_given() -> None:
 
 
 def test_statustext_and_origin_and_landed_state() -> None:
-    """A pilot arms and takes off (PX4: to MIS_TAKEOFF_ALT); the link reports the vehicle's
+    """A pilot arms and takes off (Copter, GUIDED, 3 m); the link reports the vehicle's
     STATUSTEXT, its landed states and its GPS_GLOBAL_ORIGIN."""
-    ap = MockAutopilot.of(L.Autopilot.PX4, origin=GeoPoint(38.5, -121.0, 150.0))
+    ap = MockAutopilot.of(L.Autopilot.ARDUPILOT, origin=GeoPoint(38.5, -121.0, 150.0))
     pair = Pair(ap)
     pair.link.send_command(L.message_interval_command(245, 10.0), pair.now_s)
+    pair.link.send_command(L.request_message_command(242), pair.now_s)
     pair.run(0.5)
+    assert ap.vehicle.set_mode(CopterMode.GUIDED, pair.now_s).result == 0
     assert ap.vehicle.arm(pair.now_s).result == 0
-    assert ap.vehicle.takeoff(math.nan, pair.now_s).result == 0
+    assert ap.vehicle.takeoff(3.0, pair.now_s).result == 0
     pair.link.send_command(L.request_message_command(49), pair.now_s)
-    pair.run(3.0)
-    assert [e.text for e in pair.of_type(L.StatusText)] == ["Armed by external command"]
+    pair.run(8.0)
+    assert [e.text for e in pair.of_type(L.StatusText)] == ["Arming motors"]
     states = [e.landed_state for e in pair.of_type(L.LandedStateChanged)]
     assert states == [L.LandedState.ON_GROUND, L.LandedState.TAKEOFF, L.LandedState.IN_AIR]
-    # HOME_POSITION (streamed first) stands in until GPS_GLOBAL_ORIGIN comes, once.
+    # HOME_POSITION (asked for first) stands in until GPS_GLOBAL_ORIGIN comes, once.
     [origin] = [e for e in pair.of_type(L.OriginReceived)
                 if e.origin.source == "GPS_GLOBAL_ORIGIN"]
     assert origin.origin == L.GlobalOrigin(38.5, -121.0, 150.0, "GPS_GLOBAL_ORIGIN")
