@@ -59,6 +59,7 @@ from companion.onboard import Onboard
 from companion.perception import PerceptionFeed, Rejection
 from companion.pilot import Pilot
 from companion.transport import OpenError, UdpTransport, open_transport, parse_url
+from companion.wire.bringup import READY_WAIT_S
 from companion.wire.codec import Codec, Message, SigningConfig
 from companion.wire.codec import signing_timestamp_10us as _signing_ts
 from companion.wire.link import Link, LinkConfig
@@ -77,6 +78,8 @@ class RunConfig:
     log_dir: Path | None = None
     signing_key: bytes | None = None
     vehicle_wait_s: float = 30.0
+    #: A cold autopilot: from its first HEARTBEAT until it has a position and accepts arming.
+    ready_wait_s: float = READY_WAIT_S
     end_timeout_s: float = 180.0  # after the end command, wait this long for the disarm
     install_signal_handlers: bool = True
 
@@ -127,9 +130,10 @@ class Companion:
         self.flight = Flight(m, cfg.drone_id, self.link,
                              FlightConfig(end_timeout_s=cfg.end_timeout_s), self.log)
         wire = Wire(link=self.link, now_s=self.clock, send=self._send, send_frame=self._send_frame,
-                    wake=self._rearm, commanding=lambda: self.flight.commanding)
+                    wake=self._rearm, commanding=lambda: self.flight.commanding, log=self.log)
         self.backend: Backend = make_backend(cfg.backend, wire, m.altitude_m,
-                                             m.origin is not None, cfg.vehicle_wait_s)
+                                             m.origin is not None, cfg.vehicle_wait_s,
+                                             cfg.ready_wait_s)
         self.core = Onboard(self.link, self.flight, self.backend)
         self.mlog: MissionLog | None = None
         self.stats = StreamStats()

@@ -59,6 +59,7 @@ def _run(args: argparse.Namespace) -> int:
         mission=mission, drone_id=args.drone, connect=args.connect, backend=args.backend,
         perception_url=args.perception, log_dir=Path(args.log) if args.log else None,
         signing_key=key, vehicle_wait_s=float(args.vehicle_wait_s or 30.0),
+        ready_wait_s=float(args.ready_wait_s),
     )
     try:
         return asyncio.run(Companion(cfg).run())
@@ -114,6 +115,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--vehicle-wait-s", metavar="S", type=float, default=30.0,
         help="how long to wait for the autopilot's first HEARTBEAT (default 30)",
+    )
+    run.add_argument(
+        "--ready-wait-s", metavar="S", type=float, default=180.0,
+        help="from its first HEARTBEAT, how long a cold autopilot may take to have a position "
+        "and accept arming (default 180; ArduPilot SITL takes about 40)",
     )
     run.set_defaults(handler=_run)
     return parser

@@ -11,12 +11,14 @@ the `Link` watches the vehicle (heartbeat loss, mode, position) whichever back e
 
 from __future__ import annotations
 
+import logging
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from companion.frames import PositionNed
+from companion.wire.bringup import READY_WAIT_S
 from companion.wire.link import Event, Link
 
 if TYPE_CHECKING:
@@ -43,16 +45,21 @@ class Wire:
     #: False once the flight is released or done: nothing more may go out from us. The
     #: flight (`companion.flight.Flight.commanding`) is its one home.
     commanding: Callable[[], bool] = lambda: True
+    #: Where the back end says how bring-up goes (the process log, companion.log).
+    log: logging.Logger = field(default_factory=lambda: logging.getLogger("companion"))
 
 
 class Backend(ABC):
     name: str = "?"
 
     def __init__(
-        self, wire: Wire, altitude_m: float, origin_required: bool, vehicle_wait_s: float = 30.0
+        self, wire: Wire, altitude_m: float, origin_required: bool, vehicle_wait_s: float = 30.0,
+        ready_wait_s: float = READY_WAIT_S,
     ) -> None:
         self.wire = wire
         self.vehicle_wait_s = vehicle_wait_s
+        #: From the vehicle's first HEARTBEAT until it has a position and accepts arming.
+        self.ready_wait_s = ready_wait_s
         self.altitude_m = altitude_m
         self.origin_required = origin_required
 
@@ -95,14 +102,15 @@ class Backend(ABC):
 
 
 def make_backend(
-    name: str, wire: Wire, altitude_m: float, origin_required: bool, vehicle_wait_s: float = 30.0
+    name: str, wire: Wire, altitude_m: float, origin_required: bool, vehicle_wait_s: float = 30.0,
+    ready_wait_s: float = READY_WAIT_S,
 ) -> Backend:
     if name == "pymavlink":
         from companion.backends.mavlink_direct import MavlinkDirect
 
-        return MavlinkDirect(wire, altitude_m, origin_required, vehicle_wait_s)
+        return MavlinkDirect(wire, altitude_m, origin_required, vehicle_wait_s, ready_wait_s)
     if name == "mavsdk":
         from companion.backends.mavsdk_backend import MavsdkBackend
 
-        return MavsdkBackend(wire, altitude_m, origin_required, vehicle_wait_s)
+        return MavsdkBackend(wire, altitude_m, origin_required, vehicle_wait_s, ready_wait_s)
     raise ValueError(f"unknown back end {name!r} (pymavlink or mavsdk)")

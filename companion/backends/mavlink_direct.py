@@ -1,4 +1,7 @@
-"""The default back end: our codec and `companion.wire.bringup.Bringup`, PX4 and ArduPilot."""
+"""The default back end: our codec and `companion.wire.bringup.Bringup`, PX4 and ArduPilot.
+
+Bring-up's state changes, its waiting for a cold vehicle (`BringupProgress`) and its warnings
+(a refused stream rate, a refused arming retried) go to the process log as they happen."""
 
 from __future__ import annotations
 
@@ -7,7 +10,14 @@ from typing import TYPE_CHECKING
 
 from companion.backends import Backend, BringupError, CommandError, Wire
 from companion.frames import PositionNed
-from companion.wire.bringup import Bringup, BringupConfig, BringupState
+from companion.wire.bringup import (
+    READY_WAIT_S,
+    Bringup,
+    BringupConfig,
+    BringupProgress,
+    BringupState,
+    BringupStateChanged,
+)
 from companion.wire.link import (
     Autopilot,
     CommandAcked,
@@ -28,20 +38,22 @@ class MavlinkDirect(Backend):
 
     def __init__(
         self, wire: Wire, altitude_m: float, origin_required: bool, vehicle_wait_s: float = 30.0,
-        config: BringupConfig | None = None,
+        ready_wait_s: float = READY_WAIT_S, config: BringupConfig | None = None,
     ) -> None:
-        super().__init__(wire, altitude_m, origin_required, vehicle_wait_s)
+        super().__init__(wire, altitude_m, origin_required, vehicle_wait_s, ready_wait_s)
         self.config = config or BringupConfig(
-            altitude_m=altitude_m, origin_required=origin_required, vehicle_wait_s=vehicle_wait_s)
+            altitude_m=altitude_m, origin_required=origin_required, vehicle_wait_s=vehicle_wait_s,
+            ready_wait_s=ready_wait_s)
         self.bringup = Bringup(wire.link, self.config)
         self._done = asyncio.Event()
         self._waiting: dict[int, asyncio.Future[None]] = {}
+        self._warned = 0
 
     @property
     def _budget_s(self) -> float:
         c = self.config
-        return (c.vehicle_wait_s + c.configure_wait_s + c.position_wait_s + c.prime_s + 5.0
-                + c.mode_confirm_s + c.arm_confirm_s + c.climb_timeout_s + 30.0)
+        return (c.vehicle_wait_s + c.ready_wait_s + c.prime_s + 5.0 + c.mode_confirm_s
+                + c.arm_confirm_s + c.climb_timeout_s + 30.0)
 
     def on_event(self, event: Event, now_s: float) -> None:
         self.bringup.on_event(event, now_s)
@@ -62,8 +74,22 @@ class MavlinkDirect(Backend):
         return self.bringup.next_deadline_s()
 
     def _check(self) -> None:
+        self._report()
         if self.bringup.finished:
             self._done.set()
+
+    def _report(self) -> None:
+        """Bring-up's news into the process log (the failure itself is the flight's to log)."""
+        b, log = self.bringup, self.wire.log
+        for event in b.events():
+            if isinstance(event, BringupStateChanged):
+                log.info("bring-up: %s", event.state.value)
+            elif isinstance(event, BringupProgress):
+                log.info("bring-up: %s (%.0f s of %.0f s)", event.detail, event.waited_s,
+                         event.limit_s)
+        for warning in b.warnings[self._warned:]:
+            log.warning("bring-up: %s", warning)
+        self._warned = len(b.warnings)
 
     def bringup_result(self) -> PositionNed | str | None:
         """The hover point once bring-up is done, its failure reason once it failed, else

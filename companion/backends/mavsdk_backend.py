@@ -9,24 +9,30 @@ companion's only one.
 
 Flight: Telemetry (rate, GPS origin), Offboard (initial setpoint, start: MAVSDK re-sends the
 latest setpoint at 20 Hz itself, the app's stream sends at its rate too), Action (arm, land,
-return). Never `arm_force()`.
+return). Never `arm_force()`. A cold PX4 is waited for as the pymavlink back end does
+(companion/wire/bringup.py): up to `ready_wait_s` from the vehicle's discovery for a local
+position and an accepted arming, a refused arming retried every `arm_retry_s`, the progress
+in the process log.
 """
 
 from __future__ import annotations
 
 import asyncio
+import time
+from collections.abc import Callable
 from typing import Any
 
 from companion.backends import Backend, BringupError, CommandError, Wire
 from companion.frames import PositionNed
-from companion.wire.bringup import BringupConfig
+from companion.wire.bringup import READY_WAIT_S, BringupConfig
 from companion.wire.codec import Codec, dialect
 from companion.wire.link import Autopilot
 
 VEHICLE_WAIT_MIN_S = 1.0
 STEP_TIMEOUT_S = 10.0
-# The same bring-up limits as the pymavlink back end's: prime 1.5 s (PX4 engages OFFBOARD
-# only after more than 1 s of setpoints), 3 OFFBOARD tries, 0.5 m altitude tolerance.
+# The same bring-up limits as the pymavlink back end's: prime 1.5 s (the stream runs before
+# the mode is asked for), 3 OFFBOARD tries, arming retried every 3 s while refused, a progress
+# line every 10 s, 0.5 m altitude tolerance.
 _LIMITS = BringupConfig(altitude_m=0.0)
 
 
@@ -34,8 +40,8 @@ class MavsdkBackend(Backend):
     name = "mavsdk"
 
     def __init__(self, wire: Wire, altitude_m: float, origin_required: bool,
-                 vehicle_wait_s: float = 30.0) -> None:
-        super().__init__(wire, altitude_m, origin_required, vehicle_wait_s)
+                 vehicle_wait_s: float = 30.0, ready_wait_s: float = READY_WAIT_S) -> None:
+        super().__init__(wire, altitude_m, origin_required, vehicle_wait_s, ready_wait_s)
         self._mavsdk: Any = None
         self._system: Any = None
         self._offboard: Any = None
@@ -55,6 +61,23 @@ class MavsdkBackend(Backend):
         while not predicate():
             self._heard.clear()
             await self._heard.wait()
+
+    async def _until_reporting(self, predicate: Callable[[], bool], what: Callable[[], str],
+                               since_s: float) -> None:
+        """`_until`, with a progress line every `progress_s` (bounded by the caller)."""
+        while True:
+            try:
+                async with asyncio.timeout(_LIMITS.progress_s):
+                    await self._until(predicate)
+                return
+            except TimeoutError:
+                self._progress(what(), since_s)
+
+    def _progress(self, detail: str, since_s: float) -> None:
+        texts = self.wire.link.vehicle.statustexts
+        said = f"; the vehicle last said: {texts[-1].text}" if texts else ""
+        self.wire.log.info("bring-up: %s%s (%.0f s of %.0f s)", detail, said,
+                           time.monotonic() - since_s, self.ready_wait_s)
 
     # ---------------------------------------------------------------- byte paths
     def on_frame(self, msg: Any) -> None:
@@ -104,16 +127,28 @@ class MavsdkBackend(Backend):
         self._telemetry = TelemetryAsync(system)
         self._offboard = OffboardAsync(system)
         self._action = ActionAsync(system)
+        # The vehicle's clock of readiness: a cold PX4 has no position and refuses to arm for
+        # a while after its first HEARTBEAT (its estimator start-up).
+        found_s = time.monotonic()
+        log = self.wire.log
+
+        def positioned() -> bool:
+            v = link.vehicle
+            return v.local_position is not None and (
+                not self.origin_required or v.local_origin is not None)
+
         try:
             async with asyncio.timeout(STEP_TIMEOUT_S):
                 await self._telemetry.set_rate_position_velocity_ned(10.0)
+            async with asyncio.timeout(self.ready_wait_s):
                 if self.origin_required:
                     await self._telemetry.get_gps_global_origin()
-                await self._until(lambda: link.vehicle.local_position is not None and (
-                    not self.origin_required or link.vehicle.local_origin is not None))
+                await self._until_reporting(positioned, lambda: "waiting for a local position"
+                                            + (" and the origin" if self.origin_required else ""),
+                                            found_s)
         except TimeoutError:
             raise BringupError("no local position (or origin) within "
-                               f"{STEP_TIMEOUT_S:g} s") from None
+                               f"{self.ready_wait_s:g} s") from None
         lp = link.vehicle.local_position
         assert lp is not None
         await self._set(PositionNed(lp.north_m, lp.east_m, lp.down_m))
@@ -131,15 +166,29 @@ class MavsdkBackend(Backend):
                 await asyncio.sleep(_LIMITS.prime_s)
             except TimeoutError:
                 raise BringupError("offboard start unanswered") from None
-        try:
-            async with asyncio.timeout(STEP_TIMEOUT_S):
-                await self._action.arm()
-                # Our link learns it from the next HEARTBEAT; the climb check needs it.
-                await self._until(lambda: link.vehicle.armed)
-        except (OffboardError, ActionError) as exc:
-            raise BringupError(f"{exc}{self._statustext()}") from None
-        except TimeoutError:
-            raise BringupError("arm unanswered") from None
+        refusals = 0
+        while True:
+            try:
+                async with asyncio.timeout(STEP_TIMEOUT_S):
+                    await self._action.arm()
+                    # Our link learns it from the next HEARTBEAT; the climb check needs it.
+                    await self._until(lambda: link.vehicle.armed)
+                break
+            except ActionError as exc:
+                # Refused: a cold PX4 refuses until its pre-flight checks pass. Retried
+                # within the limit, as the pymavlink bring-up does.
+                refusals += 1
+                waited_s = time.monotonic() - found_s
+                if waited_s + _LIMITS.arm_retry_s >= self.ready_wait_s:
+                    raise BringupError(f"{exc}{self._statustext()} (refused {refusals} times in "
+                                       f"{waited_s:.0f} s)") from None
+                log.warning("bring-up: arming refused (%s%s), attempt %d: arming again in %g s",
+                            exc, self._statustext(), refusals, _LIMITS.arm_retry_s)
+                await asyncio.sleep(_LIMITS.arm_retry_s)
+            except OffboardError as exc:
+                raise BringupError(f"{exc}{self._statustext()}") from None
+            except TimeoutError:
+                raise BringupError("arm unanswered") from None
         hover = PositionNed(lp.north_m, lp.east_m, -self.altitude_m)
         await self._set(hover)
 

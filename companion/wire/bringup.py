@@ -4,10 +4,20 @@
                  -> TAKEOFF (ArduPilot only) -> CLIMB -> DONE
     any state -> FAILED (with `failure_reason`)
 
-Per personality (facts from PX4's offboard documentation and ArduPilot Copter's GUIDED
-mode): PX4 only engages OFFBOARD once setpoints have streamed for more than a second, then
-is armed and climbs by setpoint; ArduPilot is put in GUIDED, armed, sent NAV_TAKEOFF with the
-altitude in param7, and the climb is watched until the altitude is reached.
+Per personality: PX4 is sent setpoints, put in OFFBOARD, armed and climbs by setpoint;
+ArduPilot is put in GUIDED, armed, sent NAV_TAKEOFF with the altitude in param7, and the climb
+is watched until the altitude is reached.
+
+A cold autopilot (just booted) is waited for, not failed: its estimator takes a while to have
+a position (ArduCopter sends LOCAL_POSITION_NED only once EKF3 fuses GPS, about 38 s after a
+SITL boot; PX4 once EKF2 has passed its GPS checks), and it refuses to arm until its pre-arm
+checks pass (ArduPilot: FAILED with "Arm: ..." / "PreArm: ..." texts; PX4: TEMPORARILY_REJECTED
+and no text). Streams are asked for at once (SET_MESSAGE_INTERVAL: ArduPilot streams nothing
+unasked), the origin is asked for every `origin_request_period_s` until it comes, and from the
+vehicle's first HEARTBEAT bring-up waits up to `ready_wait_s` for a local position (and origin)
+and for an accepted arming, retrying a refused arming every `arm_retry_s`; meanwhile it says
+how it is doing every `progress_s` (`BringupProgress`: what it waits for, and the vehicle's
+latest text).
 
 What `setpoint_target` is, per personality (None: stream nothing):
 
@@ -25,6 +35,11 @@ ArduPilot
     the same because it is harmless there (targets are ignored outside GUIDED, and on the
     ground in GUIDED they only do ground handling) and it keeps one path for both
     autopilots: the check that the owner's stream runs, and the retry after a refused mode.
+
+Priming on PX4: OFFBOARD can run as soon as one setpoint is younger than COM_OF_LOSS_T
+(Commander's offboardCheck.cpp; while disarmed any mode is accepted), so a priming is not a
+PX4 requirement; it makes sure the owner's stream runs before the mode and the arming are
+asked for, so the offboard signal never lapses between them.
 
 The owner drives it with `on_event(event, now_s)` (every event of the `Link`), `poll(now_s)`
 and `setpoint_sent(now_s)` (each time its stream sent `setpoint_target`), and streams
@@ -85,23 +100,35 @@ class SetpointTarget:
     down_m: float
 
 
+#: How long a cold autopilot may take to be ready (a local position, the origin if needed, and
+#: an accepted arming) from its first HEARTBEAT: ArduCopter SITL takes about 39 s, a real GPS
+#: cold start can take minutes.
+READY_WAIT_S = 180.0
+
+
 @dataclass(frozen=True, slots=True)
 class BringupConfig:
     altitude_m: float
     vehicle_wait_s: float = 30.0
     configure_wait_s: float = 10.0
-    position_wait_s: float = 20.0
+    #: From the vehicle's first HEARTBEAT: a local position (and origin) and an accepted arming.
+    ready_wait_s: float = READY_WAIT_S
     origin_required: bool = False
     origin_request_period_s: float = 3.0
-    #: PX4 engages OFFBOARD only after more than 1 s of setpoints.
+    #: Setpoints streamed before the mode is asked for (see "Priming on PX4").
     prime_s: float = 1.5
     #: A gap longer than this between setpoints restarts priming.
     prime_max_gap_s: float = 0.5
     mode_confirm_s: float = 5.0
     #: Refusals of the mode request tolerated (each followed by a fresh priming) before
-    #: bring-up fails: PX4 refuses OFFBOARD after any stream gap over 0.5 s, and a loaded
-    #: companion computer (or a sped-up simulation) can stall that long once.
+    #: bring-up fails: armed, PX4 refuses OFFBOARD once the last setpoint is older than
+    #: COM_OF_LOSS_T, and a loaded companion computer (or a sped-up simulation) can stall that
+    #: long once.
     mode_attempts: int = 3
+    #: The pause before arming again after the autopilot refused it (not ready yet).
+    arm_retry_s: float = 3.0
+    #: How often bring-up reports its progress while it waits for the vehicle.
+    progress_s: float = 10.0
     arm_confirm_s: float = 5.0
     climb_timeout_s: float = 60.0
     altitude_tolerance_m: float = 0.5
@@ -137,7 +164,19 @@ class BringupComplete:
     hover: SetpointTarget
 
 
-BringupEvent = BringupStateChanged | BringupFailed | BringupComplete
+@dataclass(frozen=True, slots=True)
+class BringupProgress:
+    """Still waiting for the vehicle: how long (since its first HEARTBEAT), out of how long,
+    and what for."""
+
+    time_s: float
+    state: BringupState
+    waited_s: float
+    limit_s: float
+    detail: str
+
+
+BringupEvent = BringupStateChanged | BringupFailed | BringupComplete | BringupProgress
 
 
 class Bringup:
@@ -160,6 +199,11 @@ class Bringup:
         self._last_setpoint_s: float | None = None
         self._origin_requested_s: float | None = None
         self._mode_refusals = 0
+        self._ready_since_s: float | None = None  # the vehicle's first HEARTBEAT
+        self._next_progress_s: float | None = None
+        self._arm_sent_s: float | None = None
+        self._arm_retry_s: float | None = None  # when a refused arming is tried again
+        self._arm_refusals = 0
 
     @property
     def finished(self) -> bool:
@@ -188,6 +232,8 @@ class Bringup:
                 self._fail(now_s, f"system {event.system_id} is neither PX4 nor ArduPilot")
                 return
             self._enter(BringupState.CONFIGURE, now_s)
+            self._ready_since_s = now_s
+            self._next_progress_s = now_s + self.config.progress_s
             for msg_id, rate_hz in self.config.stream_rates_hz.items():
                 self._pending.add(self.link.send_command(message_interval_command(msg_id, rate_hz),
                                                          now_s))
@@ -215,8 +261,22 @@ class Bringup:
             self._mode_token = None
             self._prime_start_s = None
             self._enter(BringupState.PRIME_SETPOINTS, now_s)
+        elif event.token == self._arm_token and event.result is not None and (
+                now_s + self.config.arm_retry_s < self._ready_deadline_s()):
+            # Refused, not lost: a cold autopilot refuses until its pre-arm checks pass.
+            self._arm_refusals += 1
+            self._arm_token = None
+            self._arm_retry_s = now_s + self.config.arm_retry_s
+            self.warnings.append(f"{event.reason} (attempt {self._arm_refusals}: "
+                                 f"arming again in {self.config.arm_retry_s:g} s)")
+            self._progress(now_s, f"arming refused ({event.reason}); the vehicle is not "
+                                  f"ready yet, arming again in {self.config.arm_retry_s:g} s")
         elif event.token in (self._mode_token, self._arm_token, self._takeoff_token):
-            self._fail(now_s, event.reason)
+            why = event.reason
+            if event.token == self._arm_token and self._arm_refusals:
+                why += f" (refused {self._arm_refusals + 1} times in "
+                why += f"{now_s - (self._ready_since_s or now_s):.0f} s)"
+            self._fail(now_s, why)
 
     def next_deadline_s(self) -> float | None:
         """When `poll` next has work without new input: a state's time limit, or the next
@@ -230,17 +290,30 @@ class Bringup:
         limit_s = {
             BringupState.WAIT_VEHICLE: cfg.vehicle_wait_s,
             BringupState.CONFIGURE: cfg.configure_wait_s,
-            BringupState.WAIT_POSITION: cfg.position_wait_s,
             BringupState.PRIME_SETPOINTS: cfg.prime_s + 5.0,
             BringupState.SET_MODE: cfg.mode_confirm_s,
-            BringupState.ARM: cfg.arm_confirm_s,
             BringupState.CLIMB: cfg.climb_timeout_s,
         }.get(self.state)
         times = [] if limit_s is None else [self._entered_s + limit_s]
-        if (self.state is BringupState.WAIT_POSITION and self._origin_requested_s is not None
-                and self.link.vehicle.local_origin is None):
-            times.append(self._origin_requested_s + cfg.origin_request_period_s)
+        st = self.state
+        if st is BringupState.WAIT_POSITION:
+            times.append(self._ready_deadline_s())
+            if self._origin_requested_s is not None and self.link.vehicle.local_origin is None:
+                times.append(self._origin_requested_s + cfg.origin_request_period_s)
+        elif st is BringupState.ARM:
+            if self._arm_retry_s is not None:
+                times.append(self._arm_retry_s)
+            elif self._arm_sent_s is not None:
+                times.append(self._arm_sent_s + cfg.arm_confirm_s)
+        if st in (BringupState.WAIT_POSITION, BringupState.ARM) and (
+                self._next_progress_s is not None):
+            times.append(self._next_progress_s)
         return min(times) if times else None
+
+    def _ready_deadline_s(self) -> float:
+        since = self._ready_since_s if self._ready_since_s is not None else self._entered_s
+        assert since is not None
+        return since + self.config.ready_wait_s
 
     # ------------------------------------------------------------------------ poll
     def poll(self, now_s: float) -> None:
@@ -273,14 +346,14 @@ class Bringup:
                 self._prime_start_s = None
                 self._last_setpoint_s = None
                 self._enter(BringupState.PRIME_SETPOINTS, now_s)
-            elif waited_s >= cfg.position_wait_s:
-                missing = "LOCAL_POSITION_NED" if v.local_position is None else (
-                    "GPS_GLOBAL_ORIGIN or HOME_POSITION")
-                self._fail(now_s, f"no {missing} within {cfg.position_wait_s:g} s")
-            elif not have_origin and self._origin_requested_s is not None and (
-                now_s - self._origin_requested_s >= cfg.origin_request_period_s
-            ):
-                self._request_origin(now_s)
+            elif now_s >= self._ready_deadline_s():
+                self._fail(now_s, f"no {self._missing()} within {cfg.ready_wait_s:g} s")
+            else:
+                if not have_origin and self._origin_requested_s is not None and (
+                    now_s - self._origin_requested_s >= cfg.origin_request_period_s
+                ):
+                    self._request_origin(now_s)
+                self._progress_due(now_s, f"waiting for {self._missing()}")
         elif st is BringupState.PRIME_SETPOINTS:
             start, last = self._prime_start_s, self._last_setpoint_s
             if start is not None and last is not None and now_s - last <= cfg.prime_max_gap_s and (
@@ -296,15 +369,20 @@ class Bringup:
                 v.mode.is_external_control
             ):
                 self._enter(BringupState.ARM, now_s)
-                self._arm_token = self.link.send_command(arm_command(True), now_s)
+                self._send_arm(now_s)
             elif self._mode_token in self._acked and waited_s >= cfg.mode_confirm_s:
                 got = v.mode.name if v.mode else "unknown"
                 self._fail(now_s, f"mode change acknowledged but the vehicle reports {got}")
         elif st is BringupState.ARM:
             if self._arm_token in self._acked and v.armed:
                 self._start_climb(now_s)
-            elif self._arm_token in self._acked and waited_s >= cfg.arm_confirm_s:
+            elif self._arm_token in self._acked and self._arm_sent_s is not None and (
+                    now_s - self._arm_sent_s >= cfg.arm_confirm_s):
                 self._fail(now_s, "arming acknowledged but the vehicle reports disarmed")
+            elif self._arm_retry_s is not None and now_s >= self._arm_retry_s:
+                self._send_arm(now_s)
+            elif self._arm_refusals:
+                self._progress_due(now_s, "waiting for the vehicle to accept arming")
         elif st is BringupState.TAKEOFF:
             if self._takeoff_token in self._acked:
                 self._enter(BringupState.CLIMB, now_s)
@@ -338,6 +416,30 @@ class Bringup:
         else:
             self.setpoint_target = self._hover  # PX4 climbs by setpoint
             self._enter(BringupState.CLIMB, now_s)
+
+    def _send_arm(self, now_s: float) -> None:
+        self._arm_retry_s = None
+        self._arm_sent_s = now_s
+        self._arm_token = self.link.send_command(arm_command(True), now_s)
+
+    def _missing(self) -> str:
+        v = self.link.vehicle
+        if v.local_position is None:
+            return "LOCAL_POSITION_NED"
+        return "GPS_GLOBAL_ORIGIN or HOME_POSITION"
+
+    def _progress_due(self, now_s: float, detail: str) -> None:
+        if self._next_progress_s is not None and now_s >= self._next_progress_s:
+            self._progress(now_s, detail)
+
+    def _progress(self, now_s: float, detail: str) -> None:
+        self._next_progress_s = now_s + self.config.progress_s
+        texts = self.link.vehicle.statustexts
+        if texts:
+            detail += f"; the vehicle last said: {texts[-1].text}"
+        since = self._ready_since_s if self._ready_since_s is not None else now_s
+        self._emit(BringupProgress(now_s, self.state, now_s - since, self.config.ready_wait_s,
+                                   detail))
 
     def _request_origin(self, now_s: float) -> None:
         self._origin_requested_s = now_s

@@ -13,6 +13,7 @@ from companion.wire.bringup import (
     BringupComplete,
     BringupConfig,
     BringupFailed,
+    BringupProgress,
     BringupState,
 )
 from sim_vehicle.vehicle import Px4Mode, VehicleLimits
@@ -107,18 +108,66 @@ def test_no_vehicle_fails_with_clear_reason() -> None:
     assert pair.now_s == pytest.approx(5.05, abs=0.06)
 
 
-def test_arming_refusal_stops_bringup_with_autopilot_reason() -> None:
-    """Copter takes GUIDED but refuses to arm on a battery at 10 %."""
+def test_arming_refused_to_the_limit_fails_with_the_autopilot_reason() -> None:
+    """Copter takes GUIDED but refuses to arm on a battery at 10 %: refused arming is retried
+    (a cold vehicle is not ready yet) until the limit, then bring-up fails with its text."""
     ap = MockAutopilot.of(L.Autopilot.ARDUPILOT, battery_pct=10.0)
     pair = Pair(ap)
-    bringup = attach(pair, BringupConfig(altitude_m=10.0))
+    bringup = attach(pair, BringupConfig(altitude_m=10.0, ready_wait_s=20.0, arm_retry_s=3.0))
     run_until_finished(pair, bringup)
     assert bringup.state is BringupState.FAILED
     assert bringup.failure_reason is not None
-    assert bringup.failure_reason == "arm: FAILED: Arm: Battery 1 below minimum (during arm)"
+    assert bringup.failure_reason.startswith(
+        "arm: FAILED: Arm: Battery 1 below minimum (refused ")
+    assert bringup.failure_reason.endswith(" (during arm)")
     failed: list[Any] = [e for e in bringup.events() if isinstance(e, BringupFailed)]
     assert failed[0].state is BringupState.ARM
     assert not ap.armed
+    assert len(ap.commands(L.MAV_CMD_COMPONENT_ARM_DISARM)) >= 5  # every 3 s, up to 20 s
+    assert pair.now_s < 21.0
+
+
+def test_px4_arming_refused_silently_is_retried_until_accepted() -> None:
+    """PX4 refuses arming while its checks fail, with TEMPORARILY_REJECTED and no text: here
+    without GPS for the first 5 s (OFFBOARD is taken all the same: disarmed, any mode is);
+    the retry after `arm_retry_s` arms."""
+    ap = MockAutopilot.of(L.Autopilot.PX4, gps_outages=[(0.0, 5.0)])
+    pair = Pair(ap)
+    bringup = attach(pair, BringupConfig(altitude_m=5.0, arm_retry_s=2.0))
+    run_until_finished(pair, bringup)
+    assert bringup.state is BringupState.DONE, bringup.failure_reason
+    arms = ap.commands(L.MAV_CMD_COMPONENT_ARM_DISARM)
+    assert [m.confirmation for m in arms] == [0, 0]  # two commands, not a retransmission
+    assert any("arm: TEMPORARILY_REJECTED" in w for w in bringup.warnings)
+    progress = [e for e in bringup.events() if isinstance(e, BringupProgress)]
+    assert any("arming refused" in e.detail for e in progress)
+
+
+@pytest.mark.parametrize("autopilot", [L.Autopilot.PX4, L.Autopilot.ARDUPILOT])
+def test_a_cold_vehicle_is_waited_for_with_progress(autopilot: L.Autopilot) -> None:
+    """The real start-up (ArduPilot: no LOCAL_POSITION_NED for about 38 s, arming refused
+    until about 39 s; PX4: 11 s and 14 s): bring-up waits, says so, and flies."""
+    ap = MockAutopilot.of(autopilot, startup_s=None)
+    pair = Pair(ap)
+    bringup = attach(pair, BringupConfig(altitude_m=5.0, origin_required=True))
+    run_until_finished(pair, bringup, limit_s=90.0)
+    assert bringup.state is BringupState.DONE, bringup.failure_reason
+    events = bringup.events()
+    progress = [e for e in events if isinstance(e, BringupProgress)]
+    ready_s = ap.vehicle.startup.armable_s
+    assert progress, "no progress reported"
+    assert progress[0].state is BringupState.WAIT_POSITION
+    assert "waiting for LOCAL_POSITION_NED" in progress[0].detail
+    assert progress[0].limit_s == 180.0
+    if autopilot is L.Autopilot.ARDUPILOT:
+        assert len(progress) >= 3  # every 10 s of the 38 s
+        assert any("the vehicle last said: " in e.detail for e in progress)
+        streams = {int(m.param1) for m in ap.commands(L.MAV_CMD_SET_MESSAGE_INTERVAL)}
+        assert L.dialect.MAVLINK_MSG_ID_LOCAL_POSITION_NED in streams  # asked for at once
+        assert ap.commands(L.MAV_CMD_SET_MESSAGE_INTERVAL)[0].param1 in streams
+    [done] = [e for e in events if isinstance(e, BringupComplete)]
+    assert done.time_s > ready_s
+    assert -ap.down_m >= 4.5
 
 
 def test_mode_taken_away_during_climb_fails() -> None:
