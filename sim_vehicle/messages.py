@@ -71,7 +71,7 @@ def sys_status(v: Vehicle, now_s: float, epoch_unix_s: float) -> Any:
     health = SENSORS_PRESENT
     if not v.gps_ok(now_s):
         health &= ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
-    if v.rules.arming_refusal(v, now_s) is not None:
+    if v.rules.prearm_refusal(v, now_s) is not None:
         health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
     voltage_mv, current_ca = battery_electrics(v)
     return mavlink.MAVLink_sys_status_message(

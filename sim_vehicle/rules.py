@@ -310,6 +310,11 @@ def _nan_unless(ignored: int, value: float) -> float:
     return math.nan if ignored else value
 
 
+def _arm_failed(*why: str) -> Refusal:
+    """ArduPilot's refused arming: FAILED, one "Arm: ..." STATUSTEXT per failing check."""
+    return Refusal(Result.FAILED, "Arm: " + why[0], tuple(f"Arm: {w}" for w in why))
+
+
 def _gradual(x: float, x_low: float, x_high: float, y_low: float, y_high: float) -> float:
     """PX4's math::gradual: y_low below x_low, y_high above x_high, linear between."""
     if x <= x_low:
@@ -393,6 +398,11 @@ class AutopilotRules:
         """Why arming would be refused now, or None. Pure: also asked for HEARTBEAT and
         SYS_STATUS, and by the periodic pre-arm report."""
         raise NotImplementedError
+
+    def prearm_refusal(self, v: Vehicle, now_s: float) -> Refusal | None:
+        """The pre-arm checks alone (SYS_STATUS's PREARM_CHECK bit, the periodic report):
+        by default the same as arming."""
+        return self.arming_refusal(v, now_s)
 
     def prearm_report(self, refusal: Refusal) -> tuple[str, ...]:
         """The periodic texts of a failing pre-arm check (none: the autopilot sends none)."""
@@ -846,21 +856,23 @@ class ArduPilotRules(AutopilotRules):
             return _STATE_CRITICAL
         return _STATE_ACTIVE if v.armed and v.in_air() else _STATE_STANDBY
 
-    def arming_refusal(self, v: Vehicle, now_s: float) -> Refusal | None:
-        def failed(*why: str) -> Refusal:
-            return Refusal(Result.FAILED, "Arm: " + why[0], tuple(f"Arm: {w}" for w in why))
-
+    def prearm_refusal(self, v: Vehicle, now_s: float) -> Refusal | None:
         if not v.origin_ok(now_s):
-            return failed("Accels inconsistent", "AHRS: waiting for home")  # as measured
+            return _arm_failed("Accels inconsistent", "AHRS: waiting for home")  # as measured
         if not v.started(now_s) or not v.local_position_ok(now_s):
-            return failed("Need Position Estimate")
+            return _arm_failed("Need Position Estimate")
         if not v.gps_ok(now_s):
-            return failed("GPS 1: Bad fix")
+            return _arm_failed("GPS 1: Bad fix")
         if v.battery_pct <= 10.0:
-            return failed("Battery 1 below minimum")
-        if v.mode in (CopterMode.AUTO, CopterMode.RTL, CopterMode.LAND):
-            return failed("Mode not armable")
+            return _arm_failed("Battery 1 below minimum")
         return None
+
+    def arming_refusal(self, v: Vehicle, now_s: float) -> Refusal | None:
+        refusal = self.prearm_refusal(v, now_s)
+        if refusal is None and v.mode in (CopterMode.AUTO, CopterMode.RTL, CopterMode.LAND):
+            # AP_Arming_Copter::arm_checks: at arming only, not a pre-arm check.
+            return _arm_failed("Mode not armable")
+        return refusal
 
     def prearm_report(self, refusal: Refusal) -> tuple[str, ...]:
         return tuple("PreArm: " + t.removeprefix("Arm: ") for t in refusal.texts)
@@ -943,7 +955,7 @@ class ArduPilotRules(AutopilotRules):
             else:
                 v.setpoint = None
                 v.guidance = Guidance.HOLD
-                v.hold_here()
+                v.hold_at_stopping_point()
             v.event(now_s, "guided velocity timeout")
         return False
 

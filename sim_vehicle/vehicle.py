@@ -301,6 +301,16 @@ class Vehicle:
         s = self.state
         self.hold_ned = (s.north_m, s.east_m, s.down_m)
 
+    def hold_at_stopping_point(self) -> None:
+        """Hold where the vehicle comes to rest braking at its horizontal acceleration
+        (ArduPilot's position controller zeroes the velocity target, it does not fly back)."""
+        s = self.state
+        accel = min(self.limits.max_accel_h_m_s2, self.rules.horizontal_accel_m_s2(self.params))
+        speed = math.hypot(s.vn_m_s, s.ve_m_s)
+        brake_m = speed * speed / (2.0 * accel) if accel > 0.0 else 0.0
+        k = brake_m / speed if speed > 1e-9 else 0.0
+        self.hold_ned = (s.north_m + s.vn_m_s * k, s.east_m + s.ve_m_s * k, s.down_m)
+
     def enter(self, mode: int, now_s: float) -> None:
         """Switch mode and the guidance it implies."""
         if int(mode) != self.mode:
@@ -505,7 +515,7 @@ class Vehicle:
         if due is None or now_s < due:
             return
         self._next_prearm_report_s = due + PREARM_REPORT_PERIOD_S
-        refusal = self.rules.arming_refusal(self, now_s)
+        refusal = self.rules.prearm_refusal(self, now_s)
         if refusal is not None:
             for text in self.rules.prearm_report(refusal):
                 self.say(Severity.CRITICAL, text)
