@@ -76,6 +76,7 @@ MSG_LOCAL_POSITION_NED = dialect.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 MSG_GLOBAL_POSITION_INT = dialect.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 MSG_HOME_POSITION = dialect.MAVLINK_MSG_ID_HOME_POSITION
 MSG_EXTENDED_SYS_STATE = dialect.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+MSG_ATTITUDE = dialect.MAVLINK_MSG_ID_ATTITUDE
 
 
 class BringupState(Enum):
@@ -132,13 +133,15 @@ class BringupConfig:
     arm_confirm_s: float = 5.0
     climb_timeout_s: float = 60.0
     altitude_tolerance_m: float = 0.5
-    #: message id -> rate in Hz, set with SET_MESSAGE_INTERVAL (refusals are warnings).
+    #: message id -> rate in Hz, set with SET_MESSAGE_INTERVAL (refusals are warnings; 0:
+    #: off). ATTITUDE is unused here and PX4's onboard link sends it at 100 Hz unasked: off.
     stream_rates_hz: dict[int, float] = field(
         default_factory=lambda: {
             MSG_LOCAL_POSITION_NED: 10.0,
             MSG_GLOBAL_POSITION_INT: 5.0,
             MSG_EXTENDED_SYS_STATE: 2.0,
             MSG_SYS_STATUS: 1.0,
+            MSG_ATTITUDE: 0.0,
         }
     )
 
