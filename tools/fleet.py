@@ -1,7 +1,8 @@
 """The whole system on one machine: `sim-vehicle` plus one `companion run` per drone.
 
     python -m tools.fleet MISSION --out DIR [--autopilot px4|ardupilot]
-        [--backend pymavlink|mavsdk] [--speed K] [--loss P] [--delay-ms D] [--timeout S]
+        [--backend pymavlink|mavsdk] [--speed K] [--startup-s S] [--loss P] [--delay-ms D]
+        [--timeout S]
 
 Real separate processes talking MAVLink 2 and perception datagrams over loopback, on ports
 found free at run time. Waits until every companion has ended its mission (or the time
@@ -164,6 +165,8 @@ def run_fleet(args: argparse.Namespace) -> int:
                 "--ready-file", str(ready), "--log", str(out)]
     for param in args.param:
         sim_argv += ["--param", param]
+    if args.startup_s is not None:
+        sim_argv += ["--startup-s", str(args.startup_s)]
     procs: list[Proc] = []
     exit_codes: dict[str, int] = {}
     interrupted = False
@@ -235,6 +238,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--delay-ms", type=float, default=0.0)
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                     help="autopilot parameter for every mock vehicle (passed to sim-vehicle)")
+    ap.add_argument("--startup-s", type=float, default=None, metavar="S",
+                    help="the vehicles' start-up in sim seconds (passed to sim-vehicle; "
+                         "default: the autopilot's real one)")
     ap.add_argument("--timeout", type=float, default=300.0, help="wall seconds")
     ap.add_argument("--stagger-s", type=float, default=0.0,
                     help="wall seconds between companion starts (large fleets on one machine)")

@@ -36,3 +36,21 @@ def test_param_flag_sets_the_vehicles_parameters():
     assert vehicles[1].params["COM_OBL_RC_ACT"] == 4.0
     with pytest.raises(ValueError, match="NO_SUCH"):
         build_vehicles(load(str(MISSIONS / "fig2.toml")), "px4", {"NO_SUCH": 1.0})
+
+
+def test_startup_flag_scales_the_vehicles_start_up(capsys):
+    from companion.mission import load
+    from sim_vehicle.cli import build_vehicles
+
+    mission = load(str(MISSIONS / "fig2.toml"))
+    assert parse_args(["m.toml"]).startup_s is None
+    [real, _] = build_vehicles(mission, "ardupilot")
+    assert real.startup.armable_s == pytest.approx(38.8)  # the real start-up by default
+    a = parse_args(["m.toml", "--startup-s", "4"])
+    [quick, _] = build_vehicles(mission, "ardupilot", startup_s=a.startup_s)
+    assert quick.startup.armable_s == 4.0
+    assert not quick.local_position_ok(3.0)
+    assert quick.started(4.0)
+    with pytest.raises(SystemExit):
+        parse_args(["m.toml", "--startup-s", "-1"])
+    assert "must be >= 0" in capsys.readouterr().err
