@@ -65,9 +65,10 @@ ArduPilot Copter (Copter::set_mode, AP_Arming, mode_guided.cpp, mode_land.cpp)
     are each ignored as a whole when any of their bits is set. BODY_NED / BODY_OFFSET_NED /
     LOCAL_OFFSET_NED positions are offsets from the current position, BODY frames rotated by
     yaw. A mode change sends a HEARTBEAT at once; a COMMAND_ACK and every other answer go to
-    the link the request came on only. LOITER, ALT_HOLD and POSHOLD with no RC throttle sink
-    at PILOT_SPEED_DN (0: PILOT_SPEED_UP). LAND descends at LAND_SPEED below LAND_ALT_LOW,
-    landed_state LANDING, and disarms at once when the land detector says landed. HEARTBEAT:
+    the link the request came on only. LOITER, ALT_HOLD and POSHOLD (and STABILIZE, ACRO)
+    with no RC throttle sink at PILOT_SPEED_DN (0: PILOT_SPEED_UP; measured in LOITER only).
+    LAND descends at LAND_SPEED below LAND_ALT_LOW, landed_state LANDING, and disarms at once
+    when the land detector says landed. HEARTBEAT:
     MANUAL_INPUT always, GUIDED while the position controller runs, system_status STANDBY
     while landed, ACTIVE in the air, CRITICAL in a failsafe. Streams: none but HEARTBEAT
     until a client asks (the SITL link's SRn_ rates are 0).

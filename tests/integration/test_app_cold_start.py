@@ -36,7 +36,10 @@ STARTUP_S = 8.0  # sim seconds from boot to armable: 1.6 s of wall at SPEED
 async def test_companion_with_a_cold_autopilot_flies_the_mission(
         tmp_path: Path, personality: Personality, backend: str) -> None:
     mission = flight_mission(tmp_path)
-    vehicle = Vehicle(personality, startup_s=STARTUP_S, system_id=1,
+    # MAVSDK's bring-up sleeps its priming in wall time, past the short start-up: a GPS
+    # found late (20 s of sim) makes the vehicle refuse the first arming all the same.
+    outages = [(0.0, 20.0)] if backend == "mavsdk" else []
+    vehicle = Vehicle(personality, startup_s=STARTUP_S, system_id=1, gps_outages=outages,
                       params=PX4_TEST_PARAMS if personality is Personality.PX4 else None)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
         companion = Companion(run_config(mission, server, tmp_path / "log", backend=backend))
@@ -50,6 +53,8 @@ async def test_companion_with_a_cold_autopilot_flies_the_mission(
     assert "bring-up done at" in log
     if backend == "pymavlink":
         assert "bring-up: wait_position" in log
+    else:
+        assert "bring-up: arming refused" in log  # and tried again
     if personality is Personality.ARDUPILOT:
         # What Copter says on its way (its LOCAL_POSITION_NED comes once EKF3 uses GPS).
         assert "vehicle says: EKF3 IMU0 origin set" in log
