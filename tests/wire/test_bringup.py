@@ -13,6 +13,7 @@ from companion.wire.bringup import (
     BringupComplete,
     BringupConfig,
     BringupFailed,
+    BringupProgress,
     BringupState,
 )
 from sim_vehicle.vehicle import Px4Mode, VehicleLimits
@@ -107,18 +108,66 @@ def test_no_vehicle_fails_with_clear_reason() -> None:
     assert pair.now_s == pytest.approx(5.05, abs=0.06)
 
 
-def test_arming_refusal_stops_bringup_with_autopilot_reason() -> None:
-    """PX4 takes OFFBOARD but refuses to arm on a battery at 10 %."""
-    ap = MockAutopilot.of(L.Autopilot.PX4, battery_pct=10.0)
+def test_arming_refused_to_the_limit_fails_with_the_autopilot_reason() -> None:
+    """Copter takes GUIDED but refuses to arm on a battery at 10 %: refused arming is retried
+    (a cold vehicle is not ready yet) until the limit, then bring-up fails with its text."""
+    ap = MockAutopilot.of(L.Autopilot.ARDUPILOT, battery_pct=10.0)
     pair = Pair(ap)
-    bringup = attach(pair, BringupConfig(altitude_m=10.0))
+    bringup = attach(pair, BringupConfig(altitude_m=10.0, ready_wait_s=20.0, arm_retry_s=3.0))
     run_until_finished(pair, bringup)
     assert bringup.state is BringupState.FAILED
     assert bringup.failure_reason is not None
-    assert bringup.failure_reason == "arm: DENIED: Arming denied: battery low (during arm)"
+    assert bringup.failure_reason.startswith(
+        "arm: FAILED: Arm: Battery 1 below minimum (refused ")
+    assert bringup.failure_reason.endswith(" (during arm)")
     failed: list[Any] = [e for e in bringup.events() if isinstance(e, BringupFailed)]
     assert failed[0].state is BringupState.ARM
     assert not ap.armed
+    assert len(ap.commands(L.MAV_CMD_COMPONENT_ARM_DISARM)) >= 5  # every 3 s, up to 20 s
+    assert pair.now_s < 21.0
+
+
+def test_px4_arming_refused_silently_is_retried_until_accepted() -> None:
+    """PX4 refuses arming while its checks fail, with TEMPORARILY_REJECTED and no text: here
+    without GPS for the first 5 s (OFFBOARD is taken all the same: disarmed, any mode is);
+    the retry after `arm_retry_s` arms."""
+    ap = MockAutopilot.of(L.Autopilot.PX4, gps_outages=[(0.0, 5.0)])
+    pair = Pair(ap)
+    bringup = attach(pair, BringupConfig(altitude_m=5.0, arm_retry_s=2.0))
+    run_until_finished(pair, bringup)
+    assert bringup.state is BringupState.DONE, bringup.failure_reason
+    arms = ap.commands(L.MAV_CMD_COMPONENT_ARM_DISARM)
+    assert [m.confirmation for m in arms] == [0, 0]  # two commands, not a retransmission
+    assert any("arm: TEMPORARILY_REJECTED" in w for w in bringup.warnings)
+    progress = [e for e in bringup.events() if isinstance(e, BringupProgress)]
+    assert any("arming refused" in e.detail for e in progress)
+
+
+@pytest.mark.parametrize("autopilot", [L.Autopilot.PX4, L.Autopilot.ARDUPILOT])
+def test_a_cold_vehicle_is_waited_for_with_progress(autopilot: L.Autopilot) -> None:
+    """The real start-up (ArduPilot: no LOCAL_POSITION_NED for about 38 s, arming refused
+    until about 39 s; PX4: 11 s and 14 s): bring-up waits, says so, and flies."""
+    ap = MockAutopilot.of(autopilot, startup_s=None)
+    pair = Pair(ap)
+    bringup = attach(pair, BringupConfig(altitude_m=5.0, origin_required=True))
+    run_until_finished(pair, bringup, limit_s=90.0)
+    assert bringup.state is BringupState.DONE, bringup.failure_reason
+    events = bringup.events()
+    progress = [e for e in events if isinstance(e, BringupProgress)]
+    ready_s = ap.vehicle.startup.armable_s
+    assert progress, "no progress reported"
+    assert progress[0].state is BringupState.WAIT_POSITION
+    assert "waiting for LOCAL_POSITION_NED" in progress[0].detail
+    assert progress[0].limit_s == 180.0
+    if autopilot is L.Autopilot.ARDUPILOT:
+        assert len(progress) >= 3  # every 10 s of the 38 s
+        assert any("the vehicle last said: " in e.detail for e in progress)
+        streams = {int(m.param1) for m in ap.commands(L.MAV_CMD_SET_MESSAGE_INTERVAL)}
+        assert L.dialect.MAVLINK_MSG_ID_LOCAL_POSITION_NED in streams  # asked for at once
+        assert ap.commands(L.MAV_CMD_SET_MESSAGE_INTERVAL)[0].param1 in streams
+    [done] = [e for e in events if isinstance(e, BringupComplete)]
+    assert done.time_s > ready_s
+    assert -ap.down_m >= 4.5
 
 
 def test_mode_taken_away_during_climb_fails() -> None:
@@ -128,9 +177,9 @@ def test_mode_taken_away_during_climb_fails() -> None:
     while bringup.state is not BringupState.CLIMB and pair.now_s < 30.0:
         pair.step(0.05)
     assert bringup.state is BringupState.CLIMB
-    ap.set_mode(Px4Mode.POSCTL)  # a pilot takes over
+    ap.set_mode(Px4Mode.AUTO_LOITER)  # a ground station takes over (Hold)
     run_until_finished(pair, bringup)
-    assert bringup.failure_reason == "mode changed to POSCTL by someone else (during climb)"
+    assert bringup.failure_reason == "mode changed to AUTO.LOITER by someone else (during climb)"
 
 
 def test_origin_required_waits_for_it() -> None:
@@ -146,42 +195,42 @@ def _mode_requests(ap: MockAutopilot) -> int:
     return sum(1 for m in ap.commands() if int(m.command) == L.MAV_CMD_DO_SET_MODE)
 
 
-# With COM_OF_LOSS_T below the 50 ms between setpoints, PX4 sees no setpoint stream at all
-# and refuses OFFBOARD ("Offboard rejected: no setpoints").
-SETPOINTS_NEVER_RECENT = {"COM_OF_LOSS_T": 0.01}
+def _armed_without_signal(outage_s: float) -> MockAutopilot:
+    """A PX4 someone armed on the ground (in Hold), without GPS for ``outage_s``: its
+    setpoints are ignored meanwhile, and armed, PX4 takes OFFBOARD only when it can run."""
+    ap = MockAutopilot.of(L.Autopilot.PX4, params={"COM_DISARM_PRFLT": 0.0},
+                          gps_outages=[(0.0, outage_s)])
+    assert ap.vehicle.arm(0.0, force=True).result == 0
+    return ap
 
 
 def test_offboard_refused_once_is_primed_again_and_retried() -> None:
-    ap = MockAutopilot.of(L.Autopilot.PX4, params=SETPOINTS_NEVER_RECENT)
+    ap = _armed_without_signal(3.0)
     pair = Pair(ap)
     bringup = attach(pair, BringupConfig(altitude_m=10.0, prime_s=1.5))
     times: list[float] = []
 
-    def lift_refusal(p: Pair) -> None:
-        n = _mode_requests(p.ap)
-        if n > len(times):
+    def record(p: Pair) -> None:
+        if _mode_requests(p.ap) > len(times):
             times.append(p.now_s)
-        if n >= 1:  # a transient refusal: the default (1 s) from the first request on
-            p.ap.vehicle.set_param("COM_OF_LOSS_T", 1.0)
 
-    pair.on_step.append(lift_refusal)
+    pair.on_step.append(record)
     run_until_finished(pair, bringup)
     assert bringup.state is BringupState.DONE
     assert _mode_requests(ap) == 2
     assert times[1] - times[0] >= 1.5  # a whole new priming between the two requests
-    assert any("Offboard rejected: no setpoints" in w for w in bringup.warnings)
+    assert any("set mode OFFBOARD: TEMPORARILY_REJECTED" in w for w in bringup.warnings)
 
 
 def test_offboard_refused_every_time_fails_after_the_attempts() -> None:
-    ap = MockAutopilot.of(L.Autopilot.PX4, params=SETPOINTS_NEVER_RECENT)
+    ap = _armed_without_signal(100.0)
     pair = Pair(ap)
     bringup = attach(pair, BringupConfig(altitude_m=10.0, mode_attempts=3))
     run_until_finished(pair, bringup)
     assert bringup.state is BringupState.FAILED
     assert _mode_requests(ap) == 3
-    assert bringup.failure_reason is not None
-    assert "Offboard rejected: no setpoints" in bringup.failure_reason
-    assert not ap.armed
+    assert bringup.failure_reason == (
+        "set mode OFFBOARD: TEMPORARILY_REJECTED (during set_mode)")
 
 
 Sent = tuple[float, BringupState, float, float]
