@@ -413,17 +413,17 @@ class Flight:
             assert pilot is not None
             assert pilot.settled_at_s is not None
             # The end command needs the link: with the vehicle silent, keep holding.
-            if pilot.link_up and now_s - pilot.settled_at_s >= self.mission.companion.monitor_s:
+            if pilot.link_up and now_s >= pilot.settled_at_s + self.mission.companion.monitor_s:
                 action = self.mission.companion.end_action
                 self._record(now_s, "event", kind="monitor_done", detail=action, at_s=now_s)
                 self._begin_end(Trigger.MONITOR_DONE, action, "mission done", now_s)
         elif ph is Phase.END_HOLD:
-            if now_s - self._phase_since_s >= self.config.hold_before_end_s:
+            if now_s >= self._phase_since_s + self.config.hold_before_end_s:
                 self._to(Trigger.HOLD_OVER, now_s)
                 assert self._end_action is not None
                 self._effects.append(CommandEnd(self._end_action))
         elif ph is Phase.AWAITING_DISARM:
-            if now_s - self._phase_since_s >= self.config.end_timeout_s:
+            if now_s >= self._phase_since_s + self.config.end_timeout_s:
                 self.log.error("no disarm within %g s of %s", self.config.end_timeout_s,
                                self._end_action)
                 self.exit_code = EXIT_ERROR

@@ -390,7 +390,7 @@ class Pilot:
         p = self._latest
         # Stale from stale_after_s on (not just after it): the deadline `next_deadline_s`
         # names is then the moment the hold begins.
-        return p is not None and now_s - p.receive_time_s < self.companion.stale_after_s
+        return p is not None and now_s < p.receive_time_s + self.companion.stale_after_s
 
     def setpoint(self, now_s: float) -> PositionNed | None:
         """The position the stream sends now (vehicle frame), or None for nothing."""
@@ -484,7 +484,7 @@ class Pilot:
         last = self._last_decision_s
         assert last is not None
         assert self.cell is not None
-        if now_s - last >= self.mission.decision_period_s:
+        if now_s >= last + self.mission.decision_period_s:
             self._due_s, self._due_trigger = now_s, "period"
             return
         if self._last_action == Action.HOLD:

@@ -331,12 +331,14 @@ class Bringup:
             return
         if self._entered_s is None:
             self._entered_s = now_s
-        waited_s = now_s - self._entered_s
+        # Limits are compared as `now >= since + limit`, the very sum next_deadline_s
+        # names: `now - since >= limit` can differ by one rounding and leave it in the past.
+        entered_s = self._entered_s
         cfg = self.config
         v = self.link.vehicle
         st = self.state
         if st is BringupState.WAIT_VEHICLE:
-            if waited_s >= cfg.vehicle_wait_s:
+            if now_s >= entered_s + cfg.vehicle_wait_s:
                 want = self.link.config.vehicle_system_id
                 who = "any system" if want is None else f"system {want}"
                 self._fail(now_s, f"no autopilot HEARTBEAT from {who} "
@@ -344,7 +346,7 @@ class Bringup:
         elif st is BringupState.CONFIGURE:
             if not self._pending:
                 self._enter(BringupState.WAIT_POSITION, now_s)
-            elif waited_s >= cfg.configure_wait_s:
+            elif now_s >= entered_s + cfg.configure_wait_s:
                 self.warnings.append(f"{len(self._pending)} stream requests unanswered")
                 self._pending.clear()
                 self._enter(BringupState.WAIT_POSITION, now_s)
@@ -360,7 +362,7 @@ class Bringup:
                 self._fail(now_s, f"no {self._missing()} within {cfg.ready_wait_s:g} s")
             else:
                 if not have_origin and self._origin_requested_s is not None and (
-                    now_s - self._origin_requested_s >= cfg.origin_request_period_s
+                    now_s >= self._origin_requested_s + cfg.origin_request_period_s
                 ):
                     self._request_origin(now_s)
                 self._progress_due(now_s, f"waiting for {self._missing()}")
@@ -372,7 +374,7 @@ class Bringup:
                 self._enter(BringupState.SET_MODE, now_s)
                 self._mode_token = self.link.send_command(
                     external_control_mode_command(v.autopilot), now_s)
-            elif waited_s >= cfg.prime_s + 5.0:
+            elif now_s >= entered_s + cfg.prime_s + 5.0:
                 self._fail(now_s, "the setpoint stream did not start")
         elif st is BringupState.SET_MODE:
             if self._mode_token in self._acked and v.mode is not None and (
@@ -380,14 +382,14 @@ class Bringup:
             ):
                 self._enter(BringupState.ARM, now_s)
                 self._send_arm(now_s)
-            elif self._mode_token in self._acked and waited_s >= cfg.mode_confirm_s:
+            elif self._mode_token in self._acked and now_s >= entered_s + cfg.mode_confirm_s:
                 got = v.mode.name if v.mode else "unknown"
                 self._fail(now_s, f"mode change acknowledged but the vehicle reports {got}")
         elif st is BringupState.ARM:
             if self._arm_token in self._acked and v.armed:
                 self._start_climb(now_s)
             elif self._arm_token in self._acked and self._arm_sent_s is not None and (
-                    now_s - self._arm_sent_s >= cfg.arm_confirm_s):
+                    now_s >= self._arm_sent_s + cfg.arm_confirm_s):
                 self._fail(now_s, "arming acknowledged but the vehicle reports disarmed")
             elif self._arm_retry_s is not None and now_s >= self._arm_retry_s:
                 self._send_arm(now_s)
@@ -406,7 +408,7 @@ class Bringup:
                 self._emit(BringupComplete(now_s, v.autopilot, hover))
             elif not v.armed:
                 self._fail(now_s, "vehicle disarmed during the climb")
-            elif waited_s >= cfg.climb_timeout_s:
+            elif now_s >= entered_s + cfg.climb_timeout_s:
                 alt = "unknown" if p is None else f"{-p.down_m:.1f} m"
                 self._fail(now_s, f"altitude {cfg.altitude_m:g} m not reached within "
                                   f"{cfg.climb_timeout_s:g} s (at {alt})")
