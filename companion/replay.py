@@ -25,7 +25,7 @@ import struct
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -123,6 +123,52 @@ def _perception_by_seq(records: list[dict[str, Any]]) -> dict[int, dict[str, Any
     return out
 
 
+class _Start(NamedTuple):
+    keys: np.ndarray
+    by_seq: dict[int, dict[str, Any]]
+    made: list[dict[str, Any]]
+    start: dict[str, Any]
+    u0: np.ndarray
+    cell: np.ndarray
+
+
+def _begin(mission: Mission, drone_id: str, decisions: list[dict[str, Any]],
+           perception: list[dict[str, Any]]) -> _Start | tuple[int, Divergence | None]:
+    """What both variants' replays start from: the planner key, the datagrams by seq, the
+    decision records, the start record, the initial uniform and cell; or the result to return
+    at once (no decision logged, or an initial uniform that is not the log's)."""
+    index = mission.drone_index(drone_id)
+    key = planner_keys(mission.seed, np.array([0]), len(mission.drones))[0, index]
+    keys = np.asarray([key])
+    made = [d for d in decisions if d.get("record", "decision") == "decision" and "k" in d]
+    if not made:
+        return 0, None
+    start = next((d for d in decisions if d.get("record") == "start"), {})
+    u0 = uniform(keys, 0)
+    if "initial_u" in start and float(start["initial_u"]) != float(u0[0]):
+        return 0, Divergence(0, math.nan, "initial_u", float(u0[0]), start["initial_u"])
+    cell = _arr(start.get("initial_position", made[0]["observation"]["position"]), (2,))[0]
+    return _Start(keys, _perception_by_seq(perception), made, start, u0, cell)
+
+
+def _check_inputs(
+    n: int, rec: dict[str, Any], cell: np.ndarray, by_seq: dict[int, dict[str, Any]],
+) -> tuple[int, float, dict[str, Any]] | Divergence:
+    """Decision record n's own checks before the planner runs: its number, its cell (the last
+    target flown) and its datagram. Returns (k, time_s, datagram) or the divergence."""
+    k, t = int(rec["k"]), float(rec.get("time_s", math.nan))
+    if k != n:
+        return Divergence(n, t, "k", n, k)
+    logged_pos = _arr(rec["observation"]["position"], (2,))[0]
+    if not np.array_equal(logged_pos, cell):
+        return Divergence(k, t, "position", cell.tolist(), logged_pos.tolist())
+    seq = rec.get("perception", {}).get("seq")
+    doc = by_seq.get(seq) if seq is not None else None
+    if doc is None:
+        return Divergence(k, t, "perception", f"seq {seq} in perception.jsonl", "absent")
+    return k, t, doc
+
+
 def replay(mission: Mission, drone_id: str, decisions: list[dict[str, Any]],
            perception: list[dict[str, Any]]) -> tuple[int, Divergence | None]:
     """Re-run every decision. Returns (number checked, first divergence or None).
@@ -138,34 +184,20 @@ def replay(mission: Mission, drone_id: str, decisions: list[dict[str, Any]],
     if variant != "paper":
         return 0, Divergence(0, math.nan, "variant", "paper or safe", variant)
     mission = with_variant(mission, "paper")
-    index = mission.drone_index(drone_id)
-    key = planner_keys(mission.seed, np.array([0]), len(mission.drones))[0, index]
-    keys = np.asarray([key])
     params = mission.planner
-    by_seq = _perception_by_seq(perception)
-    made = [d for d in decisions if d.get("record", "decision") == "decision" and "k" in d]
-    if not made:
-        return 0, None
-    start = next((d for d in decisions if d.get("record") == "start"), {})
-    u0 = uniform(keys, 0)
-    if "initial_u" in start and float(start["initial_u"]) != float(u0[0]):
-        return 0, Divergence(0, math.nan, "initial_u", float(u0[0]), start["initial_u"])
-    cell = _arr(start.get("initial_position", made[0]["observation"]["position"]), (2,))[0]
+    begun = _begin(mission, drone_id, decisions, perception)
+    if not isinstance(begun, _Start):
+        return begun
+    keys, by_seq, made, start, u0, cell = begun
     state = initial_state(params, cell[None, :], u0)
     if "initial_phase" in start and int(state.phase[0]) != int(start["initial_phase"]):
         return 0, Divergence(0, math.nan, "initial_phase", int(state.phase[0]),
                              start["initial_phase"])
     for n, rec in enumerate(made):
-        k, t = int(rec["k"]), float(rec.get("time_s", math.nan))
-        if k != n:
-            return n, Divergence(n, t, "k", n, k)
-        logged_pos = _arr(rec["observation"]["position"], (2,))[0]
-        if not np.array_equal(logged_pos, cell):
-            return n, Divergence(k, t, "position", cell.tolist(), logged_pos.tolist())
-        seq = rec.get("perception", {}).get("seq")
-        doc = by_seq.get(seq) if seq is not None else None
-        if doc is None:
-            return n, Divergence(k, t, "perception", f"seq {seq} in perception.jsonl", "absent")
+        checked = _check_inputs(n, rec, cell, by_seq)
+        if isinstance(checked, Divergence):
+            return n, checked
+        k, t, doc = checked
         obstacles = _arr(doc["obstacles"], (2,))
         drones = _arr(doc["drones"], (2,))
         rings = [np.asarray(r, dtype=np.float64) for r in doc["front"]]
@@ -200,34 +232,21 @@ def _replay_safe(mission: Mission, drone_id: str, decisions: list[dict[str, Any]
     inputs ``companion.pilot.safe_inputs`` builds, compared decision by decision with the log,
     the state it keeps (tracks, team, spreading) included."""
     index = mission.drone_index(drone_id)
-    key = planner_keys(mission.seed, np.array([0]), len(mission.drones))[0, index]
-    keys = np.asarray([key])
     params = mission.planner
     sp = safe_params(mission)
-    by_seq = _perception_by_seq(perception)
-    made = [d for d in decisions if d.get("record", "decision") == "decision" and "k" in d]
-    if not made:
-        return 0, None
-    start = next((d for d in decisions if d.get("record") == "start"), {})
-    u0 = uniform(keys, 0)
-    if "initial_u" in start and float(start["initial_u"]) != float(u0[0]):
-        return 0, Divergence(0, math.nan, "initial_u", float(u0[0]), start["initial_u"])
-    cell = _arr(start.get("initial_position", made[0]["observation"]["position"]), (2,))[0]
+    begun = _begin(mission, drone_id, decisions, perception)
+    if not isinstance(begun, _Start):
+        return begun
+    keys, by_seq, made, start, u0, cell = begun
     state = initial_safe_state(params, sp, cell[None, :], u0, len(mission.drones) - 1)
     identity = bool(start.get("frame_identity", True))
     fence = mission.geofence
     last_receive: float | None = None
     for n, rec in enumerate(made):
-        k, t = int(rec["k"]), float(rec.get("time_s", math.nan))
-        if k != n:
-            return n, Divergence(n, t, "k", n, k)
-        logged_pos = _arr(rec["observation"]["position"], (2,))[0]
-        if not np.array_equal(logged_pos, cell):
-            return n, Divergence(k, t, "position", cell.tolist(), logged_pos.tolist())
-        seq = rec.get("perception", {}).get("seq")
-        doc = by_seq.get(seq) if seq is not None else None
-        if doc is None:
-            return n, Divergence(k, t, "perception", f"seq {seq} in perception.jsonl", "absent")
+        checked = _check_inputs(n, rec, cell, by_seq)
+        if isinstance(checked, Divergence):
+            return n, checked
+        k, t, doc = checked
         logged = rec.get("safe")
         if not isinstance(logged, dict):
             return n, Divergence(k, t, "safe", "a safe record", logged)
