@@ -31,6 +31,8 @@ Phases (`Phase`), and `TRANSITIONS`, the only way between them:
 * FLYING / HOLDING: the pilot decides; HOLDING while it holds (stale or invalid perception,
   vehicle link down).
 * MONITORING: settled over the zone; after `monitor_s` (and only with the link up) the end.
+  The safe variant's pilot goes on deciding meanwhile (`Pilot.guarding`): its safety layer
+  keeps the hovering drone clear of what closes in, and its holds are its own.
 * END_HOLD: hold `HOLD_BEFORE_END_S` so the vehicle stops, then the end command.
 * ENDING: the end command is out, not yet accepted (from here a mode change is ours).
 * AWAITING_DISARM: accepted; no more setpoints; wait (bounded) for the disarm.
@@ -262,9 +264,13 @@ class Flight:
             d = self.pilot.next_deadline_s()
             if d is not None:
                 times.append(d)
-        elif ph is Phase.MONITORING and self.pilot is not None and self.pilot.link_up:
-            assert self.pilot.settled_at_s is not None
-            times.append(self.pilot.settled_at_s + self.mission.companion.monitor_s)
+        elif ph is Phase.MONITORING and self.pilot is not None:
+            d = self.pilot.next_deadline_s()  # a guarding pilot's decisions (safe variant)
+            if d is not None:
+                times.append(d)
+            if self.pilot.link_up:
+                assert self.pilot.settled_at_s is not None
+                times.append(self.pilot.settled_at_s + self.mission.companion.monitor_s)
         elif ph is Phase.END_HOLD:
             times.append(self._phase_since_s + self.config.hold_before_end_s)
         elif ph is Phase.AWAITING_DISARM:
@@ -412,6 +418,8 @@ class Flight:
             pilot = self.pilot
             assert pilot is not None
             assert pilot.settled_at_s is not None
+            if pilot.guarding:
+                self._poll_pilot(now_s)  # still guarded while it watches (safe variant)
             # The end command needs the link: with the vehicle silent, keep holding.
             if pilot.link_up and now_s >= pilot.settled_at_s + self.mission.companion.monitor_s:
                 action = self.mission.companion.end_action
@@ -443,6 +451,8 @@ class Flight:
             self._effects.append(Decided(decision))
         # One poll can end a hold and settle (the datagram that ends a stale hold is also the
         # settling decision's): the resume comes first, as it happened first.
+        if self.phase is Phase.MONITORING:
+            return  # settled already: its holds and moves are the pilot's own
         if not pilot.holding and self.phase is Phase.HOLDING:
             self._to(Trigger.RESUME, now_s)
         if pilot.settled:

@@ -110,6 +110,11 @@ class Safe:
     goal_search_cells: int = 1  # cells around the aim point considered for the goal
     settle_span_steps: int = 3  # at the middle: cells up to this many steps of arc either side
     aim_weight: float = 0.05  # there: distance to the front + this x distance to the middle
+    #: How long a move's clearance must hold (s); None: one decision period, the engine's
+    #: ideal moves. Onboard a move lasts longer: the next decision can wait up to
+    #: ``stale_after_s`` more for a datagram, and the vehicle takes time to turn
+    #: (docs/safe-planner.md).
+    horizon_s: float | None = field(default=None, kw_only=True)
 
     @staticmethod
     def default_track_capacity(obstacle_count: int) -> int:
@@ -758,6 +763,7 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
         goal_search_cells=sa.get("goal_search_cells", _nonnegint, safe_d["goal_search_cells"]),
         settle_span_steps=sa.get("settle_span_steps", _nonnegint, safe_d["settle_span_steps"]),
         aim_weight=sa.get("aim_weight", _nonneg, safe_d["aim_weight"]),
+        horizon_s=sa.opt("horizon_s", _pos),
     )
     sa.done()
 
@@ -831,7 +837,8 @@ def safe_params(mission: Mission, case: str | None = None,
         safety=SafetyParams(
             collision_radius_m=ob.collision_radius_m, margin_sigmas=sa.margin_sigmas,
             margin_m=sa.margin_m, obstacle_speed_m_s=ob.max_speed_m_s,
-            obstacle_accel_m_s2=ob.max_accel_m_s2, horizon_s=period, drone_reach_m=step),
+            obstacle_accel_m_s2=ob.max_accel_m_s2,
+            horizon_s=period if sa.horizon_s is None else sa.horizon_s, drone_reach_m=step),
         tracker=TrackerParams(
             capacity=sa.track_capacity, max_speed_m_s=ob.max_speed_m_s,
             independent_noise=(noise_model or mission.noise.model) == "per_step",

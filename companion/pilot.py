@@ -201,13 +201,14 @@ class PilotCounters:
 
 def safe_inputs(mission: Mission, drone_index: int, cell: FloatArray, obstacles: FloatArray,
                 drones: FloatArray, drone_ids: tuple[int, ...] | None, sigma_m: float | None,
-                dt_s: float, front: FloatArray, allowed: NDArray[np.bool_]
+                dt_s: float, front: FloatArray, allowed: NDArray[np.bool_], lag_m: float = 0.0
                 ) -> tuple[Observation, SafeInputs]:
     """One drone's safe-variant inputs at batch 1 (the pilot's and the replay's).
 
     The other drones take their team slots (mission order without this drone) by system id
     when the datagram names them; unnamed ones are anonymous. Without ``sigma_m`` the
-    mission's noise sigma sizes the margins.
+    mission's noise sigma sizes the margins. ``lag_m``: how far the vehicle trails the cell
+    (``SafeInputs.lag_m``).
     """
     me = mission.drones[drone_index]
     others = [d for i, d in enumerate(mission.drones) if i != drone_index]
@@ -242,19 +243,22 @@ def safe_inputs(mission: Mission, drone_index: int, cell: FloatArray, obstacles:
         right_of_way=np.array([[d.system_id < me.system_id for d in others]], dtype=bool),
         allowed=allowed.reshape(1, 5).copy(), anonymous=anonymous,
         anonymous_mask=np.ones(anonymous.shape[:2], dtype=bool),
+        lag_m=np.array([lag_m]) if lag_m > 0.0 else None,
     )
     return obs, inputs
 
 
 def safe_record(state: SafeState, dec: SafeDecision, sigma_m: float, dt_s: float,
-                allowed: NDArray[np.bool_]) -> dict[str, Any]:
+                allowed: NDArray[np.bool_], lag_m: float = 0.0) -> dict[str, Any]:
     """What a safe decision adds to its log record: its inputs besides the observation, what
-    the safety layer decided, and the state it keeps (each agent's row 0)."""
+    the safety layer decided, and the state it keeps (each agent's row 0). ``lag_m`` only
+    when there was one: logs from before it was an input replay as they were."""
     t = state.tracks
     live = t.active[:, 0]
     tm = state.team
+    lag = {"lag_m": lag_m} if lag_m > 0.0 else {}
     return {
-        "sigma_m": sigma_m, "dt_s": dt_s, "allowed": allowed.reshape(5).tolist(),
+        "sigma_m": sigma_m, "dt_s": dt_s, "allowed": allowed.reshape(5).tolist(), **lag,
         "proposal": int(dec.proposal[0]), "how": int(dec.how[0]),
         "slack_m": dec.slack_m[0].tolist(), "goal": dec.goal[0].tolist(),
         "at_goal": bool(dec.at_goal[0]), "jumps": int(dec.jumps[0]),
@@ -379,6 +383,13 @@ class Pilot:
 
     # ---------------------------------------------------------------- queries
     @property
+    def guarding(self) -> bool:
+        """Whether a settled pilot goes on deciding: the safe variant's does, so that its
+        safety layer still moves it out of the way of what closes in while it watches the
+        fire (the paper's planner has no such layer: settled, it hovers over its cell)."""
+        return self.safe_params is not None
+
+    @property
     def holding(self) -> bool:
         return bool(self._hold.reasons)
 
@@ -411,7 +422,7 @@ class Pilot:
         input. Never a time at which `poll` would change nothing (a deadline left in the past
         would make its owner spin): a stale hold ends only with a new datagram, a due
         decision waits for one, and any hold ends only on input."""
-        if self.state is None or self.settled or self.frozen:
+        if self.state is None or (self.settled and not self.guarding) or self.frozen:
             return None
         times = []
         p = self._latest
@@ -423,7 +434,7 @@ class Pilot:
 
     # ---------------------------------------------------------------- poll
     def poll(self, now_s: float) -> PilotDecision | None:
-        if self.state is None or self.settled or self.frozen:
+        if self.state is None or (self.settled and not self.guarding) or self.frozen:
             return None
         self._update_hold(now_s)
         if self.holding:
@@ -551,7 +562,8 @@ class Pilot:
         assert self.safe_state is not None
         assert self.safe_params is not None
         held = int(self.safe_state.at_goal[0])
-        if in_zone and self.safe_state.spreading[0] and held >= self.companion.settle_decisions:
+        if (not self.settled and in_zone and self.safe_state.spreading[0]
+                and held >= self.companion.settle_decisions):
             self.settled = True
             self.settled_at_s = now_s
             self._emit(now_s, "settled", f"held at its goal for {held} decisions")
@@ -560,8 +572,10 @@ class Pilot:
         dt = period if self._last_percept_s is None else max(
             p.receive_time_s - self._last_percept_s, 1e-3)
         allowed = self.allowed_moves(cell)
+        m = self._measured
+        lag = 0.0 if m is None else math.hypot(m[0] - cell[0], m[1] - cell[1])
         obs, inputs = safe_inputs(self.mission, self.drone_index, cell, p.obstacles, p.drones,
-                                  p.drone_ids, p.sigma_m, dt, p.front, allowed)
+                                  p.drone_ids, p.sigma_m, dt, p.front, allowed, lag)
         u = decision_uniforms(np.asarray([self.key]), self.k)
         self.safe_state, dec = safe_step(self.params, self.safe_params, self.safe_state, obs,
                                          inputs, u)
@@ -592,7 +606,7 @@ class Pilot:
             action=int(dec.action[0]), q=dec.q[0], p0=float(dec.p0[0]), target_raw=raw,
             target=target, clamped=clamped, down_m=self.down_m, in_zone=in_zone,
             settled_count=self.settled_count,
-            safe=safe_record(self.safe_state, dec, sigma, dt, allowed),
+            safe=safe_record(self.safe_state, dec, sigma, dt, allowed, lag),
         )
         self.k += 1
         self.counters.decisions += 1

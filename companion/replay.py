@@ -261,10 +261,11 @@ def _replay_safe(mission: Mission, drone_id: str, decisions: list[dict[str, Any]
             allowed = np.asarray(logged["allowed"], dtype=bool)
         rings = [np.asarray(r, dtype=np.float64) for r in doc["front"]]
         ids = doc.get("drone_ids")
+        lag = float(logged.get("lag_m", 0.0))  # the vehicle's, as measured then: an input
         obs, inputs = safe_inputs(
             mission, index, cell, _arr(doc["obstacles"], (2,)), _arr(doc["drones"], (2,)),
             None if ids is None else tuple(int(x) for x in ids), doc.get("sigma_m"), dt,
-            ring_segments(rings), allowed)
+            ring_segments(rings), allowed, lag)
         u = decision_uniforms(keys, k)
         logged_u = np.asarray(rec.get("u", u[0]), dtype=np.float64)
         if not np.array_equal(logged_u, u[0]):
@@ -278,7 +279,8 @@ def _replay_safe(mission: Mission, drone_id: str, decisions: list[dict[str, Any]
             ("target_raw", dec.target[0].tolist(), [float(x) for x in rec["target_raw"]]),
         ]
         again = json.loads(json.dumps(
-            safe_record(state, dec, float(inputs.sigma_m[0]), dt, allowed), allow_nan=True))
+            safe_record(state, dec, float(inputs.sigma_m[0]), dt, allowed, lag),
+            allow_nan=True))
         checks += [(f"safe.{name}", again[name], logged.get(name)) for name in again]
         for name, expected, got in checks:
             if expected != got:

@@ -26,7 +26,7 @@ setpoint_rate_hz = {rate}
 stale_after_s = 0.5
 arrival_tolerance_m = 0.4
 settle_decisions = 2
-monitor_s = 0.5
+monitor_s = {monitor}
 {extra}
 
 [[drones]]
@@ -37,7 +37,8 @@ system_id = 1
 
 
 def flight_toml(*, seed: int = 1, rate: float = 20.0, extra: str = "", south_m: float = 10.0,
-                altitude_m: float = 4.0) -> str:
+                altitude_m: float = 4.0, monitor_s: float = 0.5) -> str:
     """FLIGHT_TOML with the fire's southern edge `south_m` north of the drone."""
     return FLIGHT_TOML.format(seed=seed, rate=rate, extra=extra, south=south_m,
-                              north=south_m + 20.0, altitude=altitude_m)
+                              north=south_m + 20.0, altitude=altitude_m,
+                              monitor=monitor_s)

@@ -123,7 +123,10 @@ class SafeInputs:
     decision's observation; right_of_way (B, K): the other drone in slot k goes first (so we
     yield to it); allowed (B, 5): each action's target inside the geofence; anonymous (B, A, 2)
     and anonymous_mask (B, A): drones perceived with no identity (treated as going first,
-    unfiltered).
+    unfiltered); lag_m (B,) or None (none): how far the vehicle is from the cell it decides
+    from. Onboard a vehicle trails its setpoint; its real path, from where it is to the
+    target, stays within ``lag_m`` of the straight one from the cell, so every disc is grown
+    by it and the cell's slack bounds the real path's.
     """
 
     sigma_m: FloatArray
@@ -132,6 +135,7 @@ class SafeInputs:
     allowed: BoolArray
     anonymous: FloatArray
     anonymous_mask: BoolArray
+    lag_m: FloatArray | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -204,7 +208,9 @@ def _items(safe: SafeParams, tracks: tracking.Tracks, tu: tracking.TrackUpdate,
            obs: Observation, team: Team, inputs: SafeInputs) -> safety.Items:
     """Everything to keep clear of, as discs that do not move (``safety.Items``), (J, B)."""
     sp = safe.safety
-    base = sp.collision_radius_m + sp.margin_m
+    base: float | FloatArray = sp.collision_radius_m + sp.margin_m
+    if inputs.lag_m is not None:
+        base = base + inputs.lag_m[None, :]  # (1, B)
     k = sp.margin_sigmas
     reach_obs = sp.obstacle_speed_m_s * sp.horizon_s
     seen_radius = base + k * np.sqrt(tracks.doubt_m2) + tracks.bias_m
@@ -251,7 +257,7 @@ def _items(safe: SafeParams, tracks: tracking.Tracks, tu: tracking.TrackUpdate,
 
 
 def _cv_slack(safe: SafeParams, tracks: tracking.Tracks, position: FloatArray, step_m: float,
-              dt_s: FloatArray) -> FloatArray | None:
+              dt_s: FloatArray, lag_m: FloatArray | None) -> FloatArray | None:
     """With an acceleration bound, a track with a velocity also lies in a disc around its
     constant-velocity prediction: (5, K, B) slack against that disc, or None."""
     sp = safe.safety
@@ -266,7 +272,9 @@ def _cv_slack(safe: SafeParams, tracks: tracking.Tracks, position: FloatArray, s
     sigma, bias = tracks.uncertainty
     v_err = (k * np.sqrt(2.0) * sigma + 2.0 * bias) / dt + sp.obstacle_accel_m_s2 * dt / 2.0
     grow = v_err * horizon + 0.5 * sp.obstacle_accel_m_s2 * horizon * horizon
-    base = sp.collision_radius_m + sp.margin_m + k * sigma + bias
+    base: FloatArray = sp.collision_radius_m + sp.margin_m + k * sigma + bias
+    if lag_m is not None:
+        base = base + lag_m[None, :]
     items = safety.Items(
         tracks.north_m, tracks.east_m, tracks.vel_north_m_s * horizon,
         tracks.vel_east_m_s * horizon, base, grow, tracks.has_velocity)
@@ -416,7 +424,7 @@ def safe_step(
 
     # 3. The safety layer, on the newest observation.
     items = _items(safe, tracks, tu, obs, team, inputs)
-    cv = _cv_slack(safe, tracks, cell, r, inputs.dt_s)
+    cv = _cv_slack(safe, tracks, cell, r, inputs.dt_s, inputs.lag_m)
     if cv is None:
         slack = safety.still_slack(cell, r, items).T  # (B, 5)
     else:

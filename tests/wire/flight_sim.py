@@ -11,12 +11,14 @@ a second.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from companion.backends import Wire
 from companion.backends.mavlink_direct import MavlinkDirect
+from companion.core.geometry import FloatArray
 from companion.flight import CancelBringup, CommandEnd, Decided, Exit, Flight, Phase, Record
 from companion.frames import PositionNed
 from companion.mission import Mission
@@ -51,7 +53,9 @@ class _Hooks:
 
 class FlightSim:
     def __init__(self, mission: Mission, autopilot: L.Autopilot, *, drone: int = 0,
-                 perceive_hz: float | None = 10.0, **vehicle_kw: Any) -> None:
+                 perceive_hz: float | None = 10.0,
+                 obstacles_at: Callable[[float], FloatArray] | None = None,
+                 **vehicle_kw: Any) -> None:
         self.mission = m = mission
         d = m.drones[drone]
         co = m.companion
@@ -69,6 +73,9 @@ class FlightSim:
         self.core = Onboard(self.link, self.flight, _Hooks(self))
         self.now_s = 0.0
         self.perceive_hz = perceive_hz
+        #: Where the world's obstacles are at a time (default: the mission's, still).
+        self.obstacles_at = obstacles_at or (lambda _now: np.asarray(
+            m.obstacles.points, dtype=np.float64).reshape(-1, 2))
         self.perceive = True  # False: perception stops (a stalled camera pipeline)
         self.alive = True  # False: the core is no longer pumped (a hung companion)
         self.exit_code: int | None = None
@@ -141,7 +148,7 @@ class FlightSim:
     # ---------------------------------------------------------------- internals
     def _perceive(self, now: float) -> None:
         m = self.mission
-        obstacles = np.asarray(m.obstacles.points, dtype=np.float64).reshape(-1, 2)
+        obstacles = self.obstacles_at(now)
         rings = [np.asarray(r) for r in m.fire.rings]
         self._seq += 1
         self.flight.on_datagram(datagram(self.flight.drone_id, self._seq, now, obstacles, [],

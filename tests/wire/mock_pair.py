@@ -109,6 +109,14 @@ class MockAutopilot:
     def down_m(self) -> float:
         return self.vehicle.state.down_m
 
+    @property
+    def north_m(self) -> float:
+        return self.vehicle.state.north_m
+
+    @property
+    def east_m(self) -> float:
+        return self.vehicle.state.east_m
+
     def set_mode(self, custom_mode: int) -> None:
         """What a second client (a pilot, a ground station) would do."""
         self.vehicle.set_mode(custom_mode, self.vehicle.now_s)

@@ -3,6 +3,9 @@ bring-up, decisions, holds, releases, signals and the end, on PX4 and ArduPilot.
 
 from __future__ import annotations
 
+from typing import Any
+
+import numpy as np
 import pytest
 
 from companion.flight import EXIT_OK, EXIT_RELEASED, EXIT_SIGNAL, Phase
@@ -199,3 +202,66 @@ def test_retake_after_the_link_comes_back_in_another_mode_flies_on() -> None:
     assert len(sim.events("retake")) == 1  # one request, though two signs of the departure
     sim.run_until(lambda: sim.exit_code is not None, 180.0, "the end of the mission")
     assert sim.exit_code == EXIT_OK
+
+
+def _walker_mission(variant: str, horizon_s: float | None = None) -> Mission:
+    """The flight scene, flown by `variant`, watching for 30 s once settled, with obstacles
+    that walk at up to 1 m/s (the bound the safe variant's tracks are grown by)."""
+    safe = "" if horizon_s is None else f"\n[safe]\nhorizon_s = {horizon_s}\n"
+    text = flight_toml(seed=3, south_m=10.0, altitude_m=4.0, monitor_s=30.0,
+                       extra=f'\n[planner]\nvariant = "{variant}"\n{safe}')
+    return loads(text.replace("[obstacles]\n", "[obstacles]\nmobile = true\nmax_speed_m_s = 1.0\n"))
+
+
+def walk_onto_the_settled_drone(mission: Mission) -> tuple[FlightSim, float, int]:
+    """Settle, then walk an obstacle at 1 m/s from 6 m east of where the drone watches
+    straight across that spot. Returns the sim, the smallest horizontal distance of the
+    vehicle to the walker while it walks, and the decisions made before it started."""
+    box: dict[str, Any] = {}
+
+    def obstacles_at(now_s: float) -> np.ndarray:
+        start = box.get("start")
+        if start is None:
+            return np.array([[4.3, 5.1]])  # the scene's obstacle, out of the way
+        t0, north_m, east_m = start
+        return np.array([[north_m, east_m + 6.0 - 1.0 * (now_s - t0)]])
+
+    sim = FlightSim(mission, L.Autopilot.PX4, obstacles_at=obstacles_at)
+    sim.run_until(lambda: sim.flight.phase is Phase.MONITORING, 120.0, "settling")
+    made = len(sim.decisions)
+    cell = sim.flight.pilot.cell
+    box["start"] = (sim.now_s, float(cell[0]), float(cell[1]))
+    nearest = np.inf
+    end = sim.now_s + 12.0  # 12 m of walk: from 6 m east to 6 m west of the spot
+    while sim.now_s < end and sim.exit_code is None:
+        sim.step()
+        walker = obstacles_at(sim.now_s)[0]
+        nearest = min(nearest, float(np.hypot(sim.ap.north_m - walker[0],
+                                              sim.ap.east_m - walker[1])))
+    assert sim.flight.phase is Phase.MONITORING  # still watching: 30 s not over
+    return sim, nearest, made
+
+
+def test_the_safe_variant_still_keeps_a_settled_drone_clear_of_what_walks_onto_it() -> None:
+    # Horizon: a decision waits up to one perception interval (0.1 s) after its period
+    # (0.4 s) for a datagram, and the vehicle takes time to turn: 0.6 s covers both here.
+    sim, nearest, made = walk_onto_the_settled_drone(_walker_mission("safe", horizon_s=0.6))
+    after = sim.decisions[made:]
+    assert after, "no decision while monitoring"
+    assert any(d.action != 0 for d in after)  # it moved out of the way
+    assert all("lag_m" in d.safe for d in after if d.action != 0)  # it flew from its lag
+    assert nearest >= 1.0  # the collision radius
+
+
+def test_a_horizon_of_one_period_is_too_short_onboard() -> None:
+    # The engine's ideal moves take one period; onboard the next decision comes later, and
+    # the walker gets nearer than the collision radius before the drone turns away.
+    _sim, nearest, _made = walk_onto_the_settled_drone(_walker_mission("safe"))
+    assert nearest < 1.0
+
+
+def test_the_papers_settled_drone_hovers_and_is_walked_into() -> None:
+    # What the safe variant's guard is for: the paper's planner has stopped deciding.
+    sim, nearest, made = walk_onto_the_settled_drone(_walker_mission("paper"))
+    assert len(sim.decisions) == made
+    assert nearest < 0.1
