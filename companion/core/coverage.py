@@ -192,9 +192,11 @@ def goal(params: CoverageParams, step_m: float, cell: FloatArray, others: FloatA
     offs = np.stack([grid_n.reshape(-1), grid_e.reshape(-1)], axis=1)  # (C, 2)
     along = np.arange(-params.settle_span_steps, params.settle_span_steps + 1) * step_m
     centres = [aim]
+    aim_at = 0  # which of the centres is the aim
     if params.settle_span_steps and final.any():
         centres = [_point_at(np.mod(s_i + shift_arc + a, safe_len), my_ring, rings) + shift
                    if a else aim for a in along]
+        aim_at = params.settle_span_steps
     cand = np.concatenate(
         [(cell + step_m * np.round((c - cell) / step_m))[None, :, :] + offs[:, None, :]
          for c in centres] + [cell[None]], axis=0)  # (C', B, 2), the own cell last
@@ -203,7 +205,11 @@ def goal(params: CoverageParams, step_m: float, cell: FloatArray, others: FloatA
     d_front = distance_to_segments_pb(cx, cy, segments)  # (C', B)
     to_aim = np.sqrt(((cand - aim[None]) ** 2).sum(axis=-1))
     n_window = len(offs)
-    on_way = np.arange(len(cand)) < n_window  # the window around the aim only
+    # The window around the aim only, wherever it is in the list: the centres are only
+    # spread where some agent of the batch is at the middle, and an agent on its way must
+    # not see its goal change with that (a batch equals its agents run one at a time).
+    slot = np.arange(len(cand))
+    on_way = (slot >= aim_at * n_window) & (slot < (aim_at + 1) * n_window)
     travel = d_front + TRAVEL_AIM_WEIGHT * to_aim
     # On the way, the own cell is no goal: the aim is ahead, and staying would be a stop
     # short of the middle that never counts as having reached it.

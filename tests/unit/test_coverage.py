@@ -83,3 +83,24 @@ def test_a_collapsed_front_gives_no_stretch_and_the_proposal_is_to_hold() -> Non
     assert g.front_ok.tolist() == [False]
     assert g.proposal.tolist() == [0]
     assert g.at_goal.tolist() == [False]
+
+
+def test_an_agent_on_its_way_gets_the_same_goal_beside_one_at_its_middle() -> None:
+    # A batch equals its agents run one at a time: the cells searched around the middle for an
+    # agent that has reached it must not move the window an agent on its way searches.
+    params = coverage.CoverageParams(lookahead_m=4.0, search_cells=1, aim_weight=0.25,
+                                     settle_span_steps=3)
+    cells = np.array([[0.0, 12.0], [0.0, 10.0]])
+    # Agent 0 knows of nobody (at its middle: final); agent 1 has a neighbour 2 m away, so its
+    # stretch's middle is far along the ring (on its way).
+    others = np.array([[[0.0, 0.0]], [[0.0, 12.0]]])
+    known = np.array([[False], [True]])
+    first = np.zeros((2, 1), bool)
+    both = coverage.goal(params, 2.0, cells, others, known, first, SQUARE, None)
+    assert both.final.tolist() == [True, False]  # the mix this is about
+    for i in range(2):
+        one = coverage.goal(params, 2.0, cells[i:i + 1], others[i:i + 1], known[i:i + 1],
+                            first[i:i + 1], SQUARE, None)
+        assert both.goal[i].tolist() == one.goal[0].tolist()
+        assert both.proposal[i] == one.proposal[0]
+        assert both.score[i].tolist() == one.score[0].tolist()
