@@ -115,6 +115,10 @@ class Safe:
     #: ``stale_after_s`` more for a datagram, and the vehicle takes time to turn
     #: (docs/safe-planner.md).
     horizon_s: float | None = field(default=None, kw_only=True)
+    #: The perception sends every obstacle within its range (the simulated worlds do; a real
+    #: sensor only if its detection within range is certain): where nothing was in view is
+    #: then clear ground (docs/safe-planner.md). Used only with obstacles that do not move.
+    complete_view: bool = field(default=False, kw_only=True)
 
     @staticmethod
     def default_track_capacity(obstacle_count: int) -> int:
@@ -764,6 +768,7 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
         settle_span_steps=sa.get("settle_span_steps", _nonnegint, safe_d["settle_span_steps"]),
         aim_weight=sa.get("aim_weight", _nonneg, safe_d["aim_weight"]),
         horizon_s=sa.opt("horizon_s", _pos),
+        complete_view=sa.get("complete_view", _bool, False),
     )
     sa.done()
 
@@ -850,4 +855,6 @@ def safe_params(mission: Mission, case: str | None = None,
         spread=sa.spread,
         drone_speed_m_s=step / period,
         view_range_m=mission.perception_range_m(case),
+        complete_view=(sa.complete_view and not ob.mobile and ob.max_speed_m_s == 0.0
+                       and math.isfinite(mission.perception_range_m(case))),
     )

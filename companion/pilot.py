@@ -279,7 +279,20 @@ def safe_record(state: SafeState, dec: SafeDecision, sigma_m: float, dt_s: float
         "settle_goal": state.goal[0].tolist(),
         "follow": [int(state.follow.heading[0]), int(state.follow.sense[0]),
                    float(state.follow.hit_m[0])],
+        **_cleared_record(state),
     }
+
+
+def _cleared_record(state: SafeState) -> dict[str, Any]:
+    """The clear views kept (``[safe] complete_view``), oldest first; nothing without them."""
+    if state.cleared_north_m.shape[0] == 0:
+        return {}
+    c = state.cleared_north_m.shape[0]
+    order = (int(state.cleared_next[0]) + np.arange(c)) % c
+    kept = order[~np.isnan(state.cleared_radius_m[order, 0])]
+    return {"cleared": {"north_m": state.cleared_north_m[kept, 0].tolist(),
+                        "east_m": state.cleared_east_m[kept, 0].tolist(),
+                        "clear_m": state.cleared_radius_m[kept, 0].tolist()}}
 
 
 @dataclass(slots=True)

@@ -163,6 +163,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--models", default="static,per_step", help="noise models for fig5, fig6")
     p.add_argument("--chunk", type=int, default=2000, help="episodes per engine batch")
     p.add_argument("--out", type=Path, default=None, help="also write DIR/compare_<scene>.csv")
+    p.add_argument("--complete-view", action="store_true",
+                   help="the safe variant takes where nothing was in view as clear ground "
+                        "([safe] complete_view: the engine's perception is complete)")
     args = p.parse_args(argv)
     tune_allocator()
     try:
@@ -177,6 +180,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     t0 = time.perf_counter()
     rows: list[Row] = []
     for i, s in enumerate(settings(args.scene, levels, models)):
+        if args.complete_view:
+            s = dataclasses.replace(s, mission=dataclasses.replace(
+                s.mission, safe=dataclasses.replace(s.mission.safe, complete_view=True)))
         ids = np.arange(args.episodes, dtype=np.int64) + i * args.episodes
         rows += run_setting(s, ids, args.chunk)
     print(markdown(args.scene, rows))

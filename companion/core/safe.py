@@ -61,6 +61,11 @@ class SafeParams:
     spread: bool = True  # spread along the front once in the zone
     drone_speed_m_s: float = 1.0  # another drone's speed bound: one step per period
     view_range_m: float = np.inf  # beyond this, an unseen obstacle or drone is no surprise
+    #: The view is complete: every obstacle within ``view_range_m`` is perceived (the
+    #: simulated worlds' rule). Then where nothing was seen is clear ground
+    #: (``safety.cleared_slack``); only with obstacles that do not move.
+    complete_view: bool = False
+    cleared_capacity: int = 64  # clear views remembered per agent (the oldest go first)
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,6 +105,13 @@ class SafeState:
     at_goal: CountArray  # (B,) consecutive decisions holding at the goal
     follow: Follow  # going around what refused a move (``_route``)
     goal: FloatArray  # (B, 2) the goal cell chosen at the middle of its stretch (NaN: none)
+    #: Clear views (``SafeParams.complete_view``): (C, B) cells from which nothing was in view,
+    #: each with how far it is known clear (the view range less the vehicle's lag), NaN for
+    #: none yet; newest in slot ``cleared_next - 1`` (a ring).
+    cleared_north_m: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
+    cleared_east_m: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
+    cleared_radius_m: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
+    cleared_next: CountArray = field(default_factory=lambda: np.zeros(0, np.int32))
 
     def take(self, rows: NDArray[np.intp]) -> SafeState:
         """The agents ``rows`` (the engine drops finished episodes)."""
@@ -112,6 +124,10 @@ class SafeState:
             follow=Follow(self.follow.heading[rows], self.follow.sense[rows],
                           self.follow.hit_m[rows]),
             goal=self.goal[rows],
+            cleared_north_m=self.cleared_north_m[:, rows],
+            cleared_east_m=self.cleared_east_m[:, rows],
+            cleared_radius_m=self.cleared_radius_m[:, rows],
+            cleared_next=self.cleared_next[rows],
         )
 
 
@@ -162,6 +178,7 @@ def initial_safe_state(params: PlannerParams, safe: SafeParams, position: FloatA
     empty tracks."""
     b = position.shape[0]
     z = np.zeros((n_others, b))
+    c = safe.cleared_capacity if safe.complete_view else 0
     return SafeState(
         planner=initial_state(params, position, u),
         tracks=tracking.empty_tracks(safe.tracker.capacity, b),
@@ -170,6 +187,8 @@ def initial_safe_state(params: PlannerParams, safe: SafeParams, position: FloatA
         at_goal=np.zeros(b, np.int32),
         follow=Follow(np.zeros(b, np.int8), np.zeros(b, np.int8), np.full(b, np.inf)),
         goal=np.full((b, 2), np.nan),
+        cleared_north_m=np.full((c, b), np.nan), cleared_east_m=np.full((c, b), np.nan),
+        cleared_radius_m=np.full((c, b), np.nan), cleared_next=np.zeros(b, np.int32),
     )
 
 
@@ -205,8 +224,9 @@ def _update_team(safe: SafeParams, team: Team, obs: Observation, sigma_m: FloatA
 
 
 def _items(safe: SafeParams, tracks: tracking.Tracks, tu: tracking.TrackUpdate,
-           obs: Observation, team: Team, inputs: SafeInputs) -> safety.Items:
-    """Everything to keep clear of, as discs that do not move (``safety.Items``), (J, B)."""
+           obs: Observation, team: Team, inputs: SafeInputs) -> tuple[safety.Items, int]:
+    """Everything to keep clear of, as discs that do not move (``safety.Items``), (J, B), and
+    how many of the rows (the first) are obstacles."""
     sp = safe.safety
     base: float | FloatArray = sp.collision_radius_m + sp.margin_m
     if inputs.lag_m is not None:
@@ -239,6 +259,7 @@ def _items(safe: SafeParams, tracks: tracking.Tracks, tu: tracking.TrackUpdate,
         grows.append(np.full_like(pn, reach_obs))
         valid.append(unstored)
     # Other drones: the right-of-way rule of companion.core.safety.
+    n_obstacle_rows = sum(len(x) for x in north)
     north.append(team.north_m)
     east.append(team.east_m)
     radii.append(base + k * np.sqrt(team.variance_m2))
@@ -253,7 +274,39 @@ def _items(safe: SafeParams, tracks: tracking.Tracks, tu: tracking.TrackUpdate,
         valid.append(np.ascontiguousarray(inputs.anonymous_mask.T))
     zeros = np.zeros((sum(len(x) for x in north), radius.shape[1]))
     return safety.Items(np.concatenate(north), np.concatenate(east), zeros, zeros,
-                        np.concatenate(radii), np.concatenate(grows), np.concatenate(valid))
+                        np.concatenate(radii), np.concatenate(grows),
+                        np.concatenate(valid)), n_obstacle_rows
+
+
+def _cleared(safe: SafeParams, state: SafeState, obs: Observation, cell: FloatArray,
+             lag_m: FloatArray | None
+             ) -> tuple[FloatArray, FloatArray, FloatArray, CountArray]:
+    """The clear views after this observation: the cell is added (in the ring's next slot)
+    where nothing is in view now, known clear to the view range less the vehicle's lag."""
+    north, east, radius = state.cleared_north_m, state.cleared_east_m, state.cleared_radius_m
+    nxt = state.cleared_next
+    if not safe.complete_view:
+        return north, east, radius, nxt
+    c = north.shape[0]
+    empty = ~obs.obstacle_mask.any(axis=1)
+    clear_m = safe.view_range_m - (0.0 if lag_m is None else lag_m)
+    add = empty & (clear_m > 0.0)
+    if not add.any():
+        return north, east, radius, nxt
+    # A cell already the newest clear view is not stored again (a hover fills no ring).
+    last = (nxt - 1) % c
+    cols = np.arange(cell.shape[0])
+    same = ((north[last, cols] == cell[:, 0]) & (east[last, cols] == cell[:, 1])
+            & (radius[last, cols] >= clear_m))
+    add &= ~same
+    ix = np.flatnonzero(add)
+    slot = nxt[ix] % c
+    north, east, radius = north.copy(), east.copy(), radius.copy()
+    north[slot, ix] = cell[ix, 0]
+    east[slot, ix] = cell[ix, 1]
+    radius[slot, ix] = np.broadcast_to(clear_m, cell.shape[:1])[ix]
+    nxt = np.where(add, (nxt + 1) % c, nxt).astype(np.int32)
+    return north, east, radius, nxt
 
 
 def _cv_slack(safe: SafeParams, tracks: tracking.Tracks, position: FloatArray, step_m: float,
@@ -283,7 +336,7 @@ def _cv_slack(safe: SafeParams, tracks: tracking.Tracks, position: FloatArray, s
 
 def _route(safe: SafeParams, state: SafeState, proposal: NDArray[np.int8], score: FloatArray,
            reward_score: FloatArray, slack: FloatArray, allowed: BoolArray,
-           preferred: BoolArray, to_goal: FloatArray
+           preferred: BoolArray, to_goal: FloatArray, fallback_ok: BoolArray | None = None
            ) -> tuple[NDArray[np.int8], NDArray[np.int8], Follow]:
     """The move to fly: the proposal when admissible, else around what refuses it.
 
@@ -310,7 +363,7 @@ def _route(safe: SafeParams, state: SafeState, proposal: NDArray[np.int8], score
     start = ~following & (proposal != Action.HOLD) & ~prop_ok
     going = (following & ~leave) | start
     if not going.any():  # nobody goes around anything: the proposals, through the safety
-        action, _ = safety.choose(proposal, score, slack, allowed, preferred)
+        action, _ = safety.choose(proposal, score, slack, allowed, preferred, fallback_ok)
         how = np.where(~admissible.any(axis=1), safety.FALLBACK,
                        np.where(action == proposal, safety.KEPT, safety.REPLACED))
         zero = np.zeros(b, np.int8)
@@ -333,7 +386,7 @@ def _route(safe: SafeParams, state: SafeState, proposal: NDArray[np.int8], score
     order[rows, toward] = 4.0
     action, _ = safety.choose(np.where(going, toward, proposal).astype(np.int8),
                               np.where(going[:, None], order, score), slack, allowed,
-                              preferred)
+                              preferred, fallback_ok)
     how = np.where(~admissible.any(axis=1), safety.FALLBACK,
                    np.where(action == proposal, safety.KEPT, safety.REPLACED)).astype(np.int8)
     new_heading = np.where(going, np.where(action != Action.HOLD, action, heading), 0)
@@ -423,11 +476,33 @@ def safe_step(
         settling[ix] = cg.final
 
     # 3. The safety layer, on the newest observation.
-    items = _items(safe, tracks, tu, obs, team, inputs)
+    items, n_obstacle_rows = _items(safe, tracks, tu, obs, team, inputs)
     cv = _cv_slack(safe, tracks, cell, r, inputs.dt_s, inputs.lag_m)
-    if cv is None:
+    cleared = _cleared(safe, state, obs, cell, inputs.lag_m)
+    if cv is None and safe.complete_view:
+        # Against obstacles the better of two proofs holds: the tracks', or clear ground
+        # (where nothing was in view, nothing is within the view range).
+        lag = 0.0 if inputs.lag_m is None else inputs.lag_m
+        by_view = safety.cleared_slack(
+            cell, r, cleared[0], cleared[1], cleared[2],
+            safe.safety.collision_radius_m + safe.safety.margin_m + lag)
+        # The tracks' proof only where the perception's margin is narrower than the view:
+        # wider, a point says less than being in view does, and among neighbours closer than
+        # the noise the tracks' claims fail (measured: fig2, case II, per-step sigma^2 = 100,
+        # a track claimed 0.98 m of slack where an obstacle stood 0.58 m away).
+        trusted = safe.safety.margin_sigmas * inputs.sigma_m < safe.view_range_m  # (B,)
+        by_tracks = safety.still_slack(cell, r, items.rows(0, n_obstacle_rows))
+        against_obstacles = np.where(trusted[None, :], np.maximum(by_tracks, by_view), by_view)
+        slack = np.minimum(against_obstacles,
+                           safety.still_slack(cell, r, items.rows(n_obstacle_rows, None))).T
+        # With nothing admissible, what does not move out of the way (obstacles) is kept
+        # clear first: the other drones run the same layer and yield by right of way.
+        fallback_ok: BoolArray | None = against_obstacles.T >= 0.0
+    elif cv is None:
         slack = safety.still_slack(cell, r, items).T  # (B, 5)
+        fallback_ok = None
     else:
+        fallback_ok = None
         # A track in two sound discs lies in their intersection: against it the larger of
         # the two slacks holds.
         per = safety.slack(cell, r, items)
@@ -466,7 +541,7 @@ def safe_step(
                            np.take_along_axis(sel, order, axis=0))
         preferred[ix] = safety.escapable(cell[ix], r, sub)
     action, how, follow = _route(safe, state, proposal, score, reward_score, slack,
-                                 inputs.allowed, preferred, to_goal)
+                                 inputs.allowed, preferred, to_goal, fallback_ok)
     act_ix = action.astype(np.intp)
     target = cell + r * UNIT_MOVES[act_ix]
     at_goal &= action == Action.HOLD
@@ -491,6 +566,8 @@ def safe_step(
         planner=planner, tracks=tracks, team=team, spreading=spreading,
         at_goal=np.where(at_goal, state.at_goal + 1, 0).astype(np.int32),
         follow=follow, goal=np.where(settling[:, None], goal_cell, np.nan),
+        cleared_north_m=cleared[0], cleared_east_m=cleared[1], cleared_radius_m=cleared[2],
+        cleared_next=cleared[3],
     )
     decision = SafeDecision(
         action=action, phase=phase, target=target,

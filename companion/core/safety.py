@@ -100,6 +100,35 @@ class Items:
     grow_m: FloatArray
     valid: BoolArray
 
+    def rows(self, start: int, stop: int | None) -> Items:
+        """The items of rows ``start:stop``."""
+        sl = slice(start, stop)
+        return Items(self.north_m[sl], self.east_m[sl], self.move_north_m[sl],
+                     self.move_east_m[sl], self.radius_m[sl], self.grow_m[sl], self.valid[sl])
+
+
+def cleared_slack(position: FloatArray, step_m: float, north_m: FloatArray, east_m: FloatArray,
+                  clear_m: FloatArray, keep_m: float | FloatArray) -> FloatArray:
+    """(5, B): each action's slack against obstacles that do not move, proven by clear views.
+
+    A clear view is a cell q from which no obstacle was within ``clear_m`` (C, B; NaN: no
+    view). Every point x of the move lies within rho = max(|q - p|, |q - p'|) of q (a disc
+    holds the segment between two of its points), so it keeps at least clear_m - rho from
+    every obstacle, and the move's slack is at least clear_m - rho - keep_m (``keep_m``: the
+    collision radius and the margins). The best view counts; -inf without one.
+    """
+    dn = north_m - position[None, :, 0]  # (C, B): the view's offset from the cell
+    de = east_m - position[None, :, 1]
+    from_cell = np.sqrt(dn * dn + de * de)
+    out = np.empty((5, position.shape[0]))
+    for a in range(5):
+        tn = dn - step_m * UNIT_MOVES[a, 0]
+        te = de - step_m * UNIT_MOVES[a, 1]
+        rho = np.maximum(from_cell, np.sqrt(tn * tn + te * te))
+        best = np.where(np.isnan(clear_m), -np.inf, clear_m - rho).max(axis=0, initial=-np.inf)
+        out[a] = best - keep_m
+    return out
+
 
 def slack(position: FloatArray, step_m: float, items: Items) -> FloatArray:
     """(5, J, B): each action's slack against each item (inf for invalid items).
@@ -168,14 +197,16 @@ def escapable(position: FloatArray, step_m: float, items: Items) -> BoolArray:
 
 
 def choose(proposal: ActionArray, score: FloatArray, move_slack: FloatArray,
-           allowed: BoolArray, preferred: BoolArray | None = None
-           ) -> tuple[ActionArray, NDArray[np.int8]]:
+           allowed: BoolArray, preferred: BoolArray | None = None,
+           fallback_ok: BoolArray | None = None) -> tuple[ActionArray, NDArray[np.int8]]:
     """The action to fly and how it was chosen (KEPT, REPLACED, FALLBACK), each (B,).
 
     proposal (B,); score, move_slack, allowed (B, 5) (allowed: the geofence). Ties go to the
     lower action number (hold first), as the paper's argmax. ``preferred`` (B, 5): among the
     admissible moves these come first (``escapable``): the proposal if it is one, else the
     best scored of them; only then the proposal or the best of the merely admissible.
+    ``fallback_ok`` (B, 5): with nothing admissible, the widest move is taken among these when
+    there are any (the moves clear of what does not move out of the way: ``safe_step``).
     """
     b = proposal.shape[0]
     rows = np.arange(b)
@@ -183,7 +214,11 @@ def choose(proposal: ActionArray, score: FloatArray, move_slack: FloatArray,
     admissible = allowed & (move_slack >= 0.0)
     comfortable = admissible if preferred is None else admissible & preferred
     fence_any = allowed.any(axis=1, keepdims=True)
-    widest = np.argmax(np.where(allowed | ~fence_any, move_slack, -np.inf), axis=1)
+    open_moves = allowed | ~fence_any
+    if fallback_ok is not None:
+        ok = open_moves & fallback_ok
+        open_moves = np.where(ok.any(axis=1, keepdims=True), ok, open_moves)
+    widest = np.argmax(np.where(open_moves, move_slack, -np.inf), axis=1)
     best_adm = np.argmax(np.where(admissible, score, -np.inf), axis=1)
     best_com = np.argmax(np.where(comfortable, score, -np.inf), axis=1)
     prop_com = comfortable[rows, prop]

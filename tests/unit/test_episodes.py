@@ -228,3 +228,34 @@ def test_safe_variant_runs_without_obstacles_and_with_a_lone_drone() -> None:
         assert res.success.mean() >= 0.9  # (noise on the front may hide the true zone)
         # Most teams settle at their goals before the cap (measured 89 %, 100 %, 100 %).
         assert (res.steps < scene.max_steps).mean() >= 0.8
+
+
+def complete_view(m: Mission) -> Mission:
+    return dataclasses.replace(m, safe=dataclasses.replace(m.safe, complete_view=True))
+
+
+def test_clear_views_let_the_safe_variant_through_heavy_noise_without_hitting_an_obstacle(
+) -> None:
+    # fig2, case II (a 4 m view), static noise sigma^2 = 10: the tracks' margins (3 sigma =
+    # 9.5 m) shut every way; where nothing was in view is clear ground whatever the noise.
+    m = dataclasses.replace(mission("fig2"), noise=Noise(variance_m2=10.0, model="static"))
+    ids = np.arange(100)
+    plain = episodes.run(m, ids, case="II", variant="safe")
+    seen = episodes.run(complete_view(m), ids, case="II", variant="safe")
+    hit_obstacle = seen.collided & ~seen.drone_collided
+    assert not hit_obstacle.any()
+    assert seen.min_obstacle_distance_m.min() >= m.obstacles.collision_radius_m
+    assert seen.success.mean() >= plain.success.mean() + 0.3
+
+
+def test_a_batch_with_clear_views_equals_its_episodes_run_one_at_a_time() -> None:
+    m = complete_view(per_step(near_zone(mission("fig2"))))
+    variance = np.resize(np.asarray([0.0, 10.0, 100.0]), 60)
+    ids = IDS[:60]
+    batch = episodes.run(m, ids, variance_m2=variance, case="II", record=True, max_steps=40,
+                         variant="safe")
+    for k in range(0, 60, 7):
+        one = episodes.run(m, ids[k:k + 1], variance_m2=variance[k:k + 1], case="II",
+                           record=True, max_steps=40, variant="safe")
+        for name in FIELDS:
+            assert np.array_equal(row(batch, name, k), row(one, name, 0)), (name, k)

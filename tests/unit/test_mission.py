@@ -421,6 +421,12 @@ def test_the_planner_variant_defaults_to_paper_and_is_validated() -> None:
     with pytest.raises(MissionError) as err:
         loads(base.replace("[fire]", '[safe]\nmargin_sigma = 2\n[fire]'), "m.toml")
     assert "safe.margin_sigma: unknown key" in str(err.value)
+    with pytest.raises(MissionError) as err:
+        loads(base.replace("[fire]", '[safe]\ncomplete_view = "yes"\n[fire]'), "m.toml")
+    assert "m.toml:4: safe.complete_view: expected true or false" in str(err.value)
+    with pytest.raises(MissionError) as err:
+        loads(base.replace("[fire]", '[safe]\nhorizon_s = 0\n[fire]'), "m.toml")
+    assert "m.toml:4: safe.horizon_s" in str(err.value)
 
 
 def test_the_shipped_missions_say_which_variant_flies_them() -> None:

@@ -491,3 +491,48 @@ def test_a_log_without_a_variant_is_a_paper_log() -> None:
     checked, div = replay(with_variant(mission, "safe"), "uav1", logged, per)
     assert div is None
     assert checked == len(decisions)
+
+
+def test_a_safe_flight_with_clear_views_replays_exactly_and_logs_them() -> None:
+    import dataclasses
+    import json
+
+    from companion.mission import with_variant
+    from companion.replay import replay
+
+    # fig2 in case II (a 4 m view), its obstacles sent only when in view, as the world does.
+    base = with_variant(load(FIG2), "safe")
+    mission = dataclasses.replace(
+        base, planner=dataclasses.replace(base.planner, reward=dataclasses.replace(
+            base.planner.reward, case="II")),
+        safe=dataclasses.replace(base.safe, complete_view=True))
+    view_m = mission.perception_range_m()
+    pilot = Pilot(mission, "uav1")
+    feed = PerceptionFeed("uav1")
+    pilot.start(0.0, 0.0, -4.0)
+    rings = [np.asarray(r) for r in mission.fire.rings]
+    everything = np.asarray(mission.obstacles.points)
+    docs, decisions = [], []
+    cell = np.array([0.0, -4.0])
+    now = 0.0
+    for k in range(30):
+        near = everything[np.hypot(*(everything - cell).T) <= view_m]
+        data = datagram("uav1", k, now, near, [], rings, sigma_m=2.0)
+        docs.append(json.loads(data))
+        pilot.on_perception(feed.receive(data, now), now)
+        dec = pilot.poll(now)
+        if dec is not None:
+            decisions.append(dec)
+            cell = dec.target
+            pilot.on_position(float(cell[0]), float(cell[1]), dec.down_m, now)
+        now += 1.0
+    assert len(decisions) > 10
+    assert "cleared" in decisions[-1].record()["safe"]
+    assert len(decisions[-1].record()["safe"]["cleared"]["north_m"]) >= 2
+    logged, per = _logged(pilot, decisions, docs)
+    checked, div = replay(mission, "uav1", logged, per)
+    assert div is None
+    assert checked == len(decisions)
+    bad = json.loads(json.dumps(logged))
+    bad[5]["safe"]["cleared"]["north_m"][0] += 1e-9
+    assert replay(mission, "uav1", bad, per)[1] is not None

@@ -193,3 +193,56 @@ def test_the_geofence_box_includes_its_edges() -> None:
     t = np.array([[[0.0, 0.0], [10.0, 5.0], [10.1, 0.0], [0.0, -0.1], [5.0, 5.0]]])
     assert safety.inside_box(t, (0.0, -0.0), (10.0, 5.0)).tolist() == [
         [True, True, False, False, True]]
+
+
+def test_clear_views_prove_a_move_clear_of_every_obstacle_beyond_their_range() -> None:
+    # Random obstacles; clear views are cells farther than the view range from all of them.
+    # Wherever cleared_slack says a move has slack s >= 0, every sampled point of the move keeps
+    # at least keep_m + s from every obstacle.
+    rng = np.random.default_rng(5)
+    view_m, keep_m, step_m = 4.0, 1.0, 1.0
+    checked = 0
+    for _ in range(200):
+        obstacles = rng.uniform(-10.0, 10.0, size=(6, 2))
+        candidates = rng.uniform(-12.0, 12.0, size=(40, 2))
+        far = np.hypot(*(candidates[:, None, :] - obstacles[None]).transpose(2, 0, 1)).min(
+            axis=1) > view_m
+        views = candidates[far][:16]
+        c = 16
+        north = np.full((c, 1), np.nan)
+        east = np.full((c, 1), np.nan)
+        clear = np.full((c, 1), np.nan)
+        north[:len(views), 0], east[:len(views), 0] = views[:, 0], views[:, 1]
+        clear[:len(views), 0] = view_m
+        cell = rng.uniform(-10.0, 10.0, size=(1, 2))
+        s = safety.cleared_slack(cell, step_m, north, east, clear, keep_m)[:, 0]
+        for a in range(5):
+            if not s[a] >= 0.0:
+                continue
+            checked += 1
+            path = cell[0] + np.linspace(0.0, 1.0, 21)[:, None] * step_m * UNIT_MOVES[a]
+            gap = np.hypot(*(path[:, None, :] - obstacles[None]).transpose(2, 0, 1)).min()
+            assert gap >= keep_m + s[a] - 1e-9
+    assert checked > 50  # the bound is not vacuous: many moves were proven
+
+
+def test_without_a_clear_view_nothing_is_proven() -> None:
+    nan = np.full((4, 1), np.nan)
+    s = safety.cleared_slack(np.zeros((1, 2)), 1.0, nan, nan, nan, 1.0)
+    assert np.all(s == -np.inf)
+
+
+def test_a_fallback_keeps_clear_of_obstacles_first_when_it_can() -> None:
+    # Nothing admissible (a drone too near); the widest move overall goes east, but east is
+    # where an obstacle is: among the moves clear of obstacles the widest is taken instead.
+    slack = np.array([[-3.0, -1.0, -4.0, -2.0, -2.5]])
+    allowed = np.ones((1, 5), bool)
+    clear = np.array([[True, False, True, True, True]])
+    proposal = np.array([3], np.int8)
+    score = np.zeros((1, 5))
+    plain, how = safety.choose(proposal, score, slack, allowed)
+    kept, how2 = safety.choose(proposal, score, slack, allowed, fallback_ok=clear)
+    assert plain.tolist() == [1]
+    assert how.tolist() == [safety.FALLBACK]
+    assert kept.tolist() == [3]
+    assert how2.tolist() == [safety.FALLBACK]
