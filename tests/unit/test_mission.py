@@ -415,18 +415,16 @@ def test_the_planner_variant_defaults_to_paper_and_is_validated() -> None:
            '[[drones]]\nid = "a"\nstart = [0, 0]\n'
     assert loads(base).variant == "paper"
     assert loads(base.replace("[fire]", '[planner]\nvariant = "safe"\n[fire]')).variant == "safe"
-    with pytest.raises(MissionError) as err:
-        loads(base.replace("[fire]", '[planner]\nvariant = "careful"\n[fire]'), "m.toml")
-    assert "m.toml:4: planner.variant: must be one of 'paper', 'safe'" in str(err.value)
-    with pytest.raises(MissionError) as err:
-        loads(base.replace("[fire]", '[safe]\nmargin_sigma = 2\n[fire]'), "m.toml")
-    assert "safe.margin_sigma: unknown key" in str(err.value)
-    with pytest.raises(MissionError) as err:
-        loads(base.replace("[fire]", '[safe]\ncomplete_view = "yes"\n[fire]'), "m.toml")
-    assert "m.toml:4: safe.complete_view: expected true or false" in str(err.value)
-    with pytest.raises(MissionError) as err:
-        loads(base.replace("[fire]", '[safe]\nhorizon_s = 0\n[fire]'), "m.toml")
-    assert "m.toml:4: safe.horizon_s" in str(err.value)
+    for table, message in [
+        ('[planner]\nvariant = "careful"',
+         "m.toml:4: planner.variant: must be one of 'paper', 'safe'"),
+        ("[safe]\nmargin_sigma = 2", "safe.margin_sigma: unknown key"),
+        ('[safe]\ncomplete_view = "yes"', "m.toml:4: safe.complete_view: expected true or false"),
+        ("[safe]\nhorizon_s = 0", "m.toml:4: safe.horizon_s"),
+    ]:
+        with pytest.raises(MissionError) as err:
+            loads(base.replace("[fire]", f"{table}\n[fire]"), "m.toml")
+        assert message in str(err.value)
 
 
 def test_the_shipped_missions_say_which_variant_flies_them() -> None:
