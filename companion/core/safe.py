@@ -141,8 +141,9 @@ class SafeInputs:
     and anonymous_mask (B, A): drones perceived with no identity (treated as going first,
     unfiltered); lag_m (B,) or None (none): how far the vehicle is from the cell it decides
     from. Onboard a vehicle trails its setpoint; its real path, from where it is to the
-    target, stays within ``lag_m`` of the straight one from the cell, so every disc is grown
-    by it and the cell's slack bounds the real path's.
+    target, stays within (1 - s) ``lag_m`` of the straight one from the cell at the move's
+    fraction s, so every disc starts ``lag_m`` wider and shrinks back over the move
+    (``safety.Items.with_lag``): the slack from the cell bounds the real path's.
     """
 
     sigma_m: FloatArray
@@ -228,9 +229,7 @@ def _items(safe: SafeParams, tracks: tracking.Tracks, tu: tracking.TrackUpdate,
     """Everything to keep clear of, as discs that do not move (``safety.Items``), (J, B), and
     how many of the rows (the first) are obstacles."""
     sp = safe.safety
-    base: float | FloatArray = sp.collision_radius_m + sp.margin_m
-    if inputs.lag_m is not None:
-        base = base + inputs.lag_m[None, :]  # (1, B)
+    base = sp.collision_radius_m + sp.margin_m
     k = sp.margin_sigmas
     reach_obs = sp.obstacle_speed_m_s * sp.horizon_s
     seen_radius = base + k * np.sqrt(tracks.doubt_m2) + tracks.bias_m
@@ -241,7 +240,9 @@ def _items(safe: SafeParams, tracks: tracking.Tracks, tu: tracking.TrackUpdate,
     # it cannot be hit, and its stale place must not block moves; otherwise it is kept, its
     # disc grown by how far it may have gone since. (Wherever it went, it is beyond the view
     # now: how long ago it was seen does not enter the test.)
-    vouched = safe.view_range_m >= seen_radius + reach_obs + sp.drone_reach_m
+    # (The view is the vehicle's, which may trail the cell by its lag.)
+    lag = 0.0 if inputs.lag_m is None else inputs.lag_m[None, :]
+    vouched = safe.view_range_m >= seen_radius + lag + reach_obs + sp.drone_reach_m
     # Where a point jumped, the view is not trusted: the place it jumped from stays avoided.
     wanted = tracks.active & ((tracks.unseen_s == 0.0) | ~vouched | tu.suspect)
     unstored = tu.unstored
@@ -325,13 +326,11 @@ def _cv_slack(safe: SafeParams, tracks: tracking.Tracks, position: FloatArray, s
     sigma, bias = tracks.uncertainty
     v_err = (k * np.sqrt(2.0) * sigma + 2.0 * bias) / dt + sp.obstacle_accel_m_s2 * dt / 2.0
     grow = v_err * horizon + 0.5 * sp.obstacle_accel_m_s2 * horizon * horizon
-    base: FloatArray = sp.collision_radius_m + sp.margin_m + k * sigma + bias
-    if lag_m is not None:
-        base = base + lag_m[None, :]
+    base = sp.collision_radius_m + sp.margin_m + k * sigma + bias
     items = safety.Items(
         tracks.north_m, tracks.east_m, tracks.vel_north_m_s * horizon,
         tracks.vel_east_m_s * horizon, base, grow, tracks.has_velocity)
-    return safety.slack(position, step_m, items)
+    return safety.slack(position, step_m, items if lag_m is None else items.with_lag(lag_m))
 
 
 def _route(safe: SafeParams, state: SafeState, proposal: NDArray[np.int8], score: FloatArray,
@@ -477,6 +476,9 @@ def safe_step(
 
     # 3. The safety layer, on the newest observation.
     items, n_obstacle_rows = _items(safe, tracks, tu, obs, team, inputs)
+    # Onboard the vehicle trails its cell: the move is judged from where it really starts
+    # (``Items.with_lag``); what comes after the move (``escapable``) starts at the target.
+    lagged = items if inputs.lag_m is None else items.with_lag(inputs.lag_m)
     cv = _cv_slack(safe, tracks, cell, r, inputs.dt_s, inputs.lag_m)
     cleared = _cleared(safe, state, obs, cell, inputs.lag_m)
     if cv is None and safe.complete_view:
@@ -491,21 +493,21 @@ def safe_step(
         # the noise the tracks' claims fail (measured: fig2, case II, per-step sigma^2 = 100,
         # a track claimed 0.98 m of slack where an obstacle stood 0.58 m away).
         trusted = safe.safety.margin_sigmas * inputs.sigma_m < safe.view_range_m  # (B,)
-        by_tracks = safety.still_slack(cell, r, items.rows(0, n_obstacle_rows))
+        by_tracks = safety.still_slack(cell, r, lagged.rows(0, n_obstacle_rows))
         against_obstacles = np.where(trusted[None, :], np.maximum(by_tracks, by_view), by_view)
         slack = np.minimum(against_obstacles,
-                           safety.still_slack(cell, r, items.rows(n_obstacle_rows, None))).T
+                           safety.still_slack(cell, r, lagged.rows(n_obstacle_rows, None))).T
         # With nothing admissible, what does not move out of the way (obstacles) is kept
         # clear first: the other drones run the same layer and yield by right of way.
         fallback_ok: BoolArray | None = against_obstacles.T >= 0.0
     elif cv is None:
-        slack = safety.still_slack(cell, r, items).T  # (B, 5)
+        slack = safety.still_slack(cell, r, lagged).T  # (B, 5)
         fallback_ok = None
     else:
         fallback_ok = None
         # A track in two sound discs lies in their intersection: against it the larger of
         # the two slacks holds.
-        per = safety.slack(cell, r, items)
+        per = safety.slack(cell, r, lagged)
         k_n = tracks.north_m.shape[0]
         per[:, :k_n] = np.maximum(per[:, :k_n], cv)
         slack = per.min(axis=1, initial=np.inf).T

@@ -77,13 +77,16 @@ def _min_gap(dn: FloatArray, de: FloatArray, vn: FloatArray, ve: FloatArray,
     t0 = (dn * vn + de * ve) * inv
     h = np.abs(dn * ve - de * vn) * inv
     kappa = grow * inv
-    slow = kappa < 1.0
+    slow = np.abs(kappa) < 1.0
     root = np.sqrt(np.where(slow, 1.0 - kappa * kappa, 1.0))
-    t_star = np.where(slow, kappa * h / root, np.inf)
+    # kappa >= 1: the disc grows as fast as the drone closes, the minimum is at the end;
+    # kappa <= -1 (a disc shrinking that fast: ``Items.with_lag``), at the start.
+    t_star = np.where(slow, kappa * h / root, np.where(kappa >= 1.0, np.inf, -np.inf))
     t = np.clip(t_star, t0, t0 + speed)
     along = np.sqrt(t * t + h * h) - kappa * (t - t0)
-    # Not moving relative to the item: the gap only shrinks as the radius grows.
-    still = np.sqrt(dn * dn + de * de) - grow
+    # Not moving relative to the item: the radius changes linearly, so the gap is smallest
+    # at the end when it grows, at the start when it shrinks.
+    still = np.sqrt(dn * dn + de * de) - np.maximum(grow, 0.0)
     out: FloatArray = np.where(moving, along, still)
     return out
 
@@ -99,6 +102,15 @@ class Items:
     radius_m: FloatArray
     grow_m: FloatArray
     valid: BoolArray
+
+    def with_lag(self, lag_m: FloatArray) -> Items:
+        """The items for a drone that starts the move ``lag_m`` (B,) away from its cell and
+        ends it on the target: the real path is within (1 - s) lag of the straight one at the
+        move's fraction s, so each disc starts ``lag_m`` wider and its growth is ``lag_m``
+        less (it may shrink: the closed forms take a negative growth)."""
+        lag = lag_m[None, :]
+        return Items(self.north_m, self.east_m, self.move_north_m, self.move_east_m,
+                     self.radius_m + lag, self.grow_m - lag, self.valid)
 
     def rows(self, start: int, stop: int | None) -> Items:
         """The items of rows ``start:stop``."""
@@ -154,15 +166,17 @@ def still_slack(position: FloatArray, step_m: float, items: Items) -> FloatArray
     de = position[None, :, 1] - items.east_m
     radius = np.where(items.valid, items.radius_m, -np.inf)
     kappa = items.grow_m / step_m
-    slow = kappa < 1.0
+    slow = np.abs(kappa) < 1.0
     c = np.where(slow, kappa / np.sqrt(np.where(slow, 1.0 - kappa * kappa, 1.0)), 0.0)
     out = np.empty((5, dn.shape[1]))
     h2_ns, h2_ew = de * de, dn * dn  # N and S moves run along north: h is the east offset
-    out[0] = (np.sqrt(h2_ns + h2_ew) - items.grow_m - radius).min(axis=0, initial=np.inf)
-    # Not slow (the disc grows as fast as the drone moves): the gap only shrinks, the minimum
-    # is at the end of the move (t* = inf).
-    star_ns = np.where(slow, c * np.abs(de), np.inf)
-    star_ew = np.where(slow, c * np.abs(dn), np.inf)
+    out[0] = (np.sqrt(h2_ns + h2_ew) - np.maximum(items.grow_m, 0.0) - radius).min(
+        axis=0, initial=np.inf)
+    # Not slow: a disc that grows as fast as the drone moves leaves the minimum at the end
+    # of the move (t* = inf), one that shrinks that fast (``Items.with_lag``) at its start.
+    far = np.where(kappa >= 1.0, np.inf, -np.inf)
+    star_ns = np.where(slow, c * np.abs(de), far)
+    star_ew = np.where(slow, c * np.abs(dn), far)
     for a, t0, h2, t_star in ((1, de, h2_ew, star_ew), (2, -de, h2_ew, star_ew),
                               (3, dn, h2_ns, star_ns), (4, -dn, h2_ns, star_ns)):
         t = np.minimum(np.maximum(t_star, t0), t0 + step_m)

@@ -24,7 +24,9 @@ def items(rng: np.random.Generator, j: int, b: int, moving: bool) -> safety.Item
         move_north_m=rng.uniform(-1.5, 1.5, (j, b)) if moving else z,
         move_east_m=rng.uniform(-1.5, 1.5, (j, b)) if moving else z.copy(),
         radius_m=rng.uniform(0.0, 3.0, (j, b)),
-        grow_m=rng.choice([0.0, 0.5, 1.0, 2.5], (j, b)),
+        # Negative: a disc that shrinks over the move (a vehicle that trails its cell,
+        # ``Items.with_lag``), slowly or faster than the drone moves.
+        grow_m=rng.choice([0.0, 0.5, 1.0, 2.5, -0.3, -1.5, -20.0], (j, b)),
         valid=rng.random((j, b)) < 0.8,
     )
 
