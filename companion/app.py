@@ -54,11 +54,14 @@ from companion.flight import (
     Phase,
     Record,
 )
+from companion.frames import vehicle_origin
 from companion.log import PROCESS_LOG_NAME, MissionLog, mission_identity, process_log
 from companion.mission import Mission
-from companion.onboard import Onboard
+from companion.onboard import MAV_SEVERITY_NOTICE, MAV_SEVERITY_WARNING, Onboard, StatusTexts
 from companion.perception import PerceptionFeed, Rejection
 from companion.pilot import Pilot
+from companion.sources.compose import SensorPerception, SensorsConfig
+from companion.sources.team import TeamLink
 from companion.transport import OpenError, UdpTransport, open_transport, parse_url
 from companion.wire.bringup import READY_WAIT_S, VEHICLE_WAIT_S
 from companion.wire.codec import Codec, Message, SigningConfig
@@ -83,6 +86,8 @@ class RunConfig:
     ready_wait_s: float = READY_WAIT_S
     end_timeout_s: float = END_TIMEOUT_S  # after the end command, wait for the disarm
     install_signal_handlers: bool = True
+    #: --perception sensors (docs/perception.md "Sensor sources"); None: datagrams only.
+    sensors: SensorsConfig | None = None
 
 
 @dataclass(slots=True)
@@ -135,7 +140,16 @@ class Companion:
         self.backend: Backend = make_backend(cfg.backend, wire, m.altitude_m,
                                              m.origin is not None, cfg.vehicle_wait_s,
                                              cfg.ready_wait_s)
-        self.core = Onboard(self.link, self.flight, self.backend)
+        self.status_texts = StatusTexts(f"{cfg.drone_id}: ")
+        self.core = Onboard(self.link, self.flight, self.backend, self.status_texts)
+        self.sensors: SensorPerception | None = None
+        self._team: TeamLink | None = None
+        if cfg.sensors is not None:
+            v = self.link.vehicle
+            self.sensors = SensorPerception(
+                m, cfg.drone_id, cfg.sensors,
+                origin=lambda: vehicle_origin(v.origin, v.home, v.home_ned),
+                area=lambda: self.flight.feed.area)
         self.mlog: MissionLog | None = None
         self.stats = StreamStats()
         self.exit_code: int | None = None
@@ -197,12 +211,23 @@ class Companion:
             if self.mlog is not None:
                 self.mlog.frame(msg.get_msgbuf())
             due = self.core.receive(msg, now) or due
+            if self.sensors is not None:
+                self.sensors.receive(msg, now)
         if due:
             self._pump(now)
             self._rearm()
 
     def _on_perception(self, data: bytes) -> None:
         now = self.clock()
+        if self.sensors is not None:  # sensors and datagrams: the datagram is one source
+            got = self.sensors.on_datagram(data, now)
+            if isinstance(got, Rejection) and self.mlog is not None:
+                self.mlog.decision({"record": "event", "kind": "source", "time_s": now,
+                                    "source": "datagram", "what": "rejected",
+                                    "detail": f"{got.reason}: {got.detail}"})
+            self._pump(now)
+            self._rearm()
+            return
         item = self.flight.on_datagram(data, now)
         if self.mlog is not None:
             self.mlog.datagram(data, self.feed.last_document, now,
@@ -218,8 +243,38 @@ class Companion:
         self._rearm()
 
     # ------------------------------------------------------------------ the pump
+    def _on_team(self, msg: Any) -> None:
+        if self.sensors is not None:
+            self.sensors.receive(msg, self.clock(), team=True)
+
+    def _pump_sensors(self, now: float) -> None:
+        """The sensor sources' observation, when due, goes the datagram's way: the flight's
+        feed (validation, staleness, holds) and perception.jsonl (replay)."""
+        assert self.sensors is not None
+        data = self.sensors.poll(now)
+        if data is not None:
+            item = self.flight.on_datagram(data, now)
+            if self.mlog is not None:
+                self.mlog.datagram(data, self.feed.last_document, now,
+                                   (item.reason, item.detail)
+                                   if isinstance(item, Rejection) else None)
+        for ev in self.sensors.events():
+            self.log.info("%s: %s %s", ev.source, ev.kind, ev.detail)
+            if self.mlog is not None:
+                self.mlog.decision(ev.record())
+            if ev.notify:
+                self.status_texts.note(ev.detail, MAV_SEVERITY_NOTICE if ev.kind in
+                                       ("fresh", "clear") else MAV_SEVERITY_WARNING)
+
+    def _next_deadline_s(self) -> float | None:
+        d = self.core.next_deadline_s()
+        s = None if self.sensors is None else self.sensors.next_deadline_s()
+        return d if s is None else s if d is None else min(d, s)
+
     def _pump(self, now: float) -> None:
         """Pump the sans-I/O core at `now`; send what it sends; carry out the flight's effects."""
+        if self.sensors is not None:
+            self._pump_sensors(now)
         for msg in self.core.pump(now):
             self._send(msg)
         for effect in self.flight.effects():
@@ -230,12 +285,13 @@ class Companion:
 
     def _rearm(self) -> None:
         """Wake the timer if an input moved the earliest deadline before its sleep's end."""
-        d = self.core.next_deadline_s()
+        d = self._next_deadline_s()
         if d is not None and (self._sleep_until_s is None or d < self._sleep_until_s):
             self._timer_wake.set()
 
     def _apply(self, effect: Effect) -> None:
         if isinstance(effect, Record):
+            self.status_texts.on_record(effect)
             extra: dict[str, Any] = {}
             if effect.kind == "start":
                 extra = {"unix_time_s": time.time(), "backend": self.backend.name,
@@ -291,7 +347,7 @@ class Companion:
                 self._pump(now)
                 if self._stop.is_set():
                     return
-                d = self.core.next_deadline_s()
+                d = self._next_deadline_s()
                 self._sleep_until_s = d
                 self._timer_wake.clear()
                 wait = None if d is None else max(STALL_FLOOR_S if d <= now else 0.0,
@@ -304,7 +360,7 @@ class Companion:
             self._setpoint_wake.set()
             for task in list(self._actions):
                 task.cancel()
-            for t in (self._transport, self._perception_transport):
+            for t in (self._transport, self._perception_transport, self._team):
                 if t is not None:
                     t.close()
 
@@ -391,7 +447,15 @@ class Companion:
                 async with asyncio.TaskGroup() as tg:
                     self._tg = tg
                     tg.create_task(self._transport.run(), name="receive")
-                    tg.create_task(self._perception_task(), name="perception")
+                    if self.sensors is None or self.cfg.sensors.datagram:  # type: ignore[union-attr]
+                        tg.create_task(self._perception_task(), name="perception")
+                    team = None if cfg.sensors is None else cfg.sensors.team_url
+                    if team is not None and team != cfg.connect:
+                        drone = self.mission.drone(cfg.drone_id)
+                        self._team = TeamLink(team, drone.system_id,
+                                              self.mission.companion.component_id,
+                                              self._guarded(self._on_team))
+                        tg.create_task(self._team.run(), name="team")
                     tg.create_task(self._setpoint_task(), name="setpoint")
                     self._bringup = self._spawn(self._bringup_task(), "bring-up")
                     tg.create_task(self._timer_task(), name="timer")

@@ -7,6 +7,7 @@ import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 
 def _check(args: argparse.Namespace) -> int:
@@ -48,6 +49,11 @@ def _run(args: argparse.Namespace) -> int:
     except (MissionError, KeyError) as exc:
         log.error("%s", exc)
         return 2
+    try:
+        perception_url, sensors = perception_args(args.perception, args.team, args.fire)
+    except ValueError as exc:
+        log.error("%s", exc)
+        return 2
     key = None
     if args.signing_key:
         try:
@@ -57,7 +63,8 @@ def _run(args: argparse.Namespace) -> int:
             return 2
     cfg = RunConfig(
         mission=mission, drone_id=args.drone, connect=args.connect, backend=args.backend,
-        perception_url=args.perception, log_dir=Path(args.log) if args.log else None,
+        perception_url=perception_url, sensors=sensors,
+        log_dir=Path(args.log) if args.log else None,
         signing_key=key, ready_wait_s=float(args.ready_wait_s),
         **({} if args.vehicle_wait_s is None else {"vehicle_wait_s": args.vehicle_wait_s}),
     )
@@ -67,6 +74,29 @@ def _run(args: argparse.Namespace) -> int:
         return EXIT_SIGNAL
     finally:
         logging.shutdown()
+
+
+def perception_args(values: list[str] | None, team: str | None, fire: str | None
+                    ) -> tuple[str | None, Any]:
+    """``--perception`` (repeatable: ``sensors`` and/or one UDP URL), ``--team``, ``--fire``
+    -> (the datagram URL or None, the SensorsConfig or None); ValueError names the problem."""
+    from companion.sources.compose import SensorsConfig
+
+    values = values or []
+    urls = [v for v in values if v != "sensors"]
+    if len(urls) > 1:
+        raise ValueError(f"--perception: one datagram URL at most, got {urls}")
+    if "sensors" not in values:
+        if team is not None or fire is not None:
+            raise ValueError("--team and --fire need --perception sensors")
+        return (urls[0] if urls else None), None
+    if fire is None and not urls:
+        raise ValueError("--perception sensors needs a fire front: --fire FILE (GeoJSON), "
+                         "or a datagram feed as well (--perception udpin:...)")
+    if fire is not None and not Path(fire).is_file():
+        raise ValueError(f"--fire: no such file {fire!r}")
+    return (urls[0] if urls else None), SensorsConfig(
+        team_url=team, fire_path=None if fire is None else Path(fire), datagram=bool(urls))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -105,7 +135,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="how setpoints reach the autopilot (default: pymavlink)",
     )
     run.add_argument(
-        "--perception", metavar="URL", default=None, help="perception feed to listen on"
+        "--perception", metavar="URL", action="append", default=None,
+        help="perception: a datagram feed to listen on (udpin:HOST:PORT), and/or 'sensors' "
+        "(the vehicle's own sensors, the team link, the fire file); repeat to combine",
+    )
+    run.add_argument(
+        "--team", metavar="URL", default=None,
+        help="with --perception sensors: the team link carrying the other drones' "
+        "GLOBAL_POSITION_INT (mavutil URL; may be the --connect URL itself)",
+    )
+    run.add_argument(
+        "--fire", metavar="FILE", default=None,
+        help="with --perception sensors: the fire perimeter (GeoJSON, WGS84), re-read "
+        "when it changes",
     )
     run.add_argument("--log", metavar="DIR", default=None, help="mission log folder")
     run.add_argument(

@@ -182,6 +182,30 @@ class World:
 
 
 @dataclass(frozen=True, slots=True)
+class Sensors:
+    """``[sensors]``: the rules of the onboard perception sources (``--perception sensors``,
+    docs/perception.md "Sensor sources"). Each source's staleness is its own."""
+
+    observation_rate_hz: float = 10.0  # how often the sources are composed into an observation
+    peer_stale_s: float = 2.0  # a peer silent this long leaves the observation
+    #: A peer fix implying a faster horizontal speed than this is a jump: dropped.
+    peer_max_speed_m_s: float = 40.0
+    obstacle_memory_s: float = 1.0  # an obstacle point not seen again fades after this
+    #: The vehicle has an obstacle sensor (OBSTACLE_DISTANCE / DISTANCE_SENSOR): its silence
+    #: for ``obstacle_stale_s`` makes the observation stale.
+    obstacle_sensor: bool = True
+    obstacle_stale_s: float = 1.0
+    pose_stale_s: float = 1.0  # the vehicle's own position older than this places no point
+    adsb_clearance_m: float = 30.0  # an aircraft inside the window keeps drones this far
+    adsb_horizontal_m: float = 2000.0  # the window: horizontal distance from this vehicle
+    adsb_vertical_m: float = 300.0  # and altitude difference
+    adsb_stale_s: float = 5.0  # an aircraft not heard for this long is gone
+    fire_check_s: float = 1.0  # how often the perimeter file is checked for a change
+    #: A perimeter file older than this (since its last good update) is stale; inf: never.
+    fire_stale_s: float = math.inf
+
+
+@dataclass(frozen=True, slots=True)
 class Noise:
     variance_m2: float = 0.0
     model: str = "static"  # "static" | "per_step"
@@ -209,6 +233,7 @@ class Mission:
     world: World
     comment: str = field(default="")
     safe: Safe = field(default_factory=lambda: Safe(track_capacity=8))
+    sensors: Sensors = field(default_factory=Sensors)
 
     def drone(self, drone_id: str) -> Drone:
         for d in self.drones:
@@ -473,6 +498,58 @@ def _geo_to_local(r: _Reader, name: str, frame: LocalFrame | None, v: Any) -> Po
     return (float(ne[0]), float(ne[1]))
 
 
+class GeoJsonError(ValueError):
+    """A GeoJSON perimeter that is not one: ``reason`` is a short code (``json``, ``rings``,
+    ``none``, ``non_finite``), ``detail`` the readable part."""
+
+    def __init__(self, reason: str, detail: str, sep: str = ": ") -> None:
+        super().__init__(detail)
+        self.reason, self.detail, self.sep = reason, detail, sep
+
+
+def geojson_outer_rings(doc: Any) -> list[tuple[str, NDArray[np.float64]]]:
+    """The outer ring of every Polygon and MultiPolygon part of a GeoJSON document (a
+    FeatureCollection, a Feature or a bare geometry), as (where in the file, (N, >=2) array
+    of [lon, lat, ...]). The one reader of perimeter files: the mission's fire and the
+    onboard fire source (companion.sources.fire) both use it."""
+    geoms: list[tuple[str, Any]] = []  # (where in the file, polygon coordinates)
+    features = doc.get("features", [doc]) if isinstance(doc, dict) else []
+    if not isinstance(features, list):
+        raise GeoJsonError("json", "\"features\" is not a list")
+    for k, feat in enumerate(features):
+        geom = feat.get("geometry", feat) if isinstance(feat, dict) else None
+        if not isinstance(geom, dict):
+            continue
+        kind = geom.get("type")
+        if kind not in ("Polygon", "MultiPolygon"):
+            continue
+        where = f"feature {k} {kind}"
+        if "coordinates" not in geom:
+            raise GeoJsonError("rings", f"{where} has no \"coordinates\"")
+        coords = geom["coordinates"]
+        if not isinstance(coords, list):
+            raise GeoJsonError("rings", f"{where} \"coordinates\" is not a list")
+        if kind == "Polygon":
+            geoms.append((where, coords))
+        else:
+            geoms.extend((f"{where} polygon {j}", poly) for j, poly in enumerate(coords))
+    if not geoms:
+        raise GeoJsonError("none", "holds no Polygon or MultiPolygon", sep=" ")
+    out = []
+    for where, poly in geoms:
+        try:
+            outer = np.asarray(poly[0], dtype=np.float64)  # GeoJSON: [lon, lat]
+        except (TypeError, ValueError, IndexError, KeyError):
+            outer = np.empty(0)
+        if outer.ndim != 2 or outer.shape[1] < 2:
+            raise GeoJsonError("rings", f"{where} \"coordinates\": expected a list of "
+                                        "rings of [lon, lat] positions")
+        if not np.all(np.isfinite(outer[:, :2])):
+            raise GeoJsonError("non_finite", f"{where}: coordinates must be finite")
+        out.append((where, outer))
+    return out
+
+
 def _geojson_rings(
     r: _Reader, name: str, path: Path, frame: LocalFrame | None
 ) -> list[list[Point]]:
@@ -486,40 +563,12 @@ def _geojson_rings(
         raise r.fail(name, f"{path.name} is not JSON: {exc}") from None
     except UnicodeDecodeError:
         raise r.fail(name, f"{path.name} is not UTF-8 text") from None
-    geoms: list[tuple[str, Any]] = []  # (where in the file, polygon coordinates)
-    features = doc.get("features", [doc]) if isinstance(doc, dict) else []
-    if not isinstance(features, list):
-        raise r.fail(name, f"{path.name}: \"features\" is not a list")
-    for k, feat in enumerate(features):
-        geom = feat.get("geometry", feat) if isinstance(feat, dict) else None
-        if not isinstance(geom, dict):
-            continue
-        kind = geom.get("type")
-        if kind not in ("Polygon", "MultiPolygon"):
-            continue
-        where = f"feature {k} {kind}"
-        if "coordinates" not in geom:
-            raise r.fail(name, f"{path.name}: {where} has no \"coordinates\"")
-        coords = geom["coordinates"]
-        if not isinstance(coords, list):
-            raise r.fail(name, f"{path.name}: {where} \"coordinates\" is not a list")
-        if kind == "Polygon":
-            geoms.append((where, coords))
-        else:
-            geoms.extend((f"{where} polygon {j}", poly) for j, poly in enumerate(coords))
-    if not geoms:
-        raise r.fail(name, f"{path.name} holds no Polygon or MultiPolygon")
+    try:
+        outers = geojson_outer_rings(doc)
+    except GeoJsonError as exc:
+        raise r.fail(name, f"{path.name}{exc.sep}{exc.detail}") from None
     rings = []
-    for where, poly in geoms:
-        try:
-            outer = np.asarray(poly[0], dtype=np.float64)  # GeoJSON: [lon, lat]
-        except (TypeError, ValueError, IndexError, KeyError):
-            outer = np.empty(0)
-        if outer.ndim != 2 or outer.shape[1] < 2:
-            raise r.fail(name, f"{path.name}: {where} \"coordinates\": expected a list of "
-                               "rings of [lon, lat] positions")
-        if not np.all(np.isfinite(outer[:, :2])):
-            raise r.fail(name, f"{path.name}: {where}: coordinates must be finite")
+    for _where, outer in outers:
         ne = frame.latlon_to_ne(outer[:, 1], outer[:, 0])
         rings.append([(float(a), float(b)) for a, b in ne])
     return rings
@@ -761,6 +810,14 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
     )
     sa.done()
 
+    se = root.sub("sensors")
+    sensors_d = _defaults(Sensors)
+    sensors = Sensors(**{
+        name: se.get(name, _bool if isinstance(default, bool) else _pos, default)
+        for name, default in sensors_d.items()
+    })
+    se.done()
+
     wo = root.sub("world")
     world_d = _defaults(World)
     world = World(
@@ -807,6 +864,7 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
         altitude_m=altitude, settle_steps=settle, origin=origin, step_m=step_m, planner=planner,
         noise=noise, fire=fire, obstacles=obstacles, drones=tuple(drones), geofence=geofence,
         companion=companion, vehicle=vehicle, world=world, comment=comment, safe=safe,
+        sensors=sensors,
     )
 
 

@@ -10,15 +10,18 @@ together. The asyncio app (`companion.app`) and the in-memory tests drive the sa
 
 One pump: the link's timers and queued commands; every link event to the back end (its
 bring-up) and then to the flight; the back end's timers; the flight's; the planner reported
-alive, so our HEARTBEAT flows (if the pump stops being called, it stops).
+alive, so our HEARTBEAT flows (if the pump stops being called, it stops); last, the
+ground station's STATUSTEXT (`StatusTexts`: phase changes, holds and their reasons, geofence
+clamps, and what the perception sources report), rate limited.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Any, Protocol
 
-from companion.flight import Flight
-from companion.wire.codec import Message
+from companion.flight import Flight, Phase, Record
+from companion.wire.codec import Message, dialect
 from companion.wire.link import HANDLED_MESSAGES, Event, Link
 
 #: A command queued by an event goes out in the same pump; its own events at most this
@@ -38,11 +41,89 @@ class BackendHooks(Protocol):
     def next_deadline_s(self) -> float | None: ...
 
 
+MAV_SEVERITY_WARNING: int = dialect.MAV_SEVERITY_WARNING
+MAV_SEVERITY_NOTICE: int = dialect.MAV_SEVERITY_NOTICE
+MAV_SEVERITY_INFO: int = dialect.MAV_SEVERITY_INFO
+STATUSTEXT_LEN = 50  # STATUSTEXT.text: 50 chars, not NUL-terminated when full
+#: The ground station's rate limit: a burst of this many, then one per interval. A flapping
+#: hold must not flood a telemetry radio (QGroundControl and MAVProxy show every one).
+STATUS_BURST = 4
+STATUS_INTERVAL_S = 1.0
+STATUS_QUEUE = 16  # texts waiting beyond this: the oldest go (counted)
+
+
+class StatusTexts:
+    """What the ground station sees of the companion: STATUSTEXT from its own component,
+    rate limited (a token bucket). Built from the flight's state (phase changes, hold
+    reasons) and its records (geofence clamps), and from what the owner adds with `note`
+    (perception sources: a peer lost, ADS-B traffic, a bad fire perimeter)."""
+
+    def __init__(self, prefix: str) -> None:
+        self.prefix = prefix
+        self.sent = 0
+        self.dropped = 0
+        self._queue: deque[tuple[int, str]] = deque()
+        self._tokens = float(STATUS_BURST)
+        self._tokens_at_s: float | None = None
+        self._phase: Phase | None = None
+        self._holds: frozenset[str] = frozenset()
+
+    def note(self, text: str, severity: int = MAV_SEVERITY_INFO) -> None:
+        if len(self._queue) >= STATUS_QUEUE:
+            self._queue.popleft()
+            self.dropped += 1
+        self._queue.append((severity, f"{self.prefix}{text}"[:STATUSTEXT_LEN]))
+
+    def observe(self, flight: Flight) -> None:
+        """Phase changes and the pilot's hold reasons, since the last call."""
+        if flight.phase is not self._phase:
+            if self._phase is not None:
+                self.note(f"phase {flight.phase.value}", MAV_SEVERITY_INFO)
+            self._phase = flight.phase
+        holds = flight.pilot.hold_reasons if flight.pilot is not None else frozenset()
+        if holds != self._holds:
+            for reason in sorted(holds - self._holds):
+                self.note(f"hold: {_HOLD_TEXT.get(reason, reason)}", MAV_SEVERITY_WARNING)
+            if self._holds and not holds:
+                self.note("resumed", MAV_SEVERITY_NOTICE)
+            self._holds = holds
+
+    def on_record(self, record: Record) -> None:
+        """A flight record: a geofence clamp is worth telling."""
+        if record.kind == "event" and record.fields.get("kind") == "clamp":
+            self.note("geofence clamp", MAV_SEVERITY_WARNING)
+
+    def poll(self, now_s: float) -> list[Message]:
+        if self._tokens_at_s is not None:
+            self._tokens = min(float(STATUS_BURST), self._tokens
+                               + (now_s - self._tokens_at_s) / STATUS_INTERVAL_S)
+        self._tokens_at_s = now_s
+        out: list[Message] = []
+        while self._queue and self._tokens >= 1.0:
+            severity, text = self._queue.popleft()
+            self._tokens -= 1.0
+            out.append(dialect.MAVLink_statustext_message(severity, text.encode("ascii",
+                                                                                "replace")))
+        self.sent += len(out)
+        return out
+
+    def next_deadline_s(self) -> float | None:
+        if not self._queue or self._tokens_at_s is None:
+            return None
+        return self._tokens_at_s + (1.0 - self._tokens) * STATUS_INTERVAL_S
+
+
+_HOLD_TEXT = {"stale": "perception stale", "invalid": "perception invalid",
+              "link": "vehicle link down"}
+
+
 class Onboard:
-    def __init__(self, link: Link, flight: Flight, backend: BackendHooks) -> None:
+    def __init__(self, link: Link, flight: Flight, backend: BackendHooks,
+                 status: StatusTexts | None = None) -> None:
         self.link = link
         self.flight = flight
         self.backend = backend
+        self.status = status
 
     def receive(self, msg: Message, now_s: float) -> bool:
         if not self.link.receive(msg, now_s):
@@ -74,13 +155,17 @@ class Onboard:
         beat = link.heartbeat(now_s)
         if beat is not None:
             sent.append(beat)
+        if self.status is not None:
+            self.status.observe(flight)
+            sent += self.status.poll(now_s)
         return sent
 
     def next_deadline_s(self) -> float | None:
         times = [t for t in (self.link.next_deadline_s(), self.link.next_heartbeat_s(),
-                             self.backend.next_deadline_s(), self.flight.next_deadline_s())
+                             self.backend.next_deadline_s(), self.flight.next_deadline_s(),
+                             self.status.next_deadline_s() if self.status else None)
                  if t is not None]
         return min(times) if times else None
 
 
-__all__ = ["BackendHooks", "Onboard"]
+__all__ = ["BackendHooks", "Onboard", "StatusTexts"]

@@ -1,0 +1,207 @@
+"""Obstacle points from the vehicle's range sensors: OBSTACLE_DISTANCE and DISTANCE_SENSOR
+(MAVLink common), placed in the vehicle's local NED frame from its position and yaw at the
+reading's time (`companion.sources.pose`).
+
+OBSTACLE_DISTANCE, as the message definition has it: ``distances[i]`` (cm) is the range in
+the direction ``angle_offset + i * increment`` degrees, clockwise, from the vehicle's front
+(``frame`` MAV_FRAME_BODY_FRD) or from north (MAV_FRAME_GLOBAL, the default, and
+MAV_FRAME_LOCAL_NED); ``increment_f`` (degrees, float) replaces the integer ``increment``
+when it is non-zero. UINT16_MAX: no reading for this sector (unknown / not used: an earlier
+point there is kept until it fades); ``max_distance + 1`` (or more): nothing within range
+(the sector is clear: its point goes). A range below ``min_distance`` is a fault: counted,
+the sector left as it was.
+
+DISTANCE_SENSOR: one ray, ``orientation`` a MAV_SENSOR_ROTATION; the eight yaw rotations
+(0 forward .. 7 yaw 315) are horizontal and kept; pitch 90/270 (up, down) and the others are
+not obstacles around the vehicle (counted as ``orientation``). ``covariance`` (cm^2,
+UINT8_MAX unknown) gives the reading's sigma.
+
+Memory: each point belongs to its (sensor, sector); a new reading of that sector replaces
+it; a point not seen again fades ``obstacle_memory_s`` after it was. Staleness: with
+``obstacle_sensor`` true (the default), the observation is stale while no valid reading came
+within ``obstacle_stale_s``: a sensor that stops must not look like open air.
+
+Malformed messages (counted by reason, logged, never a point): increment not a positive
+finite number (``increment``), the used sectors spanning more than a full turn
+(``sectors``), a non-finite angle_offset (``non_finite``), min_distance >= max_distance
+(``range``), a frame other than the three above (``frame``), no fresh vehicle pose to
+place it from (``no_pose``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.sources import SourceBase
+from companion.sources.pose import PoseHistory
+
+UINT16_MAX = 65535
+UINT8_MAX = 255
+MAV_FRAME_GLOBAL = 0
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_BODY_FRD = 12
+#: Stamps above this many microseconds are UNIX time, not time since the autopilot's boot
+#: (1e15 us is 31 years of uptime).
+UNIX_STAMP_US = 10**15
+HORIZONTAL_ROTATIONS = range(8)  # MAV_SENSOR_ROTATION_NONE .. YAW_315, 45 degrees apart
+FloatArray = NDArray[np.float64]
+
+
+@dataclass
+class ObstacleSource(SourceBase):
+    own_system_id: int = 1
+    pose: PoseHistory = field(default_factory=PoseHistory)
+    memory_s: float = 1.0
+    stale_s: float = 1.0
+    required: bool = True
+    #: (sensor key, sector) -> (north_m, east_m, seen at now_s, sigma_m or nan)
+    points: dict[tuple[object, int], tuple[float, float, float, float]] = field(
+        default_factory=dict)
+    last_valid_s: float = -math.inf
+    readings_below_min: int = 0
+    _was_fresh: bool = True
+
+    def __post_init__(self) -> None:
+        self.name = "obstacles"
+
+    # ------------------------------------------------------------------ input
+    def receive(self, msg: Any, now_s: float) -> None:
+        kind = msg.get_type()
+        if kind not in ("OBSTACLE_DISTANCE", "DISTANCE_SENSOR"):
+            return
+        if msg.get_srcSystem() != self.own_system_id:
+            return  # another vehicle's sensor (a shared network): not ours to place
+        if kind == "OBSTACLE_DISTANCE":
+            self._obstacle_distance(msg, now_s)
+        else:
+            self._distance_sensor(msg, now_s)
+
+    def _obstacle_distance(self, msg: Any, now_s: float) -> None:
+        m = msg
+        inc_f = float(getattr(m, "increment_f", 0.0) or 0.0)
+        inc = inc_f if inc_f != 0.0 or math.isnan(inc_f) else float(m.increment)
+        offset = float(getattr(m, "angle_offset", 0.0) or 0.0)
+        frame = int(getattr(m, "frame", MAV_FRAME_GLOBAL) or 0)
+        dist = list(m.distances)
+        lo, hi = int(m.min_distance), int(m.max_distance)
+        if not math.isfinite(inc) or inc <= 0.0:
+            return self._reject(now_s, "increment", f"increment {inc!r} deg")
+        if not math.isfinite(offset):
+            return self._reject(now_s, "non_finite", f"angle_offset {offset!r}")
+        used = max((i + 1 for i, d in enumerate(dist) if d != UINT16_MAX), default=0)
+        if used * inc > 360.0 + 1e-6:
+            return self._reject(now_s, "sectors",
+                                f"{used} sectors of {inc:g} deg span more than a full turn")
+        if lo >= hi:
+            return self._reject(now_s, "range", f"min_distance {lo} >= max_distance {hi} cm")
+        if frame not in (MAV_FRAME_GLOBAL, MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD):
+            return self._reject(now_s, "frame", f"frame {frame}")
+        pose = self.pose.at(_boot_s(int(m.time_usec)), now_s)
+        if pose is None:
+            return self._reject(now_s, "no_pose", "no fresh vehicle position and yaw")
+        base_deg = offset + (math.degrees(pose.yaw_rad) if frame == MAV_FRAME_BODY_FRD else 0.0)
+        key = ("od", m.get_srcComponent(), int(m.sensor_type))
+        below = 0
+        for i in range(used):
+            d = dist[i]
+            if d == UINT16_MAX:
+                continue  # no reading: what was there fades by itself
+            if d > hi:
+                self.points.pop((key, i), None)  # nothing within range that way
+                continue
+            if d < lo:
+                below += 1
+                continue
+            self._place(key, i, pose.north_m, pose.east_m, base_deg + i * inc, d / 100.0,
+                        math.nan, now_s)
+        if below:
+            self.readings_below_min += below
+            self._reject(now_s, "below_min", f"{below} sector(s) below min_distance {lo} cm")
+        self._valid(now_s)
+
+    def _distance_sensor(self, msg: Any, now_s: float) -> None:
+        m = msg
+        rot = int(m.orientation)
+        if rot not in HORIZONTAL_ROTATIONS:
+            self.rejected["orientation"] += 1  # up/down/custom: not an obstacle around us
+            return
+        lo, hi = int(m.min_distance), int(m.max_distance)
+        d = int(m.current_distance)
+        if lo >= hi:
+            return self._reject(now_s, "range", f"min_distance {lo} >= max_distance {hi} cm")
+        pose = self.pose.at(m.time_boot_ms / 1000.0, now_s)
+        if pose is None:
+            return self._reject(now_s, "no_pose", "no fresh vehicle position and yaw")
+        key = ("ds", m.get_srcComponent(), int(m.id), rot)
+        if d < lo:
+            self.readings_below_min += 1
+            return self._reject(now_s, "below_min", f"{d} cm below min_distance {lo} cm")
+        if d > hi:
+            self.points.pop((key, 0), None)
+        else:
+            cov = int(m.covariance)
+            sigma = math.nan if cov == UINT8_MAX else math.sqrt(cov) / 100.0
+            self._place(key, 0, pose.north_m, pose.east_m,
+                        math.degrees(pose.yaw_rad) + 45.0 * rot, d / 100.0, sigma, now_s)
+        self._valid(now_s)
+
+    def _place(self, key: object, sector: int, north_m: float, east_m: float,
+               bearing_deg: float, range_m: float, sigma_m: float, now_s: float) -> None:
+        b = math.radians(bearing_deg)
+        self.points[(key, sector)] = (north_m + range_m * math.cos(b),
+                                      east_m + range_m * math.sin(b), now_s, sigma_m)
+
+    def _valid(self, now_s: float) -> None:
+        self.accepted += 1
+        self.last_valid_s = now_s
+        if not self._was_fresh:
+            self._was_fresh = True
+            self._emit(now_s, "resumed", "obstacle sensor back")
+
+    # ------------------------------------------------------------------ time
+    def poll(self, now_s: float) -> None:
+        cutoff = now_s - self.memory_s
+        for k in [k for k, p in self.points.items() if p[2] < cutoff]:
+            del self.points[k]
+        fresh = self.fresh(now_s)
+        if self._was_fresh and not fresh and self.last_valid_s > -math.inf:
+            self._emit(now_s, "stale", f"no valid reading for {self.stale_s:g} s", notify=True)
+        self._was_fresh = fresh or self.last_valid_s == -math.inf
+
+    def next_deadline_s(self) -> float | None:
+        times = [p[2] + self.memory_s for p in self.points.values()]
+        if self.required and self._was_fresh and self.last_valid_s > -math.inf:
+            times.append(self.last_valid_s + self.stale_s)
+        return min(times) if times else None
+
+    def fresh(self, now_s: float) -> bool:
+        return not self.required or now_s - self.last_valid_s <= self.stale_s
+
+    def why_stale(self) -> str:
+        return ("no obstacle sensor reading yet" if self.last_valid_s == -math.inf
+                else f"obstacle sensor silent > {self.stale_s:g} s")
+
+    # ------------------------------------------------------------------ output
+    def current(self, now_s: float) -> tuple[FloatArray, float | None]:
+        """The points not yet faded, (M, 2), and the largest known reading sigma (None)."""
+        cutoff = now_s - self.memory_s
+        pts = [(n, e) for n, e, t, _ in self.points.values() if t >= cutoff]
+        sig = [s for _, _, t, s in self.points.values() if t >= cutoff and not math.isnan(s)]
+        arr = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+        return arr, (max(sig) if sig else None)
+
+
+def _boot_s(time_usec: int) -> float | None:
+    """A reading's stamp on the autopilot's boot clock, seconds; None when it is not (0:
+    unset, or UNIX time)."""
+    if time_usec <= 0 or time_usec >= UNIX_STAMP_US:
+        return None
+    return time_usec / 1e6
+
+
+__all__ = ["ObstacleSource"]
