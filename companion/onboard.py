@@ -110,7 +110,7 @@ class StatusTexts:
     def next_deadline_s(self) -> float | None:
         if not self._queue or self._tokens_at_s is None:
             return None
-        return self._tokens_at_s + (1.0 - self._tokens) * STATUS_INTERVAL_S
+        return self._tokens_at_s + max(0.0, 1.0 - self._tokens) * STATUS_INTERVAL_S
 
 
 _HOLD_TEXT = {"stale": "perception stale", "invalid": "perception invalid",
