@@ -1,4 +1,5 @@
-"""The ``companion`` console script: ``check`` a mission file, ``run`` one drone of it."""
+"""The ``companion`` console script: ``check`` a mission file, ``run`` one drone of it,
+``doctor`` a vehicle link before a flight."""
 
 from __future__ import annotations
 
@@ -74,6 +75,41 @@ def _run(args: argparse.Namespace) -> int:
         return EXIT_SIGNAL
     finally:
         logging.shutdown()
+
+
+def _doctor(args: argparse.Namespace) -> int:
+    """`companion doctor`: the preflight table; 0 all passed, 1 a check failed, 2 bad input."""
+    import asyncio
+
+    from companion.doctor import DoctorConfig, run_doctor
+    from companion.mission import MissionError, load
+    from companion.wire.codec import load_signing_key
+
+    mission = None
+    try:
+        if args.mission is not None:
+            mission = load(args.mission)
+            if args.drone is None:
+                args.drone = mission.drones[0].id
+            mission.drone(args.drone)
+        elif args.drone is not None:
+            raise ValueError("--drone needs --mission")
+        url, sensors = perception_args(args.perception, args.team, args.fire)
+        key = load_signing_key(args.signing_key) if args.signing_key else None
+    except (MissionError, KeyError, ValueError, OSError) as exc:
+        print(f"companion doctor: {exc}", file=sys.stderr)
+        return 2
+    if url is not None and args.drone is None:
+        print("companion doctor: checking a datagram feed needs --mission", file=sys.stderr)
+        return 2
+    cfg = DoctorConfig(mission=mission, drone_id=args.drone, sensors=sensors,
+                       datagram_url=url, signing=key is not None, window_s=args.window_s,
+                       vehicle_wait_s=args.vehicle_wait_s)
+    try:
+        return asyncio.run(run_doctor(args.connect, cfg, key))
+    except OSError as exc:
+        print(f"companion doctor: {exc}", file=sys.stderr)
+        return 1
 
 
 def perception_args(values: list[str] | None, team: str | None, fire: str | None
@@ -164,6 +200,31 @@ def build_parser() -> argparse.ArgumentParser:
         "and accept arming (default 180; ArduPilot SITL takes about 40)",
     )
     run.set_defaults(handler=_run)
+
+    doctor = sub.add_parser(
+        "doctor",
+        help="preflight check of a vehicle link",
+        description="Connect to the autopilot, check what the companion needs (heartbeat, "
+        "firmware, offboard/guided and fence parameters, origin, position streams, signing, "
+        "perception sources) and print a pass/fail table: exit 0 all passed, 1 a check "
+        "failed, 2 bad input.",
+    )
+    doctor.add_argument("--connect", required=True, metavar="URL", help="autopilot connection")
+    doctor.add_argument("--mission", metavar="FILE", default=None,
+                        help="mission file: its fence, rates and drones are checked against")
+    doctor.add_argument("--drone", metavar="ID", default=None,
+                        help="drone id in the mission (default: the first)")
+    doctor.add_argument("--perception", metavar="URL", action="append", default=None,
+                        help="perception sources to check, as for run")
+    doctor.add_argument("--team", metavar="URL", default=None, help="team link, as for run")
+    doctor.add_argument("--fire", metavar="FILE", default=None, help="fire perimeter, as for run")
+    doctor.add_argument("--signing-key", metavar="FILE", default=None,
+                        help="MAVLink 2 signing key file")
+    doctor.add_argument("--window-s", metavar="S", type=float, default=5.0,
+                        help="how long rates are measured (default 5)")
+    doctor.add_argument("--vehicle-wait-s", metavar="S", type=float, default=15.0,
+                        help="how long to wait for the autopilot's first HEARTBEAT")
+    doctor.set_defaults(handler=_doctor)
     return parser
 
 
