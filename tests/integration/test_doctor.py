@@ -88,7 +88,8 @@ async def test_ardupilot_wrong_timeout_and_a_fence_tighter_than_the_mission() ->
         "GUID_TIMEOUT": 0.05, "FENCE_ENABLE": 1, "FENCE_TYPE": 3, "FENCE_RADIUS": 20.0})
     assert code == 1, text
     assert rows["guided GUID_TIMEOUT"][0] == "FAIL"
-    assert rows["fence"][0] == "FAIL" and "tighter than the mission" in rows["fence"][1]
+    assert rows["fence"][0] == "FAIL"
+    assert "tighter than the mission" in rows["fence"][1]
 
 
 @pytest.mark.parametrize("personality", [Personality.PX4, Personality.ARDUPILOT])
@@ -124,12 +125,13 @@ async def test_perception_sources_are_checked(tmp_path: Path) -> None:
         [8.5455, 47.3980]]]}))
     code, rows, text = await _doctor(Personality.PX4, GOOD_PX4,
                                      sensors=SensorsConfig(fire_path=good))
-    # The mock vehicle alone (no world) has no range sensor: the obstacle source fails, the perimeter passes, the
-    # team (uav2, uav3) is not on this link.
+    # The mock vehicle alone (no world) has no range sensor: the obstacle source fails, the
+    # perimeter passes, the team (uav2, uav3) is not on this link.
     assert code == 1, text
     assert rows["perception obstacles"][0] == "FAIL"
     assert rows["perception fire"][0] == "PASS"
     assert rows["perception team"][0] == "WARN"
     code, rows, text = await _doctor(Personality.PX4, GOOD_PX4,
                                      sensors=SensorsConfig(fire_path=bad))
-    assert rows["perception fire"][0] == "FAIL" and "invalid" in rows["perception fire"][1]
+    assert rows["perception fire"][0] == "FAIL"
+    assert "invalid" in rows["perception fire"][1]

@@ -13,7 +13,7 @@ import pytest
 
 from companion.frames import GeoPoint, LocalFrame, PositionNed
 from companion.mission import MissionError, load, loads
-from companion.perception import PerceptionFeed, Percept
+from companion.perception import Percept, PerceptionFeed
 from companion.sources.adsb import AdsbSource, ring_points
 from companion.sources.compose import SensorPerception, SensorsConfig
 from companion.sources.fire import FireSource, parse_perimeter
@@ -136,7 +136,9 @@ def test_malformed_obstacle_distance_is_counted_and_never_a_point(kw: dict[str, 
     assert len(src.current(10.0)[0]) == 0
     assert not src.fresh(10.0)  # a malformed message does not keep the sensor fresh
     ev = src.events()
-    assert ev and ev[0].kind == "rejected" and reason in ev[0].detail
+    assert ev
+    assert ev[0].kind == "rejected"
+    assert reason in ev[0].detail
 
 
 def test_a_reading_below_min_is_counted_the_rest_is_used() -> None:
@@ -149,7 +151,8 @@ def test_a_reading_below_min_is_counted_the_rest_is_used() -> None:
 def test_no_pose_no_point() -> None:
     src = obstacles(PoseHistory())
     src.receive(obstacle_distance([500]), 10.0)
-    assert src.rejected["no_pose"] == 1 and len(src.current(10.0)[0]) == 0
+    assert src.rejected["no_pose"] == 1
+    assert len(src.current(10.0)[0]) == 0
 
 
 def test_reading_is_placed_from_the_position_at_its_own_time() -> None:
@@ -183,7 +186,8 @@ def test_distance_sensor_orientation_and_covariance() -> None:
     np.testing.assert_allclose(pts, [[0.0, 4.0]], atol=1e-9)
     assert sigma == pytest.approx(0.04)
     src.receive(distance_sensor(400, dialect.MAV_SENSOR_ROTATION_PITCH_270), 10.0)
-    assert src.rejected["orientation"] == 1 and len(src.current(10.0)[0]) == 1
+    assert src.rejected["orientation"] == 1
+    assert len(src.current(10.0)[0]) == 1
     src.receive(distance_sensor(1300, dialect.MAV_SENSOR_ROTATION_YAW_90), 10.1)  # > max
     assert len(src.current(10.1)[0]) == 0
 
@@ -224,7 +228,8 @@ def test_peer_jump_is_dropped_and_a_peer_silent_too_long_leaves() -> None:
     src.receive(gpi(2, 1400, (2.0, 0.0)), 1.4)
     assert src.accepted == 2
     deadline = src.next_deadline_s()
-    assert deadline is not None and deadline > 3.4
+    assert deadline is not None
+    assert deadline > 3.4
     src.poll(deadline)
     assert len(src.current(deadline)[0]) == 0
     assert [e.kind for e in src.events()][-1] == "lost"
@@ -261,7 +266,9 @@ def test_aircraft_in_the_window_is_a_ring_of_obstacles_and_the_gcs_is_told() -> 
     gaps = np.hypot(*np.diff(pts[1:], axis=0).T)
     assert gaps.max() <= 3.0 + 1e-9
     ev = src.events()
-    assert ev[0].kind == "traffic" and ev[0].notify and "TANKER1" in ev[0].detail
+    assert ev[0].kind == "traffic"
+    assert ev[0].notify
+    assert "TANKER1" in ev[0].detail
     # Out of the vertical window: no obstacle, and the GCS hears that it left.
     src.receive(adsb((500.0, 0.0), 1200.0), 2.0)
     assert len(src.current(2.0)) == 0
@@ -272,7 +279,8 @@ def test_aircraft_expires_and_invalid_coordinates_are_not_traffic() -> None:
     src = AdsbSource(own_system_id=1, stale_s=5.0)
     src.set_frame(FRAME)
     src.receive(adsb((100.0, 0.0), 500.0, flags=2), 1.0)
-    assert src.rejected["no_coords"] == 1 and not src.aircraft
+    assert src.rejected["no_coords"] == 1
+    assert not src.aircraft
     src.receive(adsb((100.0, 0.0), 500.0, tslc=2), 1.0)
     assert src.next_deadline_s() == pytest.approx(4.0)
     src.poll(4.0)
@@ -294,7 +302,7 @@ def _geojson(rings: list[list[list[float]]], kind: str = "Polygon", **extra: Any
 def _lonlat(ne: list[tuple[float, float]]) -> list[list[float]]:
     ll = FRAME.ne_to_latlon(np.asarray(ne))
     pts = [[float(lon), float(lat)] for lat, lon in ll]
-    return pts + [pts[0]]
+    return [*pts, pts[0]]
 
 
 SQUARE = _lonlat([(30.0, -20.0), (30.0, 20.0), (60.0, 20.0), (60.0, -20.0)])
@@ -337,7 +345,8 @@ def test_perimeter_in_our_frame_reread_only_when_it_changes() -> None:
     src.poll(0.9)
     assert len(src.current(0.9)) == 1
     src.poll(1.0)
-    assert len(src.current(1.0)) == 2 and src.accepted == 2
+    assert len(src.current(1.0)) == 2
+    assert src.accepted == 2
 
 
 @pytest.mark.parametrize(("data", "reason"), [
@@ -357,15 +366,19 @@ def test_bad_update_keeps_the_last_good_perimeter_and_says_so(data: bytes, reaso
     f.write(data)
     src.poll(1.0)
     assert src.rejected[reason] == 1
-    assert src.fresh(1.0) and len(src.current(1.0)) == 1  # the last good one
+    assert src.fresh(1.0)
+    assert len(src.current(1.0)) == 1
     (ev,) = src.events()
-    assert ev.notify and "kept" in ev.detail and ev.detail.startswith(reason)
+    assert ev.notify
+    assert "kept" in ev.detail
+    assert ev.detail.startswith(reason)
 
 
 def test_a_first_bad_perimeter_leaves_no_front() -> None:
     src = _fire(FakeFile(_geojson([BOWTIE])))
     src.poll(0.0)
-    assert not src.fresh(0.0) and src.current(0.0) == []
+    assert not src.fresh(0.0)
+    assert src.current(0.0) == []
     assert "no perimeter yet" in src.events()[0].detail
 
 
@@ -379,7 +392,8 @@ def test_missing_file_is_said_once() -> None:
 
 def test_the_real_goodson_perimeter_parses() -> None:
     rings = parse_perimeter((MISSIONS / "goodson_2026.geojson").read_bytes())
-    assert rings and all(r.shape[1] == 2 for r in rings)
+    assert rings
+    assert all(r.shape[1] == 2 for r in rings)
 
 
 # ---------------------------------------------------------------------------- compose
@@ -426,7 +440,9 @@ def test_a_silent_obstacle_sensor_withholds_the_observation(tmp_path: Path) -> N
     sp.receive(lpn(2500, 0.0, -10.0), 2.5)
     assert sp.poll(2.5) is None  # the sensor said nothing since 1.0
     ev = [e for e in sp.events() if e.source == "sensors"]
-    assert ev[-1].kind == "stale" and "obstacle" in ev[-1].detail and ev[-1].notify
+    assert ev[-1].kind == "stale"
+    assert "obstacle" in ev[-1].detail
+    assert ev[-1].notify
 
 
 def test_combined_with_datagrams_the_datagram_front_keeps_working(tmp_path: Path) -> None:
@@ -441,7 +457,8 @@ def test_combined_with_datagrams_the_datagram_front_keeps_working(tmp_path: Path
     assert data is not None
     got = PerceptionFeed("uav1").receive(data, 1.1)
     assert isinstance(got, Percept)
-    assert len(got.obstacles) == 2 and got.drones.tolist() == [[1.0, 1.0]]
+    assert len(got.obstacles) == 2
+    assert got.drones.tolist() == [[1.0, 1.0]]
     assert got.rings[0].tolist() == [[30.0, -20.0], [30.0, 20.0], [60.0, 0.0]]
 
 
@@ -449,11 +466,13 @@ def test_combined_with_datagrams_the_datagram_front_keeps_working(tmp_path: Path
 def test_sensors_keys_are_read_and_bad_ones_name_key_and_line() -> None:
     base = (MISSIONS / "default.toml").read_text()
     m = loads(base + "\n[sensors]\npeer_stale_s = 3.5\nobstacle_sensor = false\n")
-    assert m.sensors.peer_stale_s == 3.5 and m.sensors.obstacle_sensor is False
+    assert m.sensors.peer_stale_s == 3.5
+    assert m.sensors.obstacle_sensor is False
     assert load(MISSIONS / "default.toml").sensors.obstacle_memory_s == 1.0
     lines = base.count("\n") + 3
     with pytest.raises(MissionError) as exc:
         loads(base + "\n[sensors]\nadsb_clearance_m = -1\n")
-    assert exc.value.key == "sensors.adsb_clearance_m" and exc.value.line == lines
-    with pytest.raises(MissionError, match="sensors.peer_stale: unknown key"):
+    assert exc.value.key == "sensors.adsb_clearance_m"
+    assert exc.value.line == lines
+    with pytest.raises(MissionError, match=r"sensors\.peer_stale: unknown key"):
         loads(base + "\n[sensors]\npeer_stale = 1\n")

@@ -61,7 +61,8 @@ def test_rate_limited_a_burst_then_one_per_interval_and_a_bounded_queue() -> Non
     assert len(st.poll(100.0)) == STATUS_BURST  # a long quiet refills the burst, no more
     assert st.sent == 2 * STATUS_BURST + 1
     rest = [m.text for t in range(101, 120) for m in st.poll(float(t))]
-    assert rest[-1] == "x: geofence clamp" and "x: n29" in rest  # the hold record: no text
+    assert rest[-1] == "x: geofence clamp"
+    assert "x: n29" in rest
     long = StatusTexts("uav1: ")
     long.note("x" * 80)
     (msg,) = long.poll(0.0)
