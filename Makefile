@@ -18,7 +18,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy companion/core companion/wire companion/transport.py companion/log.py
 	$(BIN)/mypy --follow-imports=silent companion/flight.py companion/onboard.py companion/pilot.py \
-		companion/app.py companion/backends
+		companion/app.py companion/backends companion/sources companion/doctor.py companion/cli.py
 
 # The fast tier: lint, types, and the unit and wire tests (no sockets, no subprocesses:
 # tests/conftest.py refuses them there), without the slow batch-equivalence tests (make test

@@ -94,7 +94,23 @@ def _points(doc: dict[str, Any], key: str) -> FloatArray:
     return _pairs(raw, key)
 
 
+_NUMBER_TYPES = (int, float)  # what json.loads makes of a number (bool is neither)
+
+
 def _pairs(raw: list[Any], key: str) -> FloatArray:
+    # Fast path, the same rule as _pairs_checked: every entry a list of two JSON numbers
+    # (exact types: json.loads makes nothing else, and bool is not one of them).
+    if all(type(p) is list and len(p) == 2 and type(p[0]) in _NUMBER_TYPES
+           and type(p[1]) in _NUMBER_TYPES for p in raw):
+        out = np.array(raw, dtype=np.float64).reshape(-1, 2)
+        if not np.all(np.isfinite(out)):
+            raise _Invalid("non_finite", f"{key}: non-finite coordinate")
+        return out
+    return _pairs_checked(raw, key)
+
+
+def _pairs_checked(raw: list[Any], key: str) -> FloatArray:
+    """The element-by-element check: the error names the first bad entry."""
     out = np.empty((len(raw), 2))
     for i, p in enumerate(raw):
         if not isinstance(p, list) or len(p) != 2:
@@ -106,6 +122,16 @@ def _pairs(raw: list[Any], key: str) -> FloatArray:
     if not np.all(np.isfinite(out)):
         raise _Invalid("non_finite", f"{key}: non-finite coordinate")
     return out
+
+
+def _distinct_at_least_3(pts: FloatArray) -> bool:
+    """len(np.unique(pts, axis=0)) >= 3, without sorting: a point unlike the first, then one
+    unlike both."""
+    unlike_first = np.any(pts != pts[0], axis=1)
+    if not unlike_first.any():
+        return False
+    second = pts[int(np.argmax(unlike_first))]
+    return bool(np.any(unlike_first & np.any(pts != second, axis=1)))
 
 
 def _parse(data: bytes) -> dict[str, Any]:
@@ -150,7 +176,7 @@ def _validate(doc: dict[str, Any], drone_id: str, area: Area | None, now_s: floa
         pts = _pairs(ring, f"front[{i}]")
         # A ring whose points collapse to fewer than three distinct places has no inside and
         # no length to split: a sender fault, never a front to fly to.
-        if len(np.unique(pts, axis=0)) < 3:
+        if not _distinct_at_least_3(pts):
             raise _Invalid("front", f"front[{i}]: fewer than 3 distinct points")
         rings.append(pts)
     sigma = doc.get("sigma_m")
@@ -222,6 +248,20 @@ class PerceptionFeed:
         return self.age_s(now_s) <= self.stale_after_s
 
 
+def _tolist(x: Any) -> Any:
+    return np.asarray(x, dtype=np.float64).tolist()
+
+
+def _dumps(value: Any) -> str:
+    return json.dumps(value, allow_nan=True, separators=(",", ":"))
+
+
+def front_json(front: Any) -> str:
+    """The ``front`` value of a datagram, encoded: a sender whose front changes seldom (a
+    perimeter file) encodes it once and passes it to `datagram` as ``front_encoded``."""
+    return _dumps([_tolist(r) for r in front])
+
+
 def datagram(
     drone_id: str,
     seq: int,
@@ -232,22 +272,23 @@ def datagram(
     schema: int = SCHEMA_VERSION,
     sigma_m: float | None = None,
     drone_ids: Any = None,
+    front_encoded: str | None = None,
 ) -> bytes:
     """Encode one schema-1 datagram: the one encoder of every sender (the live world, tools,
     tests). Compact JSON (no spaces), as it goes on the wire in one UDP datagram. The optional
-    keys are written only when given, so a datagram without them is what it always was."""
-
-    def tolist(x: Any) -> Any:
-        return np.asarray(x, dtype=np.float64).tolist()
-
-    doc = {
+    keys are written only when given, so a datagram without them is what it always was.
+    ``front_encoded`` (`front_json` of the front) replaces the encoding of ``front``; the
+    bytes are the same either way (json.dumps of the whole object, key by key)."""
+    head = {
         "schema": schema, "drone_id": drone_id, "seq": seq, "stamp_s": stamp_s,
-        "obstacles": tolist(obstacles) if len(obstacles) else [],
-        "drones": tolist(drones) if len(drones) else [],
-        "front": [tolist(r) for r in front],
+        "obstacles": _tolist(obstacles) if len(obstacles) else [],
+        "drones": _tolist(drones) if len(drones) else [],
     }
+    tail: dict[str, Any] = {}
     if sigma_m is not None:
-        doc["sigma_m"] = sigma_m
+        tail["sigma_m"] = sigma_m
     if drone_ids is not None:
-        doc["drone_ids"] = [int(x) for x in drone_ids]
-    return json.dumps(doc, allow_nan=True, separators=(",", ":")).encode("utf-8")
+        tail["drone_ids"] = [int(x) for x in drone_ids]
+    fr = front_json(front) if front_encoded is None else front_encoded
+    text = _dumps(head)[:-1] + ',"front":' + fr + (("," + _dumps(tail)[1:]) if tail else "}")
+    return text.encode("utf-8")

@@ -47,6 +47,7 @@ class Aircraft:
     heard_s: float
     expires_s: float
     inside: bool = False
+    ne: FloatArray | None = None  # its points in our frame, made when it is heard
 
 
 @dataclass
@@ -66,6 +67,16 @@ class AdsbSource(SourceBase):
 
     def set_frame(self, frame: LocalFrame | None) -> None:
         self.frame = frame
+        for a in self.aircraft.values():
+            a.ne = self._points(a)
+
+    def _points(self, a: Aircraft) -> FloatArray | None:
+        """The aircraft's position and its ring, in our frame (None: no frame yet)."""
+        if self.frame is None:
+            return None
+        centre = self.frame.latlon_to_ne(a.lat_deg, a.lon_deg).reshape(2)
+        ring = ring_points(centre, self.clearance_m, self.obstacle_clearance_m)
+        return np.concatenate([centre[None, :], ring])
 
     def receive(self, msg: Any, now_s: float) -> None:
         kind = msg.get_type()
@@ -92,9 +103,10 @@ class AdsbSource(SourceBase):
         callsign = callsign.strip("\x00 ") or f"{icao:06X}"
         tslc = float(m.tslc)
         prev = self.aircraft.get(icao)
-        self.aircraft[icao] = Aircraft(icao, callsign, lat, lon, alt, now_s,
-                                       now_s - tslc + self.stale_s,
-                                       prev.inside if prev else False)
+        a = Aircraft(icao, callsign, lat, lon, alt, now_s, now_s - tslc + self.stale_s,
+                     prev.inside if prev else False)
+        a.ne = self._points(a)
+        self.aircraft[icao] = a
         self.accepted += 1
         self._update(now_s)
 
@@ -136,15 +148,8 @@ class AdsbSource(SourceBase):
 
     def current(self, now_s: float) -> FloatArray:
         """Obstacle points for the aircraft inside the window, (M, 2), in our frame."""
-        inside = self.traffic
-        if not inside or self.frame is None:
-            return np.empty((0, 2))
-        lat = np.array([a.lat_deg for a in inside])
-        lon = np.array([a.lon_deg for a in inside])
-        centres = self.frame.latlon_to_ne(lat, lon).reshape(-1, 2)
-        return np.concatenate([centres] + [ring_points(c, self.clearance_m,
-                                                       self.obstacle_clearance_m)
-                                           for c in centres])
+        parts = [a.ne for a in self.traffic if a.ne is not None]
+        return np.concatenate(parts) if parts else np.empty((0, 2))
 
 
 def ring_points(centre: FloatArray, clearance_m: float, point_clearance_m: float) -> FloatArray:

@@ -36,7 +36,14 @@ import numpy as np
 
 from companion.frames import GeoPoint, LocalFrame
 from companion.mission import Mission
-from companion.perception import Area, Percept, PerceptionFeed, Rejection, datagram
+from companion.perception import (
+    Area,
+    Percept,
+    PerceptionFeed,
+    Rejection,
+    datagram,
+    front_json,
+)
 from companion.sources import SourceEvent
 from companion.sources.adsb import AdsbSource
 from companion.sources.fire import FireSource
@@ -91,6 +98,7 @@ class SensorPerception:
         self.stale_reasons: tuple[str, ...] = ()
         self._next_s: float | None = None
         self._events: list[SourceEvent] = []
+        self._front_cache: tuple[Any, str] | None = None
 
     # ------------------------------------------------------------------ inputs
     def receive(self, msg: Any, now_s: float, team: bool = False) -> None:
@@ -166,14 +174,14 @@ class SensorPerception:
         parts = [pts, self.adsb.current(now_s)]
         drones, ids = self.peers.current(now_s)
         drone_ids: tuple[int, ...] | None = ids
-        front = [] if self.fire is None else self.fire.current(now_s)
+        front: Any = [] if self.fire is None else self.fire.current(now_s)
         latest = self.feed.latest if self.feed is not None else None
         if latest is not None:
             parts.append(latest.obstacles)
             if self.config.team_url is None and not len(drones):
                 drones, drone_ids = latest.drones, latest.drone_ids
             if not front:
-                front = list(latest.rings)
+                front = latest.rings
             if latest.sigma_m is not None:
                 sigma = latest.sigma_m if sigma is None else max(sigma, latest.sigma_m)
         if not front:
@@ -183,7 +191,15 @@ class SensorPerception:
         self.seq += 1
         self.composed += 1
         return datagram(self.drone_id, self.seq, now_s, obstacles, drones, front,
-                        sigma_m=sigma, drone_ids=drone_ids if len(drones) else None)
+                        sigma_m=sigma, drone_ids=drone_ids if len(drones) else None,
+                        front_encoded=self._front_json(front))
+
+    def _front_json(self, front: Any) -> str:
+        """The front's JSON, encoded again only when the front changed (a perimeter file
+        changes every few minutes; the observation goes out at 10 Hz)."""
+        if self._front_cache is None or self._front_cache[0] is not front:
+            self._front_cache = (front, front_json(front))
+        return self._front_cache[1]
 
     def _keep(self, pts: Any, now_s: float) -> Any:
         """The points within perception range of the vehicle and inside the mission area."""

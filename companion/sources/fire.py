@@ -182,7 +182,8 @@ class FireSource(SourceBase):
         return f"fire perimeter older than {self.stale_s:g} s"
 
     def current(self, now_s: float) -> list[FloatArray]:
-        return [] if self.rings_ne is None else list(self.rings_ne)
+        """The rings (the same list object until the next good update)."""
+        return [] if self.rings_ne is None else self.rings_ne
 
     def counters(self) -> dict[str, Any]:
         return {**super().counters(), "good": self.rings_geo is not None}

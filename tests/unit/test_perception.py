@@ -165,3 +165,33 @@ def test_the_encoder_writes_the_optional_keys_only_when_given() -> None:
     got = PerceptionFeed("uav1").receive(full, 0.0)
     assert isinstance(got, Percept)
     assert (got.sigma_m, got.drone_ids) == (0.5, (2,))
+
+
+def test_datagram_bytes_are_the_whole_objects_json_with_or_without_a_cached_front() -> None:
+    from companion.perception import front_json
+
+    rings = [np.array([[30.0, -20.0], [30.1, 20.5], [60.0, 1e-7]])]
+    for kw in ({}, {"sigma_m": 1.4142}, {"drone_ids": [1, 3]},
+               {"sigma_m": 0.0, "drone_ids": [2, 4]}):
+        ids = kw.get("drone_ids")
+        drones = [[1.0, -9.8], [0.4, 10.1]] if ids else []
+        doc: dict[str, object] = {"schema": 1, "drone_id": "uav2", "seq": 7, "stamp_s": 3.5,
+                                  "obstacles": [[10.0, 4.5]], "drones": drones,
+                                  "front": [r.tolist() for r in rings], **kw}
+        want = json.dumps(doc, separators=(",", ":")).encode()
+        assert datagram("uav2", 7, 3.5, [[10.0, 4.5]], drones, rings, **kw) == want
+        assert datagram("uav2", 7, 3.5, [[10.0, 4.5]], drones, rings,
+                        front_encoded=front_json(rings), **kw) == want
+
+
+def test_pairs_fast_path_rejects_what_the_checked_path_rejects() -> None:
+    feed = PerceptionFeed("uav1", area=AREA)
+    for bad, reason in ((True, "type"), ("1", "type"), (None, "type"),
+                        (float("nan"), "non_finite")):
+        got = feed.receive(_bytes(_doc(obstacles=[[10.0, bad]])), 1.0)
+        assert isinstance(got, Rejection)
+        assert got.reason == reason
+    got = feed.receive(_bytes(_doc(front=[[[30.0, 1.0], [30.0, 1.0], [31.0, 1.0], [30.0, 1.0]]])),
+                       1.0)
+    assert isinstance(got, Rejection)
+    assert got.reason == "front"
