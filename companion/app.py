@@ -1,7 +1,8 @@
 """The onboard companion process: a thin asyncio adapter around the sans-I/O pieces.
 
     companion run MISSION --drone ID --connect URL [--backend pymavlink|mavsdk]
-                  [--perception URL] [--log DIR] [--signing-key FILE]
+                  [--perception URL] [--perception sensors [--team URL] [--fire FILE]]
+                  [--log DIR] [--signing-key FILE]
 
 The policy (bring-up done or failed, decisions, holds, releases, signals, the end, the exit
 code) is `companion.flight.Flight`'s; the link's is `companion.wire.link.Link`'s; bring-up's
@@ -12,7 +13,10 @@ Flight) and carries out what it asks. Named tasks,
 one TaskGroup:
 
 * ``receive``     the vehicle transport; each chunk -> Codec -> tlog -> Link -> pump
-* ``perception``  the perception UDP socket -> Flight -> perception.jsonl -> pump
+* ``perception``  the perception UDP socket -> Flight -> perception.jsonl -> pump (with
+                  ``--perception sensors`` as well: -> the sensor sources instead)
+* ``team``        with ``--team URL`` (another link than ``--connect``): its messages -> the
+                  sensor sources (`companion.sources.team`)
 * ``timer``       sleeps until the earliest deadline of Link, heartbeat, bring-up and Flight
                   (or until an input moves it earlier), then pumps; never on a fixed period
 * ``setpoint``    re-sends the current target at ``setpoint_rate_hz`` whatever the planner
@@ -23,6 +27,11 @@ Our HEARTBEAT goes out only while the pump reports the planner alive
 (`Link.planner_alive`): when the flight logic stops, the autopilot sees the companion go.
 An exception in any input path ends the process (logged, logs closed) instead of being lost
 in an event-loop callback. The mission log's records are described in docs/mission-log.md.
+
+With ``--perception sensors``, every vehicle message also goes to the sensor sources
+(`companion.sources.compose.SensorPerception`); each pump first polls them, and the
+observation they compose goes the datagram's way (Flight, perception.jsonl); their
+deadlines join the timer's.
 """
 
 from __future__ import annotations

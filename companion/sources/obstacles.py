@@ -24,8 +24,9 @@ within ``obstacle_stale_s``: a sensor that stops must not look like open air.
 Malformed messages (counted by reason, logged, never a point): increment not a positive
 finite number (``increment``), the used sectors spanning more than a full turn
 (``sectors``), a non-finite angle_offset (``non_finite``), min_distance >= max_distance
-(``range``), a frame other than the three above (``frame``), no fresh vehicle pose to
-place it from (``no_pose``).
+(``range``), a frame other than the three above (``frame``), no fresh vehicle position to
+place it from, or no fresh yaw to turn a body-frame reading with (``no_pose``): an unknown
+yaw is never taken as north.
 """
 
 from __future__ import annotations
@@ -103,8 +104,11 @@ class ObstacleSource(SourceBase):
             return self._reject(now_s, "frame", f"frame {frame}")
         pose = self.pose.at(_boot_s(int(m.time_usec)), now_s)
         if pose is None:
-            return self._reject(now_s, "no_pose", "no fresh vehicle position and yaw")
-        base_deg = offset + (math.degrees(pose.yaw_rad) if frame == MAV_FRAME_BODY_FRD else 0.0)
+            return self._reject(now_s, "no_pose", "no fresh vehicle position")
+        if frame == MAV_FRAME_BODY_FRD and pose.yaw_rad is None:
+            return self._reject(now_s, "no_pose", "no fresh vehicle yaw for a body-frame scan")
+        base_deg = offset + (math.degrees(pose.yaw_rad)
+                             if frame == MAV_FRAME_BODY_FRD and pose.yaw_rad is not None else 0.0)
         key = ("od", m.get_srcComponent(), int(m.sensor_type))
         below = 0
         for i in range(used):
@@ -135,7 +139,7 @@ class ObstacleSource(SourceBase):
         if lo >= hi:
             return self._reject(now_s, "range", f"min_distance {lo} >= max_distance {hi} cm")
         pose = self.pose.at(m.time_boot_ms / 1000.0, now_s)
-        if pose is None:
+        if pose is None or pose.yaw_rad is None:
             return self._reject(now_s, "no_pose", "no fresh vehicle position and yaw")
         key = ("ds", m.get_srcComponent(), int(m.id), rot)
         if d < lo:

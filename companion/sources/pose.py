@@ -29,7 +29,7 @@ class Pose:
     north_m: float
     east_m: float
     down_m: float
-    yaw_rad: float  # clockwise from north
+    yaw_rad: float | None  # clockwise from north; None: unknown (or no longer fresh)
 
 
 @dataclass
@@ -71,11 +71,9 @@ class PoseHistory:
         there is no fresh pose to place a reading from."""
         if not self._pos or not self.fresh(now_s):
             return None
-        yaw = 0.0
+        yaw: float | None = None  # a body-frame reading cannot be turned without it
         if self._yaw and now_s - self._last_yaw_receive_s <= self.stale_s:
             yaw = _nearest(self._yaw, boot_s)
-        elif self._yaw:
-            return None  # a yaw we once had but lost: a body-frame reading cannot be turned
         p = self._pos
         if boot_s is None or not (p[0][0] - MATCH_SLACK_S <= boot_s <= p[-1][0] + MATCH_SLACK_S):
             _, n, e, d = p[-1]

@@ -476,3 +476,17 @@ def test_sensors_keys_are_read_and_bad_ones_name_key_and_line() -> None:
     assert exc.value.line == lines
     with pytest.raises(MissionError, match=r"sensors\.peer_stale: unknown key"):
         loads(base + "\n[sensors]\npeer_stale = 1\n")
+
+
+def test_unknown_yaw_is_never_taken_as_north() -> None:
+    pose = PoseHistory(stale_s=1.0)
+    pose.receive(lpn(1000, 0.0, 0.0), 10.0)  # a position, no ATTITUDE, no hdg
+    src = obstacles(pose)
+    src.receive(obstacle_distance([500]), 10.0)  # body frame: needs the yaw
+    assert src.rejected["no_pose"] == 1
+    src.receive(obstacle_distance([500], frame=dialect.MAV_FRAME_LOCAL_NED), 10.0)
+    np.testing.assert_allclose(src.current(10.0)[0], [[5.0, 0.0]])  # north-aligned: fine
+    pose.receive(gpi(1, 1000, (0.0, 0.0), hdg_cdeg=9000), 10.0)  # yaw from hdg: east
+    src.receive(obstacle_distance([UINT16_MAX, 300], increment=90), 10.0)
+    pts = sorted(map(tuple, np.round(src.current(10.0)[0], 6)))
+    assert (-3.0, 0.0) in pts  # 90 deg right of east: south
