@@ -344,8 +344,13 @@ def completeness(decisions: list[dict[str, Any]], frames: list[tuple[float, Any]
 
 
 def flight_summary(frames: list[tuple[float, Any]], decisions: list[dict[str, Any]],
-                   vehicle_system_id: int) -> dict[str, Any]:
-    ours = [(t, m) for t, m in frames if m.get_srcSystem() == vehicle_system_id]
+                   vehicle_system_id: int,
+                   companion_component_id: int = dialect.MAV_COMP_ID_ONBOARD_COMPUTER,
+                   ) -> dict[str, Any]:
+    # The vehicle's frames; the companion's own (same system, its component: its HEARTBEAT and
+    # its STATUSTEXT to the ground station) are not the autopilot's.
+    ours = [(t, m) for t, m in frames if m.get_srcSystem() == vehicle_system_id
+            and m.get_srcComponent() != companion_component_id]
     times = [t for t, _ in frames]
     distance = 0.0
     last = None
