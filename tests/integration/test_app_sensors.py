@@ -107,8 +107,11 @@ async def test_a_flight_on_sensor_sources_only(tmp_path: Path) -> None:
     # The ground station's view: our STATUSTEXT, from the companion's component, in the tlog.
     tlog = mavutil.mavlink_connection(str(log / "vehicle.tlog"))
     texts = []
-    while (m := tlog.recv_match(type="STATUSTEXT")) is not None:
-        if m.get_srcComponent() == mission.companion.component_id:
-            texts.append(m.text)
+    try:
+        while (m := tlog.recv_match(type="STATUSTEXT")) is not None:
+            if m.get_srcComponent() == mission.companion.component_id:
+                texts.append(m.text)
+    finally:
+        tlog.close()
     assert "uav1: phase flying" in texts
     assert any(t.startswith("uav1: phase") and "monitor" in t for t in texts)

@@ -135,3 +135,19 @@ async def test_perception_sources_are_checked(tmp_path: Path) -> None:
                                      sensors=SensorsConfig(fire_path=bad))
     assert rows["perception fire"][0] == "FAIL"
     assert "invalid" in rows["perception fire"][1]
+
+
+@pytest.mark.asyncio
+async def test_signing_a_signing_vehicle_needs_the_key() -> None:
+    key = bytes(range(32))
+    vehicle = Vehicle(Personality.PX4, startup_s=0.0, system_id=1, params=GOOD_PX4)
+    m = load(MISSIONS / "default.toml")
+    async with MockVehicleServer([vehicle], ports=0, speed=SPEED, signing_key=key) as server:
+        for given, want in ((None, "FAIL"), (key, "PASS")):
+            out = io.StringIO()
+            await run_doctor(server.client_url(0), DoctorConfig(
+                mission=m, drone_id="uav1", window_s=1.5, vehicle_wait_s=20.0,
+                signing=given is not None), signing_key=given, out=out)
+            row = next(line for line in out.getvalue().splitlines()
+                       if line.startswith("signing"))
+            assert want in row, out.getvalue()
