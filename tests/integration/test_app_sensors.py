@@ -115,3 +115,55 @@ async def test_a_flight_on_sensor_sources_only(tmp_path: Path) -> None:
         tlog.close()
     assert "uav1: phase flying" in texts
     assert any(t.startswith("uav1: phase") and "monitor" in t for t in texts)
+
+
+@pytest.mark.asyncio
+async def test_a_silent_obstacle_sensor_holds_the_drone(tmp_path: Path) -> None:
+    """The mission says the vehicle has an obstacle sensor (the default); the mock has none:
+    no observation is ever composed, the drone holds over its bring-up point, the log and the
+    ground station say why, and a signal still lands it."""
+    from tests.integration.companion_support import until
+
+    (tmp_path / "m.toml").write_text(flight_toml(seed=1))
+    mission = load(tmp_path / "m.toml")
+    fire = tmp_path / "perimeter.geojson"
+    _perimeter(fire, 10.0)
+    vehicle = Vehicle(Personality.PX4, startup_s=0.0, system_id=1, params=PX4_TEST_PARAMS)
+    async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
+        cfg = dataclasses.replace(
+            run_config(mission, server, tmp_path / "log"), perception_url=None,
+            sensors=SensorsConfig(fire_path=fire))
+        companion = Companion(cfg)
+        run = asyncio.create_task(companion.run())
+        try:
+            await until(lambda: companion.pilot is not None and companion.pilot.holding,
+                        40.0, "the stale hold after bring-up")
+            await asyncio.sleep(1.0)
+            assert companion.pilot is not None
+            assert companion.pilot.k == 0  # no decision: no observation to take it on
+            assert "stale" in companion.pilot.hold_reasons
+            companion.on_signal("SIGTERM")
+            async with asyncio.timeout(60.0):
+                code = await run
+        finally:
+            run.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await run
+        assert code == 5  # the signal's exit code, landed
+        assert not vehicle.armed
+    log = tmp_path / "log"
+    assert not read_jsonl(log / "perception.jsonl")  # nothing was ever composed
+    decisions = read_jsonl(log / "decisions.jsonl")
+    stale = [r for r in decisions if r.get("kind") == "source" and r["what"] == "stale"]
+    assert stale
+    assert "no obstacle sensor reading yet" in stale[0]["detail"]
+    tlog = mavutil.mavlink_connection(str(log / "vehicle.tlog"))
+    texts = []
+    try:
+        while (m := tlog.recv_match(type="STATUSTEXT")) is not None:
+            if m.get_srcComponent() == mission.companion.component_id:
+                texts.append(m.text)
+    finally:
+        tlog.close()
+    assert "uav1: hold: perception stale" in texts
+    assert any("no obstacle sensor reading yet" in t for t in texts)
