@@ -23,7 +23,8 @@ Checks (each row: pass, warn or fail, and why):
   one); a fence tighter than the mission's (with ``--mission``) fails: the vehicle would
   breach it on the mission's legs.
 * ``origin``: the local origin (GPS_GLOBAL_ORIGIN, else HOME_POSITION), which every setpoint
-  and every perception point is relative to.
+  and every perception point is relative to; with a geodetic mission, more than 5 km from
+  its ``[frame] origin`` is a warning (the wrong mission file, or the wrong place).
 * ``stream LOCAL_POSITION_NED`` / ``stream GLOBAL_POSITION_INT``: asked for at the rates
   bring-up asks for (SET_MESSAGE_INTERVAL: ArduPilot streams nothing unasked) and measured:
   at least half the rate.
@@ -50,6 +51,8 @@ import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any
+
+from pyproj import Geod
 
 from companion.mission import Mission
 from companion.perception import PerceptionFeed
@@ -78,6 +81,8 @@ PARAM_RETRY_S = 1.0
 PARAM_ATTEMPTS = 3
 VEHICLE_WAIT_S = 15.0
 MIN_RATE_FRACTION = 0.5
+ORIGIN_FAR_M = 5000.0  # a vehicle origin farther from a geodetic mission's origin: a warning
+_GEOD = Geod(ellps="WGS84")
 MSG_LOCAL = dialect.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 MSG_GLOBAL = dialect.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 STREAMS = {MSG_LOCAL: "LOCAL_POSITION_NED", MSG_GLOBAL: "GLOBAL_POSITION_INT"}
@@ -418,8 +423,18 @@ class Doctor:
         if o is None:
             return Check("origin", FAIL, "no GPS_GLOBAL_ORIGIN or HOME_POSITION")
         what = "GPS_GLOBAL_ORIGIN" if v.origin is not None else "HOME_POSITION"
-        return Check("origin", PASS,
-                     f"{what} {o.lat_deg:.7f}, {o.lon_deg:.7f}, {o.alt_amsl_m:.1f} m AMSL")
+        detail = f"{what} {o.lat_deg:.7f}, {o.lon_deg:.7f}, {o.alt_amsl_m:.1f} m AMSL"
+        m = self.cfg.mission
+        if m is not None and m.origin is not None:
+            # A geodetic mission flown from a vehicle booted far away: the wrong mission file,
+            # or a GPS that is not where the crew is.
+            far_m = float(_GEOD.inv(m.origin.lon_deg, m.origin.lat_deg, o.lon_deg,
+                                    o.lat_deg)[2])
+            if far_m > ORIGIN_FAR_M:
+                return Check("origin", WARN, f"{detail}: {far_m / 1000:.1f} km from the "
+                                             "mission's [frame] origin")
+            detail += f", {far_m:.0f} m from the mission's origin"
+        return Check("origin", PASS, detail)
 
     def _signing(self) -> Check:
         if self.cfg.signing:

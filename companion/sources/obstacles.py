@@ -170,8 +170,8 @@ class ObstacleSource(SourceBase):
     # ------------------------------------------------------------------ time
     def poll(self, now_s: float) -> None:
         cutoff = now_s - self.memory_s
-        for k in [k for k, p in self.points.items() if p[2] < cutoff]:
-            del self.points[k]
+        for k in [k for k, p in self.points.items() if p[2] <= cutoff]:
+            del self.points[k]  # faded: memory_s since it was seen
         fresh = self.fresh(now_s)
         if self._was_fresh and not fresh and self.last_valid_s > -math.inf:
             self._emit(now_s, "stale", f"no valid reading for {self.stale_s:g} s", notify=True)
@@ -180,7 +180,8 @@ class ObstacleSource(SourceBase):
     def next_deadline_s(self) -> float | None:
         times = [p[2] + self.memory_s for p in self.points.values()]
         if self.required and self._was_fresh and self.last_valid_s > -math.inf:
-            times.append(self.last_valid_s + self.stale_s)
+            # Stale strictly after stale_s (fresh() is <=): the next float up.
+            times.append(math.nextafter(self.last_valid_s + self.stale_s, math.inf))
         return min(times) if times else None
 
     def fresh(self, now_s: float) -> bool:
@@ -194,8 +195,8 @@ class ObstacleSource(SourceBase):
     def current(self, now_s: float) -> tuple[FloatArray, float | None]:
         """The points not yet faded, (M, 2), and the largest known reading sigma (None)."""
         cutoff = now_s - self.memory_s
-        pts = [(n, e) for n, e, t, _ in self.points.values() if t >= cutoff]
-        sig = [s for _, _, t, s in self.points.values() if t >= cutoff and not math.isnan(s)]
+        pts = [(n, e) for n, e, t, _ in self.points.values() if t > cutoff]
+        sig = [s for _, _, t, s in self.points.values() if t > cutoff and not math.isnan(s)]
         arr = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
         return arr, (max(sig) if sig else None)
 

@@ -490,3 +490,18 @@ def test_unknown_yaw_is_never_taken_as_north() -> None:
     src.receive(obstacle_distance([UINT16_MAX, 300], increment=90), 10.0)
     pts = sorted(map(tuple, np.round(src.current(10.0)[0], 6)))
     assert (-3.0, 0.0) in pts  # 90 deg right of east: south
+
+
+def test_every_deadline_is_after_the_poll_that_reaches_it(tmp_path: Path) -> None:
+    """The app sleeps until the earliest deadline: one still due after its poll would spin."""
+    sp, _ = _composer(tmp_path)
+    sp.receive(gpi(2, 1000, (0.0, 0.0)), 1.0)
+    _feed_vehicle(sp, 1.0, 1000)
+    now = 1.0
+    for _ in range(200):
+        sp.poll(now)
+        d = sp.next_deadline_s()
+        assert d is not None
+        assert d > now
+        now = d
+    assert now > 3.0  # the sensor's staleness, the points' fading and the peer's loss passed
