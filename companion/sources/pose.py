@@ -105,10 +105,19 @@ def _push(q: Any, sample: tuple[float, ...]) -> None:
 
 
 def _nearest(q: deque[tuple[float, float]], boot_s: float | None) -> float:
-    if boot_s is None:
+    """The yaw at ``boot_s``: interpolated along the shorter arc between the samples around
+    it (hdg comes at 5 Hz), the newest one when there is nothing to interpolate."""
+    if boot_s is None or len(q) < 2 or boot_s >= q[-1][0]:
         return q[-1][1]
-    best = min(q, key=lambda s: abs(s[0] - boot_s))
-    return best[1]
+    if boot_s <= q[0][0]:
+        return q[0][1]
+    times = [s[0] for s in q]
+    i = bisect.bisect_left(times, boot_s)
+    (t0, y0), (t1, y1) = q[i - 1], q[i]
+    if t1 <= t0:
+        return y1
+    turn = (y1 - y0 + math.pi) % (2.0 * math.pi) - math.pi
+    return y0 + (boot_s - t0) / (t1 - t0) * turn
 
 
 __all__ = ["Pose", "PoseHistory"]

@@ -156,7 +156,7 @@ async def test_signing_a_signing_vehicle_needs_the_key() -> None:
 @pytest.mark.asyncio
 async def test_a_vehicle_far_from_a_geodetic_missions_origin_is_a_warning() -> None:
     # goodson is in Idaho; the mock vehicle boots in Zurich.
-    code, rows, text = await _doctor(Personality.PX4, GOOD_PX4,
+    _code, rows, text = await _doctor(Personality.PX4, GOOD_PX4,
                                      mission=load(MISSIONS / "goodson.toml"))
     assert rows["origin"][0] == "WARN", text
     assert "km from the mission's [frame] origin" in rows["origin"][1]

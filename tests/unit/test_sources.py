@@ -505,3 +505,16 @@ def test_every_deadline_is_after_the_poll_that_reaches_it(tmp_path: Path) -> Non
         assert d > now
         now = d
     assert now > 3.0  # the sensor's staleness, the points' fading and the peer's loss passed
+
+
+def test_yaw_is_interpolated_along_the_shorter_arc() -> None:
+    pose = PoseHistory(stale_s=1.0)
+    pose.receive(lpn(1000, 0.0, 0.0), 10.0)
+    pose.receive(lpn(1200, 0.0, 0.0), 10.2)
+    pose.receive(attitude(1000, math.radians(350.0)), 10.0)
+    pose.receive(attitude(1200, math.radians(10.0)), 10.2)  # through north, not round
+    got = pose.at(1.1, 10.2)
+    assert got is not None
+    assert got.yaw_rad is not None
+    # ATTITUDE.yaw is a float32: north to a few micro-degrees (180 deg if the long way)
+    assert math.cos(got.yaw_rad) == pytest.approx(1.0, abs=1e-9)
