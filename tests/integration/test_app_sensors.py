@@ -39,6 +39,19 @@ def _perimeter(path: Path, south_m: float) -> None:
         "type": "Polygon", "coordinates": [[[float(lon), float(lat)] for lat, lon in ll]]}}))
 
 
+def _companion_texts(tlog_path: Path, component_id: int) -> list[str]:
+    """The STATUSTEXT the companion sent, as the tlog holds them (mavutil reads it)."""
+    tlog = mavutil.mavlink_connection(str(tlog_path))
+    texts = []
+    try:
+        while (m := tlog.recv_match(type="STATUSTEXT")) is not None:
+            if m.get_srcComponent() == component_id:
+                texts.append(m.text)
+    finally:
+        tlog.close()
+    return texts
+
+
 def _free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -105,14 +118,7 @@ async def test_a_flight_on_sensor_sources_only(tmp_path: Path) -> None:
     assert ("peers", "found") in sources
     assert decisions[-1]["record"] == "end"
     # The ground station's view: our STATUSTEXT, from the companion's component, in the tlog.
-    tlog = mavutil.mavlink_connection(str(log / "vehicle.tlog"))
-    texts = []
-    try:
-        while (m := tlog.recv_match(type="STATUSTEXT")) is not None:
-            if m.get_srcComponent() == mission.companion.component_id:
-                texts.append(m.text)
-    finally:
-        tlog.close()
+    texts = _companion_texts(log / "vehicle.tlog", mission.companion.component_id)
     assert "uav1: phase flying" in texts
     assert any(t.startswith("uav1: phase") and "monitor" in t for t in texts)
 
@@ -157,13 +163,6 @@ async def test_a_silent_obstacle_sensor_holds_the_drone(tmp_path: Path) -> None:
     stale = [r for r in decisions if r.get("kind") == "source" and r["what"] == "stale"]
     assert stale
     assert "no obstacle sensor reading yet" in stale[0]["detail"]
-    tlog = mavutil.mavlink_connection(str(log / "vehicle.tlog"))
-    texts = []
-    try:
-        while (m := tlog.recv_match(type="STATUSTEXT")) is not None:
-            if m.get_srcComponent() == mission.companion.component_id:
-                texts.append(m.text)
-    finally:
-        tlog.close()
+    texts = _companion_texts(log / "vehicle.tlog", mission.companion.component_id)
     assert "uav1: hold: perception stale" in texts
     assert any("no obstacle sensor reading yet" in t for t in texts)
