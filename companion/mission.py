@@ -182,6 +182,46 @@ class World:
 
 
 @dataclass(frozen=True, slots=True)
+class Sensor:
+    """The simulated obstacle sensor of every mock vehicle (``[sensor]``, docs/sim-sensors.md):
+    what sim-vehicle's OBSTACLE_DISTANCE reports. The companion reads the message's own fields,
+    not these."""
+
+    min_distance_m: float = 0.2
+    max_distance_m: float = 12.0
+    fov_deg: float = 360.0  # horizontal field of view, centred on the vehicle's front
+    increment_deg: float = 5.0  # sector width; fov_deg / increment_deg sectors, at most 72
+    noise_sigma_m: float = 0.05  # range noise, one seeded draw per sector per scan
+    rate_hz: float = 10.0  # PX4 and ArduPilot drop a sensor silent for 0.5 s
+    frame: str = "body_frd"  # "body_frd" | "local_ned": the message's frame field
+    sees_drones: bool = False  # other drones reflect too (discs of sensors.DRONE_RADIUS_M)
+
+    @property
+    def sectors(self) -> int:
+        return round(self.fov_deg / self.increment_deg)
+
+
+#: OBSTACLE_DISTANCE carries 72 sectors, distances in uint16 cm (max_distance + 1 must fit).
+OBSTACLE_DISTANCE_SECTORS = 72
+OBSTACLE_DISTANCE_MAX_M = 655.33
+
+
+@dataclass(frozen=True, slots=True)
+class Adsb:
+    """An ADS-B aircraft crossing the area in a straight line (``[adsb]``, docs/sim-sensors.md)."""
+
+    start: Point  # [north_m, east_m] at start_s, mission frame
+    heading_deg: float = 90.0  # course over ground, clockwise from north
+    speed_m_s: float = 50.0
+    altitude_m: float = 150.0  # above the mission origin
+    climb_m_s: float = 0.0
+    start_s: float = 0.0  # sim time it starts to be heard
+    icao_address: int = 0xADF7C8  # 24 bits
+    callsign: str = "TANKER12"  # at most 8 characters
+    squawk: int = 1200
+
+
+@dataclass(frozen=True, slots=True)
 class Noise:
     variance_m2: float = 0.0
     model: str = "static"  # "static" | "per_step"
@@ -209,6 +249,8 @@ class Mission:
     world: World
     comment: str = field(default="")
     safe: Safe = field(default_factory=lambda: Safe(track_capacity=8))
+    sensor: Sensor = field(default_factory=Sensor)
+    adsb: Adsb | None = None
 
     def drone(self, drone_id: str) -> Drone:
         for d in self.drones:
@@ -769,6 +811,9 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
     )
     wo.done()
 
+    sensor = _sensor(root.sub("sensor"))
+    adsb = _adsb(root.sub("adsb")) if root.has("adsb") else None
+
     # Mission area: everything named in the file, with a margin of 20 steps; the default fence.
     pts = [p for ring in rings for p in ring] + list(points) + [d.start for d in drones]
     if rnd:
@@ -807,7 +852,62 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
         altitude_m=altitude, settle_steps=settle, origin=origin, step_m=step_m, planner=planner,
         noise=noise, fire=fire, obstacles=obstacles, drones=tuple(drones), geofence=geofence,
         companion=companion, vehicle=vehicle, world=world, comment=comment, safe=safe,
+        sensor=sensor, adsb=adsb,
     )
+
+
+def _sensor(se: _Reader) -> Sensor:
+    d = _defaults(Sensor)
+    sensor = Sensor(
+        min_distance_m=se.get("min_distance_m", _nonneg, d["min_distance_m"]),
+        max_distance_m=se.get("max_distance_m", _pos, d["max_distance_m"]),
+        fov_deg=se.get("fov_deg", _pos, d["fov_deg"]),
+        increment_deg=se.get("increment_deg", _pos, d["increment_deg"]),
+        noise_sigma_m=se.get("noise_sigma_m", _nonneg, d["noise_sigma_m"]),
+        rate_hz=se.get("rate_hz", _pos, d["rate_hz"]),
+        frame=se.get("frame", _choice("body_frd", "local_ned"), d["frame"]),
+        sees_drones=se.get("sees_drones", _bool, d["sees_drones"]),
+    )
+    se.done()
+    if sensor.max_distance_m > OBSTACLE_DISTANCE_MAX_M:
+        raise se.fail("max_distance_m", f"must be <= {OBSTACLE_DISTANCE_MAX_M:g} m "
+                      "(OBSTACLE_DISTANCE: uint16 cm, max + 1 means no obstacle)")
+    if sensor.min_distance_m >= sensor.max_distance_m:
+        raise se.fail("min_distance_m", f"must be below max_distance_m "
+                      f"{sensor.max_distance_m:g}, got {sensor.min_distance_m:g}")
+    if sensor.fov_deg > 360.0:
+        raise se.fail("fov_deg", f"must be <= 360, got {sensor.fov_deg:g}")
+    ratio = sensor.fov_deg / sensor.increment_deg
+    if abs(ratio - sensor.sectors) > 1e-6:
+        raise se.fail("increment_deg", f"fov_deg {sensor.fov_deg:g} is not a whole number of "
+                      f"{sensor.increment_deg:g} degree sectors")
+    if not 1 <= sensor.sectors <= OBSTACLE_DISTANCE_SECTORS:
+        raise se.fail("increment_deg", f"gives {sensor.sectors} sectors; OBSTACLE_DISTANCE "
+                      f"carries 1..{OBSTACLE_DISTANCE_SECTORS}")
+    return sensor
+
+
+def _adsb(ad: _Reader) -> Adsb:
+    d = _defaults(Adsb)
+    adsb = Adsb(
+        start=ad.get("start", _pair),
+        heading_deg=ad.get("heading_deg", _num, d["heading_deg"]),
+        speed_m_s=ad.get("speed_m_s", _nonneg, d["speed_m_s"]),
+        altitude_m=ad.get("altitude_m", _num, d["altitude_m"]),
+        climb_m_s=ad.get("climb_m_s", _num, d["climb_m_s"]),
+        start_s=ad.get("start_s", _nonneg, d["start_s"]),
+        icao_address=ad.get("icao_address", _nonnegint, d["icao_address"]),
+        callsign=ad.get("callsign", _str, d["callsign"]),
+        squawk=ad.get("squawk", _nonnegint, d["squawk"]),
+    )
+    ad.done()
+    if adsb.icao_address >= 1 << 24:
+        raise ad.fail("icao_address", f"must fit in 24 bits, got {adsb.icao_address:#x}")
+    if not adsb.callsign or len(adsb.callsign) > 8 or not adsb.callsign.isascii():
+        raise ad.fail("callsign", f"expected 1..8 ASCII characters, got {adsb.callsign!r}")
+    if adsb.squawk > 7777 or any(c not in "01234567" for c in str(adsb.squawk)):
+        raise ad.fail("squawk", f"expected four octal digits (0000..7777), got {adsb.squawk}")
+    return adsb
 
 
 def with_variant(mission: Mission, variant: str) -> Mission:

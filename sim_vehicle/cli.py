@@ -3,6 +3,7 @@
     sim-vehicle MISSION [--autopilot px4|ardupilot] [--speed K] [--startup-s S] [--loss P]
                 [--delay-ms D] [--corrupt P] [--seed S] [--log DIR] [--ready-file F]
     sim-vehicle MISSION --world-only --vehicle ID=URL [--vehicle ID=URL ...]
+    sim-vehicle MISSION --sensors [--team-port-base B] [--fire-file F] [--no-datagrams]
 
 PX4 vehicles send to 127.0.0.1:14540+i as PX4 SITL does (``udpin:0.0.0.0:14540+i`` finds
 them); ArduPilot vehicles listen on TCP 5760+10i as SITL ``-I i``. Each vehicle boots cold,
@@ -19,6 +20,13 @@ local NED frame (docs/perception.md). The mock vehicles' local origin is the mis
 so there that is the mission frame as is; with ``--world-only`` each vehicle's origin is
 learnt from its GPS_GLOBAL_ORIGIN (HOME_POSITION as a fallback), and for a geodetic mission a
 drone gets no perception until its vehicle's origin is known.
+
+Simulated sensors (docs/sim-sensors.md; mock vehicles only): ``--sensors`` puts each
+vehicle's OBSTACLE_DISTANCE (the mission's ``[sensor]``) and, with ``[adsb]``, an aircraft's
+ADSB_VEHICLE on its link; ``--team-port-base B`` relays every vehicle's GLOBAL_POSITION_INT
+and HEARTBEAT to drone i's team link at 127.0.0.1:B+i (``udpin:127.0.0.1:B+i`` hears it),
+with the link faults; ``--fire-file F`` keeps F a GeoJSON perimeter of the fire as it moves;
+``--no-datagrams`` sends no perception datagram (the sensors are all there is).
 """
 
 from __future__ import annotations
@@ -128,6 +136,7 @@ class WorldRunner:
         self.next_truth_s = 0.0
         self.sent = 0
         self.send_errors = 0
+        self.send_datagrams = True  # False: the world computes, but sends no datagram
         self._logged_collisions = 0
         log.write({"event": "header", **world.header()})
 
@@ -169,7 +178,7 @@ class WorldRunner:
                 print(f"world: {self.world.mission.drones[i].id}: vehicle origin not known yet "
                       "(GPS_GLOBAL_ORIGIN or HOME_POSITION): its perception is held",
                       flush=True)
-        for i, data in out:
+        for i, data in out if self.send_datagrams else ():
             try:
                 self.sock.sendto(data, ("127.0.0.1", self.ports[i]))
                 self.sent += 1
@@ -254,8 +263,37 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--ready-file", type=Path, help="write the vehicles' URLs here as JSON")
     ap.add_argument("--duration", type=float, default=None, help="stop after this sim time")
     ap.add_argument("--world-only", action="store_true")
+    _sensor_options(ap)
     ap.add_argument("--vehicle", action="append", default=[], metavar="ID=URL")
     return ap.parse_args(argv)
+
+
+def _sensor_options(ap: argparse.ArgumentParser) -> None:
+    g = ap.add_argument_group("simulated sensors (docs/sim-sensors.md)")
+    g.add_argument("--sensors", action="store_true",
+                   help="OBSTACLE_DISTANCE (and ADSB_VEHICLE with [adsb]) on the vehicle links")
+    g.add_argument("--team-port-base", type=int, default=None, metavar="B",
+                   help="relay every vehicle's GLOBAL_POSITION_INT to drone i at 127.0.0.1:B+i")
+    g.add_argument("--fire-file", type=Path, default=None, metavar="F",
+                   help="keep F a GeoJSON fire perimeter, rewritten as the fire moves")
+    g.add_argument("--no-datagrams", action="store_true",
+                   help="send no perception datagram")
+
+
+def _sensor_feed(args: argparse.Namespace, world: LiveWorld, server: MockVehicleServer,
+                 vehicles: list[Vehicle], faults: Faults, key: bytes | None) -> Any:
+    """The simulated sensors' step hook, or None when none is asked for."""
+    if not (args.sensors or args.team_port_base is not None or args.fire_file is not None):
+        return None
+    from sim_vehicle.sensor_feed import SensorFeed
+
+    n = len(vehicles)
+    team = None if args.team_port_base is None else [args.team_port_base + i for i in range(n)]
+    feed = SensorFeed(world, server, vehicles, obstacle_sensor=args.sensors, team_ports=team,
+                      fire_file=args.fire_file, faults=faults, seed=args.seed,
+                      signing_key=key)
+    server.add_step_hook(feed.on_step)
+    return feed
 
 
 async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event) -> int:
@@ -286,6 +324,8 @@ async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event
         runner = WorldRunner(world, [pbase + i for i in range(n)], log,
                              lambda: np.array([server.true_position(i) for i in range(n)]))
         server.add_step_hook(runner.on_step)
+        runner.send_datagrams = not args.no_datagrams
+        feed = _sensor_feed(args, world, server, vehicles, faults, key)
         ready = {
             "vehicles": [{"id": d.id, "system_id": d.system_id, "url": server.client_url(i),
                           "address": list(server.address(i))}
@@ -308,6 +348,9 @@ async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event
                 if args.duration is not None and server.now_s() >= args.duration:
                     break
         finally:
+            if feed is not None:
+                feed.close()
+                log.write({"event": "sensors", **feed.summary()})
             runner.close()
             log.close()
             print(f"world: {len(world.collisions)} collision(s), {runner.sent} datagrams sent",

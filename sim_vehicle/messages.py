@@ -233,6 +233,47 @@ def autopilot_version(v: Vehicle, now_s: float, epoch_unix_s: float) -> Any:
         0x26AC, 0x11, uid)
 
 
+# --- what the vehicle forwards from elsewhere: a sensor on its bus, its ADS-B receiver -------
+# Not streams of the vehicle's own state: the world builds them (``sim_vehicle.sensor_feed``).
+
+UINT16_MAX = 0xFFFF
+
+
+def obstacle_distance(time_usec: int, distances_cm: list[int], increment_deg: float,
+                      min_distance_cm: int, max_distance_cm: int, angle_offset_deg: float,
+                      frame: int) -> Any:
+    """OBSTACLE_DISTANCE (common.xml), a laser scanner's. Always 72 distances (the unused
+    ones UINT16_MAX); the width both as ``increment`` (whole degrees, at least 1, for readers
+    of the older field) and ``increment_f`` (which wins when non-zero)."""
+    if len(distances_cm) != 72:
+        raise ValueError(f"OBSTACLE_DISTANCE has 72 distances, got {len(distances_cm)}")
+    return mavlink.MAVLink_obstacle_distance_message(
+        time_usec, mavlink.MAV_DISTANCE_SENSOR_LASER, distances_cm,
+        max(1, min(255, round(increment_deg))), min_distance_cm, max_distance_cm,
+        float(increment_deg), float(angle_offset_deg), frame)
+
+
+ADSB_FLAGS = (
+    mavlink.ADSB_FLAGS_VALID_COORDS | mavlink.ADSB_FLAGS_VALID_ALTITUDE
+    | mavlink.ADSB_FLAGS_VALID_HEADING | mavlink.ADSB_FLAGS_VALID_VELOCITY
+    | mavlink.ADSB_FLAGS_VALID_CALLSIGN | mavlink.ADSB_FLAGS_VALID_SQUAWK
+    | mavlink.ADSB_FLAGS_VERTICAL_VELOCITY_VALID
+)
+
+
+def adsb_vehicle(icao_address: int, lat_deg: float, lon_deg: float, alt_amsl_m: float,
+                 heading_deg: float, speed_m_s: float, climb_m_s: float, callsign: str,
+                 squawk: int, tslc_s: int = 0) -> Any:
+    """ADSB_VEHICLE (common.xml) of one aircraft: geometric (GNSS) altitude AMSL, every
+    field it fills flagged valid, emitter a large aircraft (an air tanker)."""
+    return mavlink.MAVLink_adsb_vehicle_message(
+        icao_address, round(lat_deg * 1e7), round(lon_deg * 1e7),
+        mavlink.ADSB_ALTITUDE_TYPE_GEOMETRIC, round(alt_amsl_m * 1000),
+        round((heading_deg % 360.0) * 100) % 36000, min(UINT16_MAX, round(speed_m_s * 100)),
+        max(-32768, min(32767, round(climb_m_s * 100))), callsign.encode("ascii"),
+        mavlink.ADSB_EMITTER_TYPE_LARGE, min(255, tslc_s), ADSB_FLAGS, squawk)
+
+
 BUILDERS: dict[int, Builder] = {
     mavlink.MAVLINK_MSG_ID_HEARTBEAT: heartbeat,
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: sys_status,

@@ -325,6 +325,12 @@ class MockVehicleServer:
     def remove_step_hook(self, hook: StepHook) -> None:
         self._hooks.remove(hook)
 
+    def send_from_vehicle(self, index: int, msg: Any) -> None:
+        """Send ``msg`` to every peer of vehicle ``index`` as the autopilot's own frame,
+        through the link's faults: what a real autopilot forwards from elsewhere (a
+        scanner's OBSTACLE_DISTANCE, its ADS-B receiver's ADSB_VEHICLE)."""
+        self._send(self._slots[index], [Outgoing(msg)], self.clock.now_s())
+
     def set_message_interval(self, index: int, msg_id: int, interval_s: float) -> None:
         slot = self._slots[index]
         slot.endpoint.set_message_interval(msg_id, interval_s, self.clock.now_s())

@@ -27,6 +27,9 @@ FloatArray = NDArray[np.float64]
 # companion.core.streams, shared with the onboard companion.
 PLANNER, OBSTACLE_NOISE, DRONE_NOISE, FRONT_NOISE, OBSTACLE_WALK, LAYOUT = range(6)
 assert PLANNER == PLANNER_PURPOSE
+#: The simulated obstacle sensor's range noise (``sensors.py``): its own family, so turning
+#: the sensor on leaves every other draw as it was.
+SENSOR_NOISE = 6
 
 
 #: Draws of one random obstacle before the layout is refused: a point within the collision
