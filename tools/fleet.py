@@ -2,12 +2,18 @@
 
     python -m tools.fleet MISSION --out DIR [--autopilot px4|ardupilot]
         [--backend pymavlink|mavsdk] [--speed K] [--startup-s S] [--loss P] [--delay-ms D]
-        [--timeout S]
+        [--timeout S] [--perception datagram|sensors]
 
 Real separate processes talking MAVLink 2 and perception datagrams over loopback, on ports
 found free at run time. Waits until every companion has ended its mission (or the time
 limit), stops everything (process groups, whatever happens), and writes DIR/summary.json,
 DIR/paths.png and each drone's mission log in DIR/<drone id>/.
+
+``--perception sensors`` flies without a perception datagram: the mock vehicles report
+OBSTACLE_DISTANCE (and ADSB_VEHICLE with the mission's ``[adsb]``), the world relays every
+vehicle's GLOBAL_POSITION_INT on a team link per companion and keeps DIR/fire.geojson, and
+each companion runs ``--perception sensors --team URL --fire FILE`` (docs/sim-sensors.md).
+The default, ``datagram``, is the world's perception datagram as before.
 """
 
 from __future__ import annotations
@@ -148,12 +154,52 @@ def _wait(companions: dict[str, Proc], sim: Proc, out: Path, t_end: float, name:
         bar.close()
 
 
+@dataclass(frozen=True)
+class PerceptionWiring:
+    """How the world feeds the companions: sim-vehicle's extra arguments and each drone's
+    companion arguments (``companion(i)``)."""
+
+    mode: str
+    sim_argv: list[str]
+    datagram_base: int
+    team_base: int | None = None
+    fire_file: Path | None = None
+
+    def companion(self, i: int) -> list[str]:
+        if self.mode == "datagram":
+            return ["--perception", f"udpin:127.0.0.1:{self.datagram_base + i}"]
+        assert self.team_base is not None
+        assert self.fire_file is not None
+        return ["--perception", "sensors", "--team", f"udpin:127.0.0.1:{self.team_base + i}",
+                "--fire", str(self.fire_file)]
+
+
+def perception_wiring(mode: str, n: int, out: Path) -> PerceptionWiring:
+    """Free ports for ``n`` drones and the arguments of perception ``mode`` ("datagram":
+    the world's datagram on its port per drone; "sensors": no datagram, the simulated
+    sensors, a team port per drone and the perimeter file OUT/fire.geojson)."""
+    datagram_base = free_block(n)
+    if mode == "datagram":
+        return PerceptionWiring(mode, ["--perception-port-base", str(datagram_base)],
+                                datagram_base)
+    if mode != "sensors":
+        raise ValueError(f"perception must be 'datagram' or 'sensors', got {mode!r}")
+    team_base = free_block(n)
+    fire = out / "fire.geojson"
+    # The datagram port is still given (sim-vehicle's default would be the mission's fixed
+    # one), but nothing is sent to it.
+    return PerceptionWiring(
+        mode, ["--perception-port-base", str(datagram_base), "--no-datagrams", "--sensors",
+               "--team-port-base", str(team_base), "--fire-file", str(fire)],
+        datagram_base, team_base, fire)
+
+
 def run_fleet(args: argparse.Namespace) -> int:
     mission = load(args.mission)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     n = len(mission.drones)
-    perception_base = free_block(n)
+    wiring = perception_wiring(args.perception, n, out)
     px4_base = free_block(n)
     tcp_base = free_block(n, socket.SOCK_STREAM, step=10)
     ready = out / "ready.json"
@@ -161,7 +207,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     sim_argv = [str(BIN / "sim-vehicle"), args.mission, "--autopilot", args.autopilot,
                 "--speed", str(args.speed), "--loss", str(args.loss),
                 "--delay-ms", str(args.delay_ms), "--px4-port-base", str(px4_base),
-                "--tcp-port-base", str(tcp_base), "--perception-port-base", str(perception_base),
+                "--tcp-port-base", str(tcp_base), *wiring.sim_argv,
                 "--ready-file", str(ready), "--log", str(out)]
     for param in args.param:
         sim_argv += ["--param", param]
@@ -184,7 +230,7 @@ def run_fleet(args: argparse.Namespace) -> int:
         for i, v in enumerate(info["vehicles"]):
             argv = [str(BIN / "companion"), "run", args.mission, "--drone", v["id"],
                     "--connect", v["url"], "--backend", args.backend,
-                    "--perception", f"udpin:127.0.0.1:{perception_base + i}",
+                    *wiring.companion(i),
                     "--log", str(out / v["id"])]
             companions[v["id"]] = _spawn(v["id"], argv, out / v["id"] / "stdout.log")
             procs.append(companions[v["id"]])
@@ -245,6 +291,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stagger-s", type=float, default=0.0,
                     help="wall seconds between companion starts (large fleets on one machine)")
     ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--perception", choices=["datagram", "sensors"], default="datagram",
+                    help="the world's perception datagram (default), or the simulated "
+                         "sensors: OBSTACLE_DISTANCE, a team link, a GeoJSON perimeter")
     args = ap.parse_args(argv)
     # Clean up the children on SIGTERM and SIGHUP (a closed terminal) as on Ctrl-C.
     signal.signal(signal.SIGTERM, _raise_interrupt)
