@@ -17,6 +17,7 @@ from typing import Any
 from companion.frames import LocalFrame, PositionNed
 from companion.mission import Adsb
 from sim_vehicle import messages
+from sim_vehicle.sensors import next_due_s
 
 RATE_HZ = 2.0
 RECEPTION_RANGE_M = 20_000.0  # a receiver at low altitude hears aircraft tens of km away
@@ -49,7 +50,7 @@ class AdsbTrack:
     def poll(self, now_s: float) -> Any:
         if now_s < self.next_s:
             return None
-        self.next_s = max(self.next_s + self.period_s, now_s)
+        self.next_s = next_due_s(self.next_s, self.period_s, now_s)
         if not self.heard(now_s):
             return None
         s = self.spec

@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.frames import LocalFrame
+from sim_vehicle.sensors import next_due_s
 
 FloatArray = NDArray[np.float64]
 DEFAULT_PERIOD_S = 1.0
@@ -93,7 +94,7 @@ class PerimeterWriter:
         due = self.next_deadline_s()
         if due is None or now_s < due:
             return False
-        self.next_s = max(self.next_s + self.period_s, now_s)
+        self.next_s = next_due_s(self.next_s, self.period_s, now_s)
         doc = perimeter_geojson(rings_ne, self.frame, now_s, self.name)
         if doc is None:
             self.skipped += 1

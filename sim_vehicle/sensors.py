@@ -47,6 +47,14 @@ DRONE_RADIUS_M = 0.4
 FRAMES = {"body_frd": mavlink.MAV_FRAME_BODY_FRD, "local_ned": mavlink.MAV_FRAME_LOCAL_NED}
 
 
+def next_due_s(due_s: float, period_s: float, now_s: float) -> float:
+    """The next time of a periodic output just served at ``now_s`` (due at ``due_s``): one
+    period on, or one period after ``now_s`` after a gap (no burst to catch up). Shared by
+    the scanner, the ADS-B track, the relay and the perimeter writer."""
+    nxt = due_s + period_s
+    return nxt if nxt > now_s else now_s + period_s
+
+
 def body_angle_offset_deg(spec: Sensor) -> float:
     """Element 0's centre, from the front: the field of view centred on it."""
     return -spec.fov_deg / 2.0 + spec.increment_deg / 2.0
@@ -147,7 +155,7 @@ class SensorModel:
              obstacles_ne: FloatArray) -> list[Scan]:
         if now_s < self.next_s:
             return []
-        self.next_s = max(self.next_s + self.period_s, now_s)
+        self.next_s = next_due_s(self.next_s, self.period_s, now_s)
         spec = self.spec
         pos = np.asarray(positions_ne, dtype=np.float64).reshape(self.n, -1)[:, :2]
         obs = np.asarray(obstacles_ne, dtype=np.float64).reshape(-1, 2)

@@ -24,6 +24,7 @@ from sim_vehicle import messages
 from sim_vehicle.codec import VehicleCodec
 from sim_vehicle.endpoint import Counters
 from sim_vehicle.faults import NO_FAULTS, FaultModel, Faults
+from sim_vehicle.sensors import next_due_s
 from sim_vehicle.vehicle import Vehicle
 
 GPI_RATE_HZ = 5.0  # a telemetry radio's position rate (ArduPilot's SR_POSITION default is 2-5)
@@ -67,7 +68,7 @@ class TeamRelay:
         for k, (build, period_s) in enumerate(self.streams):
             if now_s < self.next_s[k]:
                 continue
-            self.next_s[k] = max(self.next_s[k] + period_s, now_s)
+            self.next_s[k] = next_due_s(self.next_s[k], period_s, now_s)
             for j, v in enumerate(self.vehicles):
                 msg = build(v, now_s, 0.0)
                 if msg is None:
