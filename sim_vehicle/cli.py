@@ -399,6 +399,11 @@ async def _world_only(args: argparse.Namespace, mission: Mission, stop: asyncio.
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    if args.world_only and (args.sensors or args.team_port_base is not None
+                            or args.fire_file is not None or args.no_datagrams):
+        print("sim-vehicle: --sensors, --team-port-base, --fire-file and --no-datagrams need "
+              "the mock vehicles (not --world-only)", file=sys.stderr)
+        return 2
     try:
         mission = load(args.mission)
     except MissionError as exc:

@@ -178,12 +178,12 @@ def perception_wiring(mode: str, n: int, out: Path) -> PerceptionWiring:
     """Free ports for ``n`` drones and the arguments of perception ``mode`` ("datagram":
     the world's datagram on its port per drone; "sensors": no datagram, the simulated
     sensors, a team port per drone and the perimeter file OUT/fire.geojson)."""
+    if mode not in ("datagram", "sensors"):
+        raise ValueError(f"perception must be 'datagram' or 'sensors', got {mode!r}")
     datagram_base = free_block(n)
     if mode == "datagram":
         return PerceptionWiring(mode, ["--perception-port-base", str(datagram_base)],
                                 datagram_base)
-    if mode != "sensors":
-        raise ValueError(f"perception must be 'datagram' or 'sensors', got {mode!r}")
     team_base = free_block(n)
     fire = out / "fire.geojson"
     # The datagram port is still given (sim-vehicle's default would be the mission's fixed

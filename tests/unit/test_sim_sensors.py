@@ -391,3 +391,80 @@ def test_sensor_and_adsb_keys_load():
     plain = load(str(MISSIONS / "fig2.toml"))
     assert plain.adsb is None
     assert plain.sensor == Sensor()
+
+
+# --- the fleet's wiring and the world's feed (no socket: the team link is left out here) ------
+
+def test_fleet_wiring_of_each_perception_mode(tmp_path: Path, monkeypatch):
+    from tools import fleet
+
+    bases = iter([30000, 31000, 32000])
+    monkeypatch.setattr(fleet, "free_block", lambda n: next(bases))
+    dg = fleet.perception_wiring("datagram", 3, tmp_path)
+    assert dg.sim_argv == ["--perception-port-base", "30000"]
+    assert dg.companion(2) == ["--perception", "udpin:127.0.0.1:30002"]
+    se = fleet.perception_wiring("sensors", 3, tmp_path)
+    assert se.sim_argv == ["--perception-port-base", "31000", "--no-datagrams", "--sensors",
+                           "--team-port-base", "32000", "--fire-file",
+                           str(tmp_path / "fire.geojson")]
+    assert se.companion(1) == ["--perception", "sensors", "--team", "udpin:127.0.0.1:32001",
+                               "--fire", str(tmp_path / "fire.geojson")]
+    with pytest.raises(ValueError, match="perception"):
+        fleet.perception_wiring("lidar", 3, tmp_path)
+
+
+def test_sim_vehicle_parses_the_sensor_options_and_refuses_them_world_only(capsys):
+    from sim_vehicle.cli import main, parse_args
+
+    a = parse_args(["m.toml", "--sensors", "--team-port-base", "4000", "--fire-file", "f.json",
+                    "--no-datagrams"])
+    assert (a.sensors, a.team_port_base, str(a.fire_file), a.no_datagrams) == (
+        True, 4000, "f.json", True)
+    b = parse_args(["m.toml"])
+    assert (b.sensors, b.team_port_base, b.fire_file, b.no_datagrams) == (False, None, None,
+                                                                          False)
+    assert main([str(MISSIONS / "fig2.toml"), "--world-only", "--sensors"]) == 2
+    assert "not --world-only" in capsys.readouterr().err
+
+
+class _Links:
+    """What the feed hands the server: per vehicle index, the messages in order."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[int, object]] = []
+
+    def send_from_vehicle(self, index: int, msg: object) -> None:
+        self.sent.append((index, msg))
+
+
+def test_feed_puts_scans_and_traffic_on_the_vehicle_links(tmp_path: Path):
+    from sim_vehicle.cli import build_vehicles
+    from sim_vehicle.sensor_feed import SensorFeed
+
+    m = replace(load(str(MISSIONS / "small.toml")), sensor=QUIET,
+                adsb=Adsb(start=(-100.0, 0.0), heading_deg=0.0))
+    vehicles = build_vehicles(m, "px4", startup_s=0.0)
+    world = LiveWorld(m)
+    links = _Links()
+    fire = tmp_path / "fire.geojson"
+    feed = SensorFeed(world, links, vehicles, obstacle_sensor=True, fire_file=fire)
+    assert fire.exists()  # before any companion starts
+    t = 0.0
+    while t < 1.0 - 1e-9:
+        for v in vehicles:
+            v.advance(t)
+        world.step(t, np.array([v.position_ned for v in vehicles]))
+        feed.on_step(t)
+        t += 0.02
+    kinds = [(i, msg.get_type()) for i, msg in links.sent]
+    assert kinds.count((0, "OBSTACLE_DISTANCE")) == 10
+    assert kinds.count((1, "OBSTACLE_DISTANCE")) == 10
+    assert kinds.count((0, "ADSB_VEHICLE")) == kinds.count((1, "ADSB_VEHICLE")) == 2
+    od = next(msg for i, msg in links.sent if i == 0 and msg.get_type() == "OBSTACLE_DISTANCE")
+    # Drone a at (0, -4) facing north; the obstacle at (6.3, 0.7) r 0.8, 36.7 deg right.
+    j = int(np.argmin(od.distances))
+    assert abs(od.angle_offset + j * od.increment_f - 36.7) <= 5.0
+    assert od.distances[j] == round((math.hypot(6.3, 4.7) - 0.8) * 100)  # no noise here
+    assert feed.summary() == {"obstacle_distance_sent": 20, "adsb_sent": 2,
+                              "perimeter_writes": 1}
+    assert feed.next_deadline_s() == pytest.approx(1.0)
