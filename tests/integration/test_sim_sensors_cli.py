@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import signal
 import socket
 import subprocess
 import sys
@@ -23,6 +21,7 @@ from companion.frames import LocalFrame
 from companion.mission import load
 from sim_vehicle.vehicle import DEFAULT_ORIGIN
 from tests import MISSIONS
+from tests.integration.test_sim_vehicle_cli import _stop
 from tools._ports import free_block
 from tools.fleet import perception_wiring
 
@@ -40,17 +39,6 @@ heading_deg = 0.0
 speed_m_s = 60.0
 callsign = "TANKER9"
 """
-
-
-def _stop(proc: subprocess.Popen[bytes]) -> int:
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            return proc.wait(15)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            return proc.wait(5)
-    return proc.returncode
 
 
 def _collect(conns: dict[str, mavutil.mavfile], wall_s: float,
