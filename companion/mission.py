@@ -176,16 +176,10 @@ class VehicleSpec:
 
 
 @dataclass(frozen=True, slots=True)
-class World:
-    perception_rate_hz: float = 10.0
-    sensor_radius_m: float = 5.0  # front coverage: front within this radius of a drone
-
-
-@dataclass(frozen=True, slots=True)
-class Sensor:
-    """The simulated obstacle sensor of every mock vehicle (``[sensor]``, docs/sim-sensors.md):
-    what sim-vehicle's OBSTACLE_DISTANCE reports. The companion reads the message's own fields,
-    not these."""
+class ObstacleSensor:
+    """The simulated obstacle sensor of every mock vehicle (``[world.obstacle_sensor]``,
+    docs/sim-sensors.md): what sim-vehicle's OBSTACLE_DISTANCE reports. The companion reads
+    the message's own fields, not these."""
 
     min_distance_m: float = 0.2
     max_distance_m: float = 12.0
@@ -208,7 +202,8 @@ OBSTACLE_DISTANCE_MAX_M = 655.33
 
 @dataclass(frozen=True, slots=True)
 class Adsb:
-    """An ADS-B aircraft crossing the area in a straight line (``[adsb]``, docs/sim-sensors.md)."""
+    """An ADS-B aircraft crossing the area in a straight line (``[world.adsb]``,
+    docs/sim-sensors.md)."""
 
     start: Point  # [north_m, east_m] at start_s, mission frame
     heading_deg: float = 90.0  # course over ground, clockwise from north
@@ -219,6 +214,15 @@ class Adsb:
     icao_address: int = 0xADF7C8  # 24 bits
     callsign: str = "TANKER12"  # at most 8 characters
     squawk: int = 1200
+
+
+@dataclass(frozen=True, slots=True)
+class World:
+    perception_rate_hz: float = 10.0
+    sensor_radius_m: float = 5.0  # front coverage: front within this radius of a drone
+    #: What the simulated world gives a ``--perception sensors`` companion (sim-vehicle).
+    obstacle_sensor: ObstacleSensor = field(default_factory=ObstacleSensor)
+    adsb: Adsb | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -249,8 +253,6 @@ class Mission:
     world: World
     comment: str = field(default="")
     safe: Safe = field(default_factory=lambda: Safe(track_capacity=8))
-    sensor: Sensor = field(default_factory=Sensor)
-    adsb: Adsb | None = None
 
     def drone(self, drone_id: str) -> Drone:
         for d in self.drones:
@@ -808,11 +810,10 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
     world = World(
         perception_rate_hz=wo.get("perception_rate_hz", _pos, world_d["perception_rate_hz"]),
         sensor_radius_m=wo.get("sensor_radius_m", _pos, world_d["sensor_radius_m"]),
+        obstacle_sensor=_obstacle_sensor(wo.sub("obstacle_sensor")),
+        adsb=_adsb(wo.sub("adsb")) if wo.has("adsb") else None,
     )
     wo.done()
-
-    sensor = _sensor(root.sub("sensor"))
-    adsb = _adsb(root.sub("adsb")) if root.has("adsb") else None
 
     # Mission area: everything named in the file, with a margin of 20 steps; the default fence.
     pts = [p for ring in rings for p in ring] + list(points) + [d.start for d in drones]
@@ -852,13 +853,12 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
         altitude_m=altitude, settle_steps=settle, origin=origin, step_m=step_m, planner=planner,
         noise=noise, fire=fire, obstacles=obstacles, drones=tuple(drones), geofence=geofence,
         companion=companion, vehicle=vehicle, world=world, comment=comment, safe=safe,
-        sensor=sensor, adsb=adsb,
     )
 
 
-def _sensor(se: _Reader) -> Sensor:
-    d = _defaults(Sensor)
-    sensor = Sensor(
+def _obstacle_sensor(se: _Reader) -> ObstacleSensor:
+    d = _defaults(ObstacleSensor)
+    sensor = ObstacleSensor(
         min_distance_m=se.get("min_distance_m", _nonneg, d["min_distance_m"]),
         max_distance_m=se.get("max_distance_m", _pos, d["max_distance_m"]),
         fov_deg=se.get("fov_deg", _pos, d["fov_deg"]),

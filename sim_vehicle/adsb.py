@@ -1,6 +1,6 @@
 """An ADS-B aircraft crossing the mission area: the track and its ADSB_VEHICLE messages.
 
-Sans-I/O. ``AdsbTrack(spec, frame)`` flies ``[adsb]`` (``companion.mission.Adsb``) in a
+Sans-I/O. ``AdsbTrack(spec, frame)`` flies ``[world.adsb]`` (``companion.mission.Adsb``) in a
 straight line at constant speed and climb from ``start`` at ``start_s``; ``poll(now_s)``
 returns the ADSB_VEHICLE due (``RATE_HZ``, about what a receiver hears of an aircraft's
 position squitters), None before ``start_s`` or once the aircraft is beyond

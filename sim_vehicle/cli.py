@@ -22,11 +22,12 @@ learnt from its GPS_GLOBAL_ORIGIN (HOME_POSITION as a fallback), and for a geode
 drone gets no perception until its vehicle's origin is known.
 
 Simulated sensors (docs/sim-sensors.md; mock vehicles only): ``--sensors`` puts each
-vehicle's OBSTACLE_DISTANCE (the mission's ``[sensor]``) and, with ``[adsb]``, an aircraft's
-ADSB_VEHICLE on its link; ``--team-port-base B`` relays every vehicle's GLOBAL_POSITION_INT
-and HEARTBEAT to drone i's team link at 127.0.0.1:B+i (``udpin:127.0.0.1:B+i`` hears it),
-with the link faults; ``--fire-file F`` keeps F a GeoJSON perimeter of the fire as it moves;
-``--no-datagrams`` sends no perception datagram (the sensors are all there is).
+vehicle's OBSTACLE_DISTANCE (the mission's ``[world.obstacle_sensor]``) and, with
+``[world.adsb]``, an aircraft's ADSB_VEHICLE on its link; ``--team-port-base B`` relays
+every vehicle's GLOBAL_POSITION_INT and HEARTBEAT to drone i's team link at
+127.0.0.1:B+i (``udpin:127.0.0.1:B+i`` hears it), with the link faults; ``--fire-file F``
+keeps F a GeoJSON perimeter of the fire as it moves; ``--no-datagrams`` sends no perception
+datagram (the sensors are all there is).
 """
 
 from __future__ import annotations
@@ -271,7 +272,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def _sensor_options(ap: argparse.ArgumentParser) -> None:
     g = ap.add_argument_group("simulated sensors (docs/sim-sensors.md)")
     g.add_argument("--sensors", action="store_true",
-                   help="OBSTACLE_DISTANCE (and ADSB_VEHICLE with [adsb]) on the vehicle links")
+                   help="OBSTACLE_DISTANCE (and ADSB_VEHICLE with [world.adsb]) on the "
+                        "vehicle links")
     g.add_argument("--team-port-base", type=int, default=None, metavar="B",
                    help="relay every vehicle's GLOBAL_POSITION_INT to drone i at 127.0.0.1:B+i")
     g.add_argument("--fire-file", type=Path, default=None, metavar="F",

@@ -5,8 +5,9 @@ hardware: ``SensorFeed`` is the step hook ``sim-vehicle --sensors / --team-port-
 --fire-file`` adds after the world's own (so the obstacles have walked to now):
 
 - each vehicle's link carries OBSTACLE_DISTANCE from its scanner (``sensors.SensorModel``,
-  the mission's ``[sensor]``) and, with an ``[adsb]`` table, the aircraft's ADSB_VEHICLE
-  (``adsb.AdsbTrack``), both as the autopilot's own frames (``send_from_vehicle``);
+  the mission's ``[world.obstacle_sensor]``) and, with a ``[world.adsb]`` table, the
+  aircraft's ADSB_VEHICLE (``adsb.AdsbTrack``), both as the autopilot's own frames
+  (``send_from_vehicle``);
 - the team link: every vehicle's GLOBAL_POSITION_INT and HEARTBEAT to every other drone's
   UDP port ``127.0.0.1:team_port_base + i`` (``team.TeamRelay``, the fleet's faults);
 - the perimeter file rewritten as the fire moves (``perimeter.PerimeterWriter``).
@@ -48,8 +49,8 @@ class SensorFeed:
         mission = world.mission
         self.frame = LocalFrame(self.vehicles[0].origin)  # the mock vehicles' shared origin
         self.sensors = SensorModel(mission, int(world.ids[0])) if obstacle_sensor else None
-        self.adsb = (AdsbTrack(mission.adsb, self.frame)
-                     if obstacle_sensor and mission.adsb is not None else None)
+        self.adsb = (AdsbTrack(mission.world.adsb, self.frame)
+                     if obstacle_sensor and mission.world.adsb is not None else None)
         self.team_ports = team_ports
         self.relay = (TeamRelay(self.vehicles, faults, seed + TEAM_SEED_OFFSET, signing_key)
                       if team_ports is not None else None)

@@ -15,8 +15,9 @@ What a wedge reports: the range to the nearest point of any obstacle inside it. 
 the world's (static and walking), each a disc of the mission's collision radius; a nearer disc
 hides whatever is behind it in that wedge (the nearest return wins), so an obstacle in the
 shadow of another is not reported. Other drones are discs of ``DRONE_RADIUS_M`` when
-``[sensor] sees_drones`` is on (off by default: the team link reports the peers, and the
-datagram mode never listed a peer as an obstacle, so the two modes see the same world).
+``[world.obstacle_sensor] sees_drones`` is on (off by default: the team link reports the
+peers, and the datagram mode never listed a peer as an obstacle, so the two modes see the
+same world).
 
 Encoding (common.xml, OBSTACLE_DISTANCE.distances, cm): a hit within range is its range
 plus Gaussian noise (``noise_sigma_m``; one draw per sector and scan from the counter-based
@@ -36,7 +37,7 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.core.streams import derive_keys, normal
-from companion.mission import OBSTACLE_DISTANCE_SECTORS, Mission, Sensor
+from companion.mission import OBSTACLE_DISTANCE_SECTORS, Mission, ObstacleSensor
 from sim_vehicle import messages, world
 
 FloatArray = NDArray[np.float64]
@@ -55,12 +56,12 @@ def next_due_s(due_s: float, period_s: float, now_s: float) -> float:
     return nxt if nxt > now_s else now_s + period_s
 
 
-def body_angle_offset_deg(spec: Sensor) -> float:
+def body_angle_offset_deg(spec: ObstacleSensor) -> float:
     """Element 0's centre, from the front: the field of view centred on it."""
     return -spec.fov_deg / 2.0 + spec.increment_deg / 2.0
 
 
-def sector_bearings_rad(spec: Sensor, yaw_rad: float) -> FloatArray:
+def sector_bearings_rad(spec: ObstacleSensor, yaw_rad: float) -> FloatArray:
     """Each sector's centre bearing, clockwise from north, (sectors,)."""
     j = np.arange(spec.sectors)
     body = body_angle_offset_deg(spec) + j * spec.increment_deg
@@ -68,7 +69,7 @@ def sector_bearings_rad(spec: Sensor, yaw_rad: float) -> FloatArray:
     return out
 
 
-def ranges_m(spec: Sensor, position_ne: FloatArray, yaw_rad: float, centres_ne: FloatArray,
+def ranges_m(spec: ObstacleSensor, position_ne: FloatArray, yaw_rad: float, centres_ne: FloatArray,
              radii_m: FloatArray) -> FloatArray:
     """True range to the nearest disc surface in each sector, (sectors,); inf: nothing.
 
@@ -99,7 +100,8 @@ def ranges_m(spec: Sensor, position_ne: FloatArray, yaw_rad: float, centres_ne: 
     return nearest
 
 
-def encode_cm(spec: Sensor, ranges: FloatArray, noise_m: FloatArray | None = None) -> list[int]:
+def encode_cm(spec: ObstacleSensor, ranges: FloatArray,
+              noise_m: FloatArray | None = None) -> list[int]:
     """The 72 OBSTACLE_DISTANCE distances of one scan (see the module docstring)."""
     min_cm = round(spec.min_distance_m * 100)
     max_cm = round(spec.max_distance_m * 100)
@@ -112,7 +114,8 @@ def encode_cm(spec: Sensor, ranges: FloatArray, noise_m: FloatArray | None = Non
     return out + [messages.UINT16_MAX] * (OBSTACLE_DISTANCE_SECTORS - len(out))
 
 
-def range_noise_m(spec: Sensor, seed: int, episode_id: int, drone: int, scan: int) -> FloatArray:
+def range_noise_m(spec: ObstacleSensor, seed: int, episode_id: int, drone: int,
+                  scan: int) -> FloatArray:
     """Scan ``scan`` of drone ``drone``'s sensor: one N(0, sigma) per sector."""
     if spec.noise_sigma_m <= 0.0:
         return np.zeros(spec.sectors)
@@ -128,7 +131,7 @@ class Scan:
     distances_cm: list[int]
     angle_offset_deg: float
 
-    def message(self, spec: Sensor) -> object:
+    def message(self, spec: ObstacleSensor) -> object:
         return messages.obstacle_distance(
             int(self.time_s * 1e6), self.distances_cm, spec.increment_deg,
             round(spec.min_distance_m * 100), round(spec.max_distance_m * 100),
@@ -140,7 +143,7 @@ class SensorModel:
     positions_ne, yaws_rad, obstacles_ne)`` returns the scans due; ``next_deadline_s()``."""
 
     def __init__(self, mission: Mission, episode_id: int = 0) -> None:
-        self.spec = mission.sensor
+        self.spec = mission.world.obstacle_sensor
         self.mission = mission
         self.episode_id = episode_id
         self.n = len(mission.drones)

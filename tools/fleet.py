@@ -10,7 +10,7 @@ limit), stops everything (process groups, whatever happens), and writes DIR/summ
 DIR/paths.png and each drone's mission log in DIR/<drone id>/.
 
 ``--perception sensors`` flies without a perception datagram: the mock vehicles report
-OBSTACLE_DISTANCE (and ADSB_VEHICLE with the mission's ``[adsb]``), the world relays every
+OBSTACLE_DISTANCE (and ADSB_VEHICLE with the mission's ``[world.adsb]``), the world relays every
 vehicle's GLOBAL_POSITION_INT on a team link per companion and keeps DIR/fire.geojson, and
 each companion runs ``--perception sensors --team URL --fire FILE`` (docs/sim-sensors.md).
 The default, ``datagram``, is the world's perception datagram as before.

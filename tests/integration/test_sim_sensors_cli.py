@@ -29,11 +29,11 @@ pytestmark = pytest.mark.integration
 BIN = Path(sys.executable).parent
 
 MISSION_TEXT = (MISSIONS / "small.toml").read_text() + """
-[sensor]
+[world.obstacle_sensor]
 max_distance_m = 10.0
 noise_sigma_m = 0.0
 
-[adsb]
+[world.adsb]
 start = [-3000.0, 50.0]
 heading_deg = 0.0
 speed_m_s = 60.0

@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from shapely.geometry import Point, shape
 
 from companion.frames import GeoPoint, LocalFrame
-from companion.mission import Adsb, MissionError, Sensor, load, loads
+from companion.mission import Adsb, MissionError, ObstacleSensor, load, loads
 from sim_vehicle import messages, perimeter, sensors
 from sim_vehicle.adsb import RATE_HZ, AdsbTrack
 from sim_vehicle.faults import Faults
@@ -25,13 +25,20 @@ from sim_vehicle.vehicle import DEFAULT_ORIGIN, Personality, Vehicle
 from tests import MISSIONS
 
 U16 = messages.UINT16_MAX
-QUIET = Sensor(noise_sigma_m=0.0)  # 360 degrees in 72 sectors of 5, 0.2..12 m
+QUIET = ObstacleSensor(noise_sigma_m=0.0)  # 360 degrees in 72 sectors of 5, 0.2..12 m
 
 
-def _sector_of(spec: Sensor, body_deg: float) -> int:
+def _sector_of(spec: ObstacleSensor, body_deg: float) -> int:
     """The sector whose wedge holds the body bearing ``body_deg``."""
     rel = (body_deg - sensors.body_angle_offset_deg(spec) + spec.increment_deg / 2) % 360.0
     return int(rel // spec.increment_deg)
+
+
+def _with(mission, sensor=None, adsb=None):
+    """``mission`` with another simulated sensor (and an ADS-B aircraft)."""
+    world = replace(mission.world, obstacle_sensor=sensor or mission.world.obstacle_sensor,
+                    adsb=adsb)
+    return replace(mission, world=world)
 
 
 def _scan(spec, pos, yaw, centres, radii):
@@ -121,7 +128,7 @@ def test_yaw_turns_the_body_frame_and_local_ned_adds_it_to_the_offset():
     d = _scan(QUIET, [0, 0], math.pi / 2, [[5.0, 0.0]], [1.0])
     assert d[_sector_of(QUIET, -89.0)] == 400
     assert d[_sector_of(QUIET, 89.0)] == 1201
-    m = replace(load(str(MISSIONS / "fig2.toml")), sensor=replace(QUIET, frame="local_ned"))
+    m = _with(load(str(MISSIONS / "fig2.toml")), replace(QUIET, frame="local_ned"))
     model = sensors.SensorModel(m)
     pos = np.array([[0.0, 0.0, -10.0], [0.0, 4.0, -10.0]])
     scans = model.poll(0.0, pos, np.array([math.pi / 2, 0.0]), np.zeros((0, 2)))
@@ -144,7 +151,7 @@ def test_noise_is_seeded_and_per_scan():
 
 
 def test_model_scans_at_its_rate_and_sees_drones_only_when_asked():
-    m = replace(load(str(MISSIONS / "fig2.toml")), sensor=QUIET)
+    m = _with(load(str(MISSIONS / "fig2.toml")), QUIET)
     pos = np.array([[0.0, 0.0, -10.0], [0.0, 3.0, -10.0]])  # uav2 3 m east of uav1
     yaws = np.zeros(2)
     model = sensors.SensorModel(m)
@@ -152,18 +159,17 @@ def test_model_scans_at_its_rate_and_sees_drones_only_when_asked():
     assert n == 2 * 10  # 1 s at 10 Hz, two drones
     blind = sensors.SensorModel(m).poll(0.0, pos, yaws, np.zeros((0, 2)))
     assert set(blind[0].distances_cm) == {1201}
-    m2 = replace(m, sensor=replace(QUIET, sees_drones=True))
+    m2 = _with(m, replace(QUIET, sees_drones=True))
     seen = sensors.SensorModel(m2).poll(0.0, pos, yaws, np.zeros((0, 2)))
     east = _sector_of(QUIET, 89.0)
     assert seen[0].distances_cm[east] == round((3.0 - sensors.DRONE_RADIUS_M) * 100)
 
 
 def test_obstacle_distance_message_round_trips_through_pymavlink():
-    m = replace(load(str(MISSIONS / "fig2.toml")), sensor=replace(QUIET, increment_deg=2.5,
-                                                                   fov_deg=90.0))
+    m = _with(load(str(MISSIONS / "fig2.toml")), replace(QUIET, increment_deg=2.5, fov_deg=90.0))
     scan = sensors.SensorModel(m).poll(1.5, np.zeros((2, 3)), np.zeros(2), np.zeros((0, 2)))[0]
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    out = mavlink.MAVLink(None).parse_buffer(scan.message(m.sensor).pack(mav))
+    out = mavlink.MAVLink(None).parse_buffer(scan.message(m.world.obstacle_sensor).pack(mav))
     assert out is not None
     msg = out[0]
     assert msg.get_type() == "OBSTACLE_DISTANCE"
@@ -178,7 +184,7 @@ def test_obstacle_distance_message_round_trips_through_pymavlink():
 
 
 def test_live_world_obstacles_are_what_the_model_scans():
-    m = replace(load(str(MISSIONS / "default.toml")), sensor=QUIET)
+    m = _with(load(str(MISSIONS / "default.toml")), QUIET)
     w = LiveWorld(m)
     pos = np.array([[d.start[0], d.start[1], -10.0] for d in m.drones])
     for k in range(200):
@@ -188,7 +194,7 @@ def test_live_world_obstacles_are_what_the_model_scans():
     for i in range(3):
         true = np.linalg.norm(w.obstacles[0] - pos[i, :2], axis=1) - r
         nearest = min(scan[i].distances_cm) / 100
-        if true.min() <= m.sensor.max_distance_m:
+        if true.min() <= m.world.obstacle_sensor.max_distance_m:
             assert nearest == pytest.approx(true.min(), abs=0.011)
 
 
@@ -361,16 +367,17 @@ BASE = (MISSIONS / "fig2.toml").read_text()
 
 
 @pytest.mark.parametrize(("extra", "key", "line"), [
-    ("[sensor]\nfov_deg = 87.0\n", "sensor.increment_deg", None),
-    ("[sensor]\nincrement_deg = 2.0\n", "sensor.increment_deg", 2),
-    ("[sensor]\nmax_distance_m = 700.0\n", "sensor.max_distance_m", 2),
-    ("[sensor]\nmin_distance_m = 20.0\n", "sensor.min_distance_m", 2),
-    ("[sensor]\nframe = \"global\"\n", "sensor.frame", 2),
-    ("[sensor]\nrange_m = 3\n", "sensor.range_m", 2),
-    ("[adsb]\nspeed_m_s = 3.0\n", "adsb.start", None),
-    ("[adsb]\nstart = [0.0, 0.0]\ncallsign = \"TOOLONG123\"\n", "adsb.callsign", 3),
-    ("[adsb]\nstart = [0.0, 0.0]\nicao_address = 16777216\n", "adsb.icao_address", 3),
-    ("[adsb]\nstart = [0.0, 0.0]\nsquawk = 1289\n", "adsb.squawk", 3),
+    ("[world.obstacle_sensor]\nfov_deg = 87.0\n", "world.obstacle_sensor.increment_deg", None),
+    ("[world.obstacle_sensor]\nincrement_deg = 2.0\n", "world.obstacle_sensor.increment_deg", 2),
+    ("[world.obstacle_sensor]\nmax_distance_m = 700.0\n", "world.obstacle_sensor.max_distance_m",
+     2),
+    ("[world.obstacle_sensor]\nmin_distance_m = 20.0\n", "world.obstacle_sensor.min_distance_m", 2),
+    ("[world.obstacle_sensor]\nframe = \"global\"\n", "world.obstacle_sensor.frame", 2),
+    ("[world.obstacle_sensor]\nrange_m = 3\n", "world.obstacle_sensor.range_m", 2),
+    ("[world.adsb]\nspeed_m_s = 3.0\n", "world.adsb.start", None),
+    ("[world.adsb]\nstart = [0.0, 0.0]\ncallsign = \"TOOLONG123\"\n", "world.adsb.callsign", 3),
+    ("[world.adsb]\nstart = [0.0, 0.0]\nicao_address = 16777216\n", "world.adsb.icao_address", 3),
+    ("[world.adsb]\nstart = [0.0, 0.0]\nsquawk = 1289\n", "world.adsb.squawk", 3),
 ])
 def test_sensor_and_adsb_keys_are_checked(extra, key, line):
     text = BASE + "\n" + extra
@@ -383,14 +390,16 @@ def test_sensor_and_adsb_keys_are_checked(extra, key, line):
 
 
 def test_sensor_and_adsb_keys_load():
-    m = loads(BASE + "\n[sensor]\nfov_deg = 90.0\nincrement_deg = 2.0\nsees_drones = true\n"
-              "[adsb]\nstart = [-500.0, 0.0]\ncallsign = \"HELO7\"\n", "m.toml")
-    assert (m.sensor.sectors, m.sensor.sees_drones) == (45, True)
-    assert m.adsb is not None
-    assert (m.adsb.start, m.adsb.callsign) == ((-500.0, 0.0), "HELO7")
+    m = loads(BASE + "\n[world.obstacle_sensor]\nfov_deg = 90.0\nincrement_deg = 2.0\n"
+              "sees_drones = true\n[world.adsb]\nstart = [-500.0, 0.0]\ncallsign = \"HELO7\"\n",
+              "m.toml")
+    sensor, adsb = m.world.obstacle_sensor, m.world.adsb
+    assert (sensor.sectors, sensor.sees_drones) == (45, True)
+    assert adsb is not None
+    assert (adsb.start, adsb.callsign) == ((-500.0, 0.0), "HELO7")
     plain = load(str(MISSIONS / "fig2.toml"))
-    assert plain.adsb is None
-    assert plain.sensor == Sensor()
+    assert plain.world.adsb is None
+    assert plain.world.obstacle_sensor == ObstacleSensor()
 
 
 # --- the fleet's wiring and the world's feed (no socket: the team link is left out here) ------
@@ -441,8 +450,7 @@ def test_feed_puts_scans_and_traffic_on_the_vehicle_links(tmp_path: Path):
     from sim_vehicle.cli import build_vehicles
     from sim_vehicle.sensor_feed import SensorFeed
 
-    m = replace(load(str(MISSIONS / "small.toml")), sensor=QUIET,
-                adsb=Adsb(start=(-100.0, 0.0), heading_deg=0.0))
+    m = _with(load(str(MISSIONS / "small.toml")), QUIET, Adsb(start=(-100.0, 0.0), heading_deg=0.0))
     vehicles = build_vehicles(m, "px4", startup_s=0.0)
     world = LiveWorld(m)
     links = _Links()
