@@ -8,7 +8,8 @@
 - the same sweep one episode at a time (batch 1): measured on a subset of episodes spread
   over all levels and extrapolated (the row name says so), and the ratio of the two;
 - the full Fig 5 sweep flown by the safe variant, batched;
-- the rows of ``tools.bench_mock.run()``, ``tools.bench_companion.run()`` and
+- the rows of ``tools.bench_mock.run()``, ``tools.bench_companion.run()``,
+  ``tools.bench_sim_sensors.run()`` (the world's simulated sensors, CPU per call) and
   ``tools.fleet_bench.run()`` (the largest fleet flown in real time) when they exist.
 """
 
@@ -32,7 +33,8 @@ from tools._runtime import tune_allocator
 
 Row = tuple[str, float | str, str]
 MISSION = "missions/fig2.toml"
-OTHER_BENCHES = ("tools.bench_mock", "tools.bench_companion", "tools.fleet_bench")
+OTHER_BENCHES = ("tools.bench_mock", "tools.bench_companion", "tools.fleet_bench",
+                 "tools.bench_sim_sensors")
 
 
 def _observation(mission: Mission, b: int) -> Observation:
