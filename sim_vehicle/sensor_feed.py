@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import socket
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,7 @@ import numpy as np
 
 from companion.frames import LocalFrame
 from sim_vehicle.adsb import AdsbTrack
+from sim_vehicle.codec import signing_timestamp_10us
 from sim_vehicle.faults import NO_FAULTS, Faults
 from sim_vehicle.live_world import LiveWorld
 from sim_vehicle.perimeter import PerimeterWriter
@@ -52,7 +54,10 @@ class SensorFeed:
         self.adsb = (AdsbTrack(mission.world.adsb, self.frame)
                      if obstacle_sensor and mission.world.adsb is not None else None)
         self.team_ports = team_ports
-        self.relay = (TeamRelay(self.vehicles, faults, seed + TEAM_SEED_OFFSET, signing_key)
+        # Signed frames carry a timestamp from now, as the vehicle links' do: a receiver
+        # rejects a new stream far behind its own clock.
+        self.relay = (TeamRelay(self.vehicles, faults, seed + TEAM_SEED_OFFSET, signing_key,
+                                signing_timestamp_10us(time.time()))
                       if team_ports is not None else None)
         self.perimeter = (PerimeterWriter(fire_file, self.frame, mission.name,
                                           moving=mission.fire.motion.kind != "static")

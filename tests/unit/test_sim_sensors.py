@@ -261,6 +261,27 @@ def test_relay_applies_loss_and_delay():
     assert 0 < sum(seq_a) < 20 * 2 + 10
 
 
+def test_relay_frames_are_signed_and_accepted_by_a_keyed_receiver():
+    import time as _time
+
+    from sim_vehicle.codec import signing_timestamp_10us
+
+    key = bytes(range(32))
+    vs = _vehicles(2)
+    for v in vs:
+        v.advance(0.0)
+    now_10us = signing_timestamp_10us(_time.time())
+    frames = TeamRelay(vs, signing_key=key, signing_timestamp_10us=now_10us).poll(0.0)
+    rx = mavlink.MAVLink(None)
+    rx.signing.secret_key = key
+    rx.signing.timestamp = now_10us
+    rx.signing.allow_unsigned_callback = lambda *_: False
+    got = [m for _, data in frames for m in (rx.parse_buffer(data) or [])]
+    assert len(got) == len(frames) == 4
+    assert rx.signing.badsig_count == 0
+    assert all(m.get_signed() for m in got)
+
+
 # --- the ADS-B track --------------------------------------------------------------------------
 
 def test_adsb_track_flies_its_line_and_reports_it():
