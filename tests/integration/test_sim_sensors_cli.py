@@ -5,6 +5,7 @@ team links), its perimeter file read with shapely; and, once the companion under
 
 from __future__ import annotations
 
+import asyncio
 import json
 import math
 import socket
@@ -15,12 +16,16 @@ from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from shapely.geometry import shape
 
 from companion.frames import LocalFrame
 from companion.mission import load
-from sim_vehicle.vehicle import DEFAULT_ORIGIN
+from sim_vehicle import messages
+from sim_vehicle.server import Faults, MockVehicleServer
+from sim_vehicle.vehicle import DEFAULT_ORIGIN, Personality, Vehicle
 from tests import MISSIONS
+from tests.integration.test_server_offboard_loss import RawClient
 from tests.integration.test_sim_vehicle_cli import _stop
 from tools._ports import free_block
 from tools.fleet import perception_wiring
@@ -158,3 +163,33 @@ def test_fleet_flies_on_sensors_alone(tmp_path: Path) -> None:
     summary = json.loads((out / "summary.json").read_text())
     assert summary["success"], summary  # every drone in the zone, no collision
     assert (out / "fire.geojson").exists()
+
+
+@pytest.mark.asyncio
+async def test_send_from_vehicle_reaches_every_peer_through_the_link_faults() -> None:
+    def scan() -> object:
+        return messages.obstacle_distance(1, [1001] * 72, 5.0, 20, 1000, -177.5,
+                                          mavlink.MAV_FRAME_BODY_FRD)
+
+    vehicle = Vehicle(Personality.PX4, startup_s=0.0, system_id=7)
+    async with MockVehicleServer([vehicle], ports=0, speed=2.0) as server:
+        clients = [RawClient(server.address(0)) for _ in range(2)]
+        try:
+            for c in clients:  # each becomes a peer by sending a frame
+                c.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
+            await asyncio.sleep(0.3)
+            for c in clients:
+                c.drain()
+            server.send_from_vehicle(0, scan())
+            await asyncio.sleep(0.3)
+            for c in clients:
+                got = [m for m in c.drain() if m.get_type() == "OBSTACLE_DISTANCE"]
+                assert len(got) == 1
+                assert (got[0].get_srcSystem(), got[0].get_srcComponent()) == (7, 1)
+            before = server.counters(0).dropped_out
+            server.faults = Faults(loss_p=1.0)
+            server.send_from_vehicle(0, scan())
+            assert server.counters(0).dropped_out >= before + 2  # lost to both peers
+        finally:
+            for c in clients:
+                c.close()
