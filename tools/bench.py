@@ -9,8 +9,9 @@
   over all levels and extrapolated (the row name says so), and the ratio of the two;
 - the full Fig 5 sweep flown by the safe variant, batched;
 - the rows of ``tools.bench_mock.run()``, ``tools.bench_companion.run()``,
-  ``tools.fleet_bench.run()`` (the largest fleet flown in real time) and
-  ``tools.bench_sensors.run()`` (observation assembly from the sensor sources) when they
+  ``tools.fleet_bench.run()`` (the largest fleet flown in real time),
+  ``tools.bench_sensors.run()`` (observation assembly from the sensor sources) and
+  ``tools.bench_sim_sensors.run()`` (the world's simulated sensors, CPU per call) when they
   exist.
 """
 
@@ -35,7 +36,7 @@ from tools._runtime import tune_allocator
 Row = tuple[str, float | str, str]
 MISSION = "missions/fig2.toml"
 OTHER_BENCHES = ("tools.bench_mock", "tools.bench_companion", "tools.fleet_bench",
-                 "tools.bench_sensors")
+                 "tools.bench_sensors", "tools.bench_sim_sensors")
 
 
 def _observation(mission: Mission, b: int) -> Observation:
