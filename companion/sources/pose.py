@@ -37,7 +37,7 @@ class PoseHistory:
     stale_s: float = 1.0
     _pos: deque[tuple[float, float, float, float]] = field(default_factory=deque)  # boot_s, n, e, d
     _yaw: deque[tuple[float, float]] = field(default_factory=deque)  # boot_s, yaw_rad
-    _yaw_from_attitude: bool = False
+    _last_attitude_receive_s: float = -math.inf  # ATTITUDE's yaw, while fresh, wins over hdg
     _last_receive_s: float = -math.inf
     _last_yaw_receive_s: float = -math.inf
 
@@ -53,10 +53,13 @@ class PoseHistory:
         elif kind == "ATTITUDE":
             yaw = float(msg.yaw)
             if math.isfinite(yaw):
-                self._yaw_from_attitude = True
+                self._last_attitude_receive_s = now_s
                 _push(self._yaw, (msg.time_boot_ms / 1000.0, yaw))
                 self._last_yaw_receive_s = now_s
-        elif kind == "GLOBAL_POSITION_INT" and not self._yaw_from_attitude:
+        elif (kind == "GLOBAL_POSITION_INT"
+              and now_s - self._last_attitude_receive_s > self.stale_s):
+            # hdg while no ATTITUDE is fresh: bring-up turns ATTITUDE off after the autopilot
+            # has sent a few (a source that stopped must not silence the one still coming).
             hdg = int(msg.hdg)
             if hdg != UNKNOWN_HDG:
                 _push(self._yaw, (msg.time_boot_ms / 1000.0,

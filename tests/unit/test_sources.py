@@ -518,3 +518,24 @@ def test_yaw_is_interpolated_along_the_shorter_arc() -> None:
     assert got.yaw_rad is not None
     # ATTITUDE.yaw is a float32: north to a few micro-degrees (180 deg if the long way)
     assert math.cos(got.yaw_rad) == pytest.approx(1.0, abs=1e-9)
+
+
+def test_the_yaw_falls_back_to_hdg_once_attitude_stops() -> None:
+    # Bring-up turns ATTITUDE off after the autopilot has sent a few: the yaw must then come
+    # from GLOBAL_POSITION_INT's hdg, not go stale for good (found flying the simulated
+    # sensors: every body-frame scan was refused for want of a yaw).
+    pose = PoseHistory(stale_s=1.0)
+    pose.receive(attitude(1000, math.radians(90.0)), 1.0)
+    pose.receive(gpi(1, 1100, (0.0, 0.0), hdg_cdeg=0), 1.1)  # ATTITUDE fresh: it wins
+    pose.receive(lpn(1100, 0.0, 0.0), 1.1)
+    got = pose.at(1.1, 1.1)
+    assert got is not None
+    assert got.yaw_rad == pytest.approx(math.radians(90.0))
+    for k in range(1, 20):  # no ATTITUDE any more; hdg says north
+        t = 1.1 + 0.2 * k
+        pose.receive(gpi(1, round(t * 1000), (0.0, 0.0), hdg_cdeg=0), t)
+        pose.receive(lpn(round(t * 1000), 0.0, 0.0), t)
+    got = pose.at(4.9, 4.9)
+    assert got is not None
+    assert got.yaw_rad is not None
+    assert math.cos(got.yaw_rad) == pytest.approx(1.0)
