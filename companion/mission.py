@@ -335,38 +335,53 @@ class _Ctx:
         return MissionError(self.path, key, reason, _locate(self.text, key))
 
 
+# One component of a TOML key: bare, or quoted (a study's labels and dotted names).
+_KEY_PART = r"""(?:[\w-]+|"[^"]*"|'[^']*')"""
+_DOTTED = rf"{_KEY_PART}(?:\s*\.\s*{_KEY_PART})*"
+
+
+def _key_parts(dotted: str) -> list[str]:
+    return [p.strip("\"'") for p in re.findall(_KEY_PART, dotted)]
+
+
 def _locate(text: str, key: str) -> int | None:
-    """Best-effort line of a dotted key (``drones[1].start``) in the TOML text."""
-    parts = re.findall(r"[^.\[\]]+|\[\d+\]", key)
-    lines = text.splitlines()
+    """Best-effort line of a dotted key (``drones[1].start``, ``axis.layout[1].set.noise``)
+    in the TOML text: the line that sets it (or the value holding it), else its table's
+    header. ``[i]`` after an array of tables picks its i-th element."""
+    target: list[str] = []
+    wanted: dict[int, int] = {}  # position in target -> wanted element of that array
+    for p in re.findall(r"[^.\[\]]+|\[\d+\]", key):
+        if p.startswith("["):
+            if target:
+                wanted[len(target) - 1] = int(p[1:-1])
+        else:
+            target.append(p)
+    element: dict[tuple[str, ...], int] = {}  # current element of each array of tables
     section: list[str] = []
-    table_index: dict[str, int] = {}
-    target_tables = [p for p in parts if not p.startswith("[")]
-    wanted_index = {}
-    for i, p in enumerate(parts):
-        if p.startswith("[") and i > 0:
-            wanted_index[parts[i - 1]] = int(p[1:-1])
+
+    def at_wanted_elements(path: list[str]) -> bool:
+        return all(element.get(tuple(path[: i + 1]), 0) == wanted.get(i, 0)
+                   for i in range(len(path)))
+
     best: int | None = None
-    for lineno, line in enumerate(lines, 1):
+    for lineno, line in enumerate(text.splitlines(), 1):
         s = line.strip()
-        m = re.match(r"^\[\[\s*([\w.]+)\s*\]\]", s) or re.match(r"^\[\s*([\w.]+)\s*\]", s)
+        m = re.match(rf"^\[\[\s*({_DOTTED})\s*\]\]", s) or re.match(rf"^\[\s*({_DOTTED})\s*\]", s)
         if m:
-            name = m.group(1)
-            section = name.split(".")
+            section = _key_parts(m.group(1))
             if s.startswith("[["):
-                table_index[name] = table_index.get(name, -1) + 1
-            ok = section == target_tables[: len(section)] and all(
-                table_index.get(t, 0) == wanted_index.get(t, 0) for t in section
-            )
-            if ok and best is None and len(section) == len(target_tables):
+                here = tuple(section)
+                element[here] = element.get(here, -1) + 1
+                for inner in [k for k in element if len(k) > len(here) and k[: len(here)] == here]:
+                    del element[inner]  # a new element starts its own inner arrays
+            ok = section == target[: len(section)] and at_wanted_elements(section)
+            if ok and best is None and len(section) == len(target):
                 best = lineno
             continue
-        m = re.match(r"^([\w-]+)\s*=", s)
-        if m and section == target_tables[: len(section)]:
-            if not all(table_index.get(t, 0) == wanted_index.get(t, 0) for t in section):
-                continue
-            rest = target_tables[len(section):]
-            if rest and rest[0] == m.group(1):
+        m = re.match(rf"^({_DOTTED})\s*=", s)
+        if m and section == target[: len(section)] and at_wanted_elements(section):
+            parts, rest = _key_parts(m.group(1)), target[len(section):]
+            if rest and parts[: len(rest)] == rest[: len(parts)]:
                 return lineno
     return best
 

@@ -11,24 +11,27 @@ The fig2 scene in case I, with the collision radius 0.5 m or 1.0 m, and four obs
   (``[obstacles] random = { count = 6, region = [[4, -7], [26, 7]] }``).
 Each cell is ``episodes`` episodes (ids 0..episodes-1, the mission's seed). Prints a Markdown
 table of per-drone success and collision rates; ``--out`` also writes ``sensitivity.csv``.
+The table is a study (``tools.study``, docs/studies.md; ``studies/sensitivity.toml`` is the
+same as a file): ``--workers N`` runs it on a local cluster of N processes,
+``--scheduler ADDRESS`` on a dask.distributed scheduler, the default in this process.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from companion.mission import Mission, RandomObstacles, load
-from sim_vehicle import episodes
+from companion.mission import Mission, MissionError, RandomObstacles, load
+from tools import study
 from tools._runtime import tune_allocator
-from tools.sweep import parse_levels
+from tools.study import parse_levels
 
 MISSION = "missions/fig2.toml"
 RADII = (0.5, 1.0)
@@ -36,36 +39,57 @@ OFF_LINES = ((8.5, -3.6), (12.5, 4.4), (16.5, -4.4), (20.5, 3.6), (24.5, -0.2), 
 RANDOM = RandomObstacles(count=6, region_min=(4.0, -7.0), region_max=(26.0, 7.0))
 
 
-def layouts(base: Mission) -> dict[str, Mission]:
-    ob = base.obstacles
-    pts = np.asarray(ob.points)
+def layouts(base: Mission) -> dict[str, dict[str, Any]]:
+    """Each layout's name and the mission keys that make it (none: the file's own)."""
+    pts = np.asarray(base.obstacles.points)
     on_lattice = np.floor(pts / base.step_m + 0.5) * base.step_m
-    as_points = lambda a: tuple((float(n), float(e)) for n, e in a)  # noqa: E731
+    as_lists = lambda a: [[float(n), float(e)] for n, e in a]  # noqa: E731
     return {
-        "fig2 (off lattice, 1.3-1.4 m beside the lines)": base,
-        "fig2 rounded to lattice points": dataclasses.replace(
-            base, obstacles=dataclasses.replace(ob, points=as_points(on_lattice))),
-        "0.4 m off the direct lines": dataclasses.replace(
-            base, obstacles=dataclasses.replace(ob, points=OFF_LINES)),
-        "random per episode (6 in N 4..26, E -7..7)": dataclasses.replace(
-            base, obstacles=dataclasses.replace(ob, points=(), random=RANDOM)),
+        "fig2 (off lattice, 1.3-1.4 m beside the lines)": {},
+        "fig2 rounded to lattice points": {"obstacles.points": as_lists(on_lattice)},
+        "0.4 m off the direct lines": {"obstacles.points": as_lists(OFF_LINES)},
+        "random per episode (6 in N 4..26, E -7..7)": {
+            "obstacles.points": [],
+            "obstacles.random": {"count": RANDOM.count,
+                                 "region": [list(RANDOM.region_min), list(RANDOM.region_max)]},
+        },
     }
 
 
-def run(mission_path: str, n_episodes: int, levels: Sequence[float]) -> list[dict[str, object]]:
+def sensitivity_study(mission_path: str, n_episodes: int, levels: Sequence[float]
+                      ) -> study.Study:
+    """The table as a study: layouts x collision radii x levels, case I, the same episode
+    ids 0..episodes-1 in every cell and at every level."""
+    text = Path(mission_path).read_text(encoding="utf-8")
     base = load(mission_path)
-    ids = np.arange(n_episodes, dtype=np.int64)
+    named = layouts(base)
+    layout = study.Axis(
+        "layout", tuple(named), tuple(
+            tuple(study.Override(k, v, f"layout {name!r}: {k}") for k, v in keys.items())
+            for name, keys in named.items()))
+    radius = study.Axis(
+        "collision_radius_m", tuple(study.label(r) for r in RADII),
+        tuple((study.Override("obstacles.collision_radius_m", r, "collision radius"),)
+              for r in RADII))
+    return study.Study(
+        name="sensitivity", mission=base, mission_text=text,
+        levels=np.asarray(levels, dtype=np.float64), reps=1, episodes=n_episodes,
+        axes=(layout, radius), case="I", episode_ids="shared")
+
+
+def run(mission_path: str, n_episodes: int, levels: Sequence[float],
+        client: Any = None, progress: bool = False) -> list[dict[str, object]]:
+    definition = sensitivity_study(mission_path, n_episodes, levels)
+    result = study.run_study(definition, client, progress=progress)
     rows: list[dict[str, object]] = []
-    for name, m in layouts(base).items():
-        for radius in RADII:
-            mm = dataclasses.replace(
-                m, obstacles=dataclasses.replace(m.obstacles, collision_radius_m=radius))
-            for level in levels:
-                res = episodes.run(mm, ids, variance_m2=float(level), case="I")
-                rows.append({
-                    "layout": name, "collision_radius_m": radius, "variance_m2": float(level),
-                    "success": res.success.mean(axis=0), "collided": res.collided.mean(axis=0),
-                })
+    for cell, outcome in zip(result.cells, result.outcomes, strict=True):
+        for li, level in enumerate(outcome.levels):
+            rows.append({
+                "layout": cell.labels[0], "collision_radius_m": cell.mission.obstacles.
+                collision_radius_m, "variance_m2": float(level),
+                "success": outcome.success[li, 0].mean(axis=0),
+                "collided": outcome.collided[li, 0].mean(axis=0),
+            })
     return rows
 
 
@@ -100,11 +124,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--levels", default="0,100", help="variances, as for tools.sweep")
     p.add_argument("--mission", default=MISSION)
     p.add_argument("--out", type=Path, default=None, help="also write DIR/sensitivity.csv")
+    study.add_cluster_arguments(p, "default none: in this process")
+    p.add_argument("--progress", action="store_true", help="a progress bar on stderr")
     args = p.parse_args(argv)
     tune_allocator()
-    levels = [float(v) for v in parse_levels(args.levels)]
+    problem = study.cluster_problem(args) or (
+        "--episodes must be >= 1" if args.episodes < 1 else None)
+    if problem:
+        print(f"sensitivity: {problem}", file=sys.stderr)
+        return 2
+    try:
+        levels = [float(v) for v in parse_levels(args.levels)]
+    except ValueError as exc:
+        print(f"sensitivity: {exc}", file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
-    rows = run(args.mission, args.episodes, levels)
+    workers = 0 if args.workers is None and args.scheduler is None else args.workers
+    try:
+        with study.dask_client(args.scheduler, workers) as client:
+            rows = run(args.mission, args.episodes, levels, client, progress=args.progress)
+    except MissionError as exc:
+        print(f"sensitivity: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # the mission cannot be read, or the scheduler reached
+        print(f"sensitivity: {exc}", file=sys.stderr)
+        return 2
     print(markdown(rows, levels))
     print(f"\n{args.episodes} episodes per cell, case I, seed of {args.mission}: "
           f"{time.perf_counter() - t0:.1f} s", file=sys.stderr)
@@ -123,5 +167,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+# Run as ``tools.sensitivity`` (not ``__main__``): tasks pickle by reference to its modules.
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from tools.sensitivity import main as _main
+
+    raise SystemExit(_main())

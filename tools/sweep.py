@@ -2,6 +2,7 @@
 
     python -m tools.sweep --figure 5|6 --out DIR [--levels 0:100:2] [--reps 10]
         [--episodes 100] [--seed S] [--mission FILE] [--chunk 2000] [--variant paper|safe]
+        [--workers N | --scheduler ADDRESS]
 
 Figure 5 is case I (every obstacle and drone visible), figure 6 case II (only within the
 sensing range). For each variance level, ``reps`` repetitions of ``episodes`` episodes; per
@@ -16,6 +17,11 @@ of episode e of repetition k at level index l is ``(l * reps + k) * episodes + e
 owns its random streams, so the result does not depend on ``--chunk`` (the engine gives the
 same episode whatever batch it runs in) and the same seed gives the same CSV byte for byte.
 
+The sweep is a study of one cell (``tools.study``, docs/studies.md; ``studies/fig5.toml`` ..
+``fig8.toml`` are the paper's): its batches are Dask tasks, run in this process by default,
+on a local cluster of N worker processes with ``--workers N``, or on a dask.distributed
+scheduler with ``--scheduler tcp://HOST:8786``; the CSV is the same byte for byte.
+
 Writes ``DIR/figN.csv`` (variance_m2, drone, mean_collisions, success_rate, then
 std_collisions: the standard deviation over the repetitions, reach_rate, drone_collision_rate,
 mean_steps) and ``DIR/figN.png``; prints a short summary and the wall time.
@@ -27,7 +33,6 @@ import argparse
 import csv
 import dataclasses
 import sys
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,73 +41,44 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.mission import Mission, MissionError, load
-from sim_vehicle import episodes
+from tools import study
 from tools._runtime import tune_allocator
+from tools.study import episode_ids, parse_levels
+
+__all__ = ["COLUMNS", "SweepResult", "episode_ids", "parse_levels", "run_sweep", "sweep_study"]
 
 FIGURE_CASE = {5: "I", 6: "II"}
 DEFAULT_MISSION = "missions/fig2.toml"
-COLUMNS = (
-    "variance_m2", "drone", "mean_collisions", "success_rate",
-    "std_collisions", "reach_rate", "drone_collision_rate", "mean_steps",
-)
+COLUMNS = ("variance_m2", "drone", *study.METRICS)
 # Paper style: UAV-1 blue 'o', UAV-2 red 'x'; further drones get further styles.
 STYLES = (("tab:blue", "o"), ("tab:red", "x"), ("tab:green", "s"), ("tab:purple", "^"),
           ("tab:orange", "v"), ("tab:brown", "D"))
 
 
-def parse_levels(text: str) -> NDArray[np.float64]:
-    """``start:stop:step`` (stop included) or a comma list, e.g. ``0:100:2`` or ``0,50,100``."""
-    if ":" in text:
-        parts = text.split(":")
-        if len(parts) != 3:
-            raise ValueError(f"levels {text!r}: expected start:stop:step")
-        start, stop, step = (float(p) for p in parts)
-        if step <= 0 or stop < start:
-            raise ValueError(f"levels {text!r}: need step > 0 and stop >= start")
-        count = int(np.floor((stop - start) / step + 1e-9)) + 1
-        levels = start + step * np.arange(count)
-    else:
-        levels = np.array([float(p) for p in text.split(",") if p.strip()])
-    if levels.size == 0 or not np.all(np.isfinite(levels)) or np.any(levels < 0):
-        raise ValueError(f"levels {text!r}: need at least one finite variance >= 0")
-    return levels
-
-
-def episode_ids(n_levels: int, reps: int, n_episodes: int) -> NDArray[np.int64]:
-    """Ids of every episode, shape (levels, reps, episodes): unique, in that order."""
-    return np.arange(n_levels * reps * n_episodes, dtype=np.int64).reshape(
-        n_levels, reps, n_episodes
-    )
-
-
 @dataclass(frozen=True)
-class SweepResult:
-    """Per-episode outcomes, each (levels, reps, episodes, drones); steps (L, R, E)."""
+class SweepResult(study.Outcome):
+    """A study of one cell: per-episode outcomes, each (levels, reps, episodes, drones);
+    steps (L, R, E); and the wall time of the run."""
 
-    levels: NDArray[np.float64]
-    drones: tuple[str, ...]
-    collided: NDArray[np.bool_]
-    drone_collided: NDArray[np.bool_]
-    reached: NDArray[np.bool_]
-    success: NDArray[np.bool_]
-    steps: NDArray[np.int64]
     wall_s: float
 
-    @property
-    def n_episodes(self) -> int:
-        return int(self.collided.shape[2])
 
-    def collisions(self) -> NDArray[np.float64]:
-        """Colliding episodes out of E per repetition, (levels, reps, drones)."""
-        return self.collided.sum(axis=2).astype(np.float64)
-
-    def mean_collisions(self) -> NDArray[np.float64]:
-        """(levels, drones): mean over the repetitions of the colliding episodes out of E."""
-        return self.collisions().mean(axis=1)
-
-    def success_rate(self) -> NDArray[np.float64]:
-        """(levels, drones): share of the level's episodes where the drone succeeded."""
-        return self.success.mean(axis=(1, 2))
+def sweep_study(
+    mission: Mission,
+    levels: NDArray[np.float64],
+    reps: int,
+    n_episodes: int,
+    case: str,
+    chunk: int = study.DEFAULT_CHUNK,
+    collision_check: str = "decision",
+    variant: str | None = None,
+) -> study.Study:
+    """The sweep as a study: one cell (the mission as given), the engine's case and variant
+    overridden as the command line says."""
+    return study.Study(
+        name=f"case {case}", mission=mission, mission_text=None, levels=levels, reps=reps,
+        episodes=n_episodes, case=case, variant=variant, collision_check=collision_check,
+        chunk=chunk)
 
 
 def run_sweep(
@@ -115,70 +91,27 @@ def run_sweep(
     progress: bool = True,
     collision_check: str = "decision",
     variant: str | None = None,
+    client: object | None = None,
 ) -> SweepResult:
-    """All levels x reps x episodes of ``mission`` in batches of ``chunk`` episodes
-    (``collision_check``, ``variant``: see ``sim_vehicle.episodes.run``)."""
-    from tqdm import tqdm
-
-    ids = episode_ids(levels.size, reps, n_episodes).reshape(-1)
-    variance = np.repeat(levels, reps * n_episodes)
-    total, n = ids.size, len(mission.drones)
-    collided = np.empty((total, n), bool)
-    drone_collided = np.empty((total, n), bool)
-    reached = np.empty((total, n), bool)
-    success = np.empty((total, n), bool)
-    steps = np.empty(total, np.int64)
-    t0 = time.perf_counter()
-    with tqdm(total=total, unit="ep", file=sys.stderr, disable=not progress,
-              desc=f"case {case}") as bar:
-        for lo in range(0, total, chunk):
-            hi = min(lo + chunk, total)
-            res = episodes.run(mission, ids[lo:hi], variance_m2=variance[lo:hi], case=case,
-                               collision_check=collision_check, variant=variant)
-            collided[lo:hi] = res.collided
-            drone_collided[lo:hi] = res.drone_collided
-            reached[lo:hi] = res.reached
-            success[lo:hi] = res.success
-            steps[lo:hi] = res.steps
-            bar.update(hi - lo)
-    wall = time.perf_counter() - t0
-    shape = (levels.size, reps, n_episodes)
-    return SweepResult(
-        levels=levels,
-        drones=tuple(d.id for d in mission.drones),
-        collided=collided.reshape(*shape, n),
-        drone_collided=drone_collided.reshape(*shape, n),
-        reached=reached.reshape(*shape, n),
-        success=success.reshape(*shape, n),
-        steps=steps.reshape(shape),
-        wall_s=wall,
-    )
-
-
-def _f(x: float) -> str:
-    """Deterministic fixed-point text of a float (no '-0.0000')."""
-    text = f"{x:.4f}"
-    return "0.0000" if text == "-0.0000" else text
+    """All levels x reps x episodes of ``mission`` in tasks of ``chunk`` episodes
+    (``collision_check``, ``variant``: see ``sim_vehicle.episodes.run``), run by
+    ``tools.study`` on ``client`` (a dask.distributed client; None: in this process)."""
+    definition = sweep_study(mission, levels, reps, n_episodes, case, chunk, collision_check,
+                             variant)
+    result = study.run_study(definition, client, progress=progress)  # type: ignore[arg-type]
+    outcome = result.outcomes[0]
+    return SweepResult(**{f.name: getattr(outcome, f.name)
+                          for f in dataclasses.fields(study.Outcome)}, wall_s=result.wall_s)
 
 
 def write_csv(result: SweepResult, path: Path) -> None:
-    mean_c = result.mean_collisions()
-    std_c = result.collisions().std(axis=1, ddof=1) if result.collided.shape[1] > 1 else (
-        np.zeros_like(mean_c))
-    succ = result.success_rate()
-    reach = result.reached.mean(axis=(1, 2))
-    dr_col = result.drone_collided.mean(axis=(1, 2))
-    mean_steps = result.steps.mean(axis=(1, 2))
+    metrics = result.metrics()
     with path.open("w", newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(COLUMNS)
         for li, level in enumerate(result.levels):
             for di, drone in enumerate(result.drones):
-                w.writerow([
-                    f"{level:g}", drone, _f(mean_c[li, di]), _f(succ[li, di]),
-                    _f(std_c[li, di]), _f(reach[li, di]), _f(dr_col[li, di]),
-                    _f(mean_steps[li]),
-                ])
+                w.writerow([f"{level:g}", drone, *study.metric_texts(metrics, li, di)])
 
 
 def write_png(result: SweepResult, path: Path, figure: int, case: str) -> None:
@@ -235,6 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "anywhere on the straight moves between them")
     p.add_argument("--variant", choices=["paper", "safe"], default=None,
                    help="planner variant (default: the mission's [planner] variant)")
+    study.add_cluster_arguments(p, "default none: in this process")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -250,6 +184,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.reps < 1 or args.episodes < 1 or args.chunk < 1:
         print("sweep: --reps, --episodes and --chunk must be >= 1", file=sys.stderr)
         return 2
+    problem = study.cluster_problem(args)
+    if problem:
+        print(f"sweep: {problem}", file=sys.stderr)
+        return 2
     try:
         mission = load(args.mission)
     except MissionError as exc:
@@ -258,9 +196,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.seed is not None:
         mission = dataclasses.replace(mission, seed=args.seed)
     case = FIGURE_CASE[args.figure]
-    result = run_sweep(mission, levels, args.reps, args.episodes, case, args.chunk,
-                       progress=not args.quiet, collision_check=args.collision_check,
-                       variant=args.variant)
+    workers = 0 if args.workers is None and args.scheduler is None else args.workers
+    try:
+        with study.dask_client(args.scheduler, workers) as client:
+            result = run_sweep(mission, levels, args.reps, args.episodes, case, args.chunk,
+                               progress=not args.quiet, collision_check=args.collision_check,
+                               variant=args.variant, client=client)
+    except OSError as exc:  # the scheduler cannot be reached
+        print(f"sweep: {args.scheduler}: {exc}", file=sys.stderr)
+        return 2
     args.out.mkdir(parents=True, exist_ok=True)
     csv_path = args.out / f"fig{args.figure}.csv"
     png_path = args.out / f"fig{args.figure}.png"
@@ -276,5 +220,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+# Run as ``tools.sweep`` (not ``__main__``): the tasks pickle by reference to importable modules.
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from tools.sweep import main as _main
+
+    raise SystemExit(_main())
