@@ -68,7 +68,7 @@ def sensitivity_study(mission_path: str, n_episodes: int, levels: Sequence[float
             tuple(study.Override(k, v, f"layout {name!r}: {k}") for k, v in keys.items())
             for name, keys in named.items()))
     radius = study.Axis(
-        "collision_radius_m", tuple(study.label(r) for r in RADII),
+        "obstacles.collision_radius_m", tuple(study.label(r) for r in RADII),
         tuple((study.Override("obstacles.collision_radius_m", r, "collision radius"),)
               for r in RADII))
     return study.Study(

@@ -51,6 +51,7 @@ import contextlib
 import csv
 import itertools
 import json
+import logging
 import math
 import os
 import re
@@ -567,9 +568,13 @@ def dask_client(scheduler: str | None = None, workers: int | None = None,
         with Client(scheduler, timeout="30s") as client:
             yield client
         return
+    # Loopback only; no dashboard (the scheduler's HTTP routes on a free port, not 8787,
+    # which another cluster may hold); workers slow to stop on a loaded machine are ended
+    # by their nanny without a warning per worker.
     with LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
-                      processes=processes, dashboard_address=None) as cluster, \
-            Client(cluster) as client:
+                      processes=processes, host="127.0.0.1", dashboard_address=None,
+                      scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                      silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
         yield client
 
 
