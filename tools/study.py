@@ -572,7 +572,8 @@ def dask_client(scheduler: str | None = None, workers: int | None = None,
     # which another cluster may hold); workers slow to stop on a loaded machine are ended
     # by their nanny without a warning per worker.
     with LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
-                      processes=processes, host="127.0.0.1", dashboard_address=None,
+                      processes=processes, protocol="tcp://", host="127.0.0.1",
+                      dashboard_address=None,
                       scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                       silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
         yield client
