@@ -543,21 +543,31 @@ def _geojson_rings(
 # --- the loader -----------------------------------------------------------------------------
 
 
-def load(path: str | Path) -> Mission:
-    p = Path(path)
+def read_text(path: Path) -> str:
+    """A mission file's text (or a study file's, tools.study); a file that cannot be read is
+    a MissionError naming it."""
     try:
-        text = p.read_text(encoding="utf-8")
+        return path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise MissionError(str(p), "(file)", f"cannot read: {exc.strerror}") from None
-    return loads(text, str(p), base_dir=p.parent)
+        raise MissionError(str(path), "(file)", f"cannot read: {exc.strerror}") from None
 
 
-def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> Mission:
+def parse_toml(text: str, path: str) -> dict[str, Any]:
+    """TOML text -> tables; a syntax error is a MissionError naming its line."""
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         m = re.search(r"line (\d+)", str(exc))
         raise MissionError(path, "(syntax)", str(exc), int(m.group(1)) if m else None) from None
+
+
+def load(path: str | Path) -> Mission:
+    p = Path(path)
+    return loads(read_text(p), str(p), base_dir=p.parent)
+
+
+def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> Mission:
+    data = parse_toml(text, path)
     ctx = _Ctx(path, text)
     root = _Reader(ctx, data, "")
     base = base_dir or Path(".")

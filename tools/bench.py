@@ -9,7 +9,8 @@
   over all levels and extrapolated (the row name says so), and the ratio of the two;
 - the full Fig 5 sweep flown by the safe variant, batched;
 - the rows of ``tools.bench_mock.run()``, ``tools.bench_companion.run()`` and
-  ``tools.fleet_bench.run()`` (the largest fleet flown in real time) when they exist.
+  ``tools.fleet_bench.run()`` (the largest fleet flown in real time) and
+  ``tools.bench_study.run()`` (a study on 2 workers against 1) when they exist.
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ from tools._runtime import tune_allocator
 
 Row = tuple[str, float | str, str]
 MISSION = "missions/fig2.toml"
-OTHER_BENCHES = ("tools.bench_mock", "tools.bench_companion", "tools.fleet_bench")
+OTHER_BENCHES = ("tools.bench_mock", "tools.bench_companion", "tools.fleet_bench",
+                 "tools.bench_study")
 
 
 def _observation(mission: Mission, b: int) -> Observation:

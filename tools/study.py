@@ -54,7 +54,6 @@ import json
 import logging
 import math
 import os
-import re
 import sys
 import time
 import tomllib
@@ -231,11 +230,7 @@ def _overrides(ctx: _Ctx, table: Any, mission_prefix: str, origin: str) -> tuple
 
 def loads(text: str, path: str = "<study>", base_dir: Path | None = None) -> Study:
     """A study file's text -> a checked ``Study`` (its mission loaded; cells not yet)."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        m = re.search(r"line (\d+)", str(exc))
-        raise MissionError(path, "(syntax)", str(exc), int(m.group(1)) if m else None) from None
+    data = mission_file.parse_toml(text, path)
     ctx = _Ctx(path, text)
     root = _Reader(ctx, data, "")
     st = root.sub("study")
@@ -310,11 +305,7 @@ def loads(text: str, path: str = "<study>", base_dir: Path | None = None) -> Stu
 
 def load(path: str | Path) -> Study:
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise MissionError(str(p), "(file)", f"cannot read: {exc.strerror}") from None
-    return loads(text, str(p), base_dir=p.parent)
+    return loads(mission_file.read_text(p), str(p), base_dir=p.parent)
 
 
 def check(study: Study) -> None:
