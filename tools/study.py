@@ -600,7 +600,12 @@ def write_csv(result: StudyResult, path: Path) -> None:
                                 *metric_texts(metrics, li, di, STUDY_METRICS)])
 
 
-def cell_name(study: Study, cell: Cell) -> str:
+def cell_name(study: Study, cell: Cell, short: bool = False) -> str:
+    """``layout = fig2, obstacles.collision_radius_m = 0.5``; ``short``: the keys' last parts
+    (``layout=fig2, collision_radius_m=0.5``), for a legend."""
+    if short:
+        return ", ".join(f"{a.name.rsplit('.', 1)[-1]}={lab}"
+                         for a, lab in zip(study.axes, cell.labels, strict=True)) or study.name
     return ", ".join(f"{a.name} = {lab}" for a, lab in zip(study.axes, cell.labels, strict=True)
                      ) or study.name
 
@@ -619,7 +624,7 @@ def write_png(result: StudyResult, path: Path) -> None:
     fig, axes = plt.subplots(2, n_drones, figsize=(5.2 * n_drones, 7.2), dpi=120,
                              squeeze=False, sharey="row")
     colours = plt.get_cmap("tab10" if len(result.cells) <= 10 else "tab20")
-    names = [cell_name(result.study, c) for c in result.cells]
+    names = [cell_name(result.study, c, short=True) for c in result.cells]
     for di in range(n_drones):
         for row, metric, title in ((0, "success_rate", "success rate"),
                                    (1, "collision_rate", "collision rate")):
@@ -647,9 +652,13 @@ def write_png(result: StudyResult, path: Path) -> None:
         labels = [f"{i + 1}: {lab}" for i, lab in enumerate(labels)]
     shown = 20  # a legend of hundreds of cells helps no one: the CSV has them all
     extra = f" (first {shown} of {len(labels)} cells)" if len(labels) > shown else ""
+    # Two columns when there are many cells and their names fit side by side (about 14
+    # characters of the small font to an inch, plus the marker).
+    width_in = fig.get_figwidth()
+    ncol = 2 if len(labels) > 4 and 2 * (max(map(len, labels)) + 6) <= 14 * width_in else 1
     fig.legend(handles[:shown], labels[:shown], loc="lower center", fontsize="small",
-               ncol=2 if len(labels) > 4 else 1, title=f"{result.study.name}{extra}")
-    rows = math.ceil(min(len(labels), shown) / (2 if len(labels) > 4 else 1))
+               ncol=ncol, title=f"{result.study.name}{extra}")
+    rows = math.ceil(min(len(labels), shown) / ncol)
     fig.tight_layout(rect=(0, min(0.45, 0.04 + 0.035 * rows), 1, 1))
     fig.savefig(path)
     plt.close(fig)
