@@ -7,7 +7,8 @@ task) before the clock starts, so the figures are the study's own: wall time, th
 CPU time (user + system, from each worker's getrusage), the speed-up of each cluster over
 the first, and whether every cluster wrote the same CSV byte for byte. On a shared machine
 the wall times and the speed-up depend on the others' load; the CPU times much less: a
-CPU-time ratio near 1 means the cluster added little work of its own.
+CPU-time ratio near 1 means the cluster added little work of its own, and the first
+cluster's CPU time over the busiest worker's estimates the speed-up with a core per worker.
 ``python -m tools.bench`` prints these rows too (``run()``).
 """
 
@@ -48,8 +49,10 @@ def _warm(client: object, s: study.Study) -> None:
     client.gather(futures)
 
 
-def measure(s: study.Study, workers: int, chunk: int | None) -> tuple[float, float, bytes]:
-    """(wall s, workers' CPU s, CSV bytes) of ``s`` on a fresh local cluster."""
+def measure(s: study.Study, workers: int, chunk: int | None
+            ) -> tuple[float, float, float, bytes]:
+    """(wall s, workers' CPU s, the busiest worker's CPU s, CSV bytes) of ``s`` on a fresh
+    local cluster."""
     with study.dask_client(None, workers) as client:
         assert client is not None
         client.wait_for_workers(workers, timeout=300)
@@ -59,11 +62,11 @@ def measure(s: study.Study, workers: int, chunk: int | None) -> tuple[float, flo
         result = study.run_study(s, client, progress=False, chunk=chunk)
         wall = time.perf_counter() - t0
         after = client.run(_cpu_s)
-    cpu = sum(after[w] - before[w] for w in after if w in before)
+    per_worker = [after[w] - before[w] for w in after if w in before]
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "study.csv"
         study.write_csv(result, path)
-        return wall, cpu, path.read_bytes()
+        return wall, sum(per_worker), max(per_worker), path.read_bytes()
 
 
 def run(study_path: str = STUDY, worker_counts: Sequence[int] = (1, 2),
@@ -72,20 +75,24 @@ def run(study_path: str = STUDY, worker_counts: Sequence[int] = (1, 2),
     s = study.load(study_path)
     name = Path(study_path).stem
     rows: list[Row] = []
-    first: tuple[float, float, bytes] | None = None
+    first: tuple[float, float, float, bytes] | None = None
     same = True
     for n in worker_counts:
-        wall, cpu, text = measure(s, n, chunk)
+        wall, cpu, busiest, text = measure(s, n, chunk)
         rows.append((f"study {name}, local cluster of {n} worker(s), wall", wall, "s"))
         rows.append((f"study {name}, local cluster of {n} worker(s), workers' CPU", cpu, "s"))
         if first is None:
-            first = (wall, cpu, text)
+            first = (wall, cpu, busiest, text)
             continue
-        rows.append((f"study {name}, {n} workers: speed-up over {worker_counts[0]}",
-                     first[0] / wall, "x"))
-        rows.append((f"study {name}, {n} workers: CPU time / {worker_counts[0]}'s",
-                     cpu / first[1], "x"))
-        same &= text == first[2]
+        k = worker_counts[0]
+        rows.append((f"study {name}, {n} workers: speed-up over {k} (wall)", first[0] / wall,
+                     "x"))
+        # What the wall-time speed-up would be with a core per worker: the first cluster's
+        # CPU time over the busiest worker's here (load imbalance and overheads included).
+        rows.append((f"study {name}, {n} workers: speed-up over {k} (CPU-bound estimate: "
+                     f"{k}'s CPU / busiest worker's)", first[1] / busiest, "x"))
+        rows.append((f"study {name}, {n} workers: CPU time / {k}'s", cpu / first[1], "x"))
+        same &= text == first[3]
     rows.append((f"study {name}: the same CSV on every cluster", "yes" if same else "NO", ""))
     return rows
 

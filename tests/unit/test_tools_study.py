@@ -25,7 +25,7 @@ name = "small"
 mission = "{FIG2}"
 levels = [0, 50]
 reps = 2
-episodes = 6
+episodes = 4
 
 [set]
 planner.case = "II"
@@ -54,23 +54,7 @@ def csv_bytes(result: study.StudyResult, path: Path) -> bytes:
     return path.read_bytes()
 
 
-def test_the_csv_does_not_depend_on_the_chunking(tmp_path: Path) -> None:
-    s = study.load(write(tmp_path, SMALL))
-    texts = {chunk: csv_bytes(study.run_study(s, None, progress=False, chunk=chunk),
-                              tmp_path / f"c{chunk}.csv") for chunk in (5, 7, 1000)}
-    assert texts[5] == texts[7] == texts[1000]
-    rows = list(csv.DictReader(texts[5].decode().splitlines()))
-    assert list(rows[0]) == ["layout", "obstacles.collision_radius_m", "variance_m2", "drone",
-                             *study.STUDY_METRICS]
-    assert len(rows) == 2 * 2 * 2 * 2  # layouts x radii x levels x drones
-    assert [(r["layout"], r["obstacles.collision_radius_m"], r["variance_m2"], r["drone"])
-            for r in rows[:5]] == [("fig2", "0.5", "0", "uav1"), ("fig2", "0.5", "0", "uav2"),
-                                   ("fig2", "0.5", "50", "uav1"), ("fig2", "0.5", "50", "uav2"),
-                                   ("fig2", "1", "0", "uav1")]
-
-
-def test_a_cell_is_its_mission_with_the_keys_set_and_the_numbers_are_the_engines(
-        tmp_path: Path) -> None:
+def test_a_cell_is_its_mission_with_the_keys_set(tmp_path: Path) -> None:
     s = study.load(write(tmp_path, SMALL))
     grid = study.cells(s)
     assert [c.labels for c in grid] == [("fig2", "0.5"), ("fig2", "1"), ("random", "0.5"),
@@ -83,12 +67,27 @@ def test_a_cell_is_its_mission_with_the_keys_set_and_the_numbers_are_the_engines
     assert random_1.planner.reward.case == "II"
     assert grid[0].mission.obstacles.points == load(FIG2).obstacles.points
 
-    result = study.run_study(s, None, progress=False, chunk=4)
-    rows = list(csv.DictReader(csv_bytes(result, tmp_path / "a.csv").decode().splitlines()))
-    ids = study.episode_ids(2, 2, 6)  # per level: unique ids in (level, rep, episode) order
+
+def test_the_csv_does_not_depend_on_the_chunking_and_holds_the_engines_numbers(
+        tmp_path: Path) -> None:
+    s = study.load(write(tmp_path, SMALL))
+    texts = {chunk: csv_bytes(study.run_study(s, None, progress=False, chunk=chunk),
+                              tmp_path / f"c{chunk}.csv") for chunk in (3, 1000)}
+    assert texts[3] == texts[1000]  # 6 tasks of 3, 2 and 3 episodes a cell, against 1
+    rows = list(csv.DictReader(texts[3].decode().splitlines()))
+    assert list(rows[0]) == ["layout", "obstacles.collision_radius_m", "variance_m2", "drone",
+                             *study.STUDY_METRICS]
+    assert len(rows) == 2 * 2 * 2 * 2  # layouts x radii x levels x drones
+    assert [(r["layout"], r["obstacles.collision_radius_m"], r["variance_m2"], r["drone"])
+            for r in rows[:5]] == [("fig2", "0.5", "0", "uav1"), ("fig2", "0.5", "0", "uav2"),
+                                   ("fig2", "0.5", "50", "uav1"), ("fig2", "0.5", "50", "uav2"),
+                                   ("fig2", "1", "0", "uav1")]
+
+    random_1 = study.cells(s)[3].mission
+    ids = study.episode_ids(2, 2, 4)  # per level: unique ids in (level, rep, episode) order
     for li, level in enumerate((0.0, 50.0)):
         res = episodes.run(random_1, ids[li].reshape(-1), variance_m2=level)
-        per_rep = res.collided.reshape(2, 6, 2).sum(axis=1)
+        per_rep = res.collided.reshape(2, 4, 2).sum(axis=1)
         for di, drone in enumerate(("uav1", "uav2")):
             row = next(r for r in rows if r["layout"] == "random" and r["variance_m2"] ==
                        f"{level:g}" and r["drone"] == drone and
@@ -212,14 +211,15 @@ def test_syntax_and_file_errors(tmp_path: Path) -> None:
 
 def test_the_command_writes_csv_and_png(tmp_path: Path, capsys: pytest.CaptureFixture[str]
                                         ) -> None:
-    path = write(tmp_path, SMALL.replace("episodes = 6", "episodes = 3"))
+    path = write(tmp_path, SMALL.replace("reps = 2", "reps = 1").replace("episodes = 4",
+                                                                          "episodes = 3"))
     out = tmp_path / "out"
     assert study.main([str(path), "--out", str(out), "--workers", "0", "--quiet"]) == 0
     assert (out / "study.csv").read_text().count("\n") == 1 + 16
     img = mpimg.imread(out / "study.png")
     assert img.shape[0] > 200
     assert img.std() > 0.01
-    assert "4 cells, 48 episodes" in capsys.readouterr().out
+    assert "4 cells, 24 episodes" in capsys.readouterr().out
 
 
 def test_a_bad_study_is_one_line_and_writes_nothing(tmp_path: Path,
