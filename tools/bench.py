@@ -10,9 +10,9 @@
 - the full Fig 5 sweep flown by the safe variant, batched;
 - the rows of ``tools.bench_mock.run()``, ``tools.bench_companion.run()``,
   ``tools.fleet_bench.run()`` (the largest fleet flown in real time),
-  ``tools.bench_sensors.run()`` (observation assembly from the sensor sources) and
-  ``tools.bench_sim_sensors.run()`` (the world's simulated sensors, CPU per call) when they
-  exist.
+  ``tools.bench_sensors.run()`` (observation assembly from the sensor sources),
+  ``tools.bench_sim_sensors.run()`` (the world's simulated sensors, CPU per call) and
+  ``tools.bench_study.run()`` (a study on 2 workers against 1) when they exist.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from tools._runtime import tune_allocator
 Row = tuple[str, float | str, str]
 MISSION = "missions/fig2.toml"
 OTHER_BENCHES = ("tools.bench_mock", "tools.bench_companion", "tools.fleet_bench",
-                 "tools.bench_sensors", "tools.bench_sim_sensors")
+                 "tools.bench_sensors", "tools.bench_sim_sensors", "tools.bench_study")
 
 
 def _observation(mission: Mission, b: int) -> Observation:
