@@ -52,8 +52,9 @@ class Onboard:
         if kind == "LOCAL_POSITION_NED":
             self.flight.on_position(float(msg.x), float(msg.y), float(msg.z), now_s)
         # Only a message the link acts on can move the link, bring-up or the flight on; the
-        # rest (ATTITUDE, SYS_STATUS, ...) wait for the next deadline.
-        return kind in HANDLED_MESSAGES
+        # rest (ATTITUDE, SYS_STATUS, ...) wait for the next deadline, unless the frame
+        # brought the link back (liveness counts every frame of the vehicle's).
+        return kind in HANDLED_MESSAGES or self.link.has_events
 
     def pump(self, now_s: float) -> list[Message]:
         link, backend, flight = self.link, self.backend, self.flight

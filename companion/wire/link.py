@@ -13,7 +13,10 @@ It never reads a clock, opens a socket or imports asyncio. It tracks one vehicle
 system id): personality (PX4 or ArduPilot, from its HEARTBEAT), mode, armed state, landed
 state, local position, origin and STATUSTEXT; sends the companion's own HEARTBEAT only while
 the owner reports the planner alive; runs COMMAND_LONG with retries and COMMAND_ACK; and
-declares the link lost after `link_timeout_s` without a vehicle heartbeat.
+declares the link lost after `link_timeout_s` without a valid frame from the vehicle's
+system (any message: at 1 Hz, heartbeats alone go missing three in a row every couple of
+minutes on a 30 % lossy link while LOCAL_POSITION_NED arrives at tens of Hz); HEARTBEAT
+alone still decides the mode and the armed state.
 """
 
 from __future__ import annotations
@@ -463,6 +466,8 @@ class VehicleState:
     #: HOME_POSITION's own x, y, z in the local frame: home lies there, not at the origin.
     home_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
     last_heartbeat_s: float | None = None
+    #: The last valid frame of any type from the vehicle's system: liveness.
+    last_frame_s: float | None = None
     link_up: bool = False
     statustexts: deque[StatusText] = field(default_factory=lambda: deque(maxlen=32))
 
@@ -597,6 +602,7 @@ class Link:
             self.stats.ignored_other_system += 1
             return False
         self.stats.messages_accepted += 1
+        self._alive(now_s)
         handler = _HANDLERS.get(mtype)
         if handler is not None:
             handler(self, msg, now_s, src_component)
@@ -619,11 +625,6 @@ class Link:
         mode = decode_mode(v.autopilot, base_mode, int(msg.custom_mode))
         armed = bool(base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
         v.system_status = int(msg.system_status)
-        if not v.link_up:
-            v.link_up = True
-            if self._lost_at_s is not None:
-                self._emit(LinkRestored(now_s, now_s - self._lost_at_s))
-                self._lost_at_s = None
         v.last_heartbeat_s = now_s
         self._emit(Heartbeat(now_s, v.system_id or 0, v.autopilot, mode, armed, v.system_status))
         if v.mode != mode:
@@ -632,6 +633,21 @@ class Link:
         if v.armed != armed:
             v.armed = armed
             self._emit(ArmedChanged(now_s, armed))
+
+    def _alive(self, now_s: float) -> None:
+        """Any valid frame from the vehicle's system keeps the link up (or brings it back)."""
+        v = self.vehicle
+        v.last_frame_s = now_s
+        if not v.link_up:
+            v.link_up = True
+            if self._lost_at_s is not None:
+                self._emit(LinkRestored(now_s, now_s - self._lost_at_s))
+                self._lost_at_s = None
+
+    @property
+    def has_events(self) -> bool:
+        """Events wait to be drained (a frame of any type can restore the link)."""
+        return bool(self._events)
 
     def _on_extended_sys_state(self, msg: Message, now_s: float, _c: int) -> None:
         try:
@@ -730,12 +746,12 @@ class Link:
         out: list[Message] = []
         cfg = self.config
         v = self.vehicle
-        if v.link_up and v.last_heartbeat_s is not None and (
-            now_s - v.last_heartbeat_s >= cfg.link_timeout_s
+        if v.link_up and v.last_frame_s is not None and (
+            now_s >= v.last_frame_s + cfg.link_timeout_s
         ):
             v.link_up = False
-            self._lost_at_s = v.last_heartbeat_s
-            self._emit(LinkLost(now_s, now_s - v.last_heartbeat_s))
+            self._lost_at_s = v.last_frame_s
+            self._emit(LinkLost(now_s, now_s - v.last_frame_s))
         for refusal in list(self._refusals):
             if now_s >= refusal.deadline_s:
                 self._refusals.remove(refusal)
@@ -789,8 +805,8 @@ class Link:
         """The earliest time at which `poll` has something to do (None: only on input)."""
         times: list[float] = []
         v = self.vehicle
-        if v.link_up and v.last_heartbeat_s is not None:
-            times.append(v.last_heartbeat_s + self.config.link_timeout_s)
+        if v.link_up and v.last_frame_s is not None:
+            times.append(v.last_frame_s + self.config.link_timeout_s)
         times.extend(r.deadline_s for r in self._refusals)
         if self._inflight is not None:
             times.append(self._inflight.deadline_s)

@@ -157,22 +157,59 @@ def test_commands_go_one_at_a_time_in_order() -> None:
     assert (p2.param1, p2.param2) == (245, 500_000)
 
 
-def test_link_lost_after_3_s_and_restored() -> None:
+def test_link_lost_after_3_s_without_any_frame_and_restored() -> None:
     ap = MockAutopilot.of(L.Autopilot.PX4)
     pair = Pair(ap)
     pair.run(2.0)
-    last_hb = pair.link.vehicle.last_heartbeat_s
-    assert last_hb is not None
-    ap.heartbeats_on = False
+    last = pair.link.vehicle.last_frame_s
+    assert last is not None
+    ap.lose_to_companion = lambda _msg: True  # the vehicle falls silent
     pair.run(5.0)
     [lost] = pair.of_type(L.LinkLost)
-    assert lost.time_s == pytest.approx(last_hb + 3.0, abs=0.06)
+    assert lost.time_s == pytest.approx(last + 3.0, abs=0.06)
     assert not pair.link.vehicle.link_up
-    ap.heartbeats_on = True
+    ap.lose_to_companion = None
     pair.run(1.5)
     [restored] = pair.of_type(L.LinkRestored)
     assert restored.down_s > 4.0
     assert pair.link.vehicle.link_up
+
+
+def test_liveness_counts_every_frame_not_only_heartbeats() -> None:
+    """Heartbeats lost (1 Hz: three in a row go missing on a lossy link) while the position
+    stream arrives: the link stays up; a heartbeat alone still decides mode and arming."""
+    ap = MockAutopilot.of(L.Autopilot.PX4)
+    pair = Pair(ap)
+    pair.run(2.0)
+    mode = pair.link.vehicle.mode
+    ap.lose_to_companion = lambda msg: msg.get_type() == "HEARTBEAT"
+    ap.set_mode(L.px4_custom_mode(L.PX4_MAIN_POSCTL))
+    pair.run(8.0)
+    assert not pair.of_type(L.LinkLost)
+    assert pair.link.vehicle.link_up
+    assert pair.link.vehicle.mode == mode  # no heartbeat: the mode change is not seen yet
+    ap.lose_to_companion = lambda msg: msg.get_type() != "HEARTBEAT"  # heartbeats alone
+    pair.run(2.0)
+    assert not pair.of_type(L.LinkLost)
+    assert pair.link.vehicle.mode is not None and pair.link.vehicle.mode.name == "POSCTL"
+
+
+def test_frames_from_another_system_do_not_keep_the_link_up() -> None:
+    ap = MockAutopilot.of(L.Autopilot.PX4)
+    pair = Pair(ap)
+    pair.run(2.0)
+    ap.lose_to_companion = lambda _msg: True
+    other = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
+    beat = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)
+
+    def inject(p: Pair) -> None:
+        for msg in p.codec.feed(beat.pack(other)):
+            p.link.receive(msg, p.now_s)
+
+    pair.on_step.append(inject)
+    pair.run(4.0)
+    assert pair.of_type(L.LinkLost)
+    assert pair.link.stats.ignored_other_system > 0
 
 
 def stream_setpoints(pair: Pair) -> None:
@@ -297,6 +334,6 @@ def test_next_deadline_tracks_timers() -> None:
     pair.run(1.0)
     deadline = pair.link.next_deadline_s()
     assert deadline is not None
-    last_hb = pair.link.vehicle.last_heartbeat_s
-    assert last_hb is not None
-    assert deadline == pytest.approx(last_hb + 3.0)
+    last = pair.link.vehicle.last_frame_s
+    assert last is not None
+    assert deadline == pytest.approx(last + 3.0)
