@@ -134,7 +134,7 @@ class Companion:
                     wake=self._rearm, commanding=lambda: self.flight.commanding, log=self.log)
         self.backend: Backend = make_backend(cfg.backend, wire, m.altitude_m,
                                              m.origin is not None, cfg.vehicle_wait_s,
-                                             cfg.ready_wait_s)
+                                             cfg.ready_wait_s, m.companion.abort_after_s)
         self.core = Onboard(self.link, self.flight, self.backend)
         self.mlog: MissionLog | None = None
         self.stats = StreamStats()

@@ -25,22 +25,31 @@ Phases (`Phase`), and `TRANSITIONS`, the only way between them:
 
     BRINGUP -> FLYING <-> HOLDING -> MONITORING -> END_HOLD -> ENDING -> AWAITING_DISARM
             -> DONE;  FLYING/HOLDING/MONITORING/END_HOLD -> RELEASED -> DONE
+    FLYING/HOLDING/MONITORING -> END_HOLD on `abort_after_s`
 
 * BRINGUP: the back end brings the vehicle up; its own target is streamed. A signal with the
   vehicle armed (climbing) cuts it short and ends at once; unarmed, the process just exits.
 * FLYING / HOLDING: the pilot decides; HOLDING while it holds (stale or invalid perception,
-  vehicle link down).
-* MONITORING: settled over the zone; after `monitor_s` (and only with the link up) the end.
+  vehicle link down), streaming the point where the hold began, and FLYING again when the
+  cause clears. A hold longer than `[companion] abort_after_s` aborts: hold, then the end
+  action (exit 6).
+* MONITORING: settled over the zone; after `monitor_s` (and only with the link up) the end;
+  the link down for longer than `abort_after_s` aborts as above.
 * END_HOLD: hold `HOLD_BEFORE_END_S` so the vehicle stops, then the end command.
-* ENDING: the end command is out, not yet accepted (from here a mode change is ours).
+* ENDING: the end command is out, not yet accepted (from here a mode change is ours). A
+  refused or unanswered end command is asked again every `END_RETRY_S` (still holding) for
+  up to `abort_after_s`; when the vehicle is meanwhile out of OFFBOARD/GUIDED, the command
+  took effect and only its answer was lost.
 * AWAITING_DISARM: accepted; no more setpoints; wait (bounded) for the disarm.
 * RELEASED: somebody else flies the vehicle (a mode change away from OFFBOARD/GUIDED, or
   the link back in another mode): no setpoint, no command from us, ever again; with
   `retake_control` the mode is asked back instead and the phase does not change.
 * DONE: the exit code is decided.
 
-Exit codes: 0 done, 1 an end command refused or no disarm, 3 bring-up failed, 4 released
-and then disarmed by the pilot, 5 a signal.
+Exit codes: 0 done, 1 an end command refused (for `abort_after_s`) or no disarm, 3 bring-up
+failed (a transient there lasting longer than `abort_after_s` included), 4 released and then
+disarmed by the pilot, 5 a signal, 6 aborted: a hold or a link loss in flight lasted longer
+than `abort_after_s` (the end action was commanded).
 """
 
 from __future__ import annotations
@@ -75,6 +84,9 @@ EXIT_ERROR = 1
 EXIT_BRINGUP = 3
 EXIT_RELEASED = 4
 EXIT_SIGNAL = 5
+EXIT_ABORTED = 6
+
+END_RETRY_S = 1.0  # a refused or unanswered end command is asked again after this pause
 
 HOLD_BEFORE_END_S = 0.5  # "hold, then land": let the vehicle stop before the end command
 END_TIMEOUT_S = 180.0  # after the end command is accepted, wait this long for the disarm
@@ -109,6 +121,7 @@ class Trigger(Enum):
     END_TIMEOUT = "no disarm"
     RELEASE = "release"
     SECOND_SIGNAL = "second signal"
+    ABORT = "abort_after_s"
 
 
 P, T = Phase, Trigger
@@ -128,6 +141,9 @@ TRANSITIONS: dict[tuple[Phase, Trigger], Phase] = {
     (P.FLYING, T.SIGNAL): P.END_HOLD,
     (P.HOLDING, T.SIGNAL): P.END_HOLD,
     (P.MONITORING, T.SIGNAL): P.END_HOLD,
+    (P.FLYING, T.ABORT): P.END_HOLD,  # a transient outlasted abort_after_s
+    (P.HOLDING, T.ABORT): P.END_HOLD,
+    (P.MONITORING, T.ABORT): P.END_HOLD,
     (P.FLYING, T.RELEASE): P.RELEASED,
     (P.HOLDING, T.RELEASE): P.RELEASED,
     (P.MONITORING, T.RELEASE): P.RELEASED,
@@ -222,6 +238,12 @@ class Flight:
         self._end_why = ""
         self._phase_since_s = 0.0
         self._retaking = False  # a retake's mode request is out; the mode not yet back
+        self._link_down_since_s: float | None = None
+        self._end_refused_since_s: float | None = None  # the first refusal of the end
+        self._end_retry_s: float | None = None  # when the end command is asked again
+        #: The earlier run's log folder when this run continues it (set by the owner).
+        self.earlier_run: str | None = None
+        self.resumed = False  # bring-up took over a vehicle already flying
 
     # ---------------------------------------------------------------- queries
     @property
@@ -267,9 +289,24 @@ class Flight:
             times.append(self.pilot.settled_at_s + self.mission.companion.monitor_s)
         elif ph is Phase.END_HOLD:
             times.append(self._phase_since_s + self.config.hold_before_end_s)
+        elif ph is Phase.ENDING and self._end_retry_s is not None:
+            times.append(self._end_retry_s)
         elif ph is Phase.AWAITING_DISARM:
             times.append(self._phase_since_s + self.config.end_timeout_s)
+        abort = self._abort_deadline_s()
+        if abort is not None:
+            times.append(abort)
         return min(times) if times else None
+
+    def _abort_deadline_s(self) -> float | None:
+        """When the current transient outlasts `abort_after_s` (None: none under way)."""
+        p, ph = self.pilot, self.phase
+        since = None
+        if p is not None and ph in (Phase.FLYING, Phase.HOLDING):
+            since = p.hold_since_s
+        elif p is not None and ph is Phase.MONITORING and not p.link_up:
+            since = self._link_down_since_s
+        return None if since is None else since + self.mission.companion.abort_after_s
 
     # ---------------------------------------------------------------- inputs
     def on_datagram(self, data: bytes, now_s: float) -> Percept | Rejection:
@@ -302,6 +339,7 @@ class Flight:
         if self.pilot is None or not self.commanding:
             return  # bring-up handles the link itself; released: not ours any more
         if isinstance(event, LinkLost):
+            self._link_down_since_s = now_s
             self.pilot.set_link_up(False, now_s)
             self._record(now_s, "event", kind="link_lost", silent_s=event.silent_s)
         elif isinstance(event, LinkRestored):
@@ -320,9 +358,12 @@ class Flight:
         elif isinstance(event, ModeChanged) and self.phase in _RELEASABLE:
             self._release(now_s, f"mode changed to {event.mode.name}")
 
-    def bringup_done(self, hover: PositionNed, now_s: float) -> None:
+    def bringup_done(self, hover: PositionNed, now_s: float, resumed: bool = False) -> None:
+        """Bring-up is done at `hover`; `resumed`: it took over a vehicle already flying
+        (a restarted companion): the planner starts afresh from the cell under it."""
         if self.phase is not Phase.BRINGUP:
             return  # a signal already ended bring-up
+        self.resumed = resumed
         fm = self._frame_map()
         self.feed.area = mission_area(self.mission, fm)
         pilot = Pilot(self.mission, self.drone_id, fm)
@@ -335,9 +376,16 @@ class Flight:
             pilot.on_perception(self.feed.latest, self.feed.latest.receive_time_s)
         assert pilot.start_record is not None
         self.pilot = pilot
+        chain: dict[str, Any] = {}
+        if resumed:
+            chain["resumed"] = True
+        if self.earlier_run is not None:
+            chain["earlier_run"] = self.earlier_run
         self._record(now_s, "start", **{k: v for k, v in pilot.start_record.items()
                                          if k not in ("record", "time_s")},
-                     autopilot=self.link.vehicle.autopilot.value)
+                     autopilot=self.link.vehicle.autopilot.value, **chain)
+        if resumed:
+            self.log.info("took over a vehicle already flying: no arming, no takeoff")
         self.log.info("bring-up done at (%.1f, %.1f, %.1f); deciding", hover.north_m,
                       hover.east_m, hover.down_m)
         self._to(Trigger.BRINGUP_DONE, now_s)
@@ -362,9 +410,20 @@ class Flight:
     def end_refused(self, reason: str, now_s: float) -> None:
         if self.phase is not Phase.ENDING:
             return
+        if self._end_refused_since_s is None:
+            self._end_refused_since_s = now_s
+        limit_s = self.mission.companion.abort_after_s
+        if now_s + END_RETRY_S < self._end_refused_since_s + limit_s:
+            # Lost on a bad link, or refused for now: hold (the stream goes on) and ask again.
+            self.log.warning("%s refused: %s; holding, asking again in %g s", self._end_action,
+                             reason, END_RETRY_S)
+            self._record(now_s, "event", kind="end_retry", detail=reason)
+            self._end_retry_s = now_s + END_RETRY_S
+            return
         self.log.error("%s refused: %s; holding", self._end_action, reason)
         self._record(now_s, "end", reason=self._end_why, action=self._end_action, error=reason)
-        self.exit_code = EXIT_ERROR
+        if self.exit_code != EXIT_ABORTED:
+            self.exit_code = EXIT_ERROR
         self._to(Trigger.END_REFUSED, now_s)
 
     def on_signal(self, name: str, now_s: float) -> None:
@@ -413,6 +472,8 @@ class Flight:
             assert pilot is not None
             assert pilot.settled_at_s is not None
             # The end command needs the link: with the vehicle silent, keep holding.
+            if self._abort_due(now_s):
+                return
             if pilot.link_up and now_s >= pilot.settled_at_s + self.mission.companion.monitor_s:
                 action = self.mission.companion.end_action
                 self._record(now_s, "event", kind="monitor_done", detail=action, at_s=now_s)
@@ -420,6 +481,16 @@ class Flight:
         elif ph is Phase.END_HOLD:
             if now_s >= self._phase_since_s + self.config.hold_before_end_s:
                 self._to(Trigger.HOLD_OVER, now_s)
+                assert self._end_action is not None
+                self._effects.append(CommandEnd(self._end_action))
+        elif ph is Phase.ENDING and self._end_retry_s is not None and now_s >= self._end_retry_s:
+            self._end_retry_s = None
+            mode = self.link.vehicle.mode
+            if mode is not None and not mode.is_external_control:
+                # Out of OFFBOARD/GUIDED since: the command took effect, its ACK was lost.
+                self.log.info("vehicle in %s: the %s took effect", mode.name, self._end_action)
+                self.end_accepted(now_s)
+            else:
                 assert self._end_action is not None
                 self._effects.append(CommandEnd(self._end_action))
         elif ph is Phase.AWAITING_DISARM:
@@ -449,6 +520,26 @@ class Flight:
             self._to(Trigger.SETTLED, now_s)
         elif pilot.holding and self.phase is Phase.FLYING:
             self._to(Trigger.HOLD, now_s)
+        self._abort_due(now_s)
+
+    def _abort_due(self, now_s: float) -> bool:
+        """A transient outlasted `abort_after_s`: hold, then the end action (exit 6)."""
+        deadline = self._abort_deadline_s()
+        if deadline is None or now_s < deadline:
+            return False
+        pilot = self.pilot
+        assert pilot is not None
+        limit_s = self.mission.companion.abort_after_s
+        why = (f"abort_after_s: holding ({', '.join(sorted(pilot.hold_reasons)) or 'link'}) "
+               f"for {limit_s:g} s")
+        self.log.error("%s", why)
+        self.exit_code = EXIT_ABORTED
+        action = self.mission.companion.end_action
+        pilot.freeze(now_s)
+        self._drain_pilot_events(now_s)
+        self._record(now_s, "event", kind="abort", detail=why, at_s=now_s)
+        self._begin_end(Trigger.ABORT, action, why, now_s)
+        return True
 
     def _drain_pilot_events(self, now_s: float) -> None:
         assert self.pilot is not None
@@ -544,7 +635,7 @@ def describe(event: Event) -> str:
 
 
 __all__ = [
-    "EXIT_BRINGUP", "EXIT_ERROR", "EXIT_OK", "EXIT_RELEASED", "EXIT_SIGNAL", "TRANSITIONS",
+    "EXIT_ABORTED", "EXIT_BRINGUP", "EXIT_ERROR", "EXIT_OK", "EXIT_RELEASED", "EXIT_SIGNAL", "TRANSITIONS",
     "CancelBringup", "CommandEnd", "Decided", "Effect", "Exit", "Flight", "FlightConfig",
     "Phase", "Record", "TransitionError", "Trigger", "mission_area",
 ]

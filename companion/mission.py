@@ -144,6 +144,10 @@ class Geofence:
         )
 
 
+#: The default `[companion] abort_after_s` (bring-up's too: companion.wire.bringup).
+ABORT_AFTER_S = 30.0
+
+
 @dataclass(frozen=True, slots=True)
 class Companion:
     """Onboard behaviour around the planner: product decisions the paper leaves open."""
@@ -154,6 +158,11 @@ class Companion:
     arrival_tolerance_m: float = field(kw_only=True)
     component_id: int = 191
     link_timeout_s: float = 3.0
+    #: How long a transient may last before the companion gives up (bring-up fails, or in
+    #: flight the end action is commanded): the vehicle link down, perception stale or
+    #: invalid, a bring-up command lost or refused again and again. Shorter ones are held
+    #: through (the last safe setpoint streamed) and the flight resumes when they clear.
+    abort_after_s: float = ABORT_AFTER_S
     monitor_s: float = 10.0  # hold over the zone this long once settled, then end_action
     end_action: str = "land"  # "land" | "return"
     on_signal: str = "land"  # what SIGINT/SIGTERM does after holding: "land" | "return"
@@ -722,6 +731,7 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
                                    Companion.default_arrival_tolerance_m(step_m)),
         component_id=co.get("component_id", _posint, companion_d["component_id"]),
         link_timeout_s=co.get("link_timeout_s", _pos, companion_d["link_timeout_s"]),
+        abort_after_s=co.get("abort_after_s", _pos, companion_d["abort_after_s"]),
         monitor_s=co.get("monitor_s", _nonneg, companion_d["monitor_s"]),
         end_action=co.get("end_action", _choice("land", "return"), companion_d["end_action"]),
         on_signal=co.get("on_signal", _choice("land", "return"), companion_d["on_signal"]),

@@ -282,6 +282,7 @@ def safe_record(state: SafeState, dec: SafeDecision, sigma_m: float, dt_s: float
 class _Hold:
     reasons: set[str] = field(default_factory=set)
     at: tuple[float, float] | None = None
+    since_s: float | None = None  # when the current hold began (its reasons may change)
 
 
 class Pilot:
@@ -386,6 +387,12 @@ class Pilot:
     def hold_reasons(self) -> frozenset[str]:
         return frozenset(self._hold.reasons)
 
+    @property
+    def hold_since_s(self) -> float | None:
+        """When the current hold began, one reason after another (None: not holding): what
+        `[companion] abort_after_s` is measured from."""
+        return self._hold.since_s if self._hold.reasons else None
+
     def fresh(self, now_s: float) -> bool:
         p = self._latest
         # Stale from stale_after_s on (not just after it): the deadline `next_deadline_s`
@@ -449,6 +456,7 @@ class Pilot:
         if new:
             if not self._hold.reasons:
                 self._freeze_hold(now_s)
+                self._hold.since_s = now_s
             for reason in sorted(new):
                 if reason == "stale":
                     self.counters.holds_stale += 1

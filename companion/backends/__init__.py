@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from companion.frames import PositionNed
+from companion.mission import ABORT_AFTER_S
 from companion.wire.bringup import READY_WAIT_S, VEHICLE_WAIT_S
 from companion.wire.link import Event, Link
 
@@ -68,6 +69,12 @@ class Backend(ABC):
     def commanding(self) -> bool:
         return self.wire.commanding()
 
+    @property
+    def resumed(self) -> bool:
+        """Bring-up found the vehicle armed and flying and took it over (no arming, no
+        takeoff); False where a back end does not resume."""
+        return False
+
     def on_frame(self, msg: Any) -> None:  # noqa: B027 - optional hook
         """Every decoded frame from the vehicle's system (after the link accepted it)."""
 
@@ -106,11 +113,13 @@ def make_backend(
     name: str, wire: Wire, altitude_m: float, origin_required: bool,
     vehicle_wait_s: float = VEHICLE_WAIT_S,
     ready_wait_s: float = READY_WAIT_S,
+    abort_after_s: float = ABORT_AFTER_S,
 ) -> Backend:
     if name == "pymavlink":
         from companion.backends.mavlink_direct import MavlinkDirect
 
-        return MavlinkDirect(wire, altitude_m, origin_required, vehicle_wait_s, ready_wait_s)
+        return MavlinkDirect(wire, altitude_m, origin_required, vehicle_wait_s, ready_wait_s,
+                             abort_after_s=abort_after_s)
     if name == "mavsdk":
         from companion.backends.mavsdk_backend import MavsdkBackend
 

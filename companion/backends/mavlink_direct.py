@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 
 from companion.backends import Backend, BringupError, CommandError, Wire
 from companion.frames import PositionNed
+from companion.mission import ABORT_AFTER_S
 from companion.wire.bringup import (
     READY_WAIT_S,
     VEHICLE_WAIT_S,
@@ -41,11 +42,12 @@ class MavlinkDirect(Backend):
         self, wire: Wire, altitude_m: float, origin_required: bool,
         vehicle_wait_s: float = VEHICLE_WAIT_S,
         ready_wait_s: float = READY_WAIT_S, config: BringupConfig | None = None,
+        abort_after_s: float = ABORT_AFTER_S,
     ) -> None:
         super().__init__(wire, altitude_m, origin_required, vehicle_wait_s, ready_wait_s)
         self.config = config or BringupConfig(
             altitude_m=altitude_m, origin_required=origin_required, vehicle_wait_s=vehicle_wait_s,
-            ready_wait_s=ready_wait_s)
+            ready_wait_s=ready_wait_s, abort_after_s=abort_after_s)
         self.bringup = Bringup(wire.link, self.config)
         self._done = asyncio.Event()
         self._waiting: dict[int, asyncio.Future[None]] = {}
@@ -54,8 +56,13 @@ class MavlinkDirect(Backend):
     @property
     def _budget_s(self) -> float:
         c = self.config
+        # Each transient ridden through may add up to abort_after_s (a few in a row).
         return (c.vehicle_wait_s + c.ready_wait_s + c.prime_s + 5.0 + c.mode_confirm_s
-                + c.arm_confirm_s + c.climb_timeout_s + 30.0)
+                + c.arm_confirm_s + c.climb_timeout_s + 30.0 + 4 * c.abort_after_s)
+
+    @property
+    def resumed(self) -> bool:
+        return self.bringup.resumed
 
     def on_event(self, event: Event, now_s: float) -> None:
         self.bringup.on_event(event, now_s)

@@ -2,7 +2,24 @@
 
     WAIT_VEHICLE -> CONFIGURE -> WAIT_POSITION -> PRIME_SETPOINTS -> SET_MODE -> ARM
                  -> TAKEOFF (ArduPilot only) -> CLIMB -> DONE
+    SET_MODE -> CLIMB when the vehicle was found armed and flying (a resume)
     any state -> FAILED (with `failure_reason`)
+
+Transients are ridden through, for up to `abort_after_s` each (the mission's
+`[companion] abort_after_s`): a lost link pauses bring-up where it is (its state's limits
+stop counting, the owner's stream goes on) until any frame from the vehicle brings the link
+back; a mode, arming or takeoff command that got no COMMAND_ACK is sent again (a takeoff
+only if the vehicle is not already climbing: its ACK may be what was lost), and a refused
+mode request is primed and sent again. Only a transient that lasts longer fails bring-up.
+
+A resume: a companion restarted in flight (a supervisor restarting a crashed process) finds
+its vehicle armed and airborne, in OFFBOARD/GUIDED still or in the mode the autopilot's
+setpoint-loss failsafe chose (PX4: COM_OBL_RC_ACT, Position by default, so the vehicle
+sinks without RC; Hold, Return or Land). It then streams the point where the vehicle is,
+asks for OFFBOARD/GUIDED again, and neither arms nor takes off (ArduCopter refuses
+NAV_TAKEOFF in the air: "already flying"): the climb is to `altitude_m` over where the
+vehicle is (a vehicle that sank in a pilot mode climbs back), from the current position.
+`resumed` says so. A vehicle that is armed but on the ground is brought up as usual.
 
 Per personality: PX4 is sent setpoints, put in OFFBOARD, armed and climbs by setpoint;
 ArduPilot is put in GUIDED, armed, sent NAV_TAKEOFF with the altitude in param7, and the climb
@@ -53,14 +70,17 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum
 
+from companion.mission import ABORT_AFTER_S
 from companion.wire.codec import dialect
 from companion.wire.link import (
     Autopilot,
     CommandAcked,
     CommandFailed,
     Event,
+    LandedState,
     Link,
     LinkLost,
+    LinkRestored,
     ModeChanged,
     VehicleDetected,
     arm_command,
@@ -105,6 +125,10 @@ class SetpointTarget:
     down_m: float
 
 
+#: A vehicle armed at least this high above its local origin, or that says it is in the air
+#: (EXTENDED_SYS_STATE), is flying: bring-up resumes it instead of arming and taking off.
+AIRBORNE_MIN_M = 1.0
+
 #: How long a cold autopilot may take to be ready (a local position, the origin if needed, and
 #: an accepted arming) from its first HEARTBEAT: ArduCopter SITL takes about 39 s, a real GPS
 #: cold start can take minutes.
@@ -137,6 +161,10 @@ class BringupConfig:
     arm_confirm_s: float = 5.0
     climb_timeout_s: float = 60.0
     altitude_tolerance_m: float = 0.5
+    #: The longest transient ridden through (see the module docstring).
+    abort_after_s: float = ABORT_AFTER_S
+    #: The pause before a command that got no COMMAND_ACK is sent again.
+    resend_s: float = 1.0
     #: message id -> rate in Hz, set with SET_MESSAGE_INTERVAL (refusals are warnings; 0:
     #: off). ATTITUDE is unused here and PX4's onboard link sends it at 100 Hz unasked: off.
     stream_rates_hz: dict[int, float] = field(
@@ -211,6 +239,13 @@ class Bringup:
         self._arm_sent_s: float | None = None
         self._arm_retry_s: float | None = None  # when a refused arming is tried again
         self._arm_refusals = 0
+        self._down_since_s: float | None = None  # the link lost: paused since
+        self._trouble_since_s: float | None = None  # the first of lost/refused commands
+        self._resend_s: float | None = None  # when a lost command is sent again
+        self._resend_what: str | None = None  # "arm" | "takeoff"
+        #: The vehicle was found armed and flying: taken over, neither armed nor taken off.
+        self.resumed = False
+        self.link_losses = 0
 
     @property
     def finished(self) -> bool:
@@ -233,7 +268,17 @@ class Bringup:
             return
         st = self.state
         if isinstance(event, LinkLost) and st is not BringupState.WAIT_VEHICLE:
-            self._fail(now_s, f"vehicle heartbeat lost for {event.silent_s:.1f} s")
+            # Paused, not failed: the vehicle flies on what it has (the owner's stream, its
+            # takeoff) and bring-up picks up where it was when the link is back.
+            self._down_since_s = now_s - event.silent_s
+            self.link_losses += 1
+            self.warnings.append(f"vehicle link lost (silent {event.silent_s:.1f} s, during "
+                                 f"{st.value}): waiting up to {self.config.abort_after_s:g} s")
+        elif isinstance(event, LinkRestored) and self._down_since_s is not None:
+            # Every limit of the current state resumes where it stood at the loss.
+            self._shift(now_s - self._down_since_s)
+            self._down_since_s = None
+            self.warnings.append(f"vehicle link back after {event.down_s:.1f} s")
         elif isinstance(event, VehicleDetected) and st is BringupState.WAIT_VEHICLE:
             if event.autopilot is Autopilot.UNKNOWN:
                 self._fail(now_s, f"system {event.system_id} is neither PX4 nor ArduPilot")
@@ -248,6 +293,8 @@ class Bringup:
         elif isinstance(event, CommandAcked):
             self._pending.discard(event.token)
             self._acked.add(event.token)
+            if event.token in (self._mode_token, self._arm_token, self._takeoff_token):
+                self._trouble_since_s = None
         elif isinstance(event, CommandFailed):
             self._on_command_failed(event, now_s)
         elif (
@@ -258,9 +305,28 @@ class Bringup:
             self._fail(now_s, f"mode changed to {event.mode.name} by someone else")
 
     def _on_command_failed(self, event: CommandFailed, now_s: float) -> None:
+        lost = event.result is None  # no COMMAND_ACK at all: the link, not the vehicle
         if event.token in self._pending:
             self._pending.discard(event.token)
             self.warnings.append(event.reason)  # a stream rate or request: not fatal
+        elif event.token == self._mode_token and (lost or self.resumed) and self._transient(
+                now_s, event.reason):
+            # Lost, or refused while taking a flying vehicle back (PX4 refuses OFFBOARD
+            # until a setpoint is fresh): prime again and ask again.
+            self.warnings.append(f"{event.reason} (priming again)")
+            self._mode_token = None
+            self._prime_start_s = None
+            self._enter(BringupState.PRIME_SETPOINTS, now_s)
+        elif event.token in (self._arm_token, self._takeoff_token) and lost and (
+                self._transient(now_s, event.reason)):
+            self._resend_what = "arm" if event.token == self._arm_token else "takeoff"
+            self._resend_s = now_s + self.config.resend_s
+            self.warnings.append(f"{event.reason} (sending again in {self.config.resend_s:g} s)")
+        elif event.token == self._takeoff_token and self._airborne():
+            # ArduCopter refuses a second NAV_TAKEOFF once the first one lifted it ("already
+            # flying"): the first one's ACK was lost, and the climb is under way.
+            self.warnings.append(f"{event.reason} (the takeoff is under way)")
+            self._enter(BringupState.CLIMB, now_s)
         elif (event.token == self._mode_token
               and self._mode_refusals + 1 < self.config.mode_attempts):
             self._mode_refusals += 1
@@ -280,6 +346,8 @@ class Bringup:
                                   f"ready yet, arming again in {self.config.arm_retry_s:g} s")
         elif event.token in (self._mode_token, self._arm_token, self._takeoff_token):
             why = event.reason
+            if self._trouble_since_s is not None:
+                why += f" (retried for {now_s - self._trouble_since_s:.1f} s)"
             if event.token == self._arm_token and self._arm_refusals:
                 why += f" (refused {self._arm_refusals + 1} times in "
                 why += f"{now_s - (self._ready_since_s or now_s):.0f} s)"
@@ -294,6 +362,8 @@ class Bringup:
         if self._entered_s is None:
             return -math.inf  # never polled: at once
         cfg = self.config
+        if self._down_since_s is not None:
+            return self._down_since_s + cfg.abort_after_s  # paused: only the limit
         limit_s = {
             BringupState.WAIT_VEHICLE: cfg.vehicle_wait_s,
             BringupState.CONFIGURE: cfg.configure_wait_s,
@@ -315,8 +385,12 @@ class Bringup:
                 times.append(self._arm_retry_s)
             elif self._arm_sent_s is not None and self._arm_token in self._acked:
                 times.append(self._arm_sent_s + cfg.arm_confirm_s)
-        if st in (BringupState.WAIT_POSITION, BringupState.ARM) and (
-                self._next_progress_s is not None):
+        if self._resend_s is not None and st in (BringupState.ARM, BringupState.TAKEOFF):
+            times.append(self._resend_s)
+        # Progress is reported while waiting for a position, and in ARM only once an arming
+        # was refused (as `poll` does: a deadline it would not act on would be one to spin on).
+        if self._next_progress_s is not None and (st is BringupState.WAIT_POSITION or (
+                st is BringupState.ARM and self._arm_refusals)):
             times.append(self._next_progress_s)
         return min(times) if times else None
 
@@ -327,10 +401,25 @@ class Bringup:
 
     # ------------------------------------------------------------------------ poll
     def poll(self, now_s: float) -> None:
+        # A state entered on a time limit can be done at once (CONFIGURE times out into
+        # WAIT_POSITION with the position already there): poll on until the state holds, so
+        # that no deadline is left in the past for the owner to spin on.
+        for _ in range(len(BringupState)):
+            state = self.state
+            self._poll_state(now_s)
+            if self.state is state or self.finished:
+                return
+
+    def _poll_state(self, now_s: float) -> None:
         if self.finished:
             return
         if self._entered_s is None:
             self._entered_s = now_s
+        if self._down_since_s is not None:
+            if now_s >= self._down_since_s + self.config.abort_after_s:
+                self._fail(now_s, f"vehicle link lost for {now_s - self._down_since_s:.1f} s "
+                                  f"(abort_after_s {self.config.abort_after_s:g} s)")
+            return  # paused until the link is back
         # Limits are compared as `now >= since + limit`, the very sum next_deadline_s
         # names: `now - since >= limit` can differ by one rounding and leave it in the past.
         entered_s = self._entered_s
@@ -354,6 +443,7 @@ class Bringup:
             have_origin = v.local_origin is not None
             if v.local_position is not None and (have_origin or not cfg.origin_required):
                 lp = v.local_position
+                self.resumed = v.armed and self._airborne()
                 self.setpoint_target = SetpointTarget(lp.north_m, lp.east_m, lp.down_m)
                 self._prime_start_s = None
                 self._last_setpoint_s = None
@@ -380,8 +470,11 @@ class Bringup:
             if self._mode_token in self._acked and v.mode is not None and (
                 v.mode.is_external_control
             ):
-                self._enter(BringupState.ARM, now_s)
-                self._send_arm(now_s)
+                if self.resumed:
+                    self._resume_climb(now_s)
+                else:
+                    self._enter(BringupState.ARM, now_s)
+                    self._send_arm(now_s)
             elif self._mode_token in self._acked and now_s >= entered_s + cfg.mode_confirm_s:
                 got = v.mode.name if v.mode else "unknown"
                 self._fail(now_s, f"mode change acknowledged but the vehicle reports {got}")
@@ -393,11 +486,20 @@ class Bringup:
                 self._fail(now_s, "arming acknowledged but the vehicle reports disarmed")
             elif self._arm_retry_s is not None and now_s >= self._arm_retry_s:
                 self._send_arm(now_s)
+            elif self._resend_s is not None and now_s >= self._resend_s:
+                self._send_arm(now_s)
             elif self._arm_refusals:
                 self._progress_due(now_s, "waiting for the vehicle to accept arming")
         elif st is BringupState.TAKEOFF:
             if self._takeoff_token in self._acked:
                 self._enter(BringupState.CLIMB, now_s)
+            elif self._resend_s is not None and now_s >= self._resend_s:
+                self._resend_s = None
+                if self._airborne():
+                    self._enter(BringupState.CLIMB, now_s)  # the lost ACK's takeoff runs
+                else:
+                    self._takeoff_token = self.link.send_command(
+                        takeoff_command(self.config.altitude_m), now_s)
         elif st is BringupState.CLIMB:
             p = v.local_position
             if p is not None and -p.down_m >= cfg.altitude_m - cfg.altitude_tolerance_m:
@@ -429,7 +531,42 @@ class Bringup:
             self.setpoint_target = self._hover  # PX4 climbs by setpoint
             self._enter(BringupState.CLIMB, now_s)
 
+    def _resume_climb(self, now_s: float) -> None:
+        """Taken back in flight: no arming, no takeoff; to `altitude_m` over where the
+        vehicle is now (the planner starts from here)."""
+        lp = self.link.vehicle.local_position
+        here = self.setpoint_target
+        assert here is not None
+        n, e = (lp.north_m, lp.east_m) if lp is not None else (here.north_m, here.east_m)
+        self._hover = SetpointTarget(n, e, -self.config.altitude_m)
+        self.setpoint_target = self._hover
+        self._enter(BringupState.CLIMB, now_s)
+
+    def _airborne(self) -> bool:
+        v = self.link.vehicle
+        if v.landed_state in (LandedState.TAKEOFF, LandedState.IN_AIR, LandedState.LANDING):
+            return True
+        lp = v.local_position
+        return lp is not None and -lp.down_m >= AIRBORNE_MIN_M
+
+    def _transient(self, now_s: float, why: str) -> bool:
+        """A command lost or refused: True while the trouble (since the first such) is
+        younger than `abort_after_s` (then the caller tries again), else False."""
+        if self._trouble_since_s is None:
+            self._trouble_since_s = now_s
+        return now_s < self._trouble_since_s + self.config.abort_after_s
+
+    def _shift(self, down_s: float) -> None:
+        """The link was down for `down_s`: every running limit moves on by as much."""
+        for name in ("_entered_s", "_ready_since_s", "_arm_sent_s", "_arm_retry_s",
+                     "_origin_requested_s", "_next_progress_s", "_resend_s",
+                     "_trouble_since_s"):
+            t = getattr(self, name)
+            if t is not None:
+                setattr(self, name, t + down_s)
+
     def _send_arm(self, now_s: float) -> None:
+        self._resend_s = None
         self._arm_retry_s = None
         self._arm_sent_s = now_s
         self._arm_token = self.link.send_command(arm_command(True), now_s)

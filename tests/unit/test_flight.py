@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from companion.flight import (
+    EXIT_ABORTED,
     EXIT_BRINGUP,
     EXIT_ERROR,
     EXIT_OK,
@@ -429,14 +430,89 @@ def test_the_link_back_in_another_mode_is_a_release() -> None:
 
 
 # ------------------------------------------------------------------------- the end's failures
-def test_a_refused_end_exits_1() -> None:
+def test_a_refused_end_is_asked_again_and_exits_1_after_abort_after_s() -> None:
+    rig = Rig(mission(extra="abort_after_s = 5.0"))
+    rig.fly()
+    rig.flight.on_signal("SIGTERM", rig.now)
+    rig.run(0.6)
+    assert len(rig.of(CommandEnd)) == 1
+    rig.answer_end(accepted=False)
+    assert rig.exit_code() is None
+    assert rig.flight.phase is Phase.ENDING
+    assert rig.flight.setpoint(rig.now, None) is not None  # still holding
+    rig.run(1.05)
+    assert len(rig.of(CommandEnd)) == 2  # asked again
+    for _ in range(10):
+        if rig.exit_code() is not None:
+            break
+        rig.answer_end(accepted=False)
+        rig.run(1.05)
+    assert rig.exit_code() == EXIT_ERROR
+    assert rig.records("end")[-1].fields["error"] == "DENIED"
+    assert 4 <= len(rig.of(CommandEnd)) <= 6
+    assert [r.fields["kind"] for r in rig.records("event")].count("end_retry") >= 3
+
+
+def test_an_end_whose_ack_was_lost_but_took_effect_is_accepted() -> None:
     rig = Rig(mission())
     rig.fly()
     rig.flight.on_signal("SIGTERM", rig.now)
     rig.run(0.6)
-    rig.answer_end(accepted=False)
-    assert rig.exit_code() == EXIT_ERROR
-    assert rig.records("end")[-1].fields["error"] == "DENIED"
+    rig.flight.end_refused("land: no COMMAND_ACK after 3 attempts", rig.now)
+    rig.mode = LOITER  # the vehicle did switch: only the answer was lost
+    rig.heartbeat()
+    rig.run(1.1)
+    assert rig.flight.phase is Phase.AWAITING_DISARM
+    assert len(rig.of(CommandEnd)) == 1
+    rig.armed = False
+    rig.heartbeat()
+    assert rig.exit_code() == EXIT_SIGNAL
+
+
+def test_a_perception_stall_shorter_than_abort_after_s_is_held_through() -> None:
+    rig = Rig(mission(extra="abort_after_s = 4.0"))
+    rig.fly()
+    rig.run(1.0)
+    rig.run(3.0, perceive_hz=None)  # stale from 0.5 s: held 2.5 s
+    assert rig.flight.phase is Phase.HOLDING
+    rig.run(1.0)
+    assert rig.flight.phase is Phase.FLYING
+    assert rig.exit_code() is None
+    assert not rig.of(CommandEnd)
+
+
+def test_a_perception_stall_longer_than_abort_after_s_aborts_with_the_end_action() -> None:
+    rig = Rig(mission(extra="abort_after_s = 4.0"))
+    rig.fly()
+    rig.run(1.0)
+    rig.run(4.4, perceive_hz=None)
+    assert rig.flight.phase is Phase.HOLDING
+    rig.run(0.3, perceive_hz=None)  # 4 s after the hold began (0.5 s after the last datagram)
+    assert rig.flight.phase in (Phase.END_HOLD, Phase.ENDING)
+    [abort] = [r for r in rig.records("event") if r.fields["kind"] == "abort"]
+    assert "abort_after_s" in abort.fields["detail"] and "stale" in abort.fields["detail"]
+    rig.run(0.6, perceive_hz=None)
+    assert [c.action for c in rig.of(CommandEnd)] == ["land"]
+    rig.answer_end()
+    rig.armed = False
+    rig.heartbeat()
+    assert rig.exit_code() == EXIT_ABORTED
+    assert rig.records("end")[-1].fields["disarmed"] is True
+
+
+def test_a_link_loss_while_monitoring_aborts_after_abort_after_s() -> None:
+    text = MISSION.format(south=1.0, north=10.0, extra="abort_after_s = 3.0")
+    rig = Rig(loads(text.replace("monitor_s = 2.0", "monitor_s = 60.0")))
+    rig.fly()
+    while rig.flight.phase is not Phase.MONITORING:
+        assert rig.now < 5.0
+        rig.run(0.05)
+    rig.run(1.0 - rig.now % 1.0)  # just after a heartbeat and position: 1.5 s to the loss
+    rig.run(4.4, beat=False)  # lost 1.5 s after the last frame, then 3 s more
+    assert rig.flight.phase is Phase.MONITORING
+    rig.run(0.3, beat=False)
+    assert rig.flight.phase in (Phase.END_HOLD, Phase.ENDING)
+    assert rig.flight.exit_code == EXIT_ABORTED
 
 
 def test_no_disarm_within_the_limit_exits_1() -> None:

@@ -436,3 +436,24 @@ def test_safe_keys_and_their_derived_defaults() -> None:
     assert load(str(MISSIONS / "fig2.toml")).obstacles.max_speed_m_s == 0.0  # static
     assert m.safe.track_capacity == max(8, len(m.obstacles.points) + 2)
     assert m.safe.margin_sigmas == 3.0
+
+
+@pytest.mark.parametrize(("value", "reason"), [
+    ("0", "must be > 0"), ("-5.0", "must be > 0"), ('"ten"', "expected a number"),
+    ("nan", "finite"),
+])
+def test_a_bad_abort_after_s_names_its_key_and_line(tmp_path: Path, value: str,
+                                                    reason: str) -> None:
+    text = GOOD + f"\n[companion]\nmonitor_s = 5.0\nabort_after_s = {value}\n"
+    path = write(tmp_path, text)
+    with pytest.raises(MissionError) as info:
+        load(path)
+    err = info.value
+    assert (err.key, err.line) == ("companion.abort_after_s", line_of(text, "abort_after_s"))
+    assert reason in err.reason
+
+
+def test_abort_after_s_defaults_to_30_s_and_is_read(tmp_path: Path) -> None:
+    assert load(write(tmp_path, GOOD)).companion.abort_after_s == 30.0
+    text = GOOD + "\n[companion]\nabort_after_s = 12.5\n"
+    assert load(write(tmp_path, text, "n.toml")).companion.abort_after_s == 12.5

@@ -7,10 +7,18 @@ side: `tests.wire.mock_pair.MockAutopilot` (the mock's sans-I/O endpoint over a 
 ArduPilot `Vehicle`). One simulated clock; no sockets, no event loop, no wall time: a stall of
 the test machine cannot look like a protocol failure, and a minute of flight takes well under
 a second.
+
+The pipe between them can be a bad radio link, as tools.fleet's ``--loss`` and
+``--delay-ms``: ``loss`` drops each frame, either way, with that probability (seeded: a run
+is repeatable), and ``delay_s`` delivers each one that much later. ``restart()`` is a
+companion SIGKILLed and started again: a new core (link, bring-up, flight) on the same
+vehicle, which flew on meanwhile.
 """
 
 from __future__ import annotations
 
+import random
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -51,12 +59,39 @@ class _Hooks:
 
 class FlightSim:
     def __init__(self, mission: Mission, autopilot: L.Autopilot, *, drone: int = 0,
-                 perceive_hz: float | None = 10.0, **vehicle_kw: Any) -> None:
-        self.mission = m = mission
-        d = m.drones[drone]
-        co = m.companion
+                 perceive_hz: float | None = 10.0, loss: float = 0.0, delay_s: float = 0.0,
+                 seed: int = 0, **vehicle_kw: Any) -> None:
+        self.mission = mission
+        d = mission.drones[drone]
+        self.drone = drone
         self.ap = MockAutopilot.of(autopilot, system_id=d.system_id, start_north_m=d.start[0],
                                    start_east_m=d.start[1], **vehicle_kw)
+        self.delay_s = delay_s
+        self._to_vehicle: deque[tuple[float, bytes]] = deque()
+        self._to_companion: deque[tuple[float, bytes]] = deque()
+        if loss > 0.0:
+            up, down = random.Random(seed), random.Random(seed + 1_000_003)
+            self.ap.lose_to_vehicle = lambda _msg: up.random() < loss
+            self.ap.lose_to_companion = lambda _msg: down.random() < loss
+        self.now_s = 0.0
+        self.perceive_hz = perceive_hz
+        self.perceive = True  # False: perception stops (a stalled camera pipeline)
+        self.alive = True  # False: the core is no longer pumped (a hung companion)
+        self.dead = False  # True: the companion was killed (`kill`, `restart`)
+        self.records: list[Record] = []
+        self.decisions: list[Any] = []
+        self.setpoints: list[tuple[float, PositionNed]] = []
+        self.top_altitude_m = 0.0
+        self._seq = 0
+        self.runs = 0
+        self._start_companion()
+
+    def _start_companion(self) -> None:
+        """A companion process's core, started afresh (its first run, or a restart)."""
+        m = self.mission
+        d = m.drones[self.drone]
+        co = m.companion
+        self.runs += 1
         self.codec = Codec(d.system_id, co.component_id)
         self.link = L.Link(L.LinkConfig(
             own_system_id=d.system_id, own_component_id=co.component_id,
@@ -65,29 +100,36 @@ class FlightSim:
         wire = Wire(link=self.link, now_s=lambda: self.now_s, send=self.send,
                     send_frame=self.send_frame, wake=lambda: None,
                     commanding=lambda: self.flight.commanding)
-        self.backend = MavlinkDirect(wire, m.altitude_m, m.origin is not None)
+        self.backend = MavlinkDirect(wire, m.altitude_m, m.origin is not None,
+                                     abort_after_s=co.abort_after_s)
         self.core = Onboard(self.link, self.flight, _Hooks(self))
-        self.now_s = 0.0
-        self.perceive_hz = perceive_hz
-        self.perceive = True  # False: perception stops (a stalled camera pipeline)
-        self.alive = True  # False: the core is no longer pumped (a hung companion)
         self.exit_code: int | None = None
-        self.records: list[Record] = []
-        self.decisions: list[Any] = []
-        self.setpoints: list[tuple[float, PositionNed]] = []
-        self.top_altitude_m = 0.0
-        self._seq = 0
-        self._next_setpoint_s = 0.0
-        self._next_percept_s = 0.0
+        self._next_setpoint_s = self.now_s
+        self._next_percept_s = self.now_s
         self._bringup_reported = False
         self._end_token: int | None = None
+
+    def kill(self) -> None:
+        """SIGKILL: the companion stops at once; nothing more from it (frames already on
+        the way still arrive)."""
+        self.dead = True
+
+    def restart(self) -> None:
+        """The killed companion started again (a supervisor): a fresh core; in `records` a
+        "restart" marker separates the runs (`run_records` splits them)."""
+        self.records.append(Record("restart", self.now_s, {"run": self.runs + 1}))
+        self._start_companion()
+        self.dead = False
 
     # ---------------------------------------------------------------- the wire
     def send(self, msg: Any) -> None:
         self.send_frame(self.codec.encode(msg))
 
     def send_frame(self, frame: bytes) -> None:
-        self.ap.receive_bytes(frame, self.now_s)
+        if self.delay_s > 0.0:
+            self._to_vehicle.append((self.now_s + self.delay_s, frame))
+        else:
+            self.ap.receive_bytes(frame, self.now_s)
 
     def answered(self, event: L.CommandAcked | L.CommandFailed, now_s: float) -> None:
         if event.token != self._end_token:
@@ -101,9 +143,19 @@ class FlightSim:
     # ---------------------------------------------------------------- time
     def step(self, dt_s: float = 0.02) -> None:
         self.now_s = now = round(self.now_s + dt_s, 9)
-        due = False
-        for msg in self.codec.feed(self.ap.step(now)):
-            due = self.core.receive(msg, now) or due
+        while self._to_vehicle and self._to_vehicle[0][0] <= now + 1e-9:
+            self.ap.receive_bytes(self._to_vehicle.popleft()[1], now)
+        data = self.ap.step(now)
+        if self.delay_s > 0.0:
+            self._to_companion.append((now + self.delay_s, data))
+            data = b""
+            while self._to_companion and self._to_companion[0][0] <= now + 1e-9:
+                data += self._to_companion.popleft()[1]
+        if self.dead:
+            self.top_altitude_m = max(self.top_altitude_m, -self.ap.down_m)
+            return  # a killed companion reads nothing
+        for msg in self.codec.feed(data):
+            self.core.receive(msg, now)
         self.top_altitude_m = max(self.top_altitude_m, -self.ap.down_m)
         if not self.alive:
             return
@@ -183,6 +235,16 @@ class FlightSim:
             f"{self.backend.next_deadline_s()}, flight {self.flight.next_deadline_s()})")
 
     # ---------------------------------------------------------------- what happened
+    def run_records(self) -> list[list[Record]]:
+        """The records of each companion run, in order."""
+        runs: list[list[Record]] = [[]]
+        for r in self.records:
+            if r.kind == "restart":
+                runs.append([])
+            else:
+                runs[-1].append(r)
+        return runs
+
     def ends(self) -> list[dict[str, Any]]:
         return [r.fields for r in self.records if r.kind == "end"]
 
