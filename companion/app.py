@@ -317,7 +317,7 @@ class Companion:
         except BringupError as exc:
             self.flight.bringup_failed(str(exc), self.clock())
         else:
-            self.flight.bringup_done(hover, self.clock())
+            self.flight.bringup_done(hover, self.clock(), self.backend.resumed)
         self._pump(self.clock())
         self._rearm()
 
@@ -383,6 +383,8 @@ class Companion:
                 stack.enter_context(process_log(self.log, cfg.log_dir / PROCESS_LOG_NAME))
                 if self.mlog.earlier_run is not None:
                     self.log.info("an earlier run's log was moved to %s", self.mlog.earlier_run)
+                    # The start record names it: a restarted companion continues its log.
+                    self.flight.earlier_run = self.mlog.earlier_run.name
             if cfg.install_signal_handlers:
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     loop.add_signal_handler(sig, self._guarded(self.on_signal), sig.name)

@@ -348,9 +348,10 @@ class Flight:
                 self.pilot.set_link_up(True, now_s)
                 self._record(now_s, "event", kind="link_restored", down_s=event.down_s)
             elif self.phase in _RELEASABLE:
-                # Back, but in somebody else's mode: released, or (retake_control) the link
-                # counts as up again and the mode is asked back.
-                if self.mission.companion.retake_control:
+                # Back, but in somebody else's mode: released, or (retake_control, or the
+                # autopilot's own failsafe) the link counts as up again and the mode is
+                # asked back.
+                if self.mission.companion.retake_control or self.link.vehicle.in_failsafe:
                     self.pilot.set_link_up(True, now_s)
                 self._release(now_s, f"link back in mode {mode.name if mode else '?'}")
         elif isinstance(event, ModeChanged) and event.mode.is_external_control:
@@ -571,7 +572,12 @@ class Flight:
         self._to(Trigger.DISARMED, now_s)
 
     def _release(self, now_s: float, why: str) -> None:
-        if self.mission.companion.retake_control:
+        # A mode the autopilot's failsafe chose (HEARTBEAT CRITICAL: our stream lapsed over
+        # a link drop) is taken back as with retake_control; a pilot's mode is respected.
+        failsafe = self.link.vehicle.in_failsafe
+        if failsafe:
+            why += " (the autopilot's failsafe)"
+        if self.mission.companion.retake_control or failsafe:
             if self._retaking:
                 return  # one request per departure (a heartbeat can say it twice)
             self._retaking = True
@@ -635,7 +641,8 @@ def describe(event: Event) -> str:
 
 
 __all__ = [
-    "EXIT_ABORTED", "EXIT_BRINGUP", "EXIT_ERROR", "EXIT_OK", "EXIT_RELEASED", "EXIT_SIGNAL", "TRANSITIONS",
+    "EXIT_ABORTED", "EXIT_BRINGUP", "EXIT_ERROR", "EXIT_OK", "EXIT_RELEASED", "EXIT_SIGNAL",
+    "TRANSITIONS",
     "CancelBringup", "CommandEnd", "Decided", "Effect", "Exit", "Flight", "FlightConfig",
     "Phase", "Record", "TransitionError", "Trigger", "mission_area",
 ]

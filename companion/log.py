@@ -7,7 +7,10 @@
     decisions.jsonl    every decision with its inputs' time, phase, Q, p0, action, target
 
 A folder that already holds a run's files gets the new run's; the earlier run's move into
-``earlier-N/`` first (`set_aside_earlier_run`), so that runs never mix and none is lost.
+``earlier-N/`` first (`set_aside_earlier_run`), so that runs never mix and none is lost. The
+new run's start record names that folder (``earlier_run``, relative to the log folder), so a
+companion restarted in flight continues the mission log: `run_chain` lists the runs, the
+first first.
 
 `MissionLog` is a context manager; every record is flushed to the OS as it is written (a
 crash or SIGKILL loses nothing already written) and `close()` runs on every exit path of the
@@ -76,6 +79,24 @@ def set_aside_earlier_run(directory: Path) -> Path | None:
     for path in present:
         path.rename(dest / path.name)
     return dest
+
+
+def run_chain(directory: str | Path) -> list[Path]:
+    """The runs a log folder continues, oldest first, ending with the folder's own: each
+    start record's ``earlier_run`` names the one before (a missing or unnamed link ends the
+    chain; a loop is cut)."""
+    root = Path(directory)
+    chain: list[Path] = []
+    current: Path | None = root
+    while current is not None and current not in chain:
+        chain.append(current)
+        starts = [r for r in read_jsonl(current / DECISIONS_NAME, skip_bad=True,
+                                        missing_ok=True) if r.get("record") == "start"]
+        earlier = starts[0].get("earlier_run") if starts else None
+        current = root / earlier if isinstance(earlier, str) and earlier else None
+        if current is not None and not current.is_dir():
+            current = None
+    return chain[::-1]
 
 
 class MissionLog:

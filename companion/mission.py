@@ -29,6 +29,7 @@ from companion.core.safe import SafeParams
 from companion.core.safety import SafetyParams
 from companion.core.tracking import TrackerParams
 from companion.frames import GeoPoint, LocalFrame
+from companion.wire.bringup import ABORT_AFTER_S
 
 T = TypeVar("T")
 Point = tuple[float, float]
@@ -142,10 +143,6 @@ class Geofence:
             min(max(north_m, self.min_ne[0]), self.max_ne[0]),
             min(max(east_m, self.min_ne[1]), self.max_ne[1]),
         )
-
-
-#: The default `[companion] abort_after_s` (bring-up's too: companion.wire.bringup).
-ABORT_AFTER_S = 30.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -18,8 +18,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from companion.frames import PositionNed
-from companion.mission import ABORT_AFTER_S
-from companion.wire.bringup import READY_WAIT_S, VEHICLE_WAIT_S
+from companion.wire.bringup import ABORT_AFTER_S, READY_WAIT_S, VEHICLE_WAIT_S
 from companion.wire.link import Event, Link
 
 if TYPE_CHECKING:

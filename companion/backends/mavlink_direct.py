@@ -10,8 +10,8 @@ from typing import TYPE_CHECKING
 
 from companion.backends import Backend, BringupError, CommandError, Wire
 from companion.frames import PositionNed
-from companion.mission import ABORT_AFTER_S
 from companion.wire.bringup import (
+    ABORT_AFTER_S,
     READY_WAIT_S,
     VEHICLE_WAIT_S,
     Bringup,

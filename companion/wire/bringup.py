@@ -70,7 +70,6 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum
 
-from companion.mission import ABORT_AFTER_S
 from companion.wire.codec import dialect
 from companion.wire.link import (
     Autopilot,
@@ -125,6 +124,9 @@ class SetpointTarget:
     down_m: float
 
 
+#: The longest transient ridden through by default: the mission's `[companion]
+#: abort_after_s` default (companion.mission), bring-up's and the back ends'.
+ABORT_AFTER_S = 30.0
 #: A vehicle armed at least this high above its local origin, or that says it is in the air
 #: (EXTENDED_SYS_STATE), is flying: bring-up resumes it instead of arming and taking off.
 AIRBORNE_MIN_M = 1.0
@@ -240,6 +242,7 @@ class Bringup:
         self._arm_retry_s: float | None = None  # when a refused arming is tried again
         self._arm_refusals = 0
         self._down_since_s: float | None = None  # the link lost: paused since
+        self._silent_s = 0.0  # how long the vehicle had been silent when the loss was declared
         self._trouble_since_s: float | None = None  # the first of lost/refused commands
         self._resend_s: float | None = None  # when a lost command is sent again
         self._resend_what: str | None = None  # "arm" | "takeoff"
@@ -270,7 +273,8 @@ class Bringup:
         if isinstance(event, LinkLost) and st is not BringupState.WAIT_VEHICLE:
             # Paused, not failed: the vehicle flies on what it has (the owner's stream, its
             # takeoff) and bring-up picks up where it was when the link is back.
-            self._down_since_s = now_s - event.silent_s
+            self._down_since_s = now_s  # abort_after_s counts from the loss, as in flight
+            self._silent_s = event.silent_s
             self.link_losses += 1
             self.warnings.append(f"vehicle link lost (silent {event.silent_s:.1f} s, during "
                                  f"{st.value}): waiting up to {self.config.abort_after_s:g} s")
@@ -302,7 +306,22 @@ class Bringup:
             and st in (BringupState.ARM, BringupState.TAKEOFF, BringupState.CLIMB)
             and not event.mode.is_external_control
         ):
-            self._fail(now_s, f"mode changed to {event.mode.name} by someone else")
+            why = f"mode changed to {event.mode.name}"
+            if self.link.vehicle.in_failsafe and self._transient(now_s, why):
+                # The autopilot's failsafe (our stream lapsed over a link drop), not a
+                # pilot: prime again and ask for the mode back; armed and flying, the climb
+                # then goes on from where the vehicle is (as a resume).
+                self.warnings.append(f"{why} by a failsafe: taking the vehicle back")
+                if self.setpoint_target is None:
+                    lp = self.link.vehicle.local_position
+                    if lp is not None:
+                        self.setpoint_target = SetpointTarget(lp.north_m, lp.east_m,
+                                                              lp.down_m)
+                self._mode_token = None
+                self._prime_start_s = None
+                self._enter(BringupState.PRIME_SETPOINTS, now_s)
+            else:
+                self._fail(now_s, f"{why} by someone else")
 
     def _on_command_failed(self, event: CommandFailed, now_s: float) -> None:
         lost = event.result is None  # no COMMAND_ACK at all: the link, not the vehicle
@@ -417,7 +436,8 @@ class Bringup:
             self._entered_s = now_s
         if self._down_since_s is not None:
             if now_s >= self._down_since_s + self.config.abort_after_s:
-                self._fail(now_s, f"vehicle link lost for {now_s - self._down_since_s:.1f} s "
+                silent_s = now_s - self._down_since_s + self._silent_s
+                self._fail(now_s, f"vehicle link lost for {silent_s:.1f} s "
                                   f"(abort_after_s {self.config.abort_after_s:g} s)")
             return  # paused until the link is back
         # Limits are compared as `now >= since + limit`, the very sum next_deadline_s
@@ -470,7 +490,7 @@ class Bringup:
             if self._mode_token in self._acked and v.mode is not None and (
                 v.mode.is_external_control
             ):
-                if self.resumed:
+                if self.resumed or (v.armed and self._airborne()):
                     self._resume_climb(now_s)
                 else:
                     self._enter(BringupState.ARM, now_s)
@@ -484,9 +504,8 @@ class Bringup:
             elif self._arm_token in self._acked and self._arm_sent_s is not None and (
                     now_s >= self._arm_sent_s + cfg.arm_confirm_s):
                 self._fail(now_s, "arming acknowledged but the vehicle reports disarmed")
-            elif self._arm_retry_s is not None and now_s >= self._arm_retry_s:
-                self._send_arm(now_s)
-            elif self._resend_s is not None and now_s >= self._resend_s:
+            elif any(t is not None and now_s >= t for t in (self._arm_retry_s, self._resend_s)):
+                # Refused by a vehicle not ready yet, or lost: arm again.
                 self._send_arm(now_s)
             elif self._arm_refusals:
                 self._progress_due(now_s, "waiting for the vehicle to accept arming")

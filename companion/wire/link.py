@@ -39,6 +39,7 @@ MAV_AUTOPILOT_PX4: int = dialect.MAV_AUTOPILOT_PX4
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: int = dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 MAV_MODE_FLAG_SAFETY_ARMED: int = dialect.MAV_MODE_FLAG_SAFETY_ARMED
 MAV_STATE_ACTIVE: int = dialect.MAV_STATE_ACTIVE
+MAV_STATE_CRITICAL: int = dialect.MAV_STATE_CRITICAL
 MAV_COMP_ID_ONBOARD_COMPUTER: int = dialect.MAV_COMP_ID_ONBOARD_COMPUTER
 MAV_FRAME_LOCAL_NED: int = dialect.MAV_FRAME_LOCAL_NED
 
@@ -474,6 +475,13 @@ class VehicleState:
     @property
     def detected(self) -> bool:
         return self.system_id is not None
+
+    @property
+    def in_failsafe(self) -> bool:
+        """HEARTBEAT system_status CRITICAL: both autopilots report a failsafe so (ArduCopter
+        GCS_Mavlink send_heartbeat; PX4 while a failsafe action runs), so a mode change that
+        comes with it is the autopilot's own, not a pilot's."""
+        return self.system_status == MAV_STATE_CRITICAL
 
     @property
     def local_origin(self) -> GlobalOrigin | None:

@@ -490,7 +490,8 @@ def test_a_perception_stall_longer_than_abort_after_s_aborts_with_the_end_action
     rig.run(0.3, perceive_hz=None)  # 4 s after the hold began (0.5 s after the last datagram)
     assert rig.flight.phase in (Phase.END_HOLD, Phase.ENDING)
     [abort] = [r for r in rig.records("event") if r.fields["kind"] == "abort"]
-    assert "abort_after_s" in abort.fields["detail"] and "stale" in abort.fields["detail"]
+    assert "abort_after_s" in abort.fields["detail"]
+    assert "stale" in abort.fields["detail"]
     rig.run(0.6, perceive_hz=None)
     assert [c.action for c in rig.of(CommandEnd)] == ["land"]
     rig.answer_end()

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.log import MissionLog, read_jsonl
+from companion.log import MissionLog, read_jsonl, run_chain
 from companion.wire.codec import Codec, dialect
 
 
@@ -139,3 +139,18 @@ def test_a_datagram_is_logged_as_parsed_or_raw_with_its_rejection(tmp_path: Path
     assert bad["receive_time_s"] == 2.5
     assert bad["raw"] == "\ufffd{garbage"
     assert (bad["accepted"], bad["reason"], bad["detail"]) == (False, "json", "not JSON")
+
+
+def test_restarted_runs_chain_through_their_start_records(tmp_path: Path) -> None:
+    """Three runs in one folder (a companion killed twice and started again): each start
+    record names the run it continues; run_chain walks them oldest first."""
+    for run in range(3):
+        with MissionLog(tmp_path) as log:
+            earlier = None if log.earlier_run is None else log.earlier_run.name
+            log.decision({"record": "start", "time_s": 0.0, "run": run,
+                          **({} if earlier is None else {"earlier_run": earlier})})
+    chain = run_chain(tmp_path)
+    assert chain == [tmp_path / "earlier-1", tmp_path / "earlier-2", tmp_path]
+    runs = [read_jsonl(p / "decisions.jsonl")[0]["run"] for p in chain]
+    assert runs == [0, 1, 2]
+    assert run_chain(tmp_path / "earlier-1") == [tmp_path / "earlier-1"]

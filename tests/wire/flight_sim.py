@@ -207,7 +207,7 @@ class FlightSim:
             if result is not None:
                 self._bringup_reported = True
                 if isinstance(result, PositionNed):
-                    self.flight.bringup_done(result, now)
+                    self.flight.bringup_done(result, now, self.backend.resumed)
                 else:
                     self.flight.bringup_failed(result, now)
                 for msg in self.core.pump(now):

@@ -191,7 +191,8 @@ def test_liveness_counts_every_frame_not_only_heartbeats() -> None:
     ap.lose_to_companion = lambda msg: msg.get_type() != "HEARTBEAT"  # heartbeats alone
     pair.run(2.0)
     assert not pair.of_type(L.LinkLost)
-    assert pair.link.vehicle.mode is not None and pair.link.vehicle.mode.name == "POSCTL"
+    assert pair.link.vehicle.mode is not None
+    assert pair.link.vehicle.mode.name == "POSCTL"
 
 
 def test_frames_from_another_system_do_not_keep_the_link_up() -> None:
