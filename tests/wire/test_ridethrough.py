@@ -152,3 +152,31 @@ def test_a_restarted_companion_with_the_vehicle_on_the_ground_brings_it_up_as_us
     sim.run(300.0)
     assert sim.exit_code == EXIT_OK, sim.ends()
     assert sim.backend.bringup.resumed is False
+
+
+@pytest.mark.parametrize("autopilot", BOTH)
+def test_a_3_s_total_link_drop_mid_flight_is_ridden_through(autopilot: L.Autopilot) -> None:
+    """Both directions dead for 3 s: on PX4 the offboard-loss failsafe fires (COM_OF_LOSS_T
+    1 s; Position mode, CRITICAL): that mode is the autopilot's, not a pilot's, and is taken
+    back when the link returns; ArduPilot holds its position target in GUIDED."""
+    sim = FlightSim(mission(south_m=40.0), autopilot)
+    sim.run_until(lambda: len(sim.decisions) >= 2, 60.0, "two decisions")
+    sim.ap.lose_to_companion = sim.ap.lose_to_vehicle = lambda _msg: True
+    sim.run(3.0)
+    sim.ap.lose_to_companion = sim.ap.lose_to_vehicle = None
+    sim.run(300.0)
+    assert sim.exit_code == EXIT_OK, sim.ends()
+    assert not sim.events("released")
+    if autopilot is L.Autopilot.PX4:
+        assert [e["why"] for e in sim.events("retake")] == [
+            "mode changed to POSCTL (the autopilot's failsafe)"]
+
+
+def test_a_pilots_mode_change_is_still_a_release() -> None:
+    """No failsafe (HEARTBEAT ACTIVE): a pilot took over, and is left to fly."""
+    sim = FlightSim(mission(south_m=40.0), L.Autopilot.PX4)
+    sim.run_until(lambda: len(sim.decisions) >= 2, 60.0, "two decisions")
+    sim.ap.set_mode(PX4_LOITER)
+    sim.run(2.0)
+    assert sim.flight.phase is Phase.RELEASED
+    assert not sim.events("retake")
