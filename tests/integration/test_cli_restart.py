@@ -152,6 +152,7 @@ async def test_sigkill_mid_flight_and_restart_flies_the_mission_to_its_end(
     assert second_log[-1]["disarmed"] is True
     assert any(r["record"] == "settled" for r in second_log)
     # The restarted run's log replays on its own: its planner started afresh.
-    replayed = subprocess.run([sys.executable, "-m", "tools.replay", str(log_dir)],
-                              capture_output=True, text=True, timeout=120)
+    replayed = await asyncio.to_thread(
+        subprocess.run, [sys.executable, "-m", "tools.replay", str(log_dir)],
+        capture_output=True, text=True, timeout=120)
     assert replayed.returncode == 0, replayed.stdout + replayed.stderr
