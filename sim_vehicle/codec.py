@@ -13,7 +13,11 @@ Signing lives here, at the codec: with a 32-byte key, outgoing frames are signed
 incoming commands, setpoints, mode, parameter and mission writes that are unsigned or
 wrongly signed are dropped and counted (``unsigned_rejected``, ``bad_signature``); other
 messages (heartbeats, requests) are accepted unsigned so a ground station can still watch.
-The signing timestamp to start from is the caller's (the codec reads no clock).
+The signing timestamp to start from is the caller's (the codec reads no clock); the rule
+that turns a UNIX time into one is the companion's codec's
+(`companion.wire.codec.signing_timestamp_10us`, which the server imports). A replayed frame
+(a timestamp not newer than its stream's last) fails pymavlink's signature check and is
+counted as ``bad_signature``.
 """
 
 from __future__ import annotations
@@ -23,8 +27,6 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_vehicle.endpoint import AUTOPILOT_COMPONENT, Counters
-
-UNIX_2015_S = 1420070400  # MAVLink signing timestamps count 10 us units from 2015-01-01
 
 # Messages that change the vehicle: with signing on, these must be signed with our key.
 PROTECTED_MSG_IDS = frozenset({
@@ -39,11 +41,6 @@ PROTECTED_MSG_IDS = frozenset({
     mavlink.MAVLINK_MSG_ID_MISSION_ITEM,
     mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL,
 })
-
-
-def signing_timestamp_10us(unix_s: float) -> int:
-    """The MAVLink signing timestamp of a Unix time."""
-    return int((unix_s - UNIX_2015_S) * 1e5)
 
 
 class FrameParser:
@@ -135,4 +132,4 @@ class VehicleCodec:
         return FrameParser(self.system_id, self.counters, self.signing_key)
 
 
-__all__ = ["PROTECTED_MSG_IDS", "FrameParser", "VehicleCodec", "signing_timestamp_10us"]
+__all__ = ["PROTECTED_MSG_IDS", "FrameParser", "VehicleCodec"]

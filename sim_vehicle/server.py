@@ -49,7 +49,8 @@ from typing import Any
 
 # The key-file reader is shared with the companion so both ends read the same files alike.
 from companion.wire.codec import load_signing_key as read_signing_key
-from sim_vehicle.codec import FrameParser, VehicleCodec, signing_timestamp_10us
+from companion.wire.codec import signing_timestamp_10us
+from sim_vehicle.codec import FrameParser, VehicleCodec
 from sim_vehicle.endpoint import Counters, Endpoint, Outgoing
 from sim_vehicle.faults import NO_FAULTS, FaultModel, Faults
 from sim_vehicle.rules import Px4Mode, Transport

@@ -48,7 +48,10 @@ class CodecStats:
     frames_sent: int = 0
     bad_crc: int = 0
     unknown_msgid: int = 0
+    #: Signed with another key, or replayed (a timestamp not newer than its stream's last).
     bad_signature: int = 0
+    #: Not signed at all, with signing on.
+    unsigned_rejected: int = 0
     mavlink1_frames: int = 0
     bad_payload: int = 0
     garbage_bytes: int = 0
@@ -62,6 +65,7 @@ class CodecStats:
             self.bad_crc
             + self.unknown_msgid
             + self.bad_signature
+            + self.unsigned_rejected
             + self.mavlink1_frames
             + self.bad_payload
         )
@@ -224,7 +228,10 @@ class Codec:
             msg = self._mav.decode(frame)
         except mavlink.MAVError as exc:
             if "signature" in str(exc).lower():
-                self.stats.bad_signature += 1
+                if incompat & _IFLAG_SIGNED:
+                    self.stats.bad_signature += 1
+                else:
+                    self.stats.unsigned_rejected += 1
                 return frame_len
             self.stats.bad_payload += 1
             return self._garbage_after_bad_frame()

@@ -178,7 +178,9 @@ def test_signed_round_trip() -> None:
 def test_signing_rejects_unsigned() -> None:
     rx = Codec(1, 191, signing=signed())
     assert rx.feed(stream(Codec(1, 1))) == []
-    assert rx.stats.bad_signature == 5
+    assert rx.stats.unsigned_rejected == 5
+    assert rx.stats.bad_signature == 0
+    assert rx.stats.frames_dropped == 5
 
 
 def test_signing_rejects_wrong_key() -> None:

@@ -311,7 +311,7 @@ def test_signed_pair_works_and_unsigned_vehicle_is_rejected() -> None:
     unsigned = Pair(MockAutopilot.of(L.Autopilot.PX4), signing=sig)
     unsigned.run(2.0)
     assert not unsigned.link.vehicle.detected
-    assert unsigned.codec.stats.bad_signature > 0
+    assert unsigned.codec.stats.unsigned_rejected > 0
     assert unsigned.codec.stats.frames_ok == 0
 
 
