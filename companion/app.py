@@ -315,7 +315,13 @@ class Companion:
         try:
             hover = await self.backend.bring_up()
         except BringupError as exc:
-            self.flight.bringup_failed(str(exc), self.clock())
+            reason, s = str(exc), self.codec.stats
+            if s.bad_signature or s.unsigned_rejected:
+                # The usual cause of a vehicle never heard: the two ends' keys differ.
+                reason += (f"; {s.bad_signature} frames signed with another key (or replayed)"
+                           f" and {s.unsigned_rejected} unsigned were dropped: check the"
+                           " signing key on both ends")
+            self.flight.bringup_failed(reason, self.clock())
         else:
             self.flight.bringup_done(hover, self.clock(), self.backend.resumed)
         self._pump(self.clock())
@@ -409,6 +415,8 @@ class Companion:
                 for sig in handlers:
                     loop.remove_signal_handler(sig)
                 await self.backend.close()
+                # What the wire refused (bad CRC, unsigned, wrongly signed or replayed ...).
+                self.log.info("wire counters: %s", self.codec.stats.as_dict())
                 if self.mlog is not None:
                     self.mlog.flush()
         return self.flight.exit_code if self.exit_code is None else self.exit_code

@@ -60,6 +60,10 @@ async def test_a_wrong_signing_key_never_brings_the_vehicle_up(tmp_path: Path) -
         code = await run_companion_with_sender(companion, server, mission, 20.0)
         assert code == EXIT_BRINGUP
         assert companion.codec.stats.bad_signature > 0
+        reason = read_jsonl(tmp_path / "log" / "decisions.jsonl")[-1]["reason"]
+        assert "no autopilot HEARTBEAT" in reason
+        assert "signed with another key" in reason
+        assert "check the signing key on both ends" in reason
         assert not vehicle.armed
         assert vehicle.setpoint is None
 
