@@ -29,6 +29,8 @@ Phases (`Phase`), and `TRANSITIONS`, the only way between them:
 
 * BRINGUP: the back end brings the vehicle up; its own target is streamed. A signal with the
   vehicle armed (climbing) cuts it short and ends at once; unarmed, the process just exits.
+  A failure with the vehicle armed (a transient outlasted `abort_after_s` in the climb) is
+  not left to the autopilot's failsafe: the end action is commanded (exit 3 all the same).
 * FLYING / HOLDING: the pilot decides; HOLDING while it holds (stale or invalid perception,
   vehicle link down), streaming the point where the hold began, and FLYING again when the
   cause clears. A hold longer than `[companion] abort_after_s` aborts: hold, then the end
@@ -107,6 +109,7 @@ class Phase(Enum):
 class Trigger(Enum):
     BRINGUP_DONE = "bring-up done"
     BRINGUP_FAILED = "bring-up failed"
+    BRINGUP_FAILED_ARMED = "bring-up failed, vehicle armed"
     HOLD = "hold"
     RESUME = "resume"
     SETTLED = "settled"
@@ -132,6 +135,7 @@ _ANY_LIVE = (P.BRINGUP, P.FLYING, P.HOLDING, P.MONITORING, P.END_HOLD, P.ENDING,
 TRANSITIONS: dict[tuple[Phase, Trigger], Phase] = {
     (P.BRINGUP, T.BRINGUP_DONE): P.FLYING,
     (P.BRINGUP, T.BRINGUP_FAILED): P.DONE,
+    (P.BRINGUP, T.BRINGUP_FAILED_ARMED): P.END_HOLD,  # not left armed to the failsafe
     (P.BRINGUP, T.SIGNAL): P.END_HOLD,  # armed, climbing: no waiting for the climb
     (P.BRINGUP, T.SIGNAL_UNARMED): P.DONE,
     (P.FLYING, T.HOLD): P.HOLDING,
@@ -244,6 +248,7 @@ class Flight:
         #: The earlier run's log folder when this run continues it (set by the owner).
         self.earlier_run: str | None = None
         self.resumed = False  # bring-up took over a vehicle already flying
+        self._failed_hold: PositionNed | None = None  # bring-up failed armed: hold here
 
     # ---------------------------------------------------------------- queries
     @property
@@ -272,7 +277,9 @@ class Flight:
         """What the stream sends now (vehicle frame); None: nothing."""
         ph = self.phase
         if ph is Phase.BRINGUP or (self.pilot is None and ph in (Phase.END_HOLD, Phase.ENDING)):
-            return bringup_target  # a signal cut bring-up short: its target until the end
+            # A signal cut bring-up short: its target until the end; a failed one has none
+            # left: hold where the vehicle was when it failed.
+            return bringup_target if bringup_target is not None else self._failed_hold
         if ph in _PILOT_STREAMS and self.pilot is not None:
             return self.pilot.setpoint(now_s)
         return None  # released, done, or the autopilot flies the end action itself
@@ -396,8 +403,17 @@ class Flight:
         if self.phase is not Phase.BRINGUP:
             return
         self.log.error("bring-up failed: %s", reason)
-        self._record(now_s, "end", reason=f"bring-up failed: {reason}")
         self.exit_code = EXIT_BRINGUP
+        if self.link.vehicle.armed:
+            # Armed (climbing, or taken over in the air): land or return rather than leave
+            # it to the autopilot's failsafe; the end record follows the end command.
+            lp = self.link.vehicle.local_position
+            if lp is not None:
+                self._failed_hold = PositionNed(lp.north_m, lp.east_m, lp.down_m)
+            self._begin_end(Trigger.BRINGUP_FAILED_ARMED, self.mission.companion.end_action,
+                            f"bring-up failed: {reason}", now_s)
+            return
+        self._record(now_s, "end", reason=f"bring-up failed: {reason}")
         self._to(Trigger.BRINGUP_FAILED, now_s)
 
     def end_accepted(self, now_s: float) -> None:
@@ -423,7 +439,7 @@ class Flight:
             return
         self.log.error("%s refused: %s; holding", self._end_action, reason)
         self._record(now_s, "end", reason=self._end_why, action=self._end_action, error=reason)
-        if self.exit_code != EXIT_ABORTED:
+        if self.exit_code not in (EXIT_ABORTED, EXIT_BRINGUP):
             self.exit_code = EXIT_ERROR
         self._to(Trigger.END_REFUSED, now_s)
 

@@ -254,6 +254,27 @@ def test_bringup_failure_exits_3_with_its_reason() -> None:
     assert rig.records("end")[0].fields["reason"].startswith("bring-up failed: no LOCAL")
 
 
+def test_bringup_failing_with_the_vehicle_armed_lands_it_and_exits_3() -> None:
+    """Not left to the autopilot's failsafe: hold where it is, the end action, exit 3."""
+    rig = Rig(mission())
+    rig.armed, rig.position = True, (1.0, 2.0, -3.0)
+    rig.heartbeat()
+    rig.local_position()
+    rig.flight.bringup_failed("vehicle link lost for 33.0 s (abort_after_s 30 s)", rig.now)
+    rig.pump()
+    assert rig.flight.phase is Phase.END_HOLD
+    assert rig.flight.setpoint(rig.now, None) == PositionNed(1.0, 2.0, -3.0)
+    rig.run(0.6)
+    assert [c.action for c in rig.of(CommandEnd)] == ["land"]
+    rig.answer_end()
+    rig.armed = False
+    rig.heartbeat()
+    assert rig.exit_code() == EXIT_BRINGUP
+    [end] = rig.records("end")
+    assert end.fields["reason"].startswith("bring-up failed: vehicle link lost")
+    assert end.fields["disarmed"] is True
+
+
 def test_a_signal_in_bringup_unarmed_exits_at_once() -> None:
     rig = Rig(mission())
     rig.heartbeat()

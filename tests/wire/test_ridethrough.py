@@ -69,10 +69,15 @@ def test_a_link_drop_in_the_climb_longer_than_abort_after_s_fails_bringup() -> N
     sim.run(10.0)
     assert sim.exit_code is None  # 3 s to the loss, then 8 s
     sim.run(2.0)
+    assert sim.flight.phase in (Phase.END_HOLD, Phase.ENDING)  # failed: land, not left armed
+    sim.run(60.0)
     assert sim.exit_code == EXIT_BRINGUP
     reason = sim.ends()[-1]["reason"]
     assert "vehicle link lost for 11" in reason
     assert "abort_after_s 8 s" in reason
+    # Only the vehicle's side was silent: it heard the land command and is landing.
+    v = sim.ap.vehicle
+    assert v.rules.mode_name(v.mode) == "AUTO_LAND"
 
 
 def test_lost_takeoff_acks_do_not_end_bringup() -> None:
