@@ -20,7 +20,7 @@ from companion.log import read_jsonl, run_chain
 from companion.mission import Mission
 from sim_vehicle.server import MockVehicleServer
 from sim_vehicle.vehicle import Personality, Vehicle
-from tests.integration.companion_support import SPEED, PerceptionSender, flight_mission
+from tests.integration.companion_support import SPEED, PerceptionSender, flight_mission, until
 
 pytestmark = pytest.mark.integration
 
@@ -83,15 +83,6 @@ def decisions(log_dir: Path) -> int:
     if not path.exists():
         return 0
     return path.read_text(encoding="utf-8").count('"record": "decision"')
-
-
-async def until(predicate: object, timeout_s: float, what: str) -> None:
-    try:
-        async with asyncio.timeout(timeout_s):
-            while not predicate():  # type: ignore[operator]  # noqa: ASYNC110 - another process
-                await asyncio.sleep(0.05)
-    except TimeoutError:
-        raise AssertionError(f"timed out waiting for {what}") from None
 
 
 @pytest.mark.asyncio
