@@ -3,14 +3,17 @@
     WAIT_VEHICLE -> CONFIGURE -> WAIT_POSITION -> PRIME_SETPOINTS -> SET_MODE -> ARM
                  -> TAKEOFF (ArduPilot only) -> CLIMB -> DONE
     SET_MODE -> CLIMB when the vehicle was found armed and flying (a resume)
+    ARM / TAKEOFF / CLIMB -> PRIME_SETPOINTS when the autopilot's failsafe took the mode
     any state -> FAILED (with `failure_reason`)
 
 Transients are ridden through, for up to `abort_after_s` each (the mission's
 `[companion] abort_after_s`): a lost link pauses bring-up where it is (its state's limits
 stop counting, the owner's stream goes on) until any frame from the vehicle brings the link
 back; a mode, arming or takeoff command that got no COMMAND_ACK is sent again (a takeoff
-only if the vehicle is not already climbing: its ACK may be what was lost), and a refused
-mode request is primed and sent again. Only a transient that lasts longer fails bring-up.
+only if the vehicle is not already climbing: its ACK may be what was lost), a refused
+mode request is primed and sent again, and a mode the autopilot's failsafe chose (HEARTBEAT
+system_status CRITICAL; a pilot's mode change still fails bring-up) is asked back after a
+fresh priming. Only a transient that lasts longer fails bring-up.
 
 A resume: a companion restarted in flight (a supervisor restarting a crashed process) finds
 its vehicle armed and airborne, in OFFBOARD/GUIDED still or in the mode the autopilot's
@@ -245,7 +248,6 @@ class Bringup:
         self._silent_s = 0.0  # how long the vehicle had been silent when the loss was declared
         self._trouble_since_s: float | None = None  # the first of lost/refused commands
         self._resend_s: float | None = None  # when a lost command is sent again
-        self._resend_what: str | None = None  # "arm" | "takeoff"
         #: The vehicle was found armed and flying: taken over, neither armed nor taken off.
         self.resumed = False
         self.link_losses = 0
@@ -307,7 +309,7 @@ class Bringup:
             and not event.mode.is_external_control
         ):
             why = f"mode changed to {event.mode.name}"
-            if self.link.vehicle.in_failsafe and self._transient(now_s, why):
+            if self.link.vehicle.in_failsafe and self._transient(now_s):
                 # The autopilot's failsafe (our stream lapsed over a link drop), not a
                 # pilot: prime again and ask for the mode back; armed and flying, the climb
                 # then goes on from where the vehicle is (as a resume).
@@ -328,17 +330,16 @@ class Bringup:
         if event.token in self._pending:
             self._pending.discard(event.token)
             self.warnings.append(event.reason)  # a stream rate or request: not fatal
-        elif event.token == self._mode_token and (lost or self.resumed) and self._transient(
-                now_s, event.reason):
+        elif (event.token == self._mode_token and (lost or self.resumed)
+              and self._transient(now_s)):
             # Lost, or refused while taking a flying vehicle back (PX4 refuses OFFBOARD
             # until a setpoint is fresh): prime again and ask again.
             self.warnings.append(f"{event.reason} (priming again)")
             self._mode_token = None
             self._prime_start_s = None
             self._enter(BringupState.PRIME_SETPOINTS, now_s)
-        elif event.token in (self._arm_token, self._takeoff_token) and lost and (
-                self._transient(now_s, event.reason)):
-            self._resend_what = "arm" if event.token == self._arm_token else "takeoff"
+        elif (event.token in (self._arm_token, self._takeoff_token) and lost
+              and self._transient(now_s)):
             self._resend_s = now_s + self.config.resend_s
             self.warnings.append(f"{event.reason} (sending again in {self.config.resend_s:g} s)")
         elif event.token == self._takeoff_token and self._airborne():
@@ -568,7 +569,7 @@ class Bringup:
         lp = v.local_position
         return lp is not None and -lp.down_m >= AIRBORNE_MIN_M
 
-    def _transient(self, now_s: float, why: str) -> bool:
+    def _transient(self, now_s: float) -> bool:
         """A command lost or refused: True while the trouble (since the first such) is
         younger than `abort_after_s` (then the caller tries again), else False."""
         if self._trouble_since_s is None:
