@@ -45,7 +45,9 @@ Phases (`Phase`), and `TRANSITIONS`, the only way between them:
 * AWAITING_DISARM: accepted; no more setpoints; wait (bounded) for the disarm.
 * RELEASED: somebody else flies the vehicle (a mode change away from OFFBOARD/GUIDED, or
   the link back in another mode): no setpoint, no command from us, ever again; with
-  `retake_control` the mode is asked back instead and the phase does not change.
+  `retake_control` the mode is asked back instead and the phase does not change. A mode the
+  autopilot's own failsafe chose (HEARTBEAT system_status CRITICAL: PX4's offboard-loss
+  action after our stream lapsed over a link drop) is no pilot's: it is always asked back.
 * DONE: the exit code is decided.
 
 Exit codes: 0 done, 1 an end command refused (for `abort_after_s`) or no disarm, 3 bring-up
