@@ -244,6 +244,9 @@ class Flight:
         self._end_why = ""
         self._phase_since_s = 0.0
         self._retaking = False  # a retake's mode request is out; the mode not yet back
+        self._retake_token: int | None = None
+        self._retake_since_s: float | None = None  # the first retake of this departure
+        self._retake_retry_s: float | None = None  # a refused retake is asked again then
         self._link_down_since_s: float | None = None
         self._end_refused_since_s: float | None = None  # the first refusal of the end
         self._end_retry_s: float | None = None  # when the end command is asked again
@@ -305,6 +308,8 @@ class Flight:
         abort = self._abort_deadline_s()
         if abort is not None:
             times.append(abort)
+        if self._retake_retry_s is not None:
+            times.append(self._retake_retry_s)
         return min(times) if times else None
 
     def _abort_deadline_s(self) -> float | None:
@@ -365,6 +370,11 @@ class Flight:
                 self._release(now_s, f"link back in mode {mode.name if mode else '?'}")
         elif isinstance(event, ModeChanged) and event.mode.is_external_control:
             self._retaking = False
+            self._retake_since_s = self._retake_retry_s = None
+        elif isinstance(event, CommandFailed) and event.token == self._retake_token:
+            # Refused or unanswered: ask again shortly (bounded by abort_after_s).
+            self._retaking = False
+            self._retake_retry_s = now_s + END_RETRY_S
         elif isinstance(event, ModeChanged) and self.phase in _RELEASABLE:
             self._release(now_s, f"mode changed to {event.mode.name}")
 
@@ -483,6 +493,7 @@ class Flight:
 
     # ---------------------------------------------------------------- poll
     def poll(self, now_s: float) -> None:
+        self._retake_due(now_s)
         ph = self.phase
         if ph in (Phase.FLYING, Phase.HOLDING):
             self._poll_pilot(now_s)
@@ -523,6 +534,15 @@ class Flight:
                 self._to(Trigger.END_TIMEOUT, now_s)
         elif ph is Phase.RELEASED and not self.link.vehicle.armed:
             self._released_disarmed(now_s)
+
+    def _retake_due(self, now_s: float) -> None:
+        due = self._retake_retry_s
+        if due is None or now_s < due:
+            return
+        self._retake_retry_s = None
+        mode = self.link.vehicle.mode
+        if self.phase in _RELEASABLE and mode is not None and not mode.is_external_control:
+            self._release(now_s, f"mode still {mode.name}")
 
     def _poll_pilot(self, now_s: float) -> None:
         pilot = self.pilot
@@ -598,12 +618,21 @@ class Flight:
         if self.mission.companion.retake_control or failsafe:
             if self._retaking:
                 return  # one request per departure (a heartbeat can say it twice)
+            if self._retake_since_s is None:
+                self._retake_since_s = now_s
+            elif now_s >= self._retake_since_s + self.mission.companion.abort_after_s:
+                self._let_go(now_s, f"{why}; not taken back within abort_after_s")
+                return
             self._retaking = True
             self.log.warning("%s: taking control back (retake_control)", why)
             self._record(now_s, "event", kind="retake", why=why)
-            self.link.send_command(external_control_mode_command(self.link.vehicle.autopilot),
-                                   now_s)
+            self._retake_token = self.link.send_command(
+                external_control_mode_command(self.link.vehicle.autopilot), now_s)
             return
+        self._let_go(now_s, why)
+
+    def _let_go(self, now_s: float, why: str) -> None:
+        self._retake_retry_s = None
         self.log.warning("released control: %s; no more setpoints or commands", why)
         self._record(now_s, "event", kind="released", why=why)
         if self.phase is Phase.END_HOLD:

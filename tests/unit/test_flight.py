@@ -387,6 +387,23 @@ def test_retake_control_asks_for_offboard_and_keeps_flying() -> None:
     assert rig.records("event")[-1].fields["kind"] == "retake"
 
 
+def test_a_retake_left_unanswered_is_asked_again_then_given_up_after_abort_after_s() -> None:
+    rig = Rig(mission(extra="retake_control = true\nabort_after_s = 8.0"))
+    rig.fly()
+    rig.sent.clear()
+    rig.mode = POSCTL
+    rig.heartbeat()
+    rig.run(7.5)  # no COMMAND_ACK ever: 3 attempts (3 s), 1 s pause, again
+    retakes = [r for r in rig.records("event") if r.fields["kind"] == "retake"]
+    assert len(retakes) == 2
+    assert retakes[1].fields["why"] == "mode still POSCTL"
+    assert rig.flight.phase is not Phase.RELEASED
+    rig.run(2.0)
+    assert rig.flight.phase is Phase.RELEASED
+    [released] = [r for r in rig.records("event") if r.fields["kind"] == "released"]
+    assert "not taken back within abort_after_s" in released.fields["why"]
+
+
 def test_a_mode_change_in_the_end_hold_leaves_the_vehicle_to_the_pilot() -> None:
     rig = Rig(mission())
     rig.fly()
