@@ -148,7 +148,7 @@ class Companion:
                     wake=self._rearm, commanding=lambda: self.flight.commanding, log=self.log)
         self.backend: Backend = make_backend(cfg.backend, wire, m.altitude_m,
                                              m.origin is not None, cfg.vehicle_wait_s,
-                                             cfg.ready_wait_s)
+                                             cfg.ready_wait_s, m.companion.abort_after_s)
         self.status_texts = StatusTexts(f"{cfg.drone_id}: ")
         self.core = Onboard(self.link, self.flight, self.backend, self.status_texts)
         self.sensors: SensorPerception | None = None
@@ -380,9 +380,15 @@ class Companion:
         try:
             hover = await self.backend.bring_up()
         except BringupError as exc:
-            self.flight.bringup_failed(str(exc), self.clock())
+            reason, s = str(exc), self.codec.stats
+            if s.bad_signature or s.unsigned_rejected:
+                # The usual cause of a vehicle never heard: the two ends' keys differ.
+                reason += (f"; {s.bad_signature} frames signed with another key (or replayed)"
+                           f" and {s.unsigned_rejected} unsigned were dropped: check the"
+                           " signing key on both ends")
+            self.flight.bringup_failed(reason, self.clock())
         else:
-            self.flight.bringup_done(hover, self.clock())
+            self.flight.bringup_done(hover, self.clock(), self.backend.resumed)
         self._pump(self.clock())
         self._rearm()
 
@@ -448,6 +454,8 @@ class Companion:
                 stack.enter_context(process_log(self.log, cfg.log_dir / PROCESS_LOG_NAME))
                 if self.mlog.earlier_run is not None:
                     self.log.info("an earlier run's log was moved to %s", self.mlog.earlier_run)
+                    # The start record names it: a restarted companion continues its log.
+                    self.flight.earlier_run = self.mlog.earlier_run.name
             if cfg.install_signal_handlers:
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     loop.add_signal_handler(sig, self._guarded(self.on_signal), sig.name)
@@ -480,6 +488,8 @@ class Companion:
                 for sig in handlers:
                     loop.remove_signal_handler(sig)
                 await self.backend.close()
+                # What the wire refused (bad CRC, unsigned, wrongly signed or replayed ...).
+                self.log.info("wire counters: %s", self.codec.stats.as_dict())
                 if self.mlog is not None:
                     self.mlog.flush()
         return self.flight.exit_code if self.exit_code is None else self.exit_code

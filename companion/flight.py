@@ -25,24 +25,37 @@ Phases (`Phase`), and `TRANSITIONS`, the only way between them:
 
     BRINGUP -> FLYING <-> HOLDING -> MONITORING -> END_HOLD -> ENDING -> AWAITING_DISARM
             -> DONE;  FLYING/HOLDING/MONITORING/END_HOLD -> RELEASED -> DONE
+    FLYING/HOLDING/MONITORING -> END_HOLD on `abort_after_s`
 
 * BRINGUP: the back end brings the vehicle up; its own target is streamed. A signal with the
   vehicle armed (climbing) cuts it short and ends at once; unarmed, the process just exits.
+  A failure with the vehicle armed (a transient outlasted `abort_after_s` in the climb) is
+  not left to the autopilot's failsafe: the end action is commanded (exit 3 all the same).
 * FLYING / HOLDING: the pilot decides; HOLDING while it holds (stale or invalid perception,
-  vehicle link down).
-* MONITORING: settled over the zone; after `monitor_s` (and only with the link up) the end.
-  The safe variant's pilot goes on deciding meanwhile (`Pilot.guarding`): its safety layer
-  keeps the hovering drone clear of what closes in, and its holds are its own.
+  vehicle link down), streaming the point where the hold began, and FLYING again when the
+  cause clears. A hold longer than `[companion] abort_after_s` aborts: hold, then the end
+  action (exit 6).
+* MONITORING: settled over the zone; after `monitor_s` (and only with the link up) the end;
+  the link down for longer than `abort_after_s` aborts as above. The safe variant's pilot
+  goes on deciding meanwhile (`Pilot.guarding`): its safety layer keeps the hovering drone
+  clear of what closes in, and its holds are its own.
 * END_HOLD: hold `HOLD_BEFORE_END_S` so the vehicle stops, then the end command.
-* ENDING: the end command is out, not yet accepted (from here a mode change is ours).
+* ENDING: the end command is out, not yet accepted (from here a mode change is ours). A
+  refused or unanswered end command is asked again every `END_RETRY_S` (still holding) for
+  up to `abort_after_s`; when the vehicle is meanwhile out of OFFBOARD/GUIDED, the command
+  took effect and only its answer was lost.
 * AWAITING_DISARM: accepted; no more setpoints; wait (bounded) for the disarm.
 * RELEASED: somebody else flies the vehicle (a mode change away from OFFBOARD/GUIDED, or
   the link back in another mode): no setpoint, no command from us, ever again; with
-  `retake_control` the mode is asked back instead and the phase does not change.
+  `retake_control` the mode is asked back instead and the phase does not change. A mode the
+  autopilot's own failsafe chose (HEARTBEAT system_status CRITICAL: PX4's offboard-loss
+  action after our stream lapsed over a link drop) is no pilot's: it is always asked back.
 * DONE: the exit code is decided.
 
-Exit codes: 0 done, 1 an end command refused or no disarm, 3 bring-up failed, 4 released
-and then disarmed by the pilot, 5 a signal.
+Exit codes: 0 done, 1 an end command refused (for `abort_after_s`) or no disarm, 3 bring-up
+failed (a transient there lasting longer than `abort_after_s` included), 4 released and then
+disarmed by the pilot, 5 a signal, 6 aborted: a hold or a link loss in flight lasted longer
+than `abort_after_s` (the end action was commanded).
 """
 
 from __future__ import annotations
@@ -77,6 +90,9 @@ EXIT_ERROR = 1
 EXIT_BRINGUP = 3
 EXIT_RELEASED = 4
 EXIT_SIGNAL = 5
+EXIT_ABORTED = 6
+
+END_RETRY_S = 1.0  # a refused or unanswered end command is asked again after this pause
 
 HOLD_BEFORE_END_S = 0.5  # "hold, then land": let the vehicle stop before the end command
 END_TIMEOUT_S = 180.0  # after the end command is accepted, wait this long for the disarm
@@ -97,6 +113,7 @@ class Phase(Enum):
 class Trigger(Enum):
     BRINGUP_DONE = "bring-up done"
     BRINGUP_FAILED = "bring-up failed"
+    BRINGUP_FAILED_ARMED = "bring-up failed, vehicle armed"
     HOLD = "hold"
     RESUME = "resume"
     SETTLED = "settled"
@@ -111,6 +128,7 @@ class Trigger(Enum):
     END_TIMEOUT = "no disarm"
     RELEASE = "release"
     SECOND_SIGNAL = "second signal"
+    ABORT = "abort_after_s"
 
 
 P, T = Phase, Trigger
@@ -121,6 +139,7 @@ _ANY_LIVE = (P.BRINGUP, P.FLYING, P.HOLDING, P.MONITORING, P.END_HOLD, P.ENDING,
 TRANSITIONS: dict[tuple[Phase, Trigger], Phase] = {
     (P.BRINGUP, T.BRINGUP_DONE): P.FLYING,
     (P.BRINGUP, T.BRINGUP_FAILED): P.DONE,
+    (P.BRINGUP, T.BRINGUP_FAILED_ARMED): P.END_HOLD,  # not left armed to the failsafe
     (P.BRINGUP, T.SIGNAL): P.END_HOLD,  # armed, climbing: no waiting for the climb
     (P.BRINGUP, T.SIGNAL_UNARMED): P.DONE,
     (P.FLYING, T.HOLD): P.HOLDING,
@@ -130,6 +149,9 @@ TRANSITIONS: dict[tuple[Phase, Trigger], Phase] = {
     (P.FLYING, T.SIGNAL): P.END_HOLD,
     (P.HOLDING, T.SIGNAL): P.END_HOLD,
     (P.MONITORING, T.SIGNAL): P.END_HOLD,
+    (P.FLYING, T.ABORT): P.END_HOLD,  # a transient outlasted abort_after_s
+    (P.HOLDING, T.ABORT): P.END_HOLD,
+    (P.MONITORING, T.ABORT): P.END_HOLD,
     (P.FLYING, T.RELEASE): P.RELEASED,
     (P.HOLDING, T.RELEASE): P.RELEASED,
     (P.MONITORING, T.RELEASE): P.RELEASED,
@@ -224,6 +246,16 @@ class Flight:
         self._end_why = ""
         self._phase_since_s = 0.0
         self._retaking = False  # a retake's mode request is out; the mode not yet back
+        self._retake_token: int | None = None
+        self._retake_since_s: float | None = None  # the first retake of this departure
+        self._retake_retry_s: float | None = None  # a refused retake is asked again then
+        self._link_down_since_s: float | None = None
+        self._end_refused_since_s: float | None = None  # the first refusal of the end
+        self._end_retry_s: float | None = None  # when the end command is asked again
+        #: The earlier run's log folder when this run continues it (set by the owner).
+        self.earlier_run: str | None = None
+        self.resumed = False  # bring-up took over a vehicle already flying
+        self._failed_hold: PositionNed | None = None  # bring-up failed armed: hold here
 
     # ---------------------------------------------------------------- queries
     @property
@@ -252,7 +284,9 @@ class Flight:
         """What the stream sends now (vehicle frame); None: nothing."""
         ph = self.phase
         if ph is Phase.BRINGUP or (self.pilot is None and ph in (Phase.END_HOLD, Phase.ENDING)):
-            return bringup_target  # a signal cut bring-up short: its target until the end
+            # A signal cut bring-up short: its target until the end; a failed one has none
+            # left: hold where the vehicle was when it failed.
+            return bringup_target if bringup_target is not None else self._failed_hold
         if ph in _PILOT_STREAMS and self.pilot is not None:
             return self.pilot.setpoint(now_s)
         return None  # released, done, or the autopilot flies the end action itself
@@ -273,9 +307,26 @@ class Flight:
                 times.append(self.pilot.settled_at_s + self.mission.companion.monitor_s)
         elif ph is Phase.END_HOLD:
             times.append(self._phase_since_s + self.config.hold_before_end_s)
+        elif ph is Phase.ENDING and self._end_retry_s is not None:
+            times.append(self._end_retry_s)
         elif ph is Phase.AWAITING_DISARM:
             times.append(self._phase_since_s + self.config.end_timeout_s)
+        abort = self._abort_deadline_s()
+        if abort is not None:
+            times.append(abort)
+        if self._retake_retry_s is not None:
+            times.append(self._retake_retry_s)
         return min(times) if times else None
+
+    def _abort_deadline_s(self) -> float | None:
+        """When the current transient outlasts `abort_after_s` (None: none under way)."""
+        p, ph = self.pilot, self.phase
+        since = None
+        if p is not None and ph in (Phase.FLYING, Phase.HOLDING):
+            since = p.hold_since_s
+        elif p is not None and ph is Phase.MONITORING and not p.link_up:
+            since = self._link_down_since_s
+        return None if since is None else since + self.mission.companion.abort_after_s
 
     # ---------------------------------------------------------------- inputs
     def on_datagram(self, data: bytes, now_s: float) -> Percept | Rejection:
@@ -308,6 +359,7 @@ class Flight:
         if self.pilot is None or not self.commanding:
             return  # bring-up handles the link itself; released: not ours any more
         if isinstance(event, LinkLost):
+            self._link_down_since_s = now_s
             self.pilot.set_link_up(False, now_s)
             self._record(now_s, "event", kind="link_lost", silent_s=event.silent_s)
         elif isinstance(event, LinkRestored):
@@ -316,19 +368,28 @@ class Flight:
                 self.pilot.set_link_up(True, now_s)
                 self._record(now_s, "event", kind="link_restored", down_s=event.down_s)
             elif self.phase in _RELEASABLE:
-                # Back, but in somebody else's mode: released, or (retake_control) the link
-                # counts as up again and the mode is asked back.
-                if self.mission.companion.retake_control:
+                # Back, but in somebody else's mode: released, or (retake_control, or the
+                # autopilot's own failsafe) the link counts as up again and the mode is
+                # asked back.
+                if self.mission.companion.retake_control or self.link.vehicle.in_failsafe:
                     self.pilot.set_link_up(True, now_s)
                 self._release(now_s, f"link back in mode {mode.name if mode else '?'}")
         elif isinstance(event, ModeChanged) and event.mode.is_external_control:
             self._retaking = False
+            self._retake_since_s = self._retake_retry_s = None
+        elif isinstance(event, CommandFailed) and event.token == self._retake_token:
+            # Refused or unanswered: ask again shortly (bounded by abort_after_s).
+            self._retaking = False
+            self._retake_retry_s = now_s + END_RETRY_S
         elif isinstance(event, ModeChanged) and self.phase in _RELEASABLE:
             self._release(now_s, f"mode changed to {event.mode.name}")
 
-    def bringup_done(self, hover: PositionNed, now_s: float) -> None:
+    def bringup_done(self, hover: PositionNed, now_s: float, resumed: bool = False) -> None:
+        """Bring-up is done at `hover`; `resumed`: it took over a vehicle already flying
+        (a restarted companion): the planner starts afresh from the cell under it."""
         if self.phase is not Phase.BRINGUP:
             return  # a signal already ended bring-up
+        self.resumed = resumed
         fm = self._frame_map()
         self.feed.area = mission_area(self.mission, fm)
         pilot = Pilot(self.mission, self.drone_id, fm)
@@ -341,9 +402,16 @@ class Flight:
             pilot.on_perception(self.feed.latest, self.feed.latest.receive_time_s)
         assert pilot.start_record is not None
         self.pilot = pilot
+        chain: dict[str, Any] = {}
+        if resumed:
+            chain["resumed"] = True
+        if self.earlier_run is not None:
+            chain["earlier_run"] = self.earlier_run
         self._record(now_s, "start", **{k: v for k, v in pilot.start_record.items()
                                          if k not in ("record", "time_s")},
-                     autopilot=self.link.vehicle.autopilot.value)
+                     autopilot=self.link.vehicle.autopilot.value, **chain)
+        if resumed:
+            self.log.info("took over a vehicle already flying: no arming, no takeoff")
         self.log.info("bring-up done at (%.1f, %.1f, %.1f); deciding", hover.north_m,
                       hover.east_m, hover.down_m)
         self._to(Trigger.BRINGUP_DONE, now_s)
@@ -353,8 +421,17 @@ class Flight:
         if self.phase is not Phase.BRINGUP:
             return
         self.log.error("bring-up failed: %s", reason)
-        self._record(now_s, "end", reason=f"bring-up failed: {reason}")
         self.exit_code = EXIT_BRINGUP
+        if self.link.vehicle.armed:
+            # Armed (climbing, or taken over in the air): land or return rather than leave
+            # it to the autopilot's failsafe; the end record follows the end command.
+            lp = self.link.vehicle.local_position
+            if lp is not None:
+                self._failed_hold = PositionNed(lp.north_m, lp.east_m, lp.down_m)
+            self._begin_end(Trigger.BRINGUP_FAILED_ARMED, self.mission.companion.end_action,
+                            f"bring-up failed: {reason}", now_s)
+            return
+        self._record(now_s, "end", reason=f"bring-up failed: {reason}")
         self._to(Trigger.BRINGUP_FAILED, now_s)
 
     def end_accepted(self, now_s: float) -> None:
@@ -368,9 +445,20 @@ class Flight:
     def end_refused(self, reason: str, now_s: float) -> None:
         if self.phase is not Phase.ENDING:
             return
+        if self._end_refused_since_s is None:
+            self._end_refused_since_s = now_s
+        limit_s = self.mission.companion.abort_after_s
+        if now_s + END_RETRY_S < self._end_refused_since_s + limit_s:
+            # Lost on a bad link, or refused for now: hold (the stream goes on) and ask again.
+            self.log.warning("%s refused: %s; holding, asking again in %g s", self._end_action,
+                             reason, END_RETRY_S)
+            self._record(now_s, "event", kind="end_retry", detail=reason)
+            self._end_retry_s = now_s + END_RETRY_S
+            return
         self.log.error("%s refused: %s; holding", self._end_action, reason)
         self._record(now_s, "end", reason=self._end_why, action=self._end_action, error=reason)
-        self.exit_code = EXIT_ERROR
+        if self.exit_code not in (EXIT_ABORTED, EXIT_BRINGUP):
+            self.exit_code = EXIT_ERROR
         self._to(Trigger.END_REFUSED, now_s)
 
     def on_signal(self, name: str, now_s: float) -> None:
@@ -411,6 +499,7 @@ class Flight:
 
     # ---------------------------------------------------------------- poll
     def poll(self, now_s: float) -> None:
+        self._retake_due(now_s)
         ph = self.phase
         if ph in (Phase.FLYING, Phase.HOLDING):
             self._poll_pilot(now_s)
@@ -421,6 +510,8 @@ class Flight:
             if pilot.guarding:
                 self._poll_pilot(now_s)  # still guarded while it watches (safe variant)
             # The end command needs the link: with the vehicle silent, keep holding.
+            if self._abort_due(now_s):
+                return
             if pilot.link_up and now_s >= pilot.settled_at_s + self.mission.companion.monitor_s:
                 action = self.mission.companion.end_action
                 self._record(now_s, "event", kind="monitor_done", detail=action, at_s=now_s)
@@ -428,6 +519,16 @@ class Flight:
         elif ph is Phase.END_HOLD:
             if now_s >= self._phase_since_s + self.config.hold_before_end_s:
                 self._to(Trigger.HOLD_OVER, now_s)
+                assert self._end_action is not None
+                self._effects.append(CommandEnd(self._end_action))
+        elif ph is Phase.ENDING and self._end_retry_s is not None and now_s >= self._end_retry_s:
+            self._end_retry_s = None
+            mode = self.link.vehicle.mode
+            if mode is not None and not mode.is_external_control:
+                # Out of OFFBOARD/GUIDED since: the command took effect, its ACK was lost.
+                self.log.info("vehicle in %s: the %s took effect", mode.name, self._end_action)
+                self.end_accepted(now_s)
+            else:
                 assert self._end_action is not None
                 self._effects.append(CommandEnd(self._end_action))
         elif ph is Phase.AWAITING_DISARM:
@@ -441,6 +542,15 @@ class Flight:
                 self._to(Trigger.END_TIMEOUT, now_s)
         elif ph is Phase.RELEASED and not self.link.vehicle.armed:
             self._released_disarmed(now_s)
+
+    def _retake_due(self, now_s: float) -> None:
+        due = self._retake_retry_s
+        if due is None or now_s < due:
+            return
+        self._retake_retry_s = None
+        mode = self.link.vehicle.mode
+        if self.phase in _RELEASABLE and mode is not None and not mode.is_external_control:
+            self._release(now_s, f"mode still {mode.name}")
 
     def _poll_pilot(self, now_s: float) -> None:
         pilot = self.pilot
@@ -459,6 +569,26 @@ class Flight:
             self._to(Trigger.SETTLED, now_s)
         elif pilot.holding and self.phase is Phase.FLYING:
             self._to(Trigger.HOLD, now_s)
+        self._abort_due(now_s)
+
+    def _abort_due(self, now_s: float) -> bool:
+        """A transient outlasted `abort_after_s`: hold, then the end action (exit 6)."""
+        deadline = self._abort_deadline_s()
+        if deadline is None or now_s < deadline:
+            return False
+        pilot = self.pilot
+        assert pilot is not None
+        limit_s = self.mission.companion.abort_after_s
+        why = (f"abort_after_s: holding ({', '.join(sorted(pilot.hold_reasons)) or 'link'}) "
+               f"for {limit_s:g} s")
+        self.log.error("%s", why)
+        self.exit_code = EXIT_ABORTED
+        action = self.mission.companion.end_action
+        pilot.freeze(now_s)
+        self._drain_pilot_events(now_s)
+        self._record(now_s, "event", kind="abort", detail=why, at_s=now_s)
+        self._begin_end(Trigger.ABORT, action, why, now_s)
+        return True
 
     def _drain_pilot_events(self, now_s: float) -> None:
         assert self.pilot is not None
@@ -490,15 +620,29 @@ class Flight:
         self._to(Trigger.DISARMED, now_s)
 
     def _release(self, now_s: float, why: str) -> None:
-        if self.mission.companion.retake_control:
+        # A mode the autopilot's failsafe chose (HEARTBEAT CRITICAL: our stream lapsed over
+        # a link drop) is taken back as with retake_control; a pilot's mode is respected.
+        failsafe = self.link.vehicle.in_failsafe
+        if failsafe:
+            why += " (the autopilot's failsafe)"
+        if self.mission.companion.retake_control or failsafe:
             if self._retaking:
                 return  # one request per departure (a heartbeat can say it twice)
+            if self._retake_since_s is None:
+                self._retake_since_s = now_s
+            elif now_s >= self._retake_since_s + self.mission.companion.abort_after_s:
+                self._let_go(now_s, f"{why}; not taken back within abort_after_s")
+                return
             self._retaking = True
             self.log.warning("%s: taking control back (retake_control)", why)
             self._record(now_s, "event", kind="retake", why=why)
-            self.link.send_command(external_control_mode_command(self.link.vehicle.autopilot),
-                                   now_s)
+            self._retake_token = self.link.send_command(
+                external_control_mode_command(self.link.vehicle.autopilot), now_s)
             return
+        self._let_go(now_s, why)
+
+    def _let_go(self, now_s: float, why: str) -> None:
+        self._retake_retry_s = None
         self.log.warning("released control: %s; no more setpoints or commands", why)
         self._record(now_s, "event", kind="released", why=why)
         if self.phase is Phase.END_HOLD:
@@ -554,7 +698,8 @@ def describe(event: Event) -> str:
 
 
 __all__ = [
-    "EXIT_BRINGUP", "EXIT_ERROR", "EXIT_OK", "EXIT_RELEASED", "EXIT_SIGNAL", "TRANSITIONS",
+    "EXIT_ABORTED", "EXIT_BRINGUP", "EXIT_ERROR", "EXIT_OK", "EXIT_RELEASED", "EXIT_SIGNAL",
+    "TRANSITIONS",
     "CancelBringup", "CommandEnd", "Decided", "Effect", "Exit", "Flight", "FlightConfig",
     "Phase", "Record", "TransitionError", "Trigger", "mission_area",
 ]

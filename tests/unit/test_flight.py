@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from companion.flight import (
+    EXIT_ABORTED,
     EXIT_BRINGUP,
     EXIT_ERROR,
     EXIT_OK,
@@ -253,6 +254,27 @@ def test_bringup_failure_exits_3_with_its_reason() -> None:
     assert rig.records("end")[0].fields["reason"].startswith("bring-up failed: no LOCAL")
 
 
+def test_bringup_failing_with_the_vehicle_armed_lands_it_and_exits_3() -> None:
+    """Not left to the autopilot's failsafe: hold where it is, the end action, exit 3."""
+    rig = Rig(mission())
+    rig.armed, rig.position = True, (1.0, 2.0, -3.0)
+    rig.heartbeat()
+    rig.local_position()
+    rig.flight.bringup_failed("vehicle link lost for 33.0 s (abort_after_s 30 s)", rig.now)
+    rig.pump()
+    assert rig.flight.phase is Phase.END_HOLD
+    assert rig.flight.setpoint(rig.now, None) == PositionNed(1.0, 2.0, -3.0)
+    rig.run(0.6)
+    assert [c.action for c in rig.of(CommandEnd)] == ["land"]
+    rig.answer_end()
+    rig.armed = False
+    rig.heartbeat()
+    assert rig.exit_code() == EXIT_BRINGUP
+    [end] = rig.records("end")
+    assert end.fields["reason"].startswith("bring-up failed: vehicle link lost")
+    assert end.fields["disarmed"] is True
+
+
 def test_a_signal_in_bringup_unarmed_exits_at_once() -> None:
     rig = Rig(mission())
     rig.heartbeat()
@@ -365,6 +387,23 @@ def test_retake_control_asks_for_offboard_and_keeps_flying() -> None:
     assert rig.records("event")[-1].fields["kind"] == "retake"
 
 
+def test_a_retake_left_unanswered_is_asked_again_then_given_up_after_abort_after_s() -> None:
+    rig = Rig(mission(extra="retake_control = true\nabort_after_s = 8.0"))
+    rig.fly()
+    rig.sent.clear()
+    rig.mode = POSCTL
+    rig.heartbeat()
+    rig.run(7.5)  # no COMMAND_ACK ever: 3 attempts (3 s), 1 s pause, again
+    retakes = [r for r in rig.records("event") if r.fields["kind"] == "retake"]
+    assert len(retakes) == 2
+    assert retakes[1].fields["why"] == "mode still POSCTL"
+    assert rig.flight.phase is not Phase.RELEASED
+    rig.run(2.0)
+    assert rig.flight.phase is Phase.RELEASED
+    [released] = [r for r in rig.records("event") if r.fields["kind"] == "released"]
+    assert "not taken back within abort_after_s" in released.fields["why"]
+
+
 def test_a_mode_change_in_the_end_hold_leaves_the_vehicle_to_the_pilot() -> None:
     rig = Rig(mission())
     rig.fly()
@@ -429,14 +468,90 @@ def test_the_link_back_in_another_mode_is_a_release() -> None:
 
 
 # ------------------------------------------------------------------------- the end's failures
-def test_a_refused_end_exits_1() -> None:
+def test_a_refused_end_is_asked_again_and_exits_1_after_abort_after_s() -> None:
+    rig = Rig(mission(extra="abort_after_s = 5.0"))
+    rig.fly()
+    rig.flight.on_signal("SIGTERM", rig.now)
+    rig.run(0.6)
+    assert len(rig.of(CommandEnd)) == 1
+    rig.answer_end(accepted=False)
+    assert rig.exit_code() is None
+    assert rig.flight.phase is Phase.ENDING
+    assert rig.flight.setpoint(rig.now, None) is not None  # still holding
+    rig.run(1.05)
+    assert len(rig.of(CommandEnd)) == 2  # asked again
+    for _ in range(10):
+        if rig.exit_code() is not None:
+            break
+        rig.answer_end(accepted=False)
+        rig.run(1.05)
+    assert rig.exit_code() == EXIT_ERROR
+    assert rig.records("end")[-1].fields["error"] == "DENIED"
+    assert 4 <= len(rig.of(CommandEnd)) <= 6
+    assert [r.fields["kind"] for r in rig.records("event")].count("end_retry") >= 3
+
+
+def test_an_end_whose_ack_was_lost_but_took_effect_is_accepted() -> None:
     rig = Rig(mission())
     rig.fly()
     rig.flight.on_signal("SIGTERM", rig.now)
     rig.run(0.6)
-    rig.answer_end(accepted=False)
-    assert rig.exit_code() == EXIT_ERROR
-    assert rig.records("end")[-1].fields["error"] == "DENIED"
+    rig.flight.end_refused("land: no COMMAND_ACK after 3 attempts", rig.now)
+    rig.mode = LOITER  # the vehicle did switch: only the answer was lost
+    rig.heartbeat()
+    rig.run(1.1)
+    assert rig.flight.phase is Phase.AWAITING_DISARM
+    assert len(rig.of(CommandEnd)) == 1
+    rig.armed = False
+    rig.heartbeat()
+    assert rig.exit_code() == EXIT_SIGNAL
+
+
+def test_a_perception_stall_shorter_than_abort_after_s_is_held_through() -> None:
+    rig = Rig(mission(extra="abort_after_s = 4.0"))
+    rig.fly()
+    rig.run(1.0)
+    rig.run(3.0, perceive_hz=None)  # stale from 0.5 s: held 2.5 s
+    assert rig.flight.phase is Phase.HOLDING
+    rig.run(1.0)
+    assert rig.flight.phase is Phase.FLYING
+    assert rig.exit_code() is None
+    assert not rig.of(CommandEnd)
+
+
+def test_a_perception_stall_longer_than_abort_after_s_aborts_with_the_end_action() -> None:
+    rig = Rig(mission(extra="abort_after_s = 4.0"))
+    rig.fly()
+    rig.run(1.0)
+    rig.run(4.4, perceive_hz=None)
+    assert rig.flight.phase is Phase.HOLDING
+    rig.run(0.3, perceive_hz=None)  # 4 s after the hold began (0.5 s after the last datagram)
+    assert rig.flight.phase in (Phase.END_HOLD, Phase.ENDING)
+    [abort] = [r for r in rig.records("event") if r.fields["kind"] == "abort"]
+    assert "abort_after_s" in abort.fields["detail"]
+    assert "stale" in abort.fields["detail"]
+    rig.run(0.6, perceive_hz=None)
+    assert [c.action for c in rig.of(CommandEnd)] == ["land"]
+    rig.answer_end()
+    rig.armed = False
+    rig.heartbeat()
+    assert rig.exit_code() == EXIT_ABORTED
+    assert rig.records("end")[-1].fields["disarmed"] is True
+
+
+def test_a_link_loss_while_monitoring_aborts_after_abort_after_s() -> None:
+    text = MISSION.format(south=1.0, north=10.0, extra="abort_after_s = 3.0")
+    rig = Rig(loads(text.replace("monitor_s = 2.0", "monitor_s = 60.0")))
+    rig.fly()
+    while rig.flight.phase is not Phase.MONITORING:
+        assert rig.now < 5.0
+        rig.run(0.05)
+    rig.run(1.0 - rig.now % 1.0)  # just after a heartbeat and position: 1.5 s to the loss
+    rig.run(4.4, beat=False)  # lost 1.5 s after the last frame, then 3 s more
+    assert rig.flight.phase is Phase.MONITORING
+    rig.run(0.3, beat=False)
+    assert rig.flight.phase in (Phase.END_HOLD, Phase.ENDING)
+    assert rig.flight.exit_code == EXIT_ABORTED
 
 
 def test_no_disarm_within_the_limit_exits_1() -> None:
