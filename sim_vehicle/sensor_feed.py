@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 
 from companion.frames import LocalFrame
+from companion.wire.codec import signing_timestamp_10us
 from sim_vehicle.adsb import AdsbTrack
-from sim_vehicle.codec import signing_timestamp_10us
 from sim_vehicle.faults import NO_FAULTS, Faults
 from sim_vehicle.live_world import LiveWorld
 from sim_vehicle.perimeter import PerimeterWriter

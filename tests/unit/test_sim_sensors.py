@@ -264,7 +264,7 @@ def test_relay_applies_loss_and_delay():
 def test_relay_frames_are_signed_and_accepted_by_a_keyed_receiver():
     import time as _time
 
-    from sim_vehicle.codec import signing_timestamp_10us
+    from companion.wire.codec import signing_timestamp_10us
 
     key = bytes(range(32))
     vs = _vehicles(2)
