@@ -331,6 +331,8 @@ class Endpoint:
             return self._request_message(int(p[0]), now_s)
         if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id, interval_us = int(p[0]), p[1]
+            if msg_id in v.rules.other_streams:
+                return Outcome(Result.ACCEPTED)  # a stream the mock has no data for
             if msg_id not in messages.BUILDERS:
                 return self._refuse(Result.DENIED, f"Message interval: {msg_id} not streamed")
             if interval_us < 0:

@@ -281,6 +281,13 @@ PX4_DEFAULT_INTERVALS_S: dict[int, float] = {
     _M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 0.1,
     _M.MAVLINK_MSG_ID_VFR_HUD: 0.1,
 }
+# Messages PX4's mavlink module has a stream for beyond those the mock builds: an interval
+# request for one is accepted (MavlinkReceiver::set_message_interval finds its stream), and
+# nothing flows (the mock publishes no such topic), as on a PX4 whose topic is silent.
+PX4_OTHER_STREAMS: frozenset[int] = frozenset(getattr(_M, f"MAVLINK_MSG_ID_{name}") for name in (
+    "ATTITUDE_QUATERNION", "ATTITUDE_TARGET", "HIGHRES_IMU", "ALTITUDE", "ODOMETRY",
+    "ESTIMATOR_STATUS", "TIMESYNC",
+))
 # ArduPilot SITL's link: HEARTBEAT only until a client sets intervals or data streams.
 ARDUPILOT_DEFAULT_INTERVALS_S: dict[int, float] = {_M.MAVLINK_MSG_ID_HEARTBEAT: 1.0}
 
@@ -341,6 +348,8 @@ class AutopilotRules:
     transport: Transport
     startup: StartupTimeline
     default_intervals_s: dict[int, float]
+    #: Accepted by SET_MESSAGE_INTERVAL though the mock never builds them (nothing flows).
+    other_streams: frozenset[int]
     home_is_mission_item_0: bool
     disarm_keeps_setpoint: bool
     climb_setpoint_keeps_armed: bool  # landed, a climb target holds off the auto-disarm
@@ -514,6 +523,7 @@ class Px4Rules(AutopilotRules):
     transport = Transport.UDP
     startup = PX4_STARTUP
     default_intervals_s = PX4_DEFAULT_INTERVALS_S
+    other_streams = PX4_OTHER_STREAMS
     home_is_mission_item_0 = False
     disarm_keeps_setpoint = True
     # A climb setpoint keeps PX4 armed (it takes off by setpoint).
@@ -784,6 +794,7 @@ class ArduPilotRules(AutopilotRules):
     transport = Transport.TCP
     startup = ARDUPILOT_STARTUP
     default_intervals_s = ARDUPILOT_DEFAULT_INTERVALS_S
+    other_streams = frozenset[int]()
     home_is_mission_item_0 = True  # ArduPilot keeps home as item 0 of the mission
     disarm_keeps_setpoint = False
     # ArduPilot disarms a landed copter whatever its guided target, which cannot lift it.

@@ -13,7 +13,7 @@ a position (ArduCopter sends LOCAL_POSITION_NED only once EKF3 fuses GPS, about 
 SITL boot; PX4 once EKF2 has passed its GPS checks), and it refuses to arm until its pre-arm
 checks pass (ArduPilot: FAILED with "Arm: ..." / "PreArm: ..." texts; PX4: TEMPORARILY_REJECTED
 and no text). Streams are asked for at once (SET_MESSAGE_INTERVAL: ArduPilot streams nothing
-unasked), the origin is asked for every `origin_request_period_s` until it comes, and from the
+unasked; PX4's unused default streams are turned off, `stream_requests`), the origin is asked for every `origin_request_period_s` until it comes, and from the
 vehicle's first HEARTBEAT bring-up waits up to `ready_wait_s` for a local position (and origin)
 and for an accepted arming, retrying a refused arming every `arm_retry_s`; meanwhile it says
 how it is doing every `progress_s` (`BringupProgress`: what it waits for, and the vehicle's
@@ -78,6 +78,34 @@ MSG_HOME_POSITION = dialect.MAVLINK_MSG_ID_HOME_POSITION
 MSG_EXTENDED_SYS_STATE = dialect.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 MSG_ATTITUDE = dialect.MAVLINK_MSG_ID_ATTITUDE
 
+#: The streams the companion reads, at the rates it needs them (Hz). LOCAL_POSITION_NED
+#: drives arrival and the hold point; EXTENDED_SYS_STATE the landed state. HEARTBEAT is 1 Hz on
+#: every stack (and PX4 refuses an interval for it); HOME_POSITION, GPS_GLOBAL_ORIGIN and
+#: STATUSTEXT come as they are (requested once, or sent on change).
+STREAM_RATES_HZ: dict[int, float] = {
+    MSG_LOCAL_POSITION_NED: 10.0,
+    MSG_EXTENDED_SYS_STATE: 2.0,
+}
+
+#: What PX4's onboard-mode link (MAV_MODE_ONBOARD: the offboard port) streams unasked and the
+#: companion never reads, turned off (interval -1): its mavlink module accepts that for any
+#: message it has a stream for (MavlinkReceiver::set_message_interval), and every frame not
+#: received is CPU the companion computer keeps. ArduPilot streams nothing unasked (its SRx_
+#: rates start at 0 on a companion link), so nothing is turned off there.
+PX4_STREAMS_OFF: tuple[int, ...] = tuple(getattr(dialect, f"MAVLINK_MSG_ID_{name}") for name in (
+    "ATTITUDE", "ATTITUDE_QUATERNION", "ATTITUDE_TARGET", "HIGHRES_IMU", "ALTITUDE", "ODOMETRY",
+    "GLOBAL_POSITION_INT", "GPS_RAW_INT", "SYS_STATUS", "VFR_HUD", "SYSTEM_TIME",
+    "BATTERY_STATUS", "POSITION_TARGET_LOCAL_NED", "POSITION_TARGET_GLOBAL_INT",
+    "ESTIMATOR_STATUS", "TIMESYNC",
+))
+
+
+def stream_requests(config: BringupConfig, autopilot: Autopilot) -> dict[int, float]:
+    """Message id -> rate (Hz, 0: off) to ask of `autopilot` with SET_MESSAGE_INTERVAL: the
+    streams used at their rates, and on PX4 its unused default streams off."""
+    off = config.px4_streams_off if autopilot is Autopilot.PX4 else ()
+    return {**dict.fromkeys(off, 0.0), **config.stream_rates_hz}
+
 
 #: How long bring-up waits for the autopilot's first HEARTBEAT unless told otherwise.
 VEHICLE_WAIT_S = 30.0
@@ -138,16 +166,10 @@ class BringupConfig:
     climb_timeout_s: float = 60.0
     altitude_tolerance_m: float = 0.5
     #: message id -> rate in Hz, set with SET_MESSAGE_INTERVAL (refusals are warnings; 0:
-    #: off). ATTITUDE is unused here and PX4's onboard link sends it at 100 Hz unasked: off.
-    stream_rates_hz: dict[int, float] = field(
-        default_factory=lambda: {
-            MSG_LOCAL_POSITION_NED: 10.0,
-            MSG_GLOBAL_POSITION_INT: 5.0,
-            MSG_EXTENDED_SYS_STATE: 2.0,
-            MSG_SYS_STATUS: 1.0,
-            MSG_ATTITUDE: 0.0,
-        }
-    )
+    #: off). See STREAM_RATES_HZ.
+    stream_rates_hz: dict[int, float] = field(default_factory=lambda: dict(STREAM_RATES_HZ))
+    #: PX4 only: its default streams turned off (see PX4_STREAMS_OFF).
+    px4_streams_off: tuple[int, ...] = PX4_STREAMS_OFF
 
 
 @dataclass(frozen=True, slots=True)
@@ -241,7 +263,7 @@ class Bringup:
             self._enter(BringupState.CONFIGURE, now_s)
             self._ready_since_s = now_s
             self._next_progress_s = now_s + self.config.progress_s
-            for msg_id, rate_hz in self.config.stream_rates_hz.items():
+            for msg_id, rate_hz in stream_requests(self.config, event.autopilot).items():
                 self._pending.add(self.link.send_command(message_interval_command(msg_id, rate_hz),
                                                          now_s))
             self._request_origin(now_s)
