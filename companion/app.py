@@ -67,6 +67,9 @@ from companion.wire.link import Link, LinkConfig
 
 STATUS_PERIOD_S = 1.0  # the status line in companion.log (written when the pump runs)
 STALL_FLOOR_S = 0.001  # a deadline that is already past after a pump: never spin on it
+#: The mission log is written in batches this far apart at most (companion.log): a write per
+#: frame was a system call per frame; a SIGKILL loses at most this much of the log.
+LOG_FLUSH_S = 0.2
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,6 +86,7 @@ class RunConfig:
     ready_wait_s: float = READY_WAIT_S
     end_timeout_s: float = END_TIMEOUT_S  # after the end command, wait for the disarm
     install_signal_handlers: bool = True
+    log_flush_s: float = LOG_FLUSH_S  # 0: flush every record as it is written
 
 
 @dataclass(slots=True)
@@ -204,10 +208,12 @@ class Companion:
     def _on_perception(self, data: bytes) -> None:
         now = self.clock()
         item = self.flight.on_datagram(data, now)
-        if self.mlog is not None:
-            self.mlog.datagram(data, self.feed.last_document, now,
-                               (item.reason, item.detail) if isinstance(item, Rejection) else None)
-        self._pump(now)
+        try:
+            self._pump(now)  # a decision on it wakes the setpoint task first: then the log
+        finally:
+            if self.mlog is not None:
+                self.mlog.datagram(data, self.feed.last_document, now, (item.reason, item.detail)
+                                   if isinstance(item, Rejection) else None)
         self._rearm()
 
     def on_signal(self, name: str) -> None:
@@ -257,6 +263,13 @@ class Companion:
             self.exit_code = effect.code
             self._stop.set()
             self._timer_wake.set()
+
+    def _log_pending(self, due_s: float) -> None:
+        """A batch of log records began: flush it when due even if no record follows (a
+        one-shot timer per batch, never a periodic one)."""
+        mlog = self.mlog
+        if mlog is not None:
+            asyncio.get_running_loop().call_later(max(0.0, due_s - self.clock()), mlog.flush)
 
     def _log_decision(self, effect: Decided) -> None:
         d = effect.decision
@@ -379,7 +392,9 @@ class Companion:
         handlers = []
         with contextlib.ExitStack() as stack:
             if cfg.log_dir is not None:
-                self.mlog = stack.enter_context(MissionLog(cfg.log_dir))
+                self.mlog = stack.enter_context(MissionLog(
+                    cfg.log_dir, flush_interval_s=cfg.log_flush_s, clock=self.clock,
+                    on_pending=self._log_pending))
                 stack.enter_context(process_log(self.log, cfg.log_dir / PROCESS_LOG_NAME))
                 if self.mlog.earlier_run is not None:
                     self.log.info("an earlier run's log was moved to %s", self.mlog.earlier_run)

@@ -9,9 +9,13 @@
 A folder that already holds a run's files gets the new run's; the earlier run's move into
 ``earlier-N/`` first (`set_aside_earlier_run`), so that runs never mix and none is lost.
 
-`MissionLog` is a context manager; every record is flushed to the OS as it is written (a
-crash or SIGKILL loses nothing already written) and `close()` runs on every exit path of the
-`with` block; `close()` is idempotent. JSON lines are written by Python's `json` with NaN and
+`MissionLog` is a context manager; `close()` runs on every exit path of the `with` block (it
+flushes everything), and is idempotent. By default every record is flushed to the OS as it is
+written (a crash or SIGKILL loses nothing already written). With ``flush_interval_s`` > 0 the
+records are written in batches: the files are flushed when a record finds the oldest unflushed
+one at least that old, and the owner is told (``on_pending(due_s)``, once per batch) when the
+batch falls due, so that it flushes it then even if no record follows (`flush_due`); a SIGKILL
+loses at most the last ``flush_interval_s`` of records, and a write costs no system call. JSON lines are written by Python's `json` with NaN and
 Infinity allowed (invalid observations are logged as received). The records themselves are
 described in docs/mission-log.md.
 """
@@ -24,7 +28,7 @@ import json
 import logging
 import struct
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import asdict, is_dataclass
 from enum import Enum
 from pathlib import Path
@@ -78,17 +82,37 @@ def set_aside_earlier_run(directory: Path) -> Path | None:
     return dest
 
 
+#: The files' buffers when records are batched: a batch of 0.2 s at a few hundred frames a
+#: second fits, so a write never reaches the OS between two flushes.
+_BATCH_BUFFER_BYTES = 1 << 16
+
+
 class MissionLog:
-    def __init__(self, directory: str | Path) -> None:
+    def __init__(
+        self,
+        directory: str | Path,
+        *,
+        flush_interval_s: float = 0.0,
+        clock: Callable[[], float] = time.monotonic,
+        on_pending: Callable[[float], None] | None = None,
+    ) -> None:
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         self.earlier_run = set_aside_earlier_run(self.directory)
-        self._tlog: IO[bytes] | None = open(self.directory / TLOG_NAME, "ab")  # noqa: SIM115
+        self.flush_interval_s = flush_interval_s
+        self._clock = clock
+        self._on_pending = on_pending
+        #: When the oldest unflushed record is due out (None: nothing unflushed).
+        self._due_s: float | None = None
+        buffering = _BATCH_BUFFER_BYTES if flush_interval_s > 0 else -1
+        self._tlog: IO[bytes] | None = open(  # noqa: SIM115
+            self.directory / TLOG_NAME, "ab", buffering=buffering)
         self._perception: IO[str] | None = open(  # noqa: SIM115
-            self.directory / PERCEPTION_NAME, "a", encoding="utf-8")
+            self.directory / PERCEPTION_NAME, "a", encoding="utf-8", buffering=buffering)
         self._decisions: IO[str] | None = open(  # noqa: SIM115
-            self.directory / DECISIONS_NAME, "a", encoding="utf-8")
+            self.directory / DECISIONS_NAME, "a", encoding="utf-8", buffering=buffering)
         self.frames_logged = 0
+        self.flushes = 0
 
     @property
     def closed(self) -> bool:
@@ -111,9 +135,10 @@ class MissionLog:
         if f is None:
             return
         t = time.time() if unix_time_s is None else unix_time_s
-        f.write(_TIMESTAMP.pack(max(0, round(t * 1e6))) + bytes(frame))
-        f.flush()
+        f.write(_TIMESTAMP.pack(max(0, round(t * 1e6))))
+        f.write(frame)
         self.frames_logged += 1
+        self._written()
 
     def perception(self, record: Mapping[str, Any], receive_time_s: float) -> None:
         self._line(self._perception, {"receive_time_s": receive_time_s, **record})
@@ -137,9 +162,34 @@ class MissionLog:
         if f is None:
             return
         f.write(json.dumps(record, default=_jsonable, allow_nan=True) + "\n")
-        f.flush()
+        self._written()
+
+    def _written(self) -> None:
+        """A record went into a file's buffer: flush now, or once its batch is due."""
+        if self.flush_interval_s <= 0:
+            self.flush()
+            return
+        now = self._clock()
+        due = self._due_s
+        if due is None:
+            self._due_s = due = now + self.flush_interval_s
+            if self._on_pending is not None:
+                self._on_pending(due)
+        if now >= due:
+            self.flush()
+
+    def next_flush_s(self) -> float | None:
+        """When the unflushed records are due out; None when everything is flushed."""
+        return self._due_s
+
+    def flush_due(self) -> None:
+        """Flush if the oldest unflushed record is due (the owner's timer calls this)."""
+        if self._due_s is not None and self._clock() >= self._due_s:
+            self.flush()
 
     def flush(self) -> None:
+        self._due_s = None
+        self.flushes += 1
         for f in (self._tlog, self._perception, self._decisions):
             if f is not None:
                 f.flush()
@@ -147,6 +197,7 @@ class MissionLog:
     def close(self) -> None:
         files = (self._tlog, self._perception, self._decisions)
         self._tlog = self._perception = self._decisions = None
+        self._due_s = None
         for f in files:
             if f is not None:
                 f.close()

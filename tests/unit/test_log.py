@@ -139,3 +139,34 @@ def test_a_datagram_is_logged_as_parsed_or_raw_with_its_rejection(tmp_path: Path
     assert bad["receive_time_s"] == 2.5
     assert bad["raw"] == "\ufffd{garbage"
     assert (bad["accepted"], bad["reason"], bad["detail"]) == (False, "json", "not JSON")
+
+
+def test_batched_records_are_flushed_when_due_and_on_close(tmp_path: Path) -> None:
+    """With flush_interval_s, records wait in the buffer until the batch is due (the owner
+    is told when, once per batch), then go out together; close flushes the rest."""
+    now = [100.0]
+    pending: list[float] = []
+    log = MissionLog(tmp_path, flush_interval_s=0.2, clock=lambda: now[0],
+                     on_pending=pending.append)
+    tlog = tmp_path / "vehicle.tlog"
+    log.frame(b"\xfd" * 12, unix_time_s=1.0)
+    log.decision({"step": 1})
+    assert pending == [100.2]  # once for the batch, not per record
+    assert log.next_flush_s() == 100.2
+    assert tlog.stat().st_size == 0  # not yet written: no system call per record
+    now[0] = 100.1
+    log.flush_due()  # not due yet: nothing happens
+    assert tlog.stat().st_size == 0
+    now[0] = 100.2
+    log.frame(b"\xfd" * 12, unix_time_s=1.1)  # a record that finds the batch due flushes it
+    assert tlog.stat().st_size == 40
+    assert read_jsonl(tmp_path / "decisions.jsonl") == [{"step": 1}]
+    assert log.next_flush_s() is None
+    log.perception({"seq": 1}, 2.0)  # a new batch, announced again
+    assert pending == [100.2, 100.4]
+    now[0] = 100.5
+    log.flush_due()  # the owner's timer: no record followed, the batch still goes out
+    assert read_jsonl(tmp_path / "perception.jsonl") == [{"receive_time_s": 2.0, "seq": 1}]
+    log.decision({"step": 2})
+    log.close()
+    assert read_jsonl(tmp_path / "decisions.jsonl") == [{"step": 1}, {"step": 2}]
