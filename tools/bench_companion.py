@@ -2,20 +2,22 @@
 
 One companion (pymavlink back end) flies a long approach against a mock PX4 that runs in a
 child process (so the mock's work is neither in the measured CPU nor in the event loop whose
-timing is measured). Perception datagrams are sent from this process at 20 Hz, computed from
-the vehicle's reported LOCAL_POSITION_NED.
+timing is measured). Perception datagrams (the mission's obstacles and fire front) are sent at
+20 Hz from that child process too, so that the measured CPU is the companion's alone.
 
 * latency: receipt of the perception datagram that a decision was taken on -> the first
   setpoint sent with that decision's target (the setpoint task is woken by the decision);
 * jitter: |interval - period| between consecutive periodic sends while flying (intervals that
   end in a send woken by a new decision are excluded: those are deliberately early);
-* CPU: user + system time of this process (companion and the small perception sender) over
-  the flying window, as a share of one core.
+* CPU: user + system time of this process (the companion alone) over the flying window, as
+  a share of one core; beside it the vehicle frames it received per second and the mission
+  log's flushes per second.
 """
 
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import multiprocessing as mp
 import resource
@@ -65,50 +67,68 @@ system_id = 1
 """
 
 
-def _mock_process(conn: Any, speed: float) -> None:
+def _mock_process(conn: Any, speed: float, perception: bytes) -> None:
+    """The mock vehicle, and the perception sender once the parent names the companion's
+    perception address; until the parent says stop."""
     from sim_vehicle.server import MockVehicleServer
     from sim_vehicle.vehicle import Personality, Vehicle
+
+    async def send(addr: tuple[str, int]) -> None:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        doc = json.loads(perception)
+        try:
+            while True:
+                doc["seq"] += 1
+                doc["stamp_s"] = time.monotonic()
+                sock.sendto(json.dumps(doc, separators=(",", ":")).encode(), addr)
+                await asyncio.sleep(0.05)
+        finally:
+            sock.close()
 
     async def main() -> None:
         vehicle = Vehicle(Personality.PX4, startup_s=0.0, system_id=1)
         async with MockVehicleServer([vehicle], ports=0, speed=speed) as server:
             conn.send(server.client_url(0))
             loop = asyncio.get_running_loop()
-            await loop.run_in_executor(None, conn.recv)  # until the parent says stop
+            sender = None
+            while (order := await loop.run_in_executor(None, conn.recv)) != "stop":
+                sender = asyncio.ensure_future(send(tuple(order)))
+            if sender is not None:
+                sender.cancel()
 
     asyncio.run(main())
 
 
-async def _fly(mission: Mission, url: str) -> dict[str, float]:
+def _frames_received(comp: Companion) -> int:
+    return int(comp.codec.stats.frames_ok)
+
+
+async def _fly(mission: Mission, url: str, conn: Any) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         cfg = RunConfig(mission=mission, drone_id="uav1", connect=url,
                         perception_url="udpin:127.0.0.1:0", log_dir=Path(tmp),
                         install_signal_handlers=False, vehicle_wait_s=10.0)
         comp = Companion(cfg)
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        obstacles = np.asarray(mission.obstacles.points)
-        rings = [np.asarray(r) for r in mission.fire.rings]
         out: dict[str, float] = {}
 
         async def sender() -> None:
-            seq = 0
-            while True:
-                addr = comp.perception_address
-                if addr is not None:
-                    seq += 1
-                    sock.sendto(datagram("uav1", seq, time.monotonic(), obstacles, [], rings),
-                                addr)
+            while comp.perception_address is None:  # noqa: ASYNC110 - no event to offer
                 await asyncio.sleep(0.05)
+            conn.send(comp.perception_address)  # the child sends from now on
 
         async def measure() -> None:
             while comp.pilot is None:  # noqa: ASYNC110 - bring-up has no event to offer
                 await asyncio.sleep(0.05)
             n0, lat0 = len(comp.stats.sends), len(comp.stats.latencies_s)
+            f0 = _frames_received(comp)
+            l0 = getattr(comp.mlog, "flushes", 0)
             r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
             await asyncio.sleep(FLY_S)
             r1, t1 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
             cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
             out["cpu_share"] = cpu / (t1 - t0)
+            out["frames_per_s"] = (_frames_received(comp) - f0) / (t1 - t0)
+            out["log_flushes_per_s"] = (getattr(comp.mlog, "flushes", 0) - l0) / (t1 - t0)
             jit = comp.stats.jitter_s(1.0 / mission.companion.setpoint_rate_hz, n0)
             out["jitter_p99_s"] = percentile(jit, 0.99)
             out["jitter_max_s"] = max(jit, default=math.nan)
@@ -119,30 +139,29 @@ async def _fly(mission: Mission, url: str) -> dict[str, float]:
             out["decisions"] = float(len(lat))
             comp.on_signal("SIGTERM")  # benchmark over: hold, then land
 
-        try:
-            async with asyncio.TaskGroup() as tg:
-                s = tg.create_task(sender())
-                m = tg.create_task(measure())
-                async with asyncio.timeout(FLY_S + 60.0):
-                    await comp.run()
-                s.cancel()
-                m.cancel()
-        finally:
-            sock.close()
+        async with asyncio.TaskGroup() as tg:
+            s = tg.create_task(sender())
+            m = tg.create_task(measure())
+            async with asyncio.timeout(FLY_S + 60.0):
+                await comp.run()
+            s.cancel()
+            m.cancel()
         return out
 
 
 def _one(rate_hz: float) -> dict[str, float]:
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe()
-    proc = ctx.Process(target=_mock_process, args=(child, SPEED), daemon=True)
+    mission = loads(BENCH_TOML.format(rate=rate_hz), "bench.toml")
+    perception = datagram("uav1", 0, 0.0, np.asarray(mission.obstacles.points), [],
+                          [np.asarray(r) for r in mission.fire.rings])
+    proc = ctx.Process(target=_mock_process, args=(child, SPEED, perception), daemon=True)
     proc.start()
     try:
         if not parent.poll(20.0):
             raise RuntimeError("the mock vehicle did not start")
         url = parent.recv()
-        mission = loads(BENCH_TOML.format(rate=rate_hz), "bench.toml")
-        return asyncio.run(_fly(mission, url))
+        return asyncio.run(_fly(mission, url, parent))
     finally:
         parent.send("stop")
         proc.join(5.0)
@@ -189,6 +208,9 @@ def run() -> list[tuple[str, float, str]]:
     results.append(("companion setpoint jitter max at 20 Hz", r20["jitter_max_s"] * 1e3, "ms"))
     results.append(("companion CPU while flying at 20 Hz", r20["cpu_share"] * 100.0, "% of a core"))
     results.append(("companion CPU while flying at 50 Hz", r50["cpu_share"] * 100.0, "% of a core"))
+    results.append(("companion vehicle frames received (20 Hz run)", r20["frames_per_s"], "per s"))
+    results.append(("companion mission-log flushes (20 Hz run)",
+                    r20["log_flushes_per_s"], "per s"))
     return results
 
 
