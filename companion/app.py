@@ -63,7 +63,7 @@ from companion.transport import OpenError, UdpTransport, open_transport, parse_u
 from companion.wire.bringup import READY_WAIT_S, VEHICLE_WAIT_S
 from companion.wire.codec import Codec, Message, SigningConfig
 from companion.wire.codec import signing_timestamp_10us as _signing_ts
-from companion.wire.link import Link, LinkConfig
+from companion.wire.link import HANDLED_MESSAGE_IDS, Link, LinkConfig
 
 STATUS_PERIOD_S = 1.0  # the status line in companion.log (written when the pump runs)
 STALL_FLOOR_S = 0.001  # a deadline that is already past after a pump: never spin on it
@@ -127,7 +127,9 @@ class Companion:
         if cfg.backend == "mavsdk" and signing is not None:
             raise ValueError("MAVLink signing is supported with the pymavlink back end only")
         # The companion is a component of its vehicle's system (the MAVLink convention).
-        self.codec = Codec(drone.system_id, co.component_id, signing=signing)
+        # Only what the link reads is decoded; every other frame is checked and logged only.
+        self.codec = Codec(drone.system_id, co.component_id, signing=signing,
+                           decode_ids=HANDLED_MESSAGE_IDS)
         self.link = Link(LinkConfig(
             own_system_id=drone.system_id, own_component_id=co.component_id,
             vehicle_system_id=drone.system_id, link_timeout_s=co.link_timeout_s,

@@ -13,11 +13,12 @@ a position (ArduCopter sends LOCAL_POSITION_NED only once EKF3 fuses GPS, about 
 SITL boot; PX4 once EKF2 has passed its GPS checks), and it refuses to arm until its pre-arm
 checks pass (ArduPilot: FAILED with "Arm: ..." / "PreArm: ..." texts; PX4: TEMPORARILY_REJECTED
 and no text). Streams are asked for at once (SET_MESSAGE_INTERVAL: ArduPilot streams nothing
-unasked; PX4's unused default streams are turned off, `stream_requests`), the origin is asked for every `origin_request_period_s` until it comes, and from the
-vehicle's first HEARTBEAT bring-up waits up to `ready_wait_s` for a local position (and origin)
-and for an accepted arming, retrying a refused arming every `arm_retry_s`; meanwhile it says
-how it is doing every `progress_s` (`BringupProgress`: what it waits for, and the vehicle's
-latest text).
+unasked; PX4's unused default streams are turned off, `stream_requests`), the origin is
+asked for every `origin_request_period_s` until it comes, and from the vehicle's first
+HEARTBEAT bring-up waits up to `ready_wait_s` for a local position (and origin) and for an
+accepted arming, retrying a refused arming every `arm_retry_s`; meanwhile it says how it is
+doing every `progress_s` (`BringupProgress`: what it waits for, and the vehicle's latest
+text).
 
 What `setpoint_target` is, per personality (None: stream nothing):
 

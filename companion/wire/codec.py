@@ -12,11 +12,19 @@ in `CodecStats` and dropped; nothing raises to the caller.
 
 MAVLink 1 frames (0xFE) are recognised (so they are skipped whole, not rescanned) and
 counted in `mavlink1_frames`, but never returned: this codec speaks MAVLink 2 only.
+
+`Codec(..., decode_ids=IDS)` decodes only the messages it is told its owner reads. A frame of
+any other message is still framed and CRC-checked (so a corrupt one is counted and rescanned,
+and the mission log holds only valid frames), but its payload is never unpacked: it comes out
+as a `RawFrame`, its header and bytes only, counted in `frames_skipped`. Decoding a message
+costs several times its CRC (fastcrc's, in C). With signing on, every frame is decoded, as
+only pymavlink's decoding checks a signature.
 """
 
 from __future__ import annotations
 
 import struct
+from collections.abc import Collection
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -44,7 +52,8 @@ dialect: Any = mavlink
 class CodecStats:
     """Counters of what the decoder saw. Mutable: the codec increments them in place."""
 
-    frames_ok: int = 0
+    frames_ok: int = 0  # valid frames, decoded or skipped
+    frames_skipped: int = 0  # valid frames of messages not decoded (RawFrame)
     frames_sent: int = 0
     bad_crc: int = 0
     unknown_msgid: int = 0
@@ -65,6 +74,49 @@ class CodecStats:
             + self.mavlink1_frames
             + self.bad_payload
         )
+
+
+class RawFrame:
+    """A valid frame of a message the codec was told not to decode: what its header says,
+    and its bytes (for the mission log and for a back end that forwards frames), in the
+    accessors of pymavlink's messages, so that it travels where a message does."""
+
+    __slots__ = ("_msgbuf", "_msgid", "_name", "_src_component", "_src_system")
+
+    def __init__(self, msgbuf: bytearray, msgid: int, name: str) -> None:
+        self._msgbuf = msgbuf
+        self._msgid = msgid
+        self._name = name
+        self._src_system = msgbuf[5]
+        self._src_component = msgbuf[6]
+
+    def get_type(self) -> str:
+        return self._name
+
+    def get_msgId(self) -> int:
+        return self._msgid
+
+    def get_srcSystem(self) -> int:
+        return self._src_system
+
+    def get_srcComponent(self) -> int:
+        return self._src_component
+
+    def get_msgbuf(self) -> bytearray:
+        return self._msgbuf
+
+    def __repr__(self) -> str:
+        return f"RawFrame({self._name}, from {self._src_system}/{self._src_component})"
+
+
+def message_ids(names: Collection[str]) -> frozenset[int]:
+    """The dialect's message ids of message names (HEARTBEAT -> 0); ValueError on a name the
+    dialect does not have."""
+    by_name = {cls.msgname: msgid for msgid, cls in mavlink.mavlink_map.items()}
+    unknown = sorted(set(names) - by_name.keys())
+    if unknown:
+        raise ValueError(f"not MAVLink messages of the dialect: {', '.join(unknown)}")
+    return frozenset(by_name[n] for n in names)
 
 
 @dataclass(frozen=True, slots=True)
@@ -121,11 +173,15 @@ class Codec:
         component_id: int,
         *,
         signing: SigningConfig | None = None,
+        decode_ids: Collection[int] | None = None,
     ) -> None:
         self._mav: Any = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._buf = bytearray()
         self.stats = CodecStats()
         self.signing = signing
+        #: The message ids decoded; None: every one (signing on: every one, see the module).
+        self.decode_ids: frozenset[int] | None = (
+            None if decode_ids is None or signing is not None else frozenset(decode_ids))
         if signing is not None:
             sig = self._mav.signing
             sig.secret_key = signing.secret_key
@@ -220,6 +276,12 @@ class Codec:
             self.stats.bad_crc += 1
             return self._garbage_after_bad_frame()
         frame = bytearray(buf[pos : pos + frame_len])
+        wanted = self.decode_ids
+        if wanted is not None and msgid not in wanted:
+            self.stats.frames_ok += 1
+            self.stats.frames_skipped += 1
+            out.append(RawFrame(frame, msgid, msgtype.msgname))
+            return frame_len
         try:
             msg = self._mav.decode(frame)
         except mavlink.MAVError as exc:

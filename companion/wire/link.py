@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from enum import Enum, IntEnum
 from typing import Any
 
-from companion.wire.codec import Message, dialect
+from companion.wire.codec import Message, dialect, message_ids
 
 # ---------------------------------------------------------------- MAVLink constants
 # pymavlink's values (the dialect the codec decodes with), never typed by hand here.
@@ -831,3 +831,6 @@ _HANDLERS: dict[str, Any] = {
 
 #: The message types the link acts on: any other message cannot change its state.
 HANDLED_MESSAGES = frozenset(_HANDLERS)
+#: Their ids: the only messages the companion's codec decodes (`Codec(decode_ids=...)`); any
+#: other valid frame still reaches `Link.receive`, undecoded (a `RawFrame`).
+HANDLED_MESSAGE_IDS = message_ids(HANDLED_MESSAGES)

@@ -57,7 +57,8 @@ class FlightSim:
         co = m.companion
         self.ap = MockAutopilot.of(autopilot, system_id=d.system_id, start_north_m=d.start[0],
                                    start_east_m=d.start[1], **vehicle_kw)
-        self.codec = Codec(d.system_id, co.component_id)
+        # As the app's: only what the link reads is decoded (the rest are RawFrames).
+        self.codec = Codec(d.system_id, co.component_id, decode_ids=L.HANDLED_MESSAGE_IDS)
         self.link = L.Link(L.LinkConfig(
             own_system_id=d.system_id, own_component_id=co.component_id,
             vehicle_system_id=d.system_id, link_timeout_s=co.link_timeout_s))

@@ -218,3 +218,51 @@ def test_key_file_raw_and_hex(tmp_path: Any) -> None:
     text.write_text("not a key, a passphrase\n")  # refused, not hashed into some other key
     with pytest.raises(ValueError, match="64 hex digits"):
         load_signing_key(text)
+
+
+# ----------------------------------------------------------------- decoding a subset
+def test_frames_of_other_messages_are_checked_but_not_decoded() -> None:
+    """decode_ids: the rest come out as RawFrames (header and bytes), CRC-checked, counted."""
+    from companion.wire.codec import RawFrame, message_ids
+
+    sender = Codec(1, 1)
+    data = stream(sender)
+    wanted = message_ids({"HEARTBEAT", "LOCAL_POSITION_NED"})
+    codec = Codec(255, 190, decode_ids=wanted)
+    out = codec.feed(data)
+    assert [m.get_type() for m in out] == EXPECTED  # every valid frame, in order
+    raw = [m for m in out if isinstance(m, RawFrame)]
+    assert [m.get_type() for m in raw] == ["STATUSTEXT", "COMMAND_ACK", "COMMAND_LONG"]
+    assert all((m.get_srcSystem(), m.get_srcComponent()) == (1, 1) for m in raw)
+    assert raw[0].get_msgId() == dialect.MAVLINK_MSG_ID_STATUSTEXT
+    assert b"".join(bytes(m.get_msgbuf()) for m in out) == data  # the wire's bytes
+    decoded = [m for m in out if not isinstance(m, RawFrame)]
+    assert decoded[1].x == 1.5
+    assert codec.stats.frames_ok == 5
+    assert codec.stats.frames_skipped == 3
+    # A corrupt frame of a skipped message is still caught by its CRC, not passed on.
+    frame = bytearray(sender.encode(sample_messages()[1]))
+    frame[12] ^= 0xFF
+    assert codec.feed(bytes(frame)) == []
+    assert codec.stats.bad_crc >= 1
+    assert codec.stats.frames_skipped == 3
+
+
+def test_signing_decodes_every_frame() -> None:
+    """Only pymavlink's decoding checks a signature: with signing on, nothing is skipped."""
+    from companion.wire.codec import message_ids
+
+    cfg = SigningConfig(KEY)
+    codec = Codec(255, 190, signing=cfg, decode_ids=message_ids({"HEARTBEAT"}))
+    assert codec.decode_ids is None
+    out = codec.feed(stream(Codec(1, 1, signing=cfg)))
+    assert [m.get_type() for m in out] == EXPECTED
+    assert codec.stats.frames_skipped == 0
+
+
+def test_message_ids_refuses_unknown_names() -> None:
+    from companion.wire.codec import message_ids
+
+    assert message_ids({"HEARTBEAT"}) == {0}
+    with pytest.raises(ValueError, match="NOT_A_MESSAGE"):
+        message_ids({"HEARTBEAT", "NOT_A_MESSAGE"})

@@ -300,3 +300,27 @@ def test_next_deadline_tracks_timers() -> None:
     last_hb = pair.link.vehicle.last_heartbeat_s
     assert last_hb is not None
     assert deadline == pytest.approx(last_hb + 3.0)
+
+
+def test_undecoded_frames_of_the_vehicle_reach_the_link() -> None:
+    """With the companion's codec (only HANDLED_MESSAGE_IDS decoded), PX4's other default
+    streams still arrive at Link.receive as valid frames of the vehicle (RawFrames), counted
+    as accepted: the one place where "a valid frame of the vehicle arrived" is known."""
+    from companion.wire.codec import RawFrame
+
+    pair = Pair(MockAutopilot.of(L.Autopilot.PX4))
+    pair.codec = Codec(1, L.MAV_COMP_ID_ONBOARD_COMPUTER, decode_ids=L.HANDLED_MESSAGE_IDS)
+    seen: list[object] = []
+    receive = pair.link.receive
+
+    def spy(msg: object, now_s: float) -> bool:
+        seen.append(msg)
+        return receive(msg, now_s)
+
+    pair.link.receive = spy  # type: ignore[method-assign]
+    pair.run(1.0)
+    raw = [m for m in seen if isinstance(m, RawFrame)]
+    assert {m.get_type() for m in raw} >= {"ATTITUDE", "SYS_STATUS"}  # PX4's defaults
+    assert pair.codec.stats.frames_skipped == len(raw)
+    assert pair.link.stats.messages_accepted == len(seen)
+    assert pair.link.vehicle.local_position is not None  # what it reads is still decoded
