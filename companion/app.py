@@ -16,7 +16,9 @@ one TaskGroup:
 * ``timer``       sleeps until the earliest deadline of Link, heartbeat, bring-up and Flight
                   (or until an input moves it earlier), then pumps; never on a fixed period
 * ``setpoint``    re-sends the current target at ``setpoint_rate_hz`` whatever the planner
-                  does (the autopilot's offboard/guided rule), from bring-up on
+                  does (the autopilot's offboard/guided rule), from bring-up on; a new
+                  decision's target leaves at once, from the pump that made it (when the back
+                  end can send without awaiting), and the period restarts from it
 * ``bring-up``, ``end``  the back end's bring-up and end command, reported back to Flight
 
 Our HEARTBEAT goes out only while the pump reports the planner alive
@@ -156,6 +158,7 @@ class Companion:
         self._bringup: asyncio.Task[None] | None = None
         self._actions: set[asyncio.Task[None]] = set()  # bring-up, end: cancelled at exit
         self._pending_latency: float | None = None
+        self._sent_now_s: float | None = None  # a decision's target sent by _apply, at
         self._next_status_s = 0.0
         self._identity = mission_identity(m.path)
 
@@ -253,8 +256,15 @@ class Companion:
                                     **effect.fields, **extra})
         elif isinstance(effect, Decided):
             self._pending_latency = effect.decision.percept.receive_time_s
+            # The new target goes out now if the back end can send without awaiting (else the
+            # setpoint task, woken first, sends it); the stream's period restarts from it;
+            # then the log is written.
+            now = self.clock()
+            target = self.flight.setpoint(now, self.backend.bringup_target())
+            if target is not None and self.backend.send_setpoint_now(target, now):
+                self._sent_now_s = now
+                self._sent(now, woken=True)
             self._setpoint_wake.set()
-            # The setpoint task (woken first) sends the new target, then the log is written.
             asyncio.get_running_loop().call_soon(self._guarded(self._log_decision), effect)
         elif isinstance(effect, CommandEnd):
             self._spawn(self._end_task(effect.action), "end")
@@ -361,6 +371,13 @@ class Companion:
             # Tools (and tests) read the bound port from this line when the URL says port 0.
             self.log.info("perception on udp %s:%d", *t.local_address)
 
+    def _sent(self, now: float, woken: bool) -> None:
+        """A setpoint went out at `now` (`woken`: a new decision's, not the period's)."""
+        self.stats.sends.append((now, woken))
+        if self._pending_latency is not None:
+            self.stats.latencies_s.append(self.clock() - self._pending_latency)
+            self._pending_latency = None
+
     async def _setpoint_task(self) -> None:
         period = 1.0 / self.mission.companion.setpoint_rate_hz
         next_t = self.clock()
@@ -368,16 +385,17 @@ class Companion:
             woken = self._setpoint_wake.is_set()
             self._setpoint_wake.clear()
             now = self.clock()
-            target = self.flight.setpoint(now, self.backend.bringup_target())
-            if target is not None:
-                await self.backend.send_setpoint(target, now)
-                self.stats.sends.append((now, woken))
-                if self._pending_latency is not None:
-                    self.stats.latencies_s.append(self.clock() - self._pending_latency)
-                    self._pending_latency = None
-                if self.flight.phase is Phase.BRINGUP:
-                    self._pump(self.clock())  # bring-up counts its stream (PX4's priming)
-                    self._rearm()
+            sent_now_s, self._sent_now_s = self._sent_now_s, None
+            if sent_now_s is not None:  # the decision's target already went out (_apply)
+                now = sent_now_s
+            else:
+                target = self.flight.setpoint(now, self.backend.bringup_target())
+                if target is not None:
+                    await self.backend.send_setpoint(target, now)
+                    self._sent(now, woken)
+                    if self.flight.phase is Phase.BRINGUP:
+                        self._pump(self.clock())  # bring-up counts its stream (PX4's priming)
+                        self._rearm()
             next_t = now + period if woken else next_t + period
             if next_t < now:  # fell behind (a stall): restart the schedule, no burst
                 next_t = now + period

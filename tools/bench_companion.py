@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from companion.app import Companion, RunConfig
+from companion.log import DECISIONS_NAME, read_jsonl
 from companion.mission import Mission, loads
 from companion.perception import datagram
 
@@ -146,6 +147,12 @@ async def _fly(mission: Mission, url: str, conn: Any) -> dict[str, float]:
                 await comp.run()
             s.cancel()
             m.cancel()
+        if "cpu_share" not in out:  # the flight ended before the measurement did: say why
+            ends = [r for r in read_jsonl(Path(tmp) / DECISIONS_NAME, skip_bad=True,
+                                          missing_ok=True) if r.get("record") == "end"]
+            reason = ends[-1].get("reason") if ends else "no end record"
+            raise RuntimeError(f"the flight ended before {FLY_S:g} s of flying were measured "
+                               f"(exit code {comp.exit_code}): {reason}")
         return out
 
 

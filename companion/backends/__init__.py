@@ -94,6 +94,12 @@ class Backend(ABC):
     @abstractmethod
     async def send_setpoint(self, target: PositionNed, now_s: float) -> None: ...
 
+    def send_setpoint_now(self, target: PositionNed, now_s: float) -> bool:
+        """Send `target` at once, without awaiting, when this back end can (True): a new
+        decision's target then leaves in the very callback that decided it. False: it cannot,
+        and the setpoint task sends it (`send_setpoint`)."""
+        return False
+
     @abstractmethod
     async def end(self, action: str) -> None:
         """Command "land" or "return"; return once accepted. Raises CommandError."""

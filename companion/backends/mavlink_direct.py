@@ -133,10 +133,14 @@ class MavlinkDirect(Backend):
             b.setpoint_sent(now_s)
         return msg
 
-    async def send_setpoint(self, target: PositionNed, now_s: float) -> None:
+    def send_setpoint_now(self, target: PositionNed, now_s: float) -> bool:
         msg = self.setpoint_message(target, now_s)
         if msg is not None:
             self.wire.send(msg)
+        return True
+
+    async def send_setpoint(self, target: PositionNed, now_s: float) -> None:
+        self.send_setpoint_now(target, now_s)
 
     def end_command(self, action: str, now_s: float) -> tuple[int, str]:
         """Queue "land" or "return" on the link: the token its CommandAcked/Failed carries,
