@@ -98,6 +98,10 @@ class StreamStats:
     sends: deque[tuple[float, bool]] = field(default_factory=lambda: deque(maxlen=100_000))
     # (decision receive time of its percept, first send time of its target)
     latencies_s: list[float] = field(default_factory=list)
+    #: The process CPU time from a datagram's receipt to its decision's setpoint, for the
+    #: decisions sent from the very callback that received their datagram: what the code
+    #: costs on the way, without the time the host did not run the process.
+    latencies_cpu_s: list[float] = field(default_factory=list)
 
     def jitter_s(self, period_s: float, since: int = 0) -> list[float]:
         """|interval - period| over intervals between two periodic (not woken) sends, from
@@ -159,6 +163,7 @@ class Companion:
         self._actions: set[asyncio.Task[None]] = set()  # bring-up, end: cancelled at exit
         self._pending_latency: float | None = None
         self._sent_now_s: float | None = None  # a decision's target sent by _apply, at
+        self._datagram_cpu_s: float | None = None  # process time at the datagram's receipt
         self._next_status_s = 0.0
         self._identity = mission_identity(m.path)
 
@@ -212,10 +217,12 @@ class Companion:
 
     def _on_perception(self, data: bytes) -> None:
         now = self.clock()
+        self._datagram_cpu_s = time.process_time()
         item = self.flight.on_datagram(data, now)
         try:
-            self._pump(now)  # a decision on it wakes the setpoint task first: then the log
+            self._pump(now)  # a decision on it sends its setpoint first: then the log
         finally:
+            self._datagram_cpu_s = None
             if self.mlog is not None:
                 self.mlog.datagram(data, self.feed.last_document, now, (item.reason, item.detail)
                                    if isinstance(item, Rejection) else None)
@@ -262,6 +269,8 @@ class Companion:
             now = self.clock()
             target = self.flight.setpoint(now, self.backend.bringup_target())
             if target is not None and self.backend.send_setpoint_now(target, now):
+                if self._datagram_cpu_s is not None:
+                    self.stats.latencies_cpu_s.append(time.process_time() - self._datagram_cpu_s)
                 self._sent_now_s = now
                 self._sent(now, woken=True)
             self._setpoint_wake.set()

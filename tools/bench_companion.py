@@ -6,7 +6,10 @@ timing is measured). Perception datagrams (the mission's obstacles and fire fron
 20 Hz from that child process too, so that the measured CPU is the companion's alone.
 
 * latency: receipt of the perception datagram that a decision was taken on -> the first
-  setpoint sent with that decision's target (the setpoint task is woken by the decision);
+  setpoint sent with that decision's target (sent from the pump that decided); beside it the
+  process CPU time of that path, for the decisions taken on the datagram's own receipt (what
+  the code costs, whatever the host's load: the wall-clock figure includes the time the host
+  did not run the process);
 * jitter: |interval - period| between consecutive periodic sends while flying (intervals that
   end in a send woken by a new decision are excluded: those are deliberately early);
 * CPU: user + system time of this process (the companion alone) over the flying window, as
@@ -121,6 +124,7 @@ async def _fly(mission: Mission, url: str, conn: Any) -> dict[str, float]:
             while comp.pilot is None:  # noqa: ASYNC110 - bring-up has no event to offer
                 await asyncio.sleep(0.05)
             n0, lat0 = len(comp.stats.sends), len(comp.stats.latencies_s)
+            cpu_lat0 = len(comp.stats.latencies_cpu_s)
             f0 = _frames_received(comp)
             l0 = getattr(comp.mlog, "flushes", 0)
             r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
@@ -138,6 +142,9 @@ async def _fly(mission: Mission, url: str, conn: Any) -> dict[str, float]:
             out["latency_p50_s"] = percentile(lat, 0.50)
             out["latency_p99_s"] = percentile(lat, 0.99)
             out["decisions"] = float(len(lat))
+            cpu_lat = comp.stats.latencies_cpu_s[cpu_lat0:]
+            out["latency_cpu_p50_s"] = percentile(cpu_lat, 0.50)
+            out["latency_cpu_p99_s"] = percentile(cpu_lat, 0.99)
             comp.on_signal("SIGTERM")  # benchmark over: hold, then land
 
         async with asyncio.TaskGroup() as tg:
@@ -209,6 +216,10 @@ def run() -> list[tuple[str, float, str]]:
     results.append(("companion perception->setpoint latency p50", lat["latency_p50_s"] * 1e3, "ms"))
     results.append(("companion perception->setpoint latency p99", lat["latency_p99_s"] * 1e3, "ms"))
     results.append(("companion decisions measured (20 Hz run)", lat["decisions"], "count"))
+    results.append(("companion perception->setpoint CPU time p50 (decided on the datagram)",
+                    lat["latency_cpu_p50_s"] * 1e3, "ms"))
+    results.append(("companion perception->setpoint CPU time p99 (decided on the datagram)",
+                    lat["latency_cpu_p99_s"] * 1e3, "ms"))
     results.append(("companion setpoint jitter p99 at 20 Hz", r20["jitter_p99_s"] * 1e3, "ms"))
     results.append(("companion setpoint jitter p50 at 20 Hz", r20["jitter_p50_s"] * 1e3, "ms"))
     results.append(("companion setpoint jitter p99 at 50 Hz", r50["jitter_p99_s"] * 1e3, "ms"))
