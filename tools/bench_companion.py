@@ -20,6 +20,7 @@ timing is measured). Perception datagrams (the mission's obstacles and fire fron
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import math
 import multiprocessing as mp
@@ -203,6 +204,87 @@ def idle_loop_lateness(rate_hz: float = 20.0, seconds: float = 5.0) -> dict[str,
     return {"p99_s": float(np.percentile(late, 99)), "max_s": float(late.max())}
 
 
+def _traffic_process(conn: Any, frames_per_s: float, datagrams_per_s: float) -> None:
+    """Send frame-sized datagrams at `frames_per_s` and perception-sized ones at
+    `datagrams_per_s` to the two addresses the parent names, and read what it sends back,
+    until the parent says stop."""
+    import threading
+
+    frames_to, perception_to = conn.recv()
+    back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    back.bind(("127.0.0.1", 0))
+    back.settimeout(0.1)
+    conn.send(back.getsockname())
+    stop = threading.Event()
+
+    def send(addr: tuple[str, int], rate: float, size: int) -> None:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        period, next_t = 1.0 / rate, time.monotonic()
+        while not stop.is_set():
+            sock.sendto(b"\xfd" * size, addr)
+            next_t += period
+            time.sleep(max(0.0, next_t - time.monotonic()))
+
+    for args in ((frames_to, frames_per_s, 40), (perception_to, datagrams_per_s, 300)):
+        threading.Thread(target=send, args=args, daemon=True).start()
+    threading.Thread(target=lambda: (conn.recv(), stop.set()), daemon=True).start()
+    while not stop.is_set():
+        with contextlib.suppress(TimeoutError):
+            back.recv(2048)
+
+
+def io_floor(frames_per_s: float, datagrams_per_s: float = 20.0, setpoint_hz: float = 20.0,
+             seconds: float = 6.0) -> float:
+    """The CPU share (of one core) of an asyncio process that only receives the companion's
+    traffic (`frames_per_s` vehicle frames, `datagrams_per_s` perception datagrams, one UDP
+    datagram each) and sends `setpoint_hz` datagrams on a timer, and does nothing with them:
+    what that traffic costs on this host before any work, measured as the companion is."""
+    ctx = mp.get_context("spawn")
+    parent, child = ctx.Pipe()
+    proc = ctx.Process(target=_traffic_process, args=(child, frames_per_s, datagrams_per_s),
+                       daemon=True)
+    proc.start()
+
+    class Count(asyncio.DatagramProtocol):
+        received = 0
+
+        def datagram_received(self, data: bytes, addr: Any) -> None:
+            Count.received += 1
+
+    async def measure() -> float:
+        loop = asyncio.get_running_loop()
+        ends = [await loop.create_datagram_endpoint(Count, local_addr=("127.0.0.1", 0))
+                for _ in range(2)]
+        parent.send(tuple(t.get_extra_info("sockname")[:2] for t, _ in ends))
+        back = await loop.run_in_executor(None, parent.recv)
+        out, _ = await loop.create_datagram_endpoint(asyncio.DatagramProtocol,
+                                                     remote_addr=tuple(back))
+        period = 1.0 / setpoint_hz
+        try:
+            await asyncio.sleep(1.0)  # the senders settle
+            r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
+            next_t = t0
+            while next_t < t0 + seconds:
+                out.sendto(b"\xfd" * 60)
+                next_t += period
+                await asyncio.sleep(max(0.0, next_t - time.monotonic()))
+            r1, t1 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
+        finally:
+            out.close()
+            for t, _ in ends:
+                t.close()
+        return ((r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)) / (t1 - t0)
+
+    try:
+        return asyncio.run(measure())
+    finally:
+        parent.send("stop")
+        proc.join(5.0)
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
+
+
 def run() -> list[tuple[str, float, str]]:
     results: list[tuple[str, float, str]] = []
     floor = idle_loop_lateness()
@@ -214,7 +296,8 @@ def run() -> list[tuple[str, float, str]]:
     r50 = _one(50.0)
     lat = r20
     results.append(("companion perception->setpoint latency p50", lat["latency_p50_s"] * 1e3, "ms"))
-    results.append(("companion perception->setpoint latency p99", lat["latency_p99_s"] * 1e3, "ms"))
+    results.append(("companion perception->setpoint latency p99 (target <= 1)",
+                    lat["latency_p99_s"] * 1e3, "ms"))
     results.append(("companion decisions measured (20 Hz run)", lat["decisions"], "count"))
     results.append(("companion perception->setpoint CPU time p50 (decided on the datagram)",
                     lat["latency_cpu_p50_s"] * 1e3, "ms"))
@@ -222,10 +305,14 @@ def run() -> list[tuple[str, float, str]]:
                     lat["latency_cpu_p99_s"] * 1e3, "ms"))
     results.append(("companion setpoint jitter p99 at 20 Hz", r20["jitter_p99_s"] * 1e3, "ms"))
     results.append(("companion setpoint jitter p50 at 20 Hz", r20["jitter_p50_s"] * 1e3, "ms"))
-    results.append(("companion setpoint jitter p99 at 50 Hz", r50["jitter_p99_s"] * 1e3, "ms"))
+    results.append(("companion setpoint jitter p99 at 50 Hz (target <= 2)",
+                    r50["jitter_p99_s"] * 1e3, "ms"))
     results.append(("companion setpoint jitter max at 20 Hz", r20["jitter_max_s"] * 1e3, "ms"))
-    results.append(("companion CPU while flying at 20 Hz", r20["cpu_share"] * 100.0, "% of a core"))
+    results.append(("companion CPU while flying at 20 Hz (target <= 1)", r20["cpu_share"] * 100.0,
+                    "% of a core"))
     results.append(("companion CPU while flying at 50 Hz", r50["cpu_share"] * 100.0, "% of a core"))
+    results.append(("I/O floor: an asyncio process that only receives and sends the 20 Hz run's "
+                    "datagrams", io_floor(r20["frames_per_s"]) * 100.0, "% of a core"))
     results.append(("companion vehicle frames received (20 Hz run)", r20["frames_per_s"], "per s"))
     results.append(("companion mission-log flushes (20 Hz run)",
                     r20["log_flushes_per_s"], "per s"))
