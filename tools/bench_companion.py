@@ -131,8 +131,7 @@ async def _fly(mission: Mission, url: str, conn: Any) -> dict[str, float]:
             r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
             await asyncio.sleep(FLY_S)
             r1, t1 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
-            cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
-            out["cpu_share"] = cpu / (t1 - t0)
+            out["cpu_share"] = _cpu_share(r0, t0, r1, t1)
             out["frames_per_s"] = (_frames_received(comp) - f0) / (t1 - t0)
             out["log_flushes_per_s"] = (getattr(comp.mlog, "flushes", 0) - l0) / (t1 - t0)
             jit = comp.stats.jitter_s(1.0 / mission.companion.setpoint_rate_hz, n0)
@@ -178,11 +177,21 @@ def _one(rate_hz: float) -> dict[str, float]:
         url = parent.recv()
         return asyncio.run(_fly(mission, url, parent))
     finally:
-        parent.send("stop")
-        proc.join(5.0)
-        if proc.is_alive():
-            proc.kill()
-            proc.join()
+        _stop(parent, proc)
+
+
+def _stop(conn: Any, proc: Any) -> None:
+    """Tell a child process to stop, and make sure it has."""
+    conn.send("stop")
+    proc.join(5.0)
+    if proc.is_alive():
+        proc.kill()
+        proc.join()
+
+
+def _cpu_share(r0: Any, t0: float, r1: Any, t1: float) -> float:
+    """User + system time between two getrusage readings, as a share of one core."""
+    return ((r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)) / (t1 - t0)
 
 
 def idle_loop_lateness(rate_hz: float = 20.0, seconds: float = 5.0) -> dict[str, float]:
@@ -273,16 +282,12 @@ def io_floor(frames_per_s: float, datagrams_per_s: float = 20.0, setpoint_hz: fl
             out.close()
             for t, _ in ends:
                 t.close()
-        return ((r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)) / (t1 - t0)
+        return _cpu_share(r0, t0, r1, t1)
 
     try:
         return asyncio.run(measure())
     finally:
-        parent.send("stop")
-        proc.join(5.0)
-        if proc.is_alive():
-            proc.kill()
-            proc.join()
+        _stop(parent, proc)
 
 
 def run() -> list[tuple[str, float, str]]:
