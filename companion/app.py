@@ -162,7 +162,7 @@ class Companion:
         self._bringup: asyncio.Task[None] | None = None
         self._actions: set[asyncio.Task[None]] = set()  # bring-up, end: cancelled at exit
         self._pending_latency: float | None = None
-        self._sent_now_s: float | None = None  # a decision's target sent by _apply, at
+        self._sent_now_s: float | None = None  # when _apply sent a decision's target
         self._datagram_cpu_s: float | None = None  # process time at the datagram's receipt
         self._next_status_s = 0.0
         self._identity = mission_identity(m.path)
@@ -290,7 +290,8 @@ class Companion:
         one-shot timer per batch, never a periodic one)."""
         mlog = self.mlog
         if mlog is not None:
-            asyncio.get_running_loop().call_later(max(0.0, due_s - self.clock()), mlog.flush)
+            asyncio.get_running_loop().call_later(max(0.0, due_s - self.clock()),
+                                                  self._guarded(mlog.flush))
 
     def _log_decision(self, effect: Decided) -> None:
         d = effect.decision
