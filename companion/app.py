@@ -20,7 +20,9 @@ one TaskGroup:
 * ``timer``       sleeps until the earliest deadline of Link, heartbeat, bring-up and Flight
                   (or until an input moves it earlier), then pumps; never on a fixed period
 * ``setpoint``    re-sends the current target at ``setpoint_rate_hz`` whatever the planner
-                  does (the autopilot's offboard/guided rule), from bring-up on
+                  does (the autopilot's offboard/guided rule), from bring-up on; a new
+                  decision's target leaves at once, from the pump that made it (when the back
+                  end can send without awaiting), and the period restarts from it
 * ``bring-up``, ``end``  the back end's bring-up and end command, reported back to Flight
 
 Our HEARTBEAT goes out only while the pump reports the planner alive
@@ -69,16 +71,24 @@ from companion.mission import Mission
 from companion.onboard import MAV_SEVERITY_NOTICE, MAV_SEVERITY_WARNING, Onboard, StatusTexts
 from companion.perception import PerceptionFeed, Rejection
 from companion.pilot import Pilot
-from companion.sources.compose import SensorPerception, SensorsConfig
+from companion.sources.compose import (
+    SENSOR_MESSAGES,
+    SENSOR_STREAMS_HZ,
+    SensorPerception,
+    SensorsConfig,
+)
 from companion.sources.team import TeamLink
 from companion.transport import OpenError, UdpTransport, open_transport, parse_url
 from companion.wire.bringup import READY_WAIT_S, VEHICLE_WAIT_S
-from companion.wire.codec import Codec, Message, SigningConfig
+from companion.wire.codec import Codec, Message, SigningConfig, message_ids
 from companion.wire.codec import signing_timestamp_10us as _signing_ts
-from companion.wire.link import Link, LinkConfig
+from companion.wire.link import HANDLED_MESSAGE_IDS, Link, LinkConfig
 
 STATUS_PERIOD_S = 1.0  # the status line in companion.log (written when the pump runs)
 STALL_FLOOR_S = 0.001  # a deadline that is already past after a pump: never spin on it
+#: The mission log is written in batches this far apart at most (companion.log): a write per
+#: frame was a system call per frame; a SIGKILL loses at most this much of the log.
+LOG_FLUSH_S = 0.2
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,6 +107,7 @@ class RunConfig:
     install_signal_handlers: bool = True
     #: --perception sensors (docs/perception.md "Sensor sources"); None: datagrams only.
     sensors: SensorsConfig | None = None
+    log_flush_s: float = LOG_FLUSH_S  # 0: flush every record as it is written
 
 
 @dataclass(slots=True)
@@ -106,6 +117,10 @@ class StreamStats:
     sends: deque[tuple[float, bool]] = field(default_factory=lambda: deque(maxlen=100_000))
     # (decision receive time of its percept, first send time of its target)
     latencies_s: list[float] = field(default_factory=list)
+    #: The process CPU time from a datagram's receipt to its decision's setpoint, for the
+    #: decisions sent from the very callback that received their datagram: what the code
+    #: costs on the way, without the time the host did not run the process.
+    latencies_cpu_s: list[float] = field(default_factory=list)
 
     def jitter_s(self, period_s: float, since: int = 0) -> list[float]:
         """|interval - period| over intervals between two periodic (not woken) sends, from
@@ -137,7 +152,12 @@ class Companion:
         if cfg.backend == "mavsdk" and signing is not None:
             raise ValueError("MAVLink signing is supported with the pymavlink back end only")
         # The companion is a component of its vehicle's system (the MAVLink convention).
-        self.codec = Codec(drone.system_id, co.component_id, signing=signing)
+        # Only what the link reads is decoded; every other frame is checked and logged only.
+        decode = HANDLED_MESSAGE_IDS
+        if cfg.sensors is not None:  # and what the sensor sources read
+            decode = decode | message_ids(SENSOR_MESSAGES)
+        self.codec = Codec(drone.system_id, co.component_id, signing=signing,
+                           decode_ids=decode)
         self.link = Link(LinkConfig(
             own_system_id=drone.system_id, own_component_id=co.component_id,
             vehicle_system_id=drone.system_id, link_timeout_s=co.link_timeout_s,
@@ -148,7 +168,8 @@ class Companion:
                     wake=self._rearm, commanding=lambda: self.flight.commanding, log=self.log)
         self.backend: Backend = make_backend(cfg.backend, wire, m.altitude_m,
                                              m.origin is not None, cfg.vehicle_wait_s,
-                                             cfg.ready_wait_s, m.companion.abort_after_s)
+                                             cfg.ready_wait_s, m.companion.abort_after_s,
+                                             SENSOR_STREAMS_HZ if cfg.sensors else None)
         self.status_texts = StatusTexts(f"{cfg.drone_id}: ")
         self.core = Onboard(self.link, self.flight, self.backend, self.status_texts)
         self.sensors: SensorPerception | None = None
@@ -173,6 +194,8 @@ class Companion:
         self._bringup: asyncio.Task[None] | None = None
         self._actions: set[asyncio.Task[None]] = set()  # bring-up, end: cancelled at exit
         self._pending_latency: float | None = None
+        self._sent_now_s: float | None = None  # when _apply sent a decision's target
+        self._datagram_cpu_s: float | None = None  # process time at the datagram's receipt
         self._next_status_s = 0.0
         self._identity = mission_identity(m.path)
 
@@ -237,11 +260,15 @@ class Companion:
             self._pump(now)
             self._rearm()
             return
+        self._datagram_cpu_s = time.process_time()
         item = self.flight.on_datagram(data, now)
-        if self.mlog is not None:
-            self.mlog.datagram(data, self.feed.last_document, now,
-                               (item.reason, item.detail) if isinstance(item, Rejection) else None)
-        self._pump(now)
+        try:
+            self._pump(now)  # a decision on it sends its setpoint first: then the log
+        finally:
+            self._datagram_cpu_s = None
+            if self.mlog is not None:
+                self.mlog.datagram(data, self.feed.last_document, now, (item.reason, item.detail)
+                                   if isinstance(item, Rejection) else None)
         self._rearm()
 
     def on_signal(self, name: str) -> None:
@@ -310,8 +337,17 @@ class Companion:
                                     **effect.fields, **extra})
         elif isinstance(effect, Decided):
             self._pending_latency = effect.decision.percept.receive_time_s
+            # The new target goes out now if the back end can send without awaiting (else the
+            # setpoint task, woken first, sends it); the stream's period restarts from it;
+            # then the log is written.
+            now = self.clock()
+            target = self.flight.setpoint(now, self.backend.bringup_target())
+            if target is not None and self.backend.send_setpoint_now(target, now):
+                if self._datagram_cpu_s is not None:
+                    self.stats.latencies_cpu_s.append(time.process_time() - self._datagram_cpu_s)
+                self._sent_now_s = now
+                self._sent(now, woken=True)
             self._setpoint_wake.set()
-            # The setpoint task (woken first) sends the new target, then the log is written.
             asyncio.get_running_loop().call_soon(self._guarded(self._log_decision), effect)
         elif isinstance(effect, CommandEnd):
             self._spawn(self._end_task(effect.action), "end")
@@ -322,6 +358,14 @@ class Companion:
             self.exit_code = effect.code
             self._stop.set()
             self._timer_wake.set()
+
+    def _log_pending(self, due_s: float) -> None:
+        """A batch of log records began: flush it when due even if no record follows (a
+        one-shot timer per batch, never a periodic one)."""
+        mlog = self.mlog
+        if mlog is not None:
+            asyncio.get_running_loop().call_later(max(0.0, due_s - self.clock()),
+                                                  self._guarded(mlog.flush))
 
     def _log_decision(self, effect: Decided) -> None:
         d = effect.decision
@@ -417,6 +461,13 @@ class Companion:
             # Tools (and tests) read the bound port from this line when the URL says port 0.
             self.log.info("perception on udp %s:%d", *t.local_address)
 
+    def _sent(self, now: float, woken: bool) -> None:
+        """A setpoint went out at `now` (`woken`: a new decision's, not the period's)."""
+        self.stats.sends.append((now, woken))
+        if self._pending_latency is not None:
+            self.stats.latencies_s.append(self.clock() - self._pending_latency)
+            self._pending_latency = None
+
     async def _setpoint_task(self) -> None:
         period = 1.0 / self.mission.companion.setpoint_rate_hz
         next_t = self.clock()
@@ -424,16 +475,17 @@ class Companion:
             woken = self._setpoint_wake.is_set()
             self._setpoint_wake.clear()
             now = self.clock()
-            target = self.flight.setpoint(now, self.backend.bringup_target())
-            if target is not None:
-                await self.backend.send_setpoint(target, now)
-                self.stats.sends.append((now, woken))
-                if self._pending_latency is not None:
-                    self.stats.latencies_s.append(self.clock() - self._pending_latency)
-                    self._pending_latency = None
-                if self.flight.phase is Phase.BRINGUP:
-                    self._pump(self.clock())  # bring-up counts its stream (PX4's priming)
-                    self._rearm()
+            sent_now_s, self._sent_now_s = self._sent_now_s, None
+            if sent_now_s is not None:  # the decision's target already went out (_apply)
+                now = sent_now_s
+            else:
+                target = self.flight.setpoint(now, self.backend.bringup_target())
+                if target is not None:
+                    await self.backend.send_setpoint(target, now)
+                    self._sent(now, woken)
+                    if self.flight.phase is Phase.BRINGUP:
+                        self._pump(self.clock())  # bring-up counts its stream (PX4's priming)
+                        self._rearm()
             next_t = now + period if woken else next_t + period
             if next_t < now:  # fell behind (a stall): restart the schedule, no burst
                 next_t = now + period
@@ -450,7 +502,9 @@ class Companion:
         handlers = []
         with contextlib.ExitStack() as stack:
             if cfg.log_dir is not None:
-                self.mlog = stack.enter_context(MissionLog(cfg.log_dir))
+                self.mlog = stack.enter_context(MissionLog(
+                    cfg.log_dir, flush_interval_s=cfg.log_flush_s, clock=self.clock,
+                    on_pending=self._log_pending))
                 stack.enter_context(process_log(self.log, cfg.log_dir / PROCESS_LOG_NAME))
                 if self.mlog.earlier_run is not None:
                     self.log.info("an earlier run's log was moved to %s", self.mlog.earlier_run)

@@ -100,6 +100,12 @@ class Backend(ABC):
     @abstractmethod
     async def send_setpoint(self, target: PositionNed, now_s: float) -> None: ...
 
+    def send_setpoint_now(self, target: PositionNed, now_s: float) -> bool:
+        """Send `target` at once, without awaiting, when this back end can (True): a new
+        decision's target then leaves in the very callback that decided it. False: it cannot,
+        and the setpoint task sends it (`send_setpoint`)."""
+        return False
+
     @abstractmethod
     async def end(self, action: str) -> None:
         """Command "land" or "return"; return once accepted. Raises CommandError."""
@@ -113,12 +119,15 @@ def make_backend(
     vehicle_wait_s: float = VEHICLE_WAIT_S,
     ready_wait_s: float = READY_WAIT_S,
     abort_after_s: float = ABORT_AFTER_S,
+    extra_streams_hz: dict[int, float] | None = None,
 ) -> Backend:
+    """``extra_streams_hz``: message id -> rate of streams asked for besides bring-up's own
+    (the sensor sources' yaw); the MAVSDK back end asks for its own streams."""
     if name == "pymavlink":
         from companion.backends.mavlink_direct import MavlinkDirect
 
         return MavlinkDirect(wire, altitude_m, origin_required, vehicle_wait_s, ready_wait_s,
-                             abort_after_s=abort_after_s)
+                             abort_after_s=abort_after_s, extra_streams_hz=extra_streams_hz)
     if name == "mavsdk":
         from companion.backends.mavsdk_backend import MavsdkBackend
 

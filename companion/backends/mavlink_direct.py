@@ -13,6 +13,7 @@ from companion.frames import PositionNed
 from companion.wire.bringup import (
     ABORT_AFTER_S,
     READY_WAIT_S,
+    STREAM_RATES_HZ,
     VEHICLE_WAIT_S,
     Bringup,
     BringupConfig,
@@ -42,12 +43,13 @@ class MavlinkDirect(Backend):
         self, wire: Wire, altitude_m: float, origin_required: bool,
         vehicle_wait_s: float = VEHICLE_WAIT_S,
         ready_wait_s: float = READY_WAIT_S, config: BringupConfig | None = None,
-        abort_after_s: float = ABORT_AFTER_S,
+        abort_after_s: float = ABORT_AFTER_S, extra_streams_hz: dict[int, float] | None = None,
     ) -> None:
         super().__init__(wire, altitude_m, origin_required, vehicle_wait_s, ready_wait_s)
         self.config = config or BringupConfig(
             altitude_m=altitude_m, origin_required=origin_required, vehicle_wait_s=vehicle_wait_s,
-            ready_wait_s=ready_wait_s, abort_after_s=abort_after_s)
+            ready_wait_s=ready_wait_s, abort_after_s=abort_after_s,
+            stream_rates_hz={**STREAM_RATES_HZ, **(extra_streams_hz or {})})
         self.bringup = Bringup(wire.link, self.config)
         self._done = asyncio.Event()
         self._waiting: dict[int, asyncio.Future[None]] = {}
@@ -140,10 +142,14 @@ class MavlinkDirect(Backend):
             b.setpoint_sent(now_s)
         return msg
 
-    async def send_setpoint(self, target: PositionNed, now_s: float) -> None:
+    def send_setpoint_now(self, target: PositionNed, now_s: float) -> bool:
         msg = self.setpoint_message(target, now_s)
         if msg is not None:
             self.wire.send(msg)
+        return True
+
+    async def send_setpoint(self, target: PositionNed, now_s: float) -> None:
+        self.send_setpoint_now(target, now_s)
 
     def end_command(self, action: str, now_s: float) -> tuple[int, str]:
         """Queue "land" or "return" on the link: the token its CommandAcked/Failed carries,

@@ -50,6 +50,18 @@ from companion.sources.fire import FireSource
 from companion.sources.obstacles import ObstacleSource
 from companion.sources.peers import PeerSource
 from companion.sources.pose import PoseHistory
+from companion.wire.codec import dialect
+
+#: What the sources read of the vehicle link (and of the team link, when it is the same):
+#: decoded besides what the link itself reads (``companion.wire.link.HANDLED_MESSAGE_IDS``).
+SENSOR_MESSAGES = frozenset({
+    "LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "OBSTACLE_DISTANCE",
+    "DISTANCE_SENSOR", "ADSB_VEHICLE", "HEARTBEAT",
+})
+#: The streams the sources need besides bring-up's (message id -> Hz): GLOBAL_POSITION_INT
+#: for the yaw (``hdg``; ATTITUDE is off after bring-up) at the rate ``pose.PoseHistory``
+#: interpolates it over.
+SENSOR_STREAMS_HZ = {dialect.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0}
 
 
 @dataclass(frozen=True, slots=True)

@@ -33,11 +33,12 @@ a position (ArduCopter sends LOCAL_POSITION_NED only once EKF3 fuses GPS, about 
 SITL boot; PX4 once EKF2 has passed its GPS checks), and it refuses to arm until its pre-arm
 checks pass (ArduPilot: FAILED with "Arm: ..." / "PreArm: ..." texts; PX4: TEMPORARILY_REJECTED
 and no text). Streams are asked for at once (SET_MESSAGE_INTERVAL: ArduPilot streams nothing
-unasked), the origin is asked for every `origin_request_period_s` until it comes, and from the
-vehicle's first HEARTBEAT bring-up waits up to `ready_wait_s` for a local position (and origin)
-and for an accepted arming, retrying a refused arming every `arm_retry_s`; meanwhile it says
-how it is doing every `progress_s` (`BringupProgress`: what it waits for, and the vehicle's
-latest text).
+unasked; PX4's unused default streams are turned off, `stream_requests`), the origin is
+asked for every `origin_request_period_s` until it comes, and from the vehicle's first
+HEARTBEAT bring-up waits up to `ready_wait_s` for a local position (and origin) and for an
+accepted arming, retrying a refused arming every `arm_retry_s`; meanwhile it says how it is
+doing every `progress_s` (`BringupProgress`: what it waits for, and the vehicle's latest
+text).
 
 What `setpoint_target` is, per personality (None: stream nothing):
 
@@ -99,6 +100,42 @@ MSG_GLOBAL_POSITION_INT = dialect.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 MSG_HOME_POSITION = dialect.MAVLINK_MSG_ID_HOME_POSITION
 MSG_EXTENDED_SYS_STATE = dialect.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 MSG_ATTITUDE = dialect.MAVLINK_MSG_ID_ATTITUDE
+
+#: The streams the companion reads, at the rates it needs them (Hz). LOCAL_POSITION_NED
+#: drives arrival and the hold point; EXTENDED_SYS_STATE the landed state. HEARTBEAT is 1 Hz on
+#: every stack (and PX4 refuses an interval for it); HOME_POSITION, GPS_GLOBAL_ORIGIN and
+#: STATUSTEXT come as they are (requested once, or sent on change).
+STREAM_RATES_HZ: dict[int, float] = {
+    MSG_LOCAL_POSITION_NED: 10.0,
+    MSG_EXTENDED_SYS_STATE: 2.0,
+}
+
+#: What PX4's onboard-mode link (MAV_MODE_ONBOARD: the offboard port) streams unasked and the
+#: companion never reads, turned off (interval -1): its mavlink module accepts that for any
+#: message it has a stream for (MavlinkReceiver::set_message_interval), and every frame not
+#: received is CPU the companion computer keeps. ArduPilot streams nothing unasked (its SRx_
+#: rates start at 0 on a companion link), so nothing is turned off there.
+PX4_STREAMS_OFF: tuple[int, ...] = tuple(getattr(dialect, f"MAVLINK_MSG_ID_{name}") for name in (
+    "ATTITUDE", "ATTITUDE_QUATERNION", "ATTITUDE_TARGET", "HIGHRES_IMU", "ALTITUDE", "ODOMETRY",
+    "GLOBAL_POSITION_INT", "GPS_RAW_INT", "SYS_STATUS", "VFR_HUD", "SYSTEM_TIME",
+    "BATTERY_STATUS", "POSITION_TARGET_LOCAL_NED", "POSITION_TARGET_GLOBAL_INT",
+    "ESTIMATOR_STATUS", "TIMESYNC",
+))
+
+
+def stream_requests(config: BringupConfig, autopilot: Autopilot) -> dict[int, float]:
+    """Message id -> rate (Hz, 0: off) to ask of `autopilot` with SET_MESSAGE_INTERVAL: the
+    streams used at their rates first, then, on PX4, its unused default streams off."""
+    off = config.px4_streams_off if autopilot is Autopilot.PX4 else ()
+    return {**config.stream_rates_hz,
+            **{i: 0.0 for i in off if i not in config.stream_rates_hz}}
+
+
+#: A stream turned off is only CPU saved: its request is sent once, and the next command may
+#: follow after this long (the link sends commands one at a time: 16 of them, each waiting for
+#: its COMMAND_ACK over a delayed, lossy link and retried, held the mode command up by many
+#: seconds). A late ACK is simply ignored.
+STREAM_OFF_TIMEOUT_S = 0.1
 
 
 #: How long bring-up waits for the autopilot's first HEARTBEAT unless told otherwise.
@@ -171,16 +208,10 @@ class BringupConfig:
     #: The pause before a command that got no COMMAND_ACK is sent again.
     resend_s: float = 1.0
     #: message id -> rate in Hz, set with SET_MESSAGE_INTERVAL (refusals are warnings; 0:
-    #: off). ATTITUDE is unused here and PX4's onboard link sends it at 100 Hz unasked: off.
-    stream_rates_hz: dict[int, float] = field(
-        default_factory=lambda: {
-            MSG_LOCAL_POSITION_NED: 10.0,
-            MSG_GLOBAL_POSITION_INT: 5.0,
-            MSG_EXTENDED_SYS_STATE: 2.0,
-            MSG_SYS_STATUS: 1.0,
-            MSG_ATTITUDE: 0.0,
-        }
-    )
+    #: off). See STREAM_RATES_HZ.
+    stream_rates_hz: dict[int, float] = field(default_factory=lambda: dict(STREAM_RATES_HZ))
+    #: PX4 only: its default streams turned off (see PX4_STREAMS_OFF).
+    px4_streams_off: tuple[int, ...] = PX4_STREAMS_OFF
 
 
 @dataclass(frozen=True, slots=True)
@@ -231,7 +262,9 @@ class Bringup:
         self._events: list[BringupEvent] = []
         self._entered_s: float | None = None
         self._pending: set[int] = set()
+        self._best_effort: set[int] = set()  # streams turned off: no answer awaited
         self._mode_token: int | None = None
+        self._mode_acked_s: float | None = None
         self._arm_token: int | None = None
         self._takeoff_token: int | None = None
         self._acked: set[int] = set()
@@ -292,13 +325,21 @@ class Bringup:
             self._enter(BringupState.CONFIGURE, now_s)
             self._ready_since_s = now_s
             self._next_progress_s = now_s + self.config.progress_s
-            for msg_id, rate_hz in self.config.stream_rates_hz.items():
-                self._pending.add(self.link.send_command(message_interval_command(msg_id, rate_hz),
-                                                         now_s))
+            for msg_id, rate_hz in stream_requests(self.config, event.autopilot).items():
+                if msg_id in self.config.stream_rates_hz:  # needed: answered, or warned about
+                    self._pending.add(self.link.send_command(
+                        message_interval_command(msg_id, rate_hz), now_s))
+                else:  # best effort (STREAM_OFF_TIMEOUT_S)
+                    self._best_effort.add(self.link.send_command(
+                        message_interval_command(msg_id, rate_hz), now_s,
+                        timeout_s=STREAM_OFF_TIMEOUT_S, attempts=1))
             self._request_origin(now_s)
         elif isinstance(event, CommandAcked):
             self._pending.discard(event.token)
+            self._best_effort.discard(event.token)
             self._acked.add(event.token)
+            if event.token == self._mode_token:
+                self._mode_acked_s = now_s
             if event.token in (self._mode_token, self._arm_token, self._takeoff_token):
                 self._trouble_since_s = None
         elif isinstance(event, CommandFailed):
@@ -327,7 +368,9 @@ class Bringup:
 
     def _on_command_failed(self, event: CommandFailed, now_s: float) -> None:
         lost = event.result is None  # no COMMAND_ACK at all: the link, not the vehicle
-        if event.token in self._pending:
+        if event.token in self._best_effort:
+            self._best_effort.discard(event.token)  # a stream left on costs only CPU
+        elif event.token in self._pending:
             self._pending.discard(event.token)
             self.warnings.append(event.reason)  # a stream rate or request: not fatal
         elif (event.token == self._mode_token and (lost or self.resumed)
@@ -390,11 +433,12 @@ class Bringup:
             BringupState.PRIME_SETPOINTS: cfg.prime_s + 5.0,
             # The confirm limit counts only once the command is acknowledged (as in `poll`):
             # until then the link's retries and CommandFailed decide. (ARM: below.)
-            BringupState.SET_MODE: cfg.mode_confirm_s if self._mode_token in self._acked
-            else None,
             BringupState.CLIMB: cfg.climb_timeout_s,
         }.get(self.state)
         times = [] if limit_s is None else [self._entered_s + limit_s]
+        if self.state is BringupState.SET_MODE and self._mode_acked_s is not None and (
+                self._mode_token in self._acked):
+            times.append(self._mode_acked_s + cfg.mode_confirm_s)
         st = self.state
         if st is BringupState.WAIT_POSITION:
             times.append(self._ready_deadline_s())
@@ -485,6 +529,7 @@ class Bringup:
                 self._enter(BringupState.SET_MODE, now_s)
                 self._mode_token = self.link.send_command(
                     external_control_mode_command(v.autopilot), now_s)
+                self._mode_acked_s = None
             elif now_s >= entered_s + cfg.prime_s + 5.0:
                 self._fail(now_s, "the setpoint stream did not start")
         elif st is BringupState.SET_MODE:
@@ -496,7 +541,8 @@ class Bringup:
                 else:
                     self._enter(BringupState.ARM, now_s)
                     self._send_arm(now_s)
-            elif self._mode_token in self._acked and now_s >= entered_s + cfg.mode_confirm_s:
+            elif (self._mode_token in self._acked and self._mode_acked_s is not None
+                  and now_s >= self._mode_acked_s + cfg.mode_confirm_s):
                 got = v.mode.name if v.mode else "unknown"
                 self._fail(now_s, f"mode change acknowledged but the vehicle reports {got}")
         elif st is BringupState.ARM:

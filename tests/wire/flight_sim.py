@@ -98,7 +98,8 @@ class FlightSim:
         d = m.drones[self.drone]
         co = m.companion
         self.runs += 1
-        self.codec = Codec(d.system_id, co.component_id)
+        # As the app's: only what the link reads is decoded (the rest are RawFrames).
+        self.codec = Codec(d.system_id, co.component_id, decode_ids=L.HANDLED_MESSAGE_IDS)
         self.link = L.Link(L.LinkConfig(
             own_system_id=d.system_id, own_component_id=co.component_id,
             vehicle_system_id=d.system_id, link_timeout_s=co.link_timeout_s))
