@@ -56,7 +56,7 @@ from pyproj import Geod
 
 from companion.mission import Mission
 from companion.perception import PerceptionFeed
-from companion.sources.compose import SensorsConfig
+from companion.sources.compose import SENSOR_STREAMS_HZ, SensorsConfig
 from companion.sources.fire import FireSource
 from companion.sources.obstacles import ObstacleSource
 from companion.sources.peers import PeerSource
@@ -145,8 +145,10 @@ class Doctor:
                                     own_component_id=self.component_id,
                                     vehicle_system_id=drone.system_id if drone else None,
                                     link_timeout_s=self.link_timeout_s))
-        # The rates bring-up asks for: what the companion flies on.
-        asked = BringupConfig(altitude_m=m.altitude_m if m else 10.0).stream_rates_hz
+        # The rates bring-up asks for: what the companion flies on (GLOBAL_POSITION_INT: what
+        # the sensor sources add, for the yaw).
+        asked = {**BringupConfig(altitude_m=m.altitude_m if m else 10.0).stream_rates_hz,
+                 **SENSOR_STREAMS_HZ}
         self.rates_hz = {k: v for k, v in asked.items() if k in STREAMS}
         self.started_s: float | None = None
         self.detected_s: float | None = None
