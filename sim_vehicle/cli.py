@@ -27,11 +27,13 @@ import argparse
 import asyncio
 import contextlib
 import json
+import os
 import signal
 import socket
 import sys
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
@@ -41,6 +43,14 @@ from companion.frames import GeoPoint
 from companion.mission import Mission, MissionError, load
 from sim_vehicle.live_world import LiveWorld, origin_as_sent
 from sim_vehicle.server import Faults, MockVehicleServer, read_signing_key
+from sim_vehicle.shards import (
+    VEHICLES_PER_PROCESS,
+    SharedPositions,
+    Worker,
+    default_processes,
+    shard_plan,
+    shard_seed,
+)
 from sim_vehicle.vehicle import DEFAULT_ORIGIN, Personality, Vehicle, VehicleLimits
 
 TRUTH_PERIOD_S = 0.5  # sim seconds between truth snapshots in world.jsonl
@@ -255,18 +265,31 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--duration", type=float, default=None, help="stop after this sim time")
     ap.add_argument("--world-only", action="store_true")
     ap.add_argument("--vehicle", action="append", default=[], metavar="ID=URL")
+    ap.add_argument("--processes", type=int, default=None, metavar="K",
+                    help="split the vehicles over K processes, the world in the first "
+                         f"(default: one per {VEHICLES_PER_PROCESS} vehicles, at most one "
+                         "per core)")
     return ap.parse_args(argv)
 
 
-async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event) -> int:
-    vehicles = build_vehicles(mission, args.autopilot, dict(args.param), tuple(args.gps_loss),
-                              args.startup_s)
-    n = len(vehicles)
+@dataclass
+class _Shards:
+    """A fleet split over processes (``sim_vehicle.shards``): this process serves ``plan[0]``."""
+
+    plan: list[list[int]]
+    shared: SharedPositions
+    start_wall_s: float
+    workers: list[Worker] = field(default_factory=list)
+
+
+def _shard_server(args: argparse.Namespace, vehicles: list[Vehicle], indices: list[int],
+                  shard: int, start_wall_s: float | None) -> MockVehicleServer:
+    """The server of the vehicles ``indices`` of the fleet (all of them in one process)."""
     if args.autopilot == "px4":
-        ports: list[int] = [0] * n
-        remote: list[int | None] | None = [args.px4_port_base + i for i in range(n)]
+        ports: list[int] = [0] * len(indices)
+        remote: list[int | None] | None = [args.px4_port_base + i for i in indices]
     else:
-        ports = [args.tcp_port_base + 10 * i for i in range(n)]
+        ports = [args.tcp_port_base + 10 * i for i in indices]
         remote = None
     faults = Faults(
         loss_p=args.loss, delay_ms=args.delay_ms, corrupt_p=args.corrupt, reorder_p=args.reorder,
@@ -275,24 +298,106 @@ async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event
         unacked_commands=frozenset(args.unacked_command),
     )
     key = read_signing_key(args.signing_key) if args.signing_key else None
+    return MockVehicleServer([vehicles[i] for i in indices], ports=ports, remote_ports=remote,
+                             speed=args.speed, faults=faults,
+                             seed=shard_seed(args.seed, shard),  # type: ignore[arg-type]
+                             signing_key=key, start_wall_s=start_wall_s, link_ids=indices)
+
+
+def _addresses(server: MockVehicleServer, indices: list[int]) -> dict[int, dict[str, Any]]:
+    return {i: {"url": server.client_url(k), "address": list(server.address(k))}
+            for k, i in enumerate(indices)}
+
+
+def _shard_process(conn: Any, parent_pid: int, args: argparse.Namespace, mission: Mission,
+                   shard: int, indices: list[int], shared: SharedPositions,
+                   start_wall_s: float) -> None:
+    """A forked shard: serve ``indices``, publish their positions every physics step, report
+    the addresses on ``conn``; until SIGTERM/SIGINT, the end of ``--duration`` or the parent's
+    death."""
+
+    async def serve() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        vehicles = build_vehicles(mission, args.autopilot, dict(args.param),
+                                  tuple(args.gps_loss), args.startup_s)
+        try:
+            server = _shard_server(args, vehicles, indices, shard, start_wall_s)
+            await server.start()
+        except (OSError, ValueError) as exc:
+            conn.send({"error": f"shard {shard}: {exc}"})
+            return
+        try:
+            server.add_step_hook(lambda _now_s: shared.write(indices, server.step_positions_ned()))
+            conn.send({"vehicles": _addresses(server, indices)})
+            while not stop.is_set() and os.getppid() == parent_pid:
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(0.2):
+                        await stop.wait()
+                if args.duration is not None and server.now_s() >= args.duration:
+                    break
+        finally:
+            await server.close()
+
+    asyncio.run(serve())
+
+
+async def _shard_addresses(shards: _Shards) -> dict[int, dict[str, Any]]:
+    """What every worker reported once its server started (an error: OSError)."""
+    found: dict[int, dict[str, Any]] = {}
+    deadline = time.monotonic() + 120.0  # a loaded host: each worker builds its vehicles
+    for w in shards.workers:
+        while not w.conn.poll():
+            if not w.process.is_alive():
+                raise OSError(f"shard {w.shard} exited (code {w.process.exitcode})")
+            if time.monotonic() > deadline:
+                raise OSError(f"shard {w.shard} did not start")
+            await asyncio.sleep(0.05)
+        report = w.conn.recv()
+        if "error" in report:
+            raise OSError(report["error"])
+        found.update(report["vehicles"])
+    return found
+
+
+async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event,
+                 shards: _Shards | None = None) -> int:
+    vehicles = build_vehicles(mission, args.autopilot, dict(args.param), tuple(args.gps_loss),
+                              args.startup_s)
+    n = len(vehicles)
+    local = shards.plan[0] if shards is not None else list(range(n))
     pbase = args.perception_port_base or mission.companion.perception_port_base
     log = WorldLog(args.log / "world.jsonl" if args.log else None)
-    async with MockVehicleServer(vehicles, ports=ports, remote_ports=remote, speed=args.speed,
-                                 faults=faults, seed=args.seed, signing_key=key) as server:
+    server = _shard_server(args, vehicles, local, 0,
+                           shards.start_wall_s if shards is not None else None)
+    async with server:
+        addresses = _addresses(server, local)
+        if shards is not None:
+            addresses.update(await _shard_addresses(shards))
+            shared = shards.shared
+
+            def positions() -> np.ndarray:
+                # This shard's rows as of this very step, the others' as of their last one.
+                shared.write(local, server.step_positions_ned())
+                return shared.read()
+        else:
+            def positions() -> np.ndarray:
+                return np.array(server.step_positions_ned())
         # Each drone's frame: its mock vehicle's origin as GPS_GLOBAL_ORIGIN carries it (the
         # mission's origin: an exact identity, the perception in the mission frame as is).
         world = LiveWorld(mission, args.episode,
                           vehicle_origins=[origin_as_sent(v.origin) for v in vehicles])
-        runner = WorldRunner(world, [pbase + i for i in range(n)], log,
-                             lambda: np.array([server.true_position(i) for i in range(n)]))
+        runner = WorldRunner(world, [pbase + i for i in range(n)], log, positions)
         server.add_step_hook(runner.on_step)
         ready = {
-            "vehicles": [{"id": d.id, "system_id": d.system_id, "url": server.client_url(i),
-                          "address": list(server.address(i))}
+            "vehicles": [{"id": d.id, "system_id": d.system_id, **addresses[i]}
                          for i, d in enumerate(mission.drones)],
             "perception_ports": [pbase + i for i in range(n)],
             "autopilot": args.autopilot,
             "speed": args.speed,
+            "processes": len(shards.plan) if shards is not None else 1,
         }
         if args.ready_file:
             tmp = args.ready_file.with_suffix(".tmp")
@@ -300,12 +405,19 @@ async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event
             tmp.replace(args.ready_file)  # atomic: a reader never sees half a file
         for v in ready["vehicles"]:
             print(f"{v['id']}: system {v['system_id']} at {v['url']}", flush=True)
+        if shards is not None:
+            print(f"sim-vehicle: {n} vehicles in {len(shards.plan)} processes "
+                  f"({', '.join(str(len(p)) for p in shards.plan)})", flush=True)
         try:
             while not stop.is_set():
                 with contextlib.suppress(TimeoutError):
                     async with asyncio.timeout(0.2):
                         await stop.wait()
                 if args.duration is not None and server.now_s() >= args.duration:
+                    break
+                if shards is not None and not all(w.process.is_alive()
+                                                  for w in shards.workers):
+                    print("sim-vehicle: a shard process ended; stopping", flush=True)
                     break
         finally:
             runner.close()
@@ -362,6 +474,20 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sim-vehicle: {exc}", file=sys.stderr)
         return 2
 
+    if args.processes is not None and args.processes < 1:
+        print("sim-vehicle: --processes must be at least 1", file=sys.stderr)
+        return 2
+    n = len(mission.drones)
+    processes = args.processes or default_processes(n)
+    shards: _Shards | None = None
+    if not args.world_only and processes > 1 and n > 1:
+        # Forked before any event loop runs; each worker starts its own.
+        plan = shard_plan(n, processes)
+        shards = _Shards(plan, SharedPositions(n), time.monotonic())
+        shards.workers = [Worker(k, _shard_process, (args, mission, k, plan[k], shards.shared,
+                                                     shards.start_wall_s))
+                          for k in range(1, len(plan))]
+
     async def run() -> int:
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
@@ -369,13 +495,16 @@ def main(argv: list[str] | None = None) -> int:
             loop.add_signal_handler(sig, stop.set)
         if args.world_only:
             return await _world_only(args, mission, stop)
-        return await _serve(args, mission, stop)
+        return await _serve(args, mission, stop, shards)
 
     try:
         return asyncio.run(run())
     except (OSError, ValueError) as exc:
         print(f"sim-vehicle: {exc}", file=sys.stderr)
         return 1
+    finally:
+        for w in shards.workers if shards is not None else []:
+            w.stop()
 
 
 if __name__ == "__main__":

@@ -76,7 +76,7 @@ class SimClock:
     """
 
     def __init__(self, speed: float = 1.0, wall: Callable[[], float] = time.monotonic,
-                 max_gap_wall_s: float = 0.1) -> None:
+                 max_gap_wall_s: float = 0.1, start_wall_s: float | None = None) -> None:
         if speed <= 0.0:
             raise ValueError("speed must be positive")
         if max_gap_wall_s <= 0.0:
@@ -86,7 +86,10 @@ class SimClock:
         self.paused_wall_s = 0.0
         self._wall = wall
         self._last_wall_s = wall()
-        self._sim_s = 0.0
+        # start_wall_s: sim time 0 was then (on the same wall clock), so that several clocks
+        # made at different moments (the processes of one sharded fleet) agree on sim time.
+        self._sim_s = (0.0 if start_wall_s is None
+                       else max(0.0, (self._last_wall_s - start_wall_s) * speed))
 
     def now_s(self) -> float:
         wall_s = self._wall()
@@ -163,24 +166,30 @@ class MockVehicleServer:
         signing_key: bytes | None = None,
         clock: Callable[[], float] = time.monotonic,
         step_s: float = 0.02,
+        start_wall_s: float | None = None,
+        link_ids: Sequence[int] | None = None,
     ) -> None:
         if signing_key is not None and len(signing_key) != 32:
             raise ValueError("a MAVLink 2 signing key is 32 bytes")
         self.vehicles = list(vehicles)
         self.host = host
         self.signing_key = signing_key
-        self.clock = SimClock(speed, clock)
+        self.clock = SimClock(speed, clock, start_wall_s=start_wall_s)
         self.step_s = step_s
+        self.step_now_s = self.clock.now_s()  # the last physics step's sim time
         self._fault_model = FaultModel(faults, seed)
         epoch_unix_s = time.time()
         self._slots: list[_Slot] = []
+        # The signing link id: the vehicle's index in its fleet (given when a fleet is split
+        # over several servers), else in this server.
+        links = list(link_ids) if link_ids is not None else list(range(len(self.vehicles)))
         for i, v in enumerate(self.vehicles):
             # step_s: each endpoint asks to be polled at least every physics step, so its
             # vehicle advances and what it says (a failsafe) goes out within one step.
             endpoint = Endpoint(v, faults=self._fault_model, epoch_unix_s=epoch_unix_s,
                                 step_s=step_s)
             codec = VehicleCodec(v.system_id, endpoint.counters, signing_key=signing_key,
-                                 link_id=i, signing_timestamp_10us=signing_timestamp_10us(
+                                 link_id=links[i], signing_timestamp_10us=signing_timestamp_10us(
                                      epoch_unix_s))
             self._slots.append(_Slot(i, endpoint, codec))
         self._hooks: list[StepHook] = []
@@ -315,6 +324,16 @@ class MockVehicleServer:
         vehicle.advance(self.clock.now_s())
         return vehicle.position_ned
 
+    def step_positions_ned(self) -> list[tuple[float, float, float]]:
+        """Every vehicle's true (north_m, east_m, down_m) as of the last physics step.
+
+        What a step hook should read: the vehicles were advanced to ``step_now_s`` just before
+        the hooks run, so this integrates nothing more (``true_position`` would advance each
+        vehicle to a fresh clock reading: an extra, fractional integration step per vehicle
+        per physics step, the world's largest cost in a large fleet).
+        """
+        return [slot.vehicle.position_ned for slot in self._slots]
+
     def now_s(self) -> float:
         return self.clock.now_s()
 
@@ -347,6 +366,7 @@ class MockVehicleServer:
             if self._hooks and now_s >= next_step_s:
                 for slot in self._slots:
                     self._service(slot, now_s)
+                self.step_now_s = now_s
                 for hook in list(self._hooks):
                     hook(now_s)
                 next_step_s = now_s + self.step_s
