@@ -2,7 +2,7 @@
 
     python -m tools.fleet MISSION --out DIR [--autopilot px4|ardupilot]
         [--backend pymavlink|mavsdk] [--speed K] [--startup-s S] [--loss P] [--delay-ms D]
-        [--timeout S]
+        [--timeout S] [--processes K]
 
 Real separate processes talking MAVLink 2 and perception datagrams over loopback, on ports
 found free at run time. Waits until every companion has ended its mission (or the time
@@ -167,6 +167,8 @@ def run_fleet(args: argparse.Namespace) -> int:
         sim_argv += ["--param", param]
     if args.startup_s is not None:
         sim_argv += ["--startup-s", str(args.startup_s)]
+    if args.processes is not None:
+        sim_argv += ["--processes", str(args.processes)]
     procs: list[Proc] = []
     exit_codes: dict[str, int] = {}
     interrupted = False
@@ -241,6 +243,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--startup-s", type=float, default=None, metavar="S",
                     help="the vehicles' start-up in sim seconds (passed to sim-vehicle; "
                          "default: the autopilot's real one)")
+    ap.add_argument("--processes", type=int, default=None, metavar="K",
+                    help="mock-vehicle processes (passed to sim-vehicle; default: its choice, "
+                         "one per 40 vehicles up to one per core)")
     ap.add_argument("--timeout", type=float, default=300.0, help="wall seconds")
     ap.add_argument("--stagger-s", type=float, default=0.0,
                     help="wall seconds between companion starts (large fleets on one machine)")

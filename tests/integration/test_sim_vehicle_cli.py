@@ -262,3 +262,60 @@ async def test_world_only_sends_perception_in_each_vehicles_own_frame(tmp_path):
         assert got[d.id]["source"] == "GPS_GLOBAL_ORIGIN"
         assert (got[d.id]["lat_deg"], got[d.id]["lon_deg"]) == (origins[i].lat_deg,
                                                                 origins[i].lon_deg)
+
+
+@pytest.mark.asyncio
+async def test_a_fleet_split_over_processes_is_one_world(tmp_path):
+    """--processes 2: each vehicle is served by its own process, and the world in the first
+    still sees both: it logs both true positions and judges the collision of two drones
+    flown into each other from different shards."""
+    from tools.fleet_bench import LightClient, mission_text
+
+    mission = tmp_path / "two.toml"
+    mission.write_text(mission_text(2))  # d00 at east -3 m, d01 at east +3 m
+    mav_base, perception_base = free_block(2), free_block(2)
+    ready = tmp_path / "ready.json"
+    proc = await asyncio.create_subprocess_exec(
+        str(BIN / "sim-vehicle"), str(mission), "--speed", "4", "--startup-s", "0",
+        "--processes", "2", "--px4-port-base", str(mav_base), "--perception-port-base",
+        str(perception_base), "--ready-file", str(ready), "--log", str(tmp_path),
+        start_new_session=True, stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.STDOUT)
+    loop = asyncio.get_running_loop()
+    clients = [LightClient(i + 1, (0.0, 0.0, -10.0)) for i in range(2)]  # the same point
+    transports = []
+    try:
+        for i, c in enumerate(clients):
+            t, _ = await loop.create_datagram_endpoint(lambda c=c: c,
+                                                       local_addr=("127.0.0.1", mav_base + i))
+            transports.append(t)
+        async with asyncio.timeout(120):  # generous: a loaded host
+            while not ready.exists():
+                await asyncio.sleep(0.05)
+            info = json.loads(ready.read_text())
+            assert info["processes"] == 2
+            assert [v["url"] for v in info["vehicles"]] == [
+                f"udpin:0.0.0.0:{mav_base + i}" for i in range(2)]
+            while not any(x.get("event") == "collision"
+                          for x in read_jsonl(tmp_path / "world.jsonl", skip_bad=True,
+                                              missing_ok=True)):
+                for c in clients:
+                    c.setpoint()
+                    c.heartbeat_and_bring_up()
+                await asyncio.sleep(0.05)
+        assert all(c.armed and c.offboard for c in clients)
+    finally:
+        for t in transports:
+            t.close()
+        await _stop_async(proc)
+    out = (await proc.stdout.read()).decode()
+    assert "2 vehicles in 2 processes" in out
+    assert proc.returncode == 0
+    lines = read_jsonl(tmp_path / "world.jsonl")
+    collision = next(x for x in lines if x["event"] == "collision")
+    assert collision["kind"] == "drone"
+    truths = [x for x in lines if x["event"] == "truth"]
+    # Both drones left their starts 6 m apart (d01 is served by the second process).
+    last = np.array(truths[-1]["drones"])
+    assert abs(last[1, 1] - 3.0) > 1.0 and abs(last[0, 1] + 3.0) > 1.0
+    assert lines[-1]["event"] == "end" and lines[-1]["collisions"] >= 2
