@@ -150,6 +150,11 @@ class _UdpProtocol(asyncio.DatagramProtocol):
 StepHook = Callable[[float], None]
 
 
+def _resolve(future: asyncio.Future[None]) -> None:
+    if not future.done():
+        future.set_result(None)
+
+
 class MockVehicleServer:
     """Async context manager serving ``vehicles`` over MAVLink 2; see the module docstring."""
 
@@ -196,7 +201,7 @@ class MockVehicleServer:
         self._task: asyncio.Task[None] | None = None
         self._timers: list[tuple[float, int, _Slot]] = []  # (due_s, seq, slot), a heap
         self._timer_seq = itertools.count()
-        self._wake = asyncio.Event()
+        self._wake: asyncio.Future[None] | None = None  # what _run awaits while idle
         self._wake_at_s = -math.inf
         self._delayed: set[asyncio.TimerHandle] = set()  # frames held back by delay/reorder
         n = len(self.vehicles)
@@ -382,11 +387,18 @@ class MockVehicleServer:
             if self._hooks:
                 wake_s = min(wake_s, next_step_s)
             self._wake_at_s = wake_s
-            self._wake.clear()
             delay = self.clock.wall_s(wake_s - self.clock.now_s())
             if delay > 0.0:
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._wake.wait(), min(delay, MAX_WAIT_WALL_S))
+                # A bare future woken by a timer or by _rearm: no task per wake (wait_for
+                # made one each time, a few per cent of a large fleet's mock).
+                loop = asyncio.get_running_loop()
+                wake = self._wake = loop.create_future()
+                timer = loop.call_later(min(delay, MAX_WAIT_WALL_S), _resolve, wake)
+                try:
+                    await wake
+                finally:
+                    timer.cancel()
+                    self._wake = None
             else:
                 await asyncio.sleep(0)
 
@@ -403,8 +415,8 @@ class MockVehicleServer:
         if due_s is None:
             return
         heapq.heappush(self._timers, (due_s, next(self._timer_seq), slot))
-        if due_s < self._wake_at_s:
-            self._wake.set()  # sooner than the loop planned to look
+        if due_s < self._wake_at_s and self._wake is not None:
+            _resolve(self._wake)  # sooner than the loop planned to look
 
     # ------------------------------------------------------------------ input
     def _udp_peer(self, slot: _Slot, addr: tuple[str, int], permanent: bool = False) -> _Peer:

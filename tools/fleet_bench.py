@@ -17,9 +17,10 @@ process per drone, this process flies every vehicle with a minimal offboard clie
 until the vehicle says both; the vehicle's frames are only counted and their HEARTBEATs read,
 not decoded in full; the perception datagrams are received and dropped), with the same pass
 rule read from what the client really sent and got. The vehicles send PX4's full default
-streams to it. Each row also gives the CPU the mock (every sim-vehicle process) and the
-clients took over the judged window, as a share of one core, and the telemetry the clients
-received as a share of what PX4's rates would send: below 100 % the mock fell behind.
+streams to it, and a size passes only if every client also got at least 90 % of the
+telemetry those rates send (else the mock fell behind real time). Each row also gives the
+CPU the mock (every sim-vehicle process) and the clients took over the judged window, as a
+share of one core, and the telemetry received as a share of PX4's rates.
 """
 
 from __future__ import annotations
@@ -388,7 +389,12 @@ async def _fly_light(n: int, seconds: float, sim: subprocess.Popen[bytes], px4_b
             t.close()
     results = [c.judge(t_end) for c in clients]
     telemetry = np.array(frames) / wall_s / TELEMETRY_HZ
-    return {**_verdict(n, results), "mock_cpu_share": sim_cpu / wall_s,
+    verdict = _verdict(n, results)
+    if verdict["passed"] and telemetry.min() < 0.9:
+        # The vehicles kept OFFBOARD, but the mock fell behind PX4's rates: not real time.
+        verdict["passed"] = False
+        verdict["why"] = f"telemetry at {telemetry.min():.0%} of PX4's rates (mock behind)"
+    return {**verdict, "mock_cpu_share": sim_cpu / wall_s,
             "client_cpu_share": own_cpu / wall_s,
             "min_telemetry_share": float(telemetry.min()),
             "median_telemetry_share": float(np.median(telemetry))}

@@ -290,8 +290,9 @@ async def test_a_fleet_split_over_processes_is_one_world(tmp_path):
                                                        local_addr=("127.0.0.1", mav_base + i))
             transports.append(t)
         async with asyncio.timeout(120):  # generous: a loaded host
-            while not ready.exists():
-                await asyncio.sleep(0.05)
+            # Printed once every shard serves and the ready file is written.
+            while b"2 vehicles in 2 processes" not in await proc.stdout.readline():
+                assert proc.returncode is None
             info = json.loads(ready.read_text())
             assert info["processes"] == 2
             assert [v["url"] for v in info["vehicles"]] == [
@@ -308,8 +309,7 @@ async def test_a_fleet_split_over_processes_is_one_world(tmp_path):
         for t in transports:
             t.close()
         await _stop_async(proc)
-    out = (await proc.stdout.read()).decode()
-    assert "2 vehicles in 2 processes" in out
+    await proc.stdout.read()
     assert proc.returncode == 0
     lines = read_jsonl(tmp_path / "world.jsonl")
     collision = next(x for x in lines if x["event"] == "collision")
@@ -317,5 +317,7 @@ async def test_a_fleet_split_over_processes_is_one_world(tmp_path):
     truths = [x for x in lines if x["event"] == "truth"]
     # Both drones left their starts 6 m apart (d01 is served by the second process).
     last = np.array(truths[-1]["drones"])
-    assert abs(last[1, 1] - 3.0) > 1.0 and abs(last[0, 1] + 3.0) > 1.0
-    assert lines[-1]["event"] == "end" and lines[-1]["collisions"] >= 2
+    assert abs(last[1, 1] - 3.0) > 1.0
+    assert abs(last[0, 1] + 3.0) > 1.0
+    assert lines[-1]["event"] == "end"
+    assert lines[-1]["collisions"] >= 2
