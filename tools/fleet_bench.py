@@ -370,13 +370,15 @@ async def _fly_light(n: int, seconds: float, sim: subprocess.Popen[bytes], px4_b
                 break
             await asyncio.sleep(0.1)
         procs = _sim_processes(sim.pid)
-        sim_cpu0, own0 = _cpu_s(procs), resource.getrusage(resource.RUSAGE_SELF)
+        by_process0 = [_cpu_s([p]) for p in procs]
+        sim_cpu0, own0 = sum(by_process0), resource.getrusage(resource.RUSAGE_SELF)
         frames0 = [c.frames for c in clients]
         t0 = time.monotonic()
         await asyncio.sleep(seconds)
         t_end = time.monotonic()
         wall_s = t_end - t0
-        sim_cpu = _cpu_s(procs) - sim_cpu0
+        by_process = [_cpu_s([p]) - c0 for p, c0 in zip(procs, by_process0, strict=True)]
+        sim_cpu = sum(by_process)
         own1 = resource.getrusage(resource.RUSAGE_SELF)
         own_cpu = own1.ru_utime + own1.ru_stime - own0.ru_utime - own0.ru_stime
         frames = [c.frames - f0 for c, f0 in zip(clients, frames0, strict=True)]
@@ -395,6 +397,7 @@ async def _fly_light(n: int, seconds: float, sim: subprocess.Popen[bytes], px4_b
         verdict["passed"] = False
         verdict["why"] = f"telemetry at {telemetry.min():.0%} of PX4's rates (mock behind)"
     return {**verdict, "mock_cpu_share": sim_cpu / wall_s,
+            "mock_cpu_share_by_process": [round(c / wall_s, 3) for c in by_process],
             "client_cpu_share": own_cpu / wall_s,
             "min_telemetry_share": float(telemetry.min()),
             "median_telemetry_share": float(np.median(telemetry))}
