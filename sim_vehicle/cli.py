@@ -2,6 +2,7 @@
 
     sim-vehicle MISSION [--autopilot px4|ardupilot] [--speed K] [--startup-s S] [--loss P]
                 [--delay-ms D] [--corrupt P] [--seed S] [--log DIR] [--ready-file F]
+                [--processes K]
     sim-vehicle MISSION --world-only --vehicle ID=URL [--vehicle ID=URL ...]
 
 PX4 vehicles send to 127.0.0.1:14540+i as PX4 SITL does (``udpin:0.0.0.0:14540+i`` finds
@@ -19,6 +20,9 @@ local NED frame (docs/perception.md). The mock vehicles' local origin is the mis
 so there that is the mission frame as is; with ``--world-only`` each vehicle's origin is
 learnt from its GPS_GLOBAL_ORIGIN (HOME_POSITION as a fallback), and for a geodetic mission a
 drone gets no perception until its vehicle's origin is known.
+
+A large fleet is split over ``--processes K`` processes (default: one per 40 vehicles, at most
+one per core), the world in the first one seeing every vehicle (``sim_vehicle.shards``).
 """
 
 from __future__ import annotations
