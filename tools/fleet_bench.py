@@ -371,7 +371,7 @@ async def _fly_light(n: int, seconds: float, sim: subprocess.Popen[bytes], px4_b
             await asyncio.sleep(0.1)
         procs = _sim_processes(sim.pid)
         by_process0 = [_cpu_s([p]) for p in procs]
-        sim_cpu0, own0 = sum(by_process0), resource.getrusage(resource.RUSAGE_SELF)
+        own0 = resource.getrusage(resource.RUSAGE_SELF)
         frames0 = [c.frames for c in clients]
         t0 = time.monotonic()
         await asyncio.sleep(seconds)

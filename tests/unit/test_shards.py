@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim_vehicle.faults import Faults, FaultModel
+from sim_vehicle.faults import FaultModel, Faults
 from sim_vehicle.shards import (
     VEHICLES_PER_PROCESS,
     SharedPositions,
