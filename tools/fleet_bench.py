@@ -1,7 +1,7 @@
 """Scale benchmark: the largest fleet this machine flies in real time.
 
     python -m tools.fleet_bench [--sizes 5,10,20,30,40,50] [--seconds 25]
-        [--clients companions|light] [--processes K]
+        [--clients both|companions|light] [--light-sizes 50,100] [--processes K]
 
 For each size N, a generated mission of N drones (line abreast, 6 m apart, the fire 60 m
 north, vehicles limited to 1 m/s so that nobody finishes early) is flown by `tools.fleet` at
@@ -11,7 +11,8 @@ from its first OFFBOARD heartbeat to the end (no offboard-loss failsafe, no rele
 every companion's setpoint stream kept at least 90 % of its nominal rate, both read from the
 companions' own tlogs (the frames they really sent and the heartbeats they really got).
 
-``--clients light`` measures the mock vehicles and the world alone: instead of one companion
+``--clients light`` (and the second half of the default, ``both``: ``make bench``, over
+``--light-sizes``) measures the mock vehicles and the world alone: instead of one companion
 process per drone, this process flies every vehicle with a minimal offboard client per drone
 (one socket, a 1 Hz HEARTBEAT, the 20 Hz position setpoint, DO_SET_MODE OFFBOARD and ARM
 until the vehicle says both; the vehicle's frames are only counted and their HEARTBEATs read,
@@ -443,8 +444,18 @@ def fly_light(n: int, seconds: float, root: Path, processes: int | None) -> dict
 
 
 def run(sizes: tuple[int, ...] = (5, 10, 20, 30, 40, 50), seconds: float = 25.0,
-        clients: str = "companions", processes: int | None = None
-        ) -> list[tuple[str, str, str]]:
+        clients: str = "both", processes: int | None = None,
+        light_sizes: tuple[int, ...] = (50, 100)) -> list[tuple[str, str, str]]:
+    """The rows of one sweep; ``clients="both"`` (``make bench``): the companions over
+    ``sizes``, then the light clients over ``light_sizes``."""
+    if clients == "both":
+        return (_sweep(sizes, seconds, "companions", processes)
+                + _sweep(light_sizes, seconds, "light", processes))
+    return _sweep(sizes, seconds, clients, processes)
+
+
+def _sweep(sizes: tuple[int, ...], seconds: float, clients: str, processes: int | None
+           ) -> list[tuple[str, str, str]]:
     rows: list[tuple[str, str, str]] = []
     best = 0
     tag = "" if clients == "companions" else " (light clients)"
@@ -491,14 +502,19 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.fleet_bench")
     ap.add_argument("--sizes", default="5,10,20,30,40,50")
     ap.add_argument("--seconds", type=float, default=25.0)
-    ap.add_argument("--clients", choices=["companions", "light"], default="companions",
+    ap.add_argument("--clients", choices=["companions", "light", "both"], default="both",
                     help="one companion process per drone, or this process's minimal clients "
-                         "(the mock's own capacity)")
+                         "(the mock's own capacity), or both one after the other")
+    ap.add_argument("--light-sizes", default="50,100",
+                    help="the light clients' sizes with --clients both")
     ap.add_argument("--processes", type=int, default=None, metavar="K",
                     help="sim-vehicle processes (default: sim-vehicle's own choice)")
     args = ap.parse_args(argv)
     sizes = tuple(int(x) for x in args.sizes.split(","))
-    rows = run(sizes, args.seconds, args.clients, args.processes)
+    if args.clients == "light" and args.sizes == ap.get_default("sizes"):
+        sizes = tuple(int(x) for x in args.light_sizes.split(","))
+    rows = run(sizes, args.seconds, args.clients, args.processes,
+               tuple(int(x) for x in args.light_sizes.split(",")))
     width = max(len(r[0]) for r in rows)
     for name, value, unit in rows:
         print(f"{name:<{width}}  {value:>10}  {unit}")
