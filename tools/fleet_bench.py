@@ -106,6 +106,13 @@ def _end_reason(records: list[dict[str, Any]]) -> str:
     return str(end.get("reason", "?")) if end is not None else "no end record"
 
 
+def _rate_share(sent_s: list[float], t_on: float, t_off: float) -> float:
+    """The setpoint rate between t_on and t_off as a share of the nominal rate."""
+    window = [t for t in sent_s if t_on <= t <= t_off]
+    span = window[-1] - window[0] if len(window) > 1 else 0.0
+    return (len(window) - 1) / span / SETPOINT_HZ if span > 0 else 0.0
+
+
 def check_drone(logdir: Path) -> tuple[bool, float, str, float]:
     """(kept OFFBOARD, setpoint rate while in OFFBOARD as a share of nominal, why not,
     seconds in OFFBOARD before the run's end)."""
@@ -140,9 +147,7 @@ def check_drone(logdir: Path) -> tuple[bool, float, str, float]:
         ends.append(signalled)
     t_off = min(ends) if ends else frames[-1][0]
     lost = [t for t, mode in modes if t_on < t < t_off and mode & 0xFF0000 != PX4_OFFBOARD]
-    window = [t for t in sp_times if t_on <= t <= t_off]
-    span = window[-1] - window[0] if len(window) > 1 else 0.0
-    rate = (len(window) - 1) / span / SETPOINT_HZ if span > 0 else 0.0
+    rate = _rate_share(sp_times, t_on, t_off)
     if lost:
         return False, rate, f"left OFFBOARD at {lost[0] - t_on:.1f} s", lost[0] - t_on
     return True, rate, "", t_off - t_on
@@ -303,9 +308,7 @@ class LightClient(asyncio.DatagramProtocol):
             return False, 0.0, "never in OFFBOARD", 0.0
         t_on = on[0]
         lost = [t for t, off in self.heartbeats if t > t_on and not off]
-        window = [t for t in self.setpoints if t_on <= t <= t_end]
-        span = window[-1] - window[0] if len(window) > 1 else 0.0
-        rate = (len(window) - 1) / span / SETPOINT_HZ if span > 0 else 0.0
+        rate = _rate_share(self.setpoints, t_on, t_end)
         if lost:
             return False, rate, f"left OFFBOARD at {lost[0] - t_on:.1f} s", lost[0] - t_on
         return True, rate, "", t_end - t_on
