@@ -56,12 +56,27 @@ def distance_to_segments_pb(px: FloatArray, py: FloatArray, segments: FloatArray
     len2 = abx * abx + aby * aby
     # A degenerate (zero-length) segment is a point: t = 0.
     inv_len2 = np.divide(1.0, len2, out=np.zeros_like(len2), where=len2 > 0.0)
+    # The same operations in the same order as the textbook form
+    #   t = clip((ap . ab) / |ab|^2, 0, 1); d = |ap - t ab|,
+    # written into a few reused buffers: the temporaries were most of this function's cost.
+    # (maximum/minimum instead of np.clip: the same values, without clip's Python wrapper;
+    # they may differ from it only in the sign of a zero t, which the squares below erase.)
     apx = px[None] - ax
     apy = py[None] - ay
-    t = np.clip((apx * abx + apy * aby) * inv_len2, 0.0, 1.0)
-    dx = apx - t * abx
-    dy = apy - t * aby
-    result: FloatArray = np.sqrt((dx * dx + dy * dy).min(axis=0))
+    t = apx * abx
+    tmp = apy * aby
+    t += tmp
+    t *= inv_len2
+    np.maximum(t, 0.0, out=t)
+    np.minimum(t, 1.0, out=t)
+    np.multiply(t, abx, out=tmp)
+    apx -= tmp  # now dx
+    t *= aby
+    apy -= t  # now dy
+    apx *= apx
+    apy *= apy
+    apx += apy
+    result: FloatArray = np.sqrt(apx.min(axis=0))
     return result
 
 

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from companion.core.actions import N_ACTIONS, UNIT_MOVES, Action
 from companion.core.geometry import FloatArray
-from companion.core.reward import Observation, RewardParams, potential
+from companion.core.reward import Observation, RewardParams, potential_pb, take_rows
 
 EXPLORE = 1  # S1
 EXPLOIT = 2  # S2
@@ -105,7 +105,7 @@ def step(
     params: PlannerParams, state: PlannerState, obs: Observation, u: FloatArray
 ) -> tuple[PlannerState, Decision]:
     """One decision for every agent. u: (B, 2) uniforms in [0, 1)."""
-    new_state, decision, _ = step_with_potential(params, state, obs, u)
+    new_state, decision, _ = _step(params, state, obs, u, with_potential=False)
     return new_state, decision
 
 
@@ -115,49 +115,96 @@ def step_with_potential(
     """``step``, also returning phi (B, 6) at the five targets and the previous cell: the
     safe variant ranks the alternatives to a refused move by their reward on the newest
     observation (``companion.core.safe``)."""
+    new_state, decision, phi = _step(params, state, obs, u, with_potential=True)
+    assert phi is not None
+    return new_state, decision, phi
+
+
+#: For the pending action (NO_ACTION = -1 reads the last entry: an S1 hold), the index of the
+#: target that is the cell the agent came from: HOLD -> HOLD, E <-> W, N <-> S.
+_BACK = np.array([Action.HOLD, Action.WEST, Action.EAST, Action.SOUTH, Action.NORTH,
+                  Action.HOLD], dtype=np.intp)
+
+
+def _step(
+    params: PlannerParams, state: PlannerState, obs: Observation, u: FloatArray,
+    with_potential: bool,
+) -> tuple[PlannerState, Decision, FloatArray | None]:
     alpha = params.alpha
     pos = obs.position
     b = pos.shape[0]
     rows = np.arange(b)
-    moves = pos[:, None, :] + params.step_m * UNIT_MOVES[None, :, :]  # (B, 5, 2)
-    points = np.concatenate([moves, state.prev_position[:, None, :]], axis=1)  # (B, 6, 2)
-    phi = potential(points, obs, params.reward)  # (B, 6)
+    offsets = params.step_m * UNIT_MOVES  # (5, 2)
+    # The five targets laid out (5, B), the layout the reward computes in.
+    mx = pos[:, 0][None, :] + offsets[:, 0, None]
+    my = pos[:, 1][None, :] + offsets[:, 1, None]
+    # phi at the previous cell: after a grid move (or a hold) that cell is the move's
+    # opposite target, coordinate for coordinate, so its phi is the one computed there. Only
+    # an agent whose previous cell is not (a target clamped by the geofence, a cell off the
+    # lattice where x + r - r != x, an observation that did not follow the target) needs a
+    # sixth point. phi is a function of the point alone, so the values are the ones six
+    # points for every agent would give.
+    prev = state.prev_position
+    back = _BACK[state.pending]  # the target that is the previous cell, if the grid holds
+    missing = np.flatnonzero((mx[back, rows] != prev[:, 0]) | (my[back, rows] != prev[:, 1]))
+    if missing.size * 8 > b:  # many: one evaluation of six points for everyone
+        phi6 = potential_pb(np.concatenate([mx, prev[:, 0][None, :]]),
+                            np.concatenate([my, prev[:, 1][None, :]]), obs, params.reward)
+        phi_t, phi_prev = phi6[:5], phi6[5]
+    else:
+        phi_t = potential_pb(mx, my, obs, params.reward)  # (5, B)
+        phi_prev = phi_t[back, rows]
+        if missing.size:  # few: a sixth point for those agents only
+            phi_prev[missing] = potential_pb(
+                prev[missing, 0][None, :], prev[missing, 1][None, :], take_rows(obs, missing),
+                params.reward)[0]
 
     q = state.q.copy()
-    p0 = state.p0.copy()
-    phase = state.phase.copy()
+    p0 = state.p0
+    phase = state.phase
 
     # 1. The previous S2 move's realised reward, eq 7-9, and the S2 -> S1 draw.
     pend = state.pending >= 0
     if pend.any():
         a = np.where(pend, state.pending, 0).astype(np.intp)
         q_old = q[rows, a]
-        q_new = (1.0 - alpha) * q_old + alpha * (phi[:, 0] - phi[:, 5])
+        q_new = (1.0 - alpha) * q_old + alpha * (phi_t[0] - phi_prev)
         q[rows, a] = np.where(pend, q_new, q_old)
         if params.adapt_p0:
             p0 = np.where(pend, eq9(p0, q_new - q_old, params), p0)
         to_s1 = pend & (u[:, 0] < p0)
-        phase = np.where(to_s1, EXPLORE, phase).astype(np.int8)
+        phase = np.where(to_s1, np.int8(EXPLORE), phase)
 
     # 2a. S1: sequential exploration of the four moves from the current cell.
     explore = phase == EXPLORE
-    r_moves = phi[:, 1:5] - phi[:, 0:1]
-    q[:, 1:] = np.where(explore[:, None], (1.0 - alpha) * q[:, 1:] + alpha * r_moves, q[:, 1:])
-    p0 = np.where(explore, params.p0, p0)  # reset after a completed exploration
+    if explore.any():
+        r_moves = (phi_t[1:5] - phi_t[0]).T
+        q[:, 1:] = np.where(explore[:, None], (1.0 - alpha) * q[:, 1:] + alpha * r_moves,
+                            q[:, 1:])
+        p0 = np.where(explore, params.p0, p0)  # reset after a completed exploration
     stay_s1 = u[:, 1] < p0
 
     # 2b. S2: greedy action; argmax returns the first maximum, which is the tie order.
+    if p0 is state.p0:  # the new state and the decision own their arrays
+        p0 = p0.copy()
+    if phase is state.phase:
+        phase = phase.copy()
     greedy = np.argmax(q, axis=1).astype(np.int8)
-    action = np.where(explore, np.int8(Action.HOLD), greedy).astype(np.int8)
-    target = moves[rows, action.astype(np.intp)]
+    action = np.where(explore, np.int8(Action.HOLD), greedy)
+    target = pos + offsets[action]  # = the action's entry of the five targets, bit for bit
 
-    next_phase = np.where(explore & ~stay_s1, EXPLOIT, phase).astype(np.int8)
+    next_phase = np.where(explore & ~stay_s1, np.int8(EXPLOIT), phase)
     new_state = PlannerState(
         q=q,
         phase=next_phase,
         p0=p0,
-        pending=np.where(explore, NO_ACTION, action).astype(np.int8),
+        pending=np.where(explore, np.int8(NO_ACTION), action),
         prev_position=np.array(pos, dtype=np.float64, copy=True),
     )
     decision = Decision(action=action, phase=phase, target=target, q=q.copy(), p0=p0.copy())
+    if not with_potential:
+        return new_state, decision, None
+    phi = np.empty((b, 6))
+    phi[:, :5] = phi_t.T
+    phi[:, 5] = phi_prev
     return new_state, decision, phi

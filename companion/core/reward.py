@@ -67,15 +67,20 @@ def _f1(px: FloatArray, py: FloatArray, obs: Observation, p: RewardParams) -> Fl
         px = px - obs.front_offset[None, :, 0]
         py = py - obs.front_offset[None, :, 1]
     d_front = distance_to_segments_pb(px, py, obs.front)
-    out: FloatArray = -np.maximum(0.0, d_front - p.safety_margin_m)
-    return out
+    d_front -= p.safety_margin_m
+    np.maximum(d_front, 0.0, out=d_front)
+    np.negative(d_front, out=d_front)
+    return d_front
 
 
 def _distances(px: FloatArray, py: FloatArray, others: FloatArray) -> FloatArray:
-    """(P, B) points, others (B, M, 2) -> (M, P, B)."""
+    """(P, B) points, others (B, M, 2) -> (M, P, B), computed in place in two buffers."""
     dx = px[None] - np.ascontiguousarray(others[:, :, 0].T)[:, None, :]
     dy = py[None] - np.ascontiguousarray(others[:, :, 1].T)[:, None, :]
-    out: FloatArray = np.sqrt(dx * dx + dy * dy)
+    dx *= dx
+    dy *= dy
+    dx += dy
+    out: FloatArray = np.sqrt(dx, out=dx)
     return out
 
 
@@ -86,17 +91,27 @@ def _visible(d: FloatArray, mask: BoolArray, p: RewardParams) -> BoolArray:
     return vis
 
 
+def _all_visible(mask: BoolArray, p: RewardParams) -> bool:
+    """Case I with every row real: each term counts, so the mask's product can be skipped
+    (a product by True is exact)."""
+    return p.case == "I" and bool(mask.all())
+
+
 def _f2(px: FloatArray, py: FloatArray, obs: Observation, p: RewardParams) -> FloatArray:
     if obs.obstacles.shape[1] == 0:
         return np.zeros(px.shape)
     d = _distances(px, py, obs.obstacles)
-    terms = np.exp(p.clearance_m - d)
-    if p.case == "I" and obs.obstacle_mask.all():
+    n_obstacles = d.shape[0]
+    vis = None if _all_visible(obs.obstacle_mask, p) else _visible(d, obs.obstacle_mask, p)
+    terms = np.subtract(p.clearance_m, d, out=d)  # d is not needed past the mask
+    np.exp(terms, out=terms)
+    if vis is None:
         # Everything visible: the same sum and divisor as below, without the mask's cost.
-        out: FloatArray = terms.sum(axis=0) / d.shape[0]
+        out: FloatArray = terms.sum(axis=0)
+        out /= n_obstacles
         return out
-    vis = _visible(d, obs.obstacle_mask, p)
-    total = (terms * vis).sum(axis=0)  # a product beats np.where here
+    terms *= vis  # a product beats np.where here
+    total = terms.sum(axis=0)
     count = vis.sum(axis=0)
     out = total / np.maximum(count, 1)
     return out
@@ -106,10 +121,14 @@ def _f3(px: FloatArray, py: FloatArray, obs: Observation, p: RewardParams) -> Fl
     if p.n_team <= 1 or obs.drones.shape[1] == 0:
         return np.zeros(px.shape)
     d = _distances(px, py, obs.drones)
-    vis = _visible(d, obs.drone_mask, p)
+    vis = None if _all_visible(obs.drone_mask, p) else _visible(d, obs.drone_mask, p)
     # acot(x) = atan2(1, x) for x >= 0: pi/2 at d = 0, finite everywhere.
-    acot = np.arctan2(1.0, d / p.rate_m)
-    out: FloatArray = (2.0 / ((p.n_team - 1) * np.pi)) * (acot * vis).sum(axis=0)
+    d /= p.rate_m
+    acot = np.arctan2(1.0, d, out=d)
+    if vis is not None:
+        acot *= vis
+    out: FloatArray = acot.sum(axis=0)
+    out *= 2.0 / ((p.n_team - 1) * np.pi)
     return out
 
 
@@ -130,8 +149,30 @@ def f3_drones(points: FloatArray, obs: Observation, p: RewardParams) -> FloatArr
 
 def potential(points: FloatArray, obs: Observation, p: RewardParams) -> FloatArray:
     """phi = a1*f1 - a2*f2 - a3*f3 at each point, (B, P); R(p -> p') = phi(p') - phi(p)."""
-    px, py = _split(points)
-    a1, a2, a3 = p.weights
-    phi = a1 * _f1(px, py, obs, p) - a2 * _f2(px, py, obs, p) - a3 * _f3(px, py, obs, p)
-    out: FloatArray = phi.T
+    out: FloatArray = potential_pb(*_split(points), obs, p).T
     return out
+
+
+def potential_pb(px: FloatArray, py: FloatArray, obs: Observation, p: RewardParams) -> FloatArray:
+    """``potential`` on coordinates laid out (P, B) (``px``, ``py``); returns (P, B)."""
+    a1, a2, a3 = p.weights
+    phi = _f1(px, py, obs, p)
+    phi *= a1
+    f2 = _f2(px, py, obs, p)
+    f2 *= a2
+    phi -= f2
+    f3 = _f3(px, py, obs, p)
+    f3 *= a3
+    phi -= f3
+    return phi
+
+
+def take_rows(obs: Observation, rows: NDArray[np.intp]) -> Observation:
+    """The observation of the agents ``rows`` only (a shared front stays shared)."""
+    return Observation(
+        position=obs.position[rows], obstacles=obs.obstacles[rows],
+        obstacle_mask=obs.obstacle_mask[rows], drones=obs.drones[rows],
+        drone_mask=obs.drone_mask[rows],
+        front=obs.front if obs.front.ndim == 3 else obs.front[rows],
+        front_offset=None if obs.front_offset is None else obs.front_offset[rows],
+    )
