@@ -12,6 +12,8 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from companion.core import kernels
+
 FloatArray = NDArray[np.float64]
 
 
@@ -41,42 +43,24 @@ def distance_to_segments(points: FloatArray, segments: FloatArray) -> FloatArray
 
 
 def distance_to_segments_pb(px: FloatArray, py: FloatArray, segments: FloatArray) -> FloatArray:
-    """As ``distance_to_segments`` on coordinates laid out (P, B); returns (P, B).
-
-    Temporaries are (S, P, B): the reduced axis first and the batch axis last, because numpy
-    reduces a short trailing axis slowly and runs its inner loops fastest along a long one.
-    """
-    if segments.ndim == 3:
-        ax, ay = segments[:, 0, 0, None, None], segments[:, 0, 1, None, None]
-        bx, by = segments[:, 1, 0, None, None], segments[:, 1, 1, None, None]
-    else:
-        ax, ay = segments[:, :, 0, 0].T[:, None, :], segments[:, :, 0, 1].T[:, None, :]
-        bx, by = segments[:, :, 1, 0].T[:, None, :], segments[:, :, 1, 1].T[:, None, :]
+    """As ``distance_to_segments`` on coordinates laid out (P, B) (the batch axis last, as
+    the reward computes); returns (P, B)."""
+    if segments.shape[-3] == 0:
+        raise ValueError("a fire front needs at least one segment")
+    if segments.ndim == 3:  # shared: (S, 1)
+        ax, ay = segments[:, 0, 0, None], segments[:, 0, 1, None]
+        bx, by = segments[:, 1, 0, None], segments[:, 1, 1, None]
+    else:  # per batch row: (S, B)
+        ax, ay = segments[:, :, 0, 0].T, segments[:, :, 0, 1].T
+        bx, by = segments[:, :, 1, 0].T, segments[:, :, 1, 1].T
     abx, aby = bx - ax, by - ay
     len2 = abx * abx + aby * aby
     # A degenerate (zero-length) segment is a point: t = 0.
     inv_len2 = np.divide(1.0, len2, out=np.zeros_like(len2), where=len2 > 0.0)
-    # The same operations in the same order as the textbook form
-    #   t = clip((ap . ab) / |ab|^2, 0, 1); d = |ap - t ab|,
-    # written into a few reused buffers: the temporaries were most of this function's cost.
-    # (maximum/minimum instead of np.clip: the same values, without clip's Python wrapper;
-    # they may differ from it only in the sign of a zero t, which the squares below erase.)
-    apx = px[None] - ax
-    apy = py[None] - ay
-    t = apx * abx
-    tmp = apy * aby
-    t += tmp
-    t *= inv_len2
-    np.maximum(t, 0.0, out=t)
-    np.minimum(t, 1.0, out=t)
-    np.multiply(t, abx, out=tmp)
-    apx -= tmp  # now dx
-    t *= aby
-    apy -= t  # now dy
-    apx *= apx
-    apy *= apy
-    apx += apy
-    result: FloatArray = np.sqrt(apx.min(axis=0))
+    # t = clip((ap . ab) / |ab|^2, 0, 1); d = |ap - t ab|, minimised over the segments: a
+    # compiled loop of exactly rounded steps (companion.core.kernels), the values numpy gave.
+    d2 = kernels.segments_min_d2(px, py, ax, ay, abx, aby, inv_len2)
+    result: FloatArray = np.sqrt(d2, out=d2)
     return result
 
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.core import kernels
 from companion.core.actions import N_ACTIONS, UNIT_MOVES, Action
 from companion.core.geometry import FloatArray
 from companion.core.reward import Observation, RewardParams, potential_pb, take_rows
@@ -130,7 +131,6 @@ def _step(
     params: PlannerParams, state: PlannerState, obs: Observation, u: FloatArray,
     with_potential: bool,
 ) -> tuple[PlannerState, Decision, FloatArray | None]:
-    alpha = params.alpha
     pos = obs.position
     b = pos.shape[0]
     rows = np.arange(b)
@@ -159,46 +159,28 @@ def _step(
                 prev[missing, 0][None, :], prev[missing, 1][None, :], take_rows(obs, missing),
                 params.reward)[0]
 
+    # Steps 1 and 2 per agent, a compiled loop of the same arithmetic (companion.core.kernels):
+    # 1. the previous S2 move's realised reward updates Q(a) (eq 7) and p0 (eqs 8-9), then the
+    #    S2 -> S1 draw u[:, 0] < p0;
+    # 2a. S1 updates the Q of the four moves from the current cell, holds, resets p0 and stays
+    #    in S1 with probability p0 (u[:, 1]);
+    # 2b. S2 takes argmax Q, the first maximum being the tie order hold, E, W, N, S.
     q = state.q.copy()
-    p0 = state.p0
-    phase = state.phase
-
-    # 1. The previous S2 move's realised reward, eq 7-9, and the S2 -> S1 draw.
-    pend = state.pending >= 0
-    if pend.any():
-        a = np.where(pend, state.pending, 0).astype(np.intp)
-        q_old = q[rows, a]
-        q_new = (1.0 - alpha) * q_old + alpha * (phi_t[0] - phi_prev)
-        q[rows, a] = np.where(pend, q_new, q_old)
-        if params.adapt_p0:
-            p0 = np.where(pend, eq9(p0, q_new - q_old, params), p0)
-        to_s1 = pend & (u[:, 0] < p0)
-        phase = np.where(to_s1, np.int8(EXPLORE), phase)
-
-    # 2a. S1: sequential exploration of the four moves from the current cell.
-    explore = phase == EXPLORE
-    if explore.any():
-        r_moves = (phi_t[1:5] - phi_t[0]).T
-        q[:, 1:] = np.where(explore[:, None], (1.0 - alpha) * q[:, 1:] + alpha * r_moves,
-                            q[:, 1:])
-        p0 = np.where(explore, params.p0, p0)  # reset after a completed exploration
-    stay_s1 = u[:, 1] < p0
-
-    # 2b. S2: greedy action; argmax returns the first maximum, which is the tie order.
-    if p0 is state.p0:  # the new state and the decision own their arrays
-        p0 = p0.copy()
-    if phase is state.phase:
-        phase = phase.copy()
-    greedy = np.argmax(q, axis=1).astype(np.int8)
-    action = np.where(explore, np.int8(Action.HOLD), greedy)
-    target = pos + offsets[action]  # = the action's entry of the five targets, bit for bit
-
-    next_phase = np.where(explore & ~stay_s1, np.int8(EXPLOIT), phase)
+    p0 = state.p0.copy()
+    phase = state.phase.copy()
+    action = np.empty(b, np.int8)
+    next_phase = np.empty(b, np.int8)
+    pending = np.empty(b, np.int8)
+    target = np.empty((b, 2))
+    kernels.planner_update(
+        q, p0, phase, state.pending, phi_t, phi_prev, u, pos, offsets, params.alpha, params.p0,
+        params.t1_value, params.t2_value, params.dp, params.adapt_p0, EXPLORE, EXPLOIT,
+        NO_ACTION, int(Action.HOLD), action, next_phase, pending, target)
     new_state = PlannerState(
         q=q,
         phase=next_phase,
         p0=p0,
-        pending=np.where(explore, np.int8(NO_ACTION), action),
+        pending=pending,
         prev_position=np.array(pos, dtype=np.float64, copy=True),
     )
     decision = Decision(action=action, phase=phase, target=target, q=q.copy(), p0=p0.copy())

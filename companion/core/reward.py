@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.core import kernels
 from companion.core.geometry import FloatArray, distance_to_segments_pb
 
 BoolArray = NDArray[np.bool_]
@@ -74,14 +75,8 @@ def _f1(px: FloatArray, py: FloatArray, obs: Observation, p: RewardParams) -> Fl
 
 
 def _distances(px: FloatArray, py: FloatArray, others: FloatArray) -> FloatArray:
-    """(P, B) points, others (B, M, 2) -> (M, P, B), computed in place in two buffers."""
-    dx = px[None] - np.ascontiguousarray(others[:, :, 0].T)[:, None, :]
-    dy = py[None] - np.ascontiguousarray(others[:, :, 1].T)[:, None, :]
-    dx *= dx
-    dy *= dy
-    dx += dy
-    out: FloatArray = np.sqrt(dx, out=dx)
-    return out
+    """(P, B) points, others (B, M, 2) -> (M, P, B), a compiled loop (companion.core.kernels)."""
+    return kernels.point_distances(px, py, others[:, :, 0].T, others[:, :, 1].T)
 
 
 def _visible(d: FloatArray, mask: BoolArray, p: RewardParams) -> BoolArray:
