@@ -61,6 +61,42 @@ def _take(state: PlannerState, rows: NDArray[np.intp]) -> PlannerState:
     )
 
 
+@dataclass(slots=True)
+class _Tally:
+    """Per-episode tallies of the episodes still flying, each (E, N)."""
+
+    collided: BoolArray
+    drone_collided: BoolArray
+    reached: BoolArray
+    t_zone: NDArray[np.int64]
+    min_obs: FloatArray
+    min_dr: FloatArray
+    explored: NDArray[np.int64]
+    settled: NDArray[np.int64]  # (E,) consecutive steps with every drone in the zone
+
+    @staticmethod
+    def start(e: int, n: int) -> _Tally:
+        return _Tally(
+            collided=np.zeros((e, n), bool), drone_collided=np.zeros((e, n), bool),
+            reached=np.zeros((e, n), bool), t_zone=np.full((e, n), -1, np.int64),
+            min_obs=np.full((e, n), np.inf), min_dr=np.full((e, n), np.inf),
+            explored=np.zeros((e, n), np.int64), settled=np.zeros(e, np.int64))
+
+    def arrays(self) -> list[NDArray[np.generic]]:
+        """The per-drone tallies (all but ``settled``), in field order."""
+        return [self.collided, self.drone_collided, self.reached, self.t_zone, self.min_obs,
+                self.min_dr, self.explored]
+
+    def take(self, keep: BoolArray) -> _Tally:
+        return _Tally(*(a[keep] for a in self.arrays()), settled=self.settled[keep])
+
+    def write(self, episodes: NDArray[np.intp], rows: BoolArray | slice,
+              outputs: list[NDArray[np.generic]]) -> None:
+        """Write the tallies of ``rows`` into the outputs' rows ``episodes``."""
+        for out, a in zip(outputs, self.arrays(), strict=True):
+            out[episodes] = a[rows]
+
+
 def run(
     mission: Mission,
     episode_ids: ArrayLike,
@@ -123,15 +159,9 @@ def run(
     else:
         replaced = fallbacks = jumps = np.zeros((e_total, n), np.int64)
 
-    # Outputs, indexed by episode.
-    collided = np.zeros((e_total, n), bool)
-    drone_collided = np.zeros((e_total, n), bool)
-    reached = np.zeros((e_total, n), bool)
-    t_zone = np.full((e_total, n), -1, np.int64)
+    # Outputs, indexed by episode (the tallies' fields in _Tally's order).
+    outputs = _Tally.start(e_total, n).arrays()
     steps_out = np.full(e_total, limit, np.int64)
-    min_obs = np.full((e_total, n), np.inf)
-    min_dr = np.full((e_total, n), np.inf)
-    explored = np.zeros((e_total, n), np.int64)
     final_pos = pos.copy()
     coverage = np.zeros(e_total)
     sensor_m = mission.world.sensor_radius_m
@@ -151,14 +181,18 @@ def run(
     end_earliest = int(np.ceil(motion.stop_s / period)) if moving and np.isfinite(motion.stop_s) \
         else (limit if moving else 0)
     act = np.arange(e_total)  # episodes still flying, as indices into the outputs
-    settled = np.zeros(e_total, np.int64)  # consecutive steps with every drone in the zone
+    # The tallies of the episodes still flying, row for row with ``act`` (compacted with it
+    # when episodes end and written to the outputs then): elementwise updates instead of a
+    # gather and a scatter through ``act`` for each tally at every step.
+    tally = _Tally.start(e_total, n)
+    keys_now = keys
     noise = first_noise
     front = world.fire_segments(mission, 0.0)
     for t in range(limit):
         if mission.noise.model == "per_step" and t > 0:
             noise = world.noise_draws(mission, ids[act], m, sigma[act], t)
         obs = world.observe(pos, obstacles, front, noise)
-        u = decision_uniforms(keys[act], t)
+        u = decision_uniforms(keys_now, t)
         if safe:
             e_now = act.size
             if np.isfinite(view_m):
@@ -184,7 +218,7 @@ def run(
             at_goal[act] = sstate.at_goal.reshape(-1, n)
         else:
             state, dec = step(params, state, obs, u.reshape(-1, 2))
-        explored[act] += (dec.phase == EXPLORE).reshape(-1, n)
+        tally.explored += (dec.phase == EXPLORE).reshape(-1, n)
         pos0, obstacles0 = pos, obstacles
         pos = dec.target.reshape(-1, n, 2)
         if mission.obstacles.mobile:
@@ -196,24 +230,23 @@ def run(
             near_obs, near_dr = metrics.min_path_distances(pos0, pos, obstacles0, obstacles)
         else:
             near_obs, near_dr = metrics.min_distances(pos, obstacles)
-        min_obs[act] = np.minimum(min_obs[act], near_obs)
-        min_dr[act] = np.minimum(min_dr[act], near_dr)
+        np.minimum(tally.min_obs, near_obs, out=tally.min_obs)
+        np.minimum(tally.min_dr, near_dr, out=tally.min_dr)
         hit_drone = metrics.colliding(near_dr, radius)
-        collided[act] |= metrics.colliding(near_obs, radius) | hit_drone
-        drone_collided[act] |= hit_drone
+        tally.collided |= metrics.colliding(near_obs, radius) | hit_drone
+        tally.drone_collided |= hit_drone
         inside = metrics.drones_in_zone(pos, front, margin)
-        first = inside & ~reached[act]
-        t_zone[act] = np.where(first, t + 1, t_zone[act])
-        reached[act] |= inside
-        settled[act] = np.where(inside.all(axis=1), settled[act] + 1, 0)  # the whole team
-        final_pos[act] = pos
+        first = inside & ~tally.reached
+        tally.t_zone[first] = t + 1
+        tally.reached |= inside
+        tally.settled = np.where(inside.all(axis=1), tally.settled + 1, 0)  # the whole team
         if paths is not None and obs_paths is not None and actions is not None:
             paths[t + 1:, act], obs_paths[t + 1:, act] = pos[None], obstacles[None]
             actions[t, act] = dec.action.reshape(-1, n)
         if cover_t is not None:
             cover_t[t + 1:, act] = metrics.front_coverage(pos, front, sensor_m)[None]
 
-        done = (settled[act] >= mission.settle_steps) & (t + 1 >= end_earliest)
+        done = (tally.settled >= mission.settle_steps) & (t + 1 >= end_earliest)
         if safe and sp.spread:
             # As onboard: every drone has held at its goal on the front (its own view) for
             # settle_steps decisions. A goal on a front perceived with an offset may lie outside
@@ -224,8 +257,12 @@ def run(
         elif done.any():
             steps_out[act[done]] = t + 1
             coverage[act[done]] = metrics.front_coverage(pos[done], front, sensor_m)
+            final_pos[act[done]] = pos[done]
+            tally.write(act[done], done, outputs)
             keep = ~done
             act, pos, obstacles = act[keep], pos[keep], obstacles[keep]
+            keys_now = keys_now[keep]
+            tally = tally.take(keep)
             rows = (np.flatnonzero(keep)[:, None] * n + np.arange(n)[None, :]).reshape(-1)
             if safe:
                 sstate = sstate.take(rows)
@@ -234,6 +271,9 @@ def run(
             noise = world.NoiseDraws(noise.obstacles[keep], noise.drones[keep], noise.front[keep])
             if act.size == 0:
                 break
+    final_pos[act] = pos
+    tally.write(act, slice(None), outputs)
+    collided, drone_collided, reached, t_zone, min_obs, min_dr, explored = outputs
 
     return EpisodeResult(
         episode_ids=ids,

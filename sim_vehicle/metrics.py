@@ -10,6 +10,8 @@ companion applies it too and may not import the simulator.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -66,8 +68,31 @@ def min_distances(
 
     positions (E, N, 2); obstacles (E, M, 2). ``flying``: as in ``distances``.
     """
-    d_obs, d_dr = distances(positions, obstacles, flying)
-    return nearest(d_obs), nearest(d_dr)
+    if flying is not None:
+        d_obs, d_dr = distances(positions, obstacles, flying)
+        return nearest(d_obs), nearest(d_dr)
+    # The values of ``distances`` (sqrt(dx * dx + dy * dy) is what np.linalg.norm computes
+    # of two coordinates), without its (E, N, M) arrays reduced along a short last axis: the
+    # squares laid out (M, E, N) and reduced along the first, then one square root of the
+    # minimum (sqrt is monotonic and exactly rounded, so that is the minimum of the roots).
+    px, py = positions[None, :, :, 0], positions[None, :, :, 1]
+    n = positions.shape[1]
+    near: list[FloatArray] = []
+    for kind, others in enumerate((np.moveaxis(obstacles, 1, 0)[:, :, None, :],  # (M, E, 1, 2)
+                                   np.moveaxis(positions, 1, 0)[:, :, None, :])):  # (N, E, 1, 2)
+        if others.shape[0] == 0:
+            near.append(np.full(positions.shape[:2], np.inf))
+            continue
+        dx = px - others[..., 0]
+        dy = py - others[..., 1]
+        dx *= dx
+        dy *= dy
+        dx += dy
+        if kind == 1:  # the drones: none is near itself
+            dx[np.arange(n), :, np.arange(n)] = np.inf
+        d2 = dx.min(axis=0)
+        near.append(np.sqrt(d2, out=d2))
+    return near[0], near[1]
 
 
 def _closest_approach(rel0: FloatArray, drel: FloatArray) -> FloatArray:
@@ -129,6 +154,20 @@ def front_coverage(
     positions: FloatArray, front: FloatArray, radius_m: float, samples_per_m: float = 2.0
 ) -> FloatArray:
     """Share of the front's length within radius_m of some drone, per episode (E,)."""
+    front = np.ascontiguousarray(front, dtype=np.float64)
+    p, w = _front_samples(front.tobytes(), front.shape, samples_per_m)
+    d = np.linalg.norm(positions[:, :, None, :] - p[None, None, :, :], axis=-1).min(axis=1)
+    out: FloatArray = ((d <= radius_m) * w).sum(axis=-1) / w.sum()
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def _front_samples(
+    front_bytes: bytes, shape: tuple[int, ...], samples_per_m: float
+) -> tuple[FloatArray, FloatArray]:
+    """Sample points (Q, 2) along a front's segments and the length each stands for (Q,).
+    Cached by value: the engine asks for the same front at every episode's end."""
+    front = np.frombuffer(front_bytes, dtype=np.float64).reshape(shape)
     seg_len = np.linalg.norm(front[:, 1] - front[:, 0], axis=1)
     pts, weights = [], []
     for s, length in enumerate(seg_len):
@@ -136,8 +175,7 @@ def front_coverage(
         t = (np.arange(k) + 0.5) / k
         pts.append(front[s, 0] + t[:, None] * (front[s, 1] - front[s, 0]))
         weights.append(np.full(k, length / k))
-    p = np.concatenate(pts)  # (Q, 2)
-    w = np.concatenate(weights)
-    d = np.linalg.norm(positions[:, :, None, :] - p[None, None, :, :], axis=-1).min(axis=1)
-    out: FloatArray = ((d <= radius_m) * w).sum(axis=-1) / w.sum()
-    return out
+    p, w = np.concatenate(pts), np.concatenate(weights)
+    p.setflags(write=False)
+    w.setflags(write=False)
+    return p, w

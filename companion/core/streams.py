@@ -40,9 +40,12 @@ def derive_keys(seed: int, *indices: ArrayLike) -> NDArray[np.uint64]:
     return key
 
 
-def uniform(keys: NDArray[np.uint64], counter: ArrayLike, slot: int = 0) -> NDArray[np.float64]:
-    """Uniforms in [0, 1) of stream ``keys`` at ``counter`` (broadcast), sub-draw ``slot`` < 8."""
-    ctr = np.asarray(counter).astype(np.uint64) * np.uint64(8) + np.uint64(slot)
+def uniform(
+    keys: NDArray[np.uint64], counter: ArrayLike, slot: ArrayLike = 0
+) -> NDArray[np.float64]:
+    """Uniforms in [0, 1) of stream ``keys`` at ``counter`` (broadcast), sub-draw ``slot`` < 8
+    (keys, counter and slot broadcast together)."""
+    ctr = np.asarray(counter).astype(np.uint64) * np.uint64(8) + np.asarray(slot).astype(np.uint64)
     bits = mix64(keys ^ mix64(ctr))
     out: NDArray[np.float64] = (bits >> _S11).astype(np.float64) * (1.0 / 9007199254740992.0)
     return out
@@ -56,6 +59,8 @@ def normal(keys: NDArray[np.uint64], counter: ArrayLike, slot: int = 0) -> NDArr
     out: NDArray[np.float64] = r * np.cos(2.0 * np.pi * u2)
     return out
 
+
+_DECISION_SLOTS = np.arange(2, dtype=np.uint64)
 
 #: Stream purpose of the planners' draws (the first of sim_vehicle.world's purposes).
 PLANNER_PURPOSE = 0
@@ -77,4 +82,5 @@ def decision_uniforms(keys: NDArray[np.uint64], k: int) -> NDArray[np.float64]:
     Counter k + 1, sub-draws 0 and 1 (counter 0 is the initial phase's): the one definition
     the engine, the live drone and the replay draw from, so their decisions stay identical.
     """
-    return np.stack([uniform(keys, k + 1, 0), uniform(keys, k + 1, 1)], -1)
+    # uniform(keys, k + 1, 0) and uniform(keys, k + 1, 1), both slots in one pass.
+    return uniform(np.asarray(keys)[..., None], k + 1, _DECISION_SLOTS)
