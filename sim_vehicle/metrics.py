@@ -15,7 +15,7 @@ import functools
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.core import in_zone
+from companion.core import in_zone, kernels
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -72,27 +72,14 @@ def min_distances(
         d_obs, d_dr = distances(positions, obstacles, flying)
         return nearest(d_obs), nearest(d_dr)
     # The values of ``distances`` (sqrt(dx * dx + dy * dy) is what np.linalg.norm computes
-    # of two coordinates), without its (E, N, M) arrays reduced along a short last axis: the
-    # squares laid out (M, E, N) and reduced along the first, then one square root of the
-    # minimum (sqrt is monotonic and exactly rounded, so that is the minimum of the roots).
-    px, py = positions[None, :, :, 0], positions[None, :, :, 1]
-    n = positions.shape[1]
-    near: list[FloatArray] = []
-    for kind, others in enumerate((np.moveaxis(obstacles, 1, 0)[:, :, None, :],  # (M, E, 1, 2)
-                                   np.moveaxis(positions, 1, 0)[:, :, None, :])):  # (N, E, 1, 2)
-        if others.shape[0] == 0:
-            near.append(np.full(positions.shape[:2], np.inf))
-            continue
-        dx = px - others[..., 0]
-        dy = py - others[..., 1]
-        dx *= dx
-        dy *= dy
-        dx += dy
-        if kind == 1:  # the drones: none is near itself
-            dx[np.arange(n), :, np.arange(n)] = np.inf
-        d2 = dx.min(axis=0)
-        near.append(np.sqrt(d2, out=d2))
-    return near[0], near[1]
+    # of two coordinates) without its (E, N, M) arrays: a compiled loop takes the minimum of
+    # the squares and one root of it (sqrt is monotonic and exactly rounded, so that is the
+    # minimum of the roots).
+    near_obs = np.empty(positions.shape[:2])
+    near_dr = np.empty(positions.shape[:2])
+    kernels.nearest_distances(np.asarray(positions, dtype=np.float64),
+                              np.asarray(obstacles, dtype=np.float64), near_obs, near_dr)
+    return near_obs, near_dr
 
 
 def _closest_approach(rel0: FloatArray, drel: FloatArray) -> FloatArray:

@@ -157,3 +157,61 @@ def _planner_update(
 
 #: ``_planner_update`` compiled.
 planner_update = numba.njit(cache=True, nogil=True)(_planner_update)
+
+
+def _nearest_distances(
+    positions: FloatArray, obstacles: FloatArray, near_obs: FloatArray, near_dr: FloatArray
+) -> None:
+    """Per drone of each episode, the distance to the nearest obstacle and to the nearest
+    other drone: sqrt of the minimum of dx * dx + dy * dy (inf when there is none, a NaN
+    kept as np.min keeps it); positions (E, N, 2), obstacles (E, M, 2), outputs (E, N)."""
+    n_e, n_n = positions.shape[0], positions.shape[1]
+    n_m = obstacles.shape[1]
+    for e in range(n_e):
+        for i in range(n_n):
+            x, y = positions[e, i, 0], positions[e, i, 1]
+            best = math.inf
+            for k in range(n_m):
+                dx = x - obstacles[e, k, 0]
+                dy = y - obstacles[e, k, 1]
+                d2 = dx * dx + dy * dy
+                best = d2 if (d2 < best or d2 != d2) else best
+            near_obs[e, i] = math.sqrt(best)
+            best = math.inf
+            for j in range(n_n):
+                if j != i:
+                    dx = x - positions[e, j, 0]
+                    dy = y - positions[e, j, 1]
+                    d2 = dx * dx + dy * dy
+                    best = d2 if (d2 < best or d2 != d2) else best
+            near_dr[e, i] = math.sqrt(best)
+
+
+#: ``_nearest_distances`` compiled.
+nearest_distances = numba.njit(cache=True, nogil=True)(_nearest_distances)
+
+
+#: SplitMix64's increment and multipliers: the one definition (companion.core.streams too).
+GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+M1 = np.uint64(0xBF58476D1CE4E5B9)
+M2 = np.uint64(0x94D049BB133111EB)
+_S30, _S27, _S31, _S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
+_TO_UNIT = 1.0 / 9007199254740992.0
+
+
+def _uniform_pairs(keys: NDArray[np.uint64], mixed_ctr: NDArray[np.uint64],
+                   out: FloatArray) -> None:
+    """out[i, s] = the uniform of stream keys[i] at the pre-mixed counter mixed_ctr[s]:
+    ``companion.core.streams.uniform`` (SplitMix64's finaliser of key ^ mix(counter), its top
+    53 bits scaled), integer steps only, all uint64 so they wrap as numpy's do."""
+    for i in range(keys.shape[0]):
+        for s in range(mixed_ctr.shape[0]):
+            z = (keys[i] ^ mixed_ctr[s]) + GOLDEN
+            z = (z ^ (z >> _S30)) * M1
+            z = (z ^ (z >> _S27)) * M2
+            z = z ^ (z >> _S31)
+            out[i, s] = np.float64(z >> _S11) * _TO_UNIT
+
+
+#: ``_uniform_pairs`` compiled.
+uniform_pairs = numba.njit(cache=True, nogil=True)(_uniform_pairs)

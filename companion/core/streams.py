@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_M1 = np.uint64(0xBF58476D1CE4E5B9)
-_M2 = np.uint64(0x94D049BB133111EB)
+from companion.core import kernels
+
+_GOLDEN, _M1, _M2 = kernels.GOLDEN, kernels.M1, kernels.M2
 _S30 = np.uint64(30)
 _S27 = np.uint64(27)
 _S31 = np.uint64(31)
@@ -82,5 +82,9 @@ def decision_uniforms(keys: NDArray[np.uint64], k: int) -> NDArray[np.float64]:
     Counter k + 1, sub-draws 0 and 1 (counter 0 is the initial phase's): the one definition
     the engine, the live drone and the replay draw from, so their decisions stay identical.
     """
-    # uniform(keys, k + 1, 0) and uniform(keys, k + 1, 1), both slots in one pass.
-    return uniform(np.asarray(keys)[..., None], k + 1, _DECISION_SLOTS)
+    # uniform(keys, k + 1, 0) and uniform(keys, k + 1, 1), both in one compiled pass.
+    keys = np.asarray(keys, dtype=np.uint64)
+    ctr = np.uint64(k + 1) * np.uint64(8) + _DECISION_SLOTS
+    out = np.empty((keys.size, 2))
+    kernels.uniform_pairs(keys.reshape(-1), mix64(ctr), out)
+    return out.reshape(*keys.shape, 2)
