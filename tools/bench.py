@@ -1,10 +1,11 @@
 """Benchmarks: ``make bench`` = ``python -m tools.bench``. Prints a (name, value, unit) table.
 
 - planner drone-decisions per second (``companion.core.step`` alone, on fixed observations
-  of the fig2 scene) at batch 1 and at batch 1000, and the same of the safe variant
-  (``companion.core.safe.safe_step``);
+  of the fig2 scene) at batch 1 and at batch 1000, per second of wall time and per second of
+  this process's CPU time (the figure a shared machine disturbs least), and the same of the
+  safe variant (``companion.core.safe.safe_step``);
 - the full Fig 5 sweep (51 levels x 10 reps x 100 episodes, 2 drones, case I) batched as
-  ``tools.sweep`` runs it, wall time;
+  ``tools.sweep`` runs it, wall time and CPU time;
 - the same sweep one episode at a time (batch 1): measured on a subset of episodes spread
   over all levels and extrapolated (the row name says so), and the ratio of the two;
 - the full Fig 5 sweep flown by the safe variant, batched;
@@ -17,7 +18,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -54,8 +55,12 @@ def _observation(mission: Mission, b: int) -> Observation:
     )
 
 
-def planner_rate(mission: Mission, b: int, budget_s: float = 1.0) -> float:
-    """Drone-decisions per second of ``companion.core.step`` at batch ``b``."""
+def planner_rate(
+    mission: Mission, b: int, budget_s: float = 1.0, clock: Callable[[], float] = time.perf_counter
+) -> float:
+    """Drone-decisions per second of ``companion.core.step`` at batch ``b``; per second of
+    ``clock``: wall time by default, ``time.process_time`` for this process's CPU time (what a
+    shared machine disturbs least)."""
     params = mission.planner
     obs = _observation(mission, b)
     rng = np.random.default_rng(0)
@@ -64,12 +69,12 @@ def planner_rate(mission: Mission, b: int, budget_s: float = 1.0) -> float:
     for k in range(5):  # warm-up
         state, _ = step(params, state, obs, u_all[k])
     calls = 0
-    t0 = time.perf_counter()
+    t0 = clock()
     while True:
         for _ in range(16):
             state, _ = step(params, state, obs, u_all[calls % 64])
             calls += 1
-        elapsed = time.perf_counter() - t0
+        elapsed = clock() - t0
         if elapsed >= budget_s:
             return b * calls / elapsed
 
@@ -119,7 +124,9 @@ def sweep_rows(mission: Mission, subset: int) -> list[Row]:
     """The full Fig 5 sweep batched, and a subset of it one episode at a time."""
     levels = sweep.parse_levels("0:100:2")
     reps, n_ep = 10, 100
+    cpu0 = time.process_time()
     result = sweep.run_sweep(mission, levels, reps, n_ep, "I", progress=False)
+    batched_cpu = time.process_time() - cpu0
     batched = result.wall_s
     total = levels.size * reps * n_ep
 
@@ -136,6 +143,7 @@ def sweep_rows(mission: Mission, subset: int) -> list[Row]:
     single = (time.perf_counter() - t0) * total / subset
     return [
         (f"Fig 5 sweep, batched ({total} episodes, {len(mission.drones)} drones)", batched, "s"),
+        ("Fig 5 sweep, batched, CPU time of this process", batched_cpu, "s"),
         (f"Fig 5 sweep, batch 1 (extrapolated from {subset} episodes)", single, "s"),
         ("batch-1 / batched wall time", single / batched, "x"),
         (f"batch-1 subset equals the batched outcomes ({subset} episodes)",
@@ -185,6 +193,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     rows: list[Row] = [
         ("planner drone-decisions, batch 1", planner_rate(mission, 1), "decisions/s"),
         ("planner drone-decisions, batch 1000", planner_rate(mission, 1000), "decisions/s"),
+        ("planner drone-decisions, batch 1, per CPU second",
+         planner_rate(mission, 1, clock=time.process_time), "decisions/s"),
+        ("planner drone-decisions, batch 1000, per CPU second",
+         planner_rate(mission, 1000, clock=time.process_time), "decisions/s"),
         ("safe variant drone-decisions, batch 1", safe_rate(mission, 1), "decisions/s"),
         ("safe variant drone-decisions, batch 1000", safe_rate(mission, 1000), "decisions/s"),
     ]
