@@ -12,6 +12,8 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	# Compile the planner's numba loops into __pycache__ now, not in a flight or a test.
+	$(BIN)/python -c 'from companion.core import kernels; kernels.warm_up()'
 	touch $(STAMP)
 
 lint: $(STAMP)

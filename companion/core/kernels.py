@@ -77,15 +77,21 @@ def segments_min_d2(
 ) -> FloatArray:
     """``_segments_min_d2`` compiled, into a new (P, B) array."""
     out = np.empty(px.shape)
-    _segments_min_d2_c(px, py, ax, ay, abx, aby, inv_len2, out)
+    _segments_min_d2_c(_c(px), _c(py), _c(ax), _c(ay), _c(abx), _c(aby), _c(inv_len2), out)
     return out
 
 
 def point_distances(px: FloatArray, py: FloatArray, ox: FloatArray, oy: FloatArray) -> FloatArray:
     """``_point_distances`` compiled, into a new (M, P, B) array."""
     out = np.empty((ox.shape[0], *px.shape))
-    _point_distances_c(px, py, np.ascontiguousarray(ox), np.ascontiguousarray(oy), out)
+    _point_distances_c(_c(px), _c(py), _c(ox), _c(oy), out)
     return out
+
+
+def _c(a: FloatArray) -> FloatArray:
+    """A C-contiguous float64 copy where needed: one compiled signature per loop, the one
+    ``warm_up`` compiles (a view of another layout would compile a variant on first use)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 def _clip01(x: float) -> float:
@@ -155,8 +161,25 @@ def _planner_update(
         phase[b] = ph
 
 
-#: ``_planner_update`` compiled.
-planner_update = numba.njit(cache=True, nogil=True)(_planner_update)
+_planner_update_c = numba.njit(cache=True, nogil=True)(_planner_update)
+
+
+def planner_update(
+    q: FloatArray, p0: FloatArray, phase: NDArray[np.int8], pending: NDArray[np.int8],
+    phi_t: FloatArray, phi_prev: FloatArray, u: FloatArray, pos: FloatArray,
+    offsets: FloatArray, alpha: float, p0_reset: float, t1: float, t2: float, dp: float,
+    adapt_p0: bool, explore_code: int, exploit_code: int, no_action: int, hold: int,
+    action_out: NDArray[np.int8], next_phase_out: NDArray[np.int8],
+    pending_out: NDArray[np.int8], target_out: FloatArray,
+) -> None:
+    """``_planner_update`` compiled. q, p0, phase and the outputs must be C-contiguous (they
+    are written in place); the inputs are made so."""
+    _planner_update_c(
+        q, p0, phase, np.ascontiguousarray(pending, dtype=np.int8), _c(phi_t), _c(phi_prev),
+        _c(u), _c(pos), _c(offsets),
+        float(alpha), float(p0_reset), float(t1), float(t2), float(dp), bool(adapt_p0),
+        int(explore_code), int(exploit_code), int(no_action), int(hold), action_out,
+        next_phase_out, pending_out, target_out)
 
 
 def _nearest_distances(
@@ -187,8 +210,14 @@ def _nearest_distances(
             near_dr[e, i] = math.sqrt(best)
 
 
-#: ``_nearest_distances`` compiled.
-nearest_distances = numba.njit(cache=True, nogil=True)(_nearest_distances)
+_nearest_distances_c = numba.njit(cache=True, nogil=True)(_nearest_distances)
+
+
+def nearest_distances(
+    positions: FloatArray, obstacles: FloatArray, near_obs: FloatArray, near_dr: FloatArray
+) -> None:
+    """``_nearest_distances`` compiled; the outputs (E, N) must be C-contiguous."""
+    _nearest_distances_c(_c(positions), _c(obstacles), near_obs, near_dr)
 
 
 #: SplitMix64's increment and multipliers: the one definition (companion.core.streams too).
@@ -213,5 +242,28 @@ def _uniform_pairs(keys: NDArray[np.uint64], mixed_ctr: NDArray[np.uint64],
             out[i, s] = np.float64(z >> _S11) * _TO_UNIT
 
 
-#: ``_uniform_pairs`` compiled.
-uniform_pairs = numba.njit(cache=True, nogil=True)(_uniform_pairs)
+_uniform_pairs_c = numba.njit(cache=True, nogil=True)(_uniform_pairs)
+
+
+def uniform_pairs(keys: NDArray[np.uint64], mixed_ctr: NDArray[np.uint64],
+                  out: FloatArray) -> None:
+    """``_uniform_pairs`` compiled; ``out`` must be C-contiguous."""
+    _uniform_pairs_c(np.ascontiguousarray(keys, dtype=np.uint64),
+                     np.ascontiguousarray(mixed_ctr, dtype=np.uint64), out)
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every loop's one signature now, not at a flight's
+    first decision (``make venv`` runs it once the package is installed)."""
+    b = 2
+    f2 = np.zeros((1, b))
+    segments_min_d2(f2, f2, *([np.ones((1, 1))] * 5))
+    point_distances(f2, f2, f2, f2)
+    i8 = np.zeros(b, np.int8)
+    planner_update(np.zeros((b, 5)), np.zeros(b), i8.copy(), i8 - 1, np.zeros((5, b)),
+                   np.zeros(b), np.zeros((b, 2)), np.zeros((b, 2)), np.zeros((5, 2)), 0.5,
+                   0.2, 0.05, -0.05, 0.05, True, 1, 2, -1, 0, i8.copy(), i8.copy(),
+                   i8.copy(), np.zeros((b, 2)))
+    nearest_distances(np.zeros((1, b, 2)), np.zeros((1, 1, 2)), f2.copy(), f2.copy())
+    uniform_pairs(np.zeros(b, np.uint64), np.zeros(2, np.uint64), np.zeros((b, 2)))
+
