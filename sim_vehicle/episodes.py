@@ -88,7 +88,10 @@ class _Tally:
                 self.min_dr, self.explored]
 
     def take(self, keep: BoolArray) -> _Tally:
-        return _Tally(*(a[keep] for a in self.arrays()), settled=self.settled[keep])
+        return _Tally(
+            collided=self.collided[keep], drone_collided=self.drone_collided[keep],
+            reached=self.reached[keep], t_zone=self.t_zone[keep], min_obs=self.min_obs[keep],
+            min_dr=self.min_dr[keep], explored=self.explored[keep], settled=self.settled[keep])
 
     def write(self, episodes: NDArray[np.intp], rows: BoolArray | slice,
               outputs: list[NDArray[np.generic]]) -> None:
@@ -186,6 +189,8 @@ def run(
     # gather and a scatter through ``act`` for each tally at every step.
     tally = _Tally.start(e_total, n)
     keys_now = keys
+    # The walks' keys, derived once and compacted with the episodes (not at every step).
+    walk_now = world.walk_keys(mission.seed, ids, m) if mission.obstacles.mobile else None
     noise = first_noise
     front = world.fire_segments(mission, 0.0)
     for t in range(limit):
@@ -222,7 +227,8 @@ def run(
         pos0, obstacles0 = pos, obstacles
         pos = dec.target.reshape(-1, n, 2)
         if mission.obstacles.mobile:
-            obstacles = world.walk_obstacles(obstacles, mission.seed, ids[act], t, r)
+            obstacles = world.walk_obstacles(obstacles, mission.seed, ids[act], t, r,
+                                             keys=walk_now)
         if moving:  # a static fire's segments stay those of t = 0
             front = world.fire_segments(mission, (t + 1) * period)
 
@@ -262,6 +268,8 @@ def run(
             keep = ~done
             act, pos, obstacles = act[keep], pos[keep], obstacles[keep]
             keys_now = keys_now[keep]
+            if walk_now is not None:
+                walk_now = walk_now[keep]
             tally = tally.take(keep)
             rows = (np.flatnonzero(keep)[:, None] * n + np.arange(n)[None, :]).reshape(-1)
             if safe:

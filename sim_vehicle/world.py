@@ -98,12 +98,22 @@ def fire_rings(mission: Mission, t_s: float) -> list[FloatArray]:
     return rings
 
 
+def walk_keys(seed: int, episode_ids: NDArray[np.int64], n_obstacles: int) -> NDArray[np.uint64]:
+    """(E, M) keys of the obstacles' random walks (one stream per episode and obstacle)."""
+    return derive_keys(seed, episode_ids[:, None], np.arange(n_obstacles)[None, :],
+                       OBSTACLE_WALK)
+
+
 def walk_obstacles(
-    obstacles: FloatArray, seed: int, episode_ids: NDArray[np.int64], step: int, step_m: float
+    obstacles: FloatArray, seed: int, episode_ids: NDArray[np.int64], step: int, step_m: float,
+    keys: NDArray[np.uint64] | None = None,
 ) -> FloatArray:
-    """One random-walk step of every obstacle: stay, E, W, N or S with equal probability."""
-    m = obstacles.shape[1]
-    keys = derive_keys(seed, episode_ids[:, None], np.arange(m)[None, :], OBSTACLE_WALK)
+    """One random-walk step of every obstacle: stay, E, W, N or S with equal probability.
+
+    keys: ``walk_keys(seed, episode_ids, M)`` when the caller keeps them (they do not change
+    from step to step); derived here otherwise."""
+    if keys is None:
+        keys = walk_keys(seed, episode_ids, obstacles.shape[1])
     choice = np.minimum((uniform(keys, step) * 5).astype(np.intp), 4)
     out: FloatArray = obstacles + step_m * UNIT_MOVES[choice]
     return out
