@@ -161,25 +161,9 @@ def _planner_update(
         phase[b] = ph
 
 
-_planner_update_c = numba.njit(cache=True, nogil=True)(_planner_update)
-
-
-def planner_update(
-    q: FloatArray, p0: FloatArray, phase: NDArray[np.int8], pending: NDArray[np.int8],
-    phi_t: FloatArray, phi_prev: FloatArray, u: FloatArray, pos: FloatArray,
-    offsets: FloatArray, alpha: float, p0_reset: float, t1: float, t2: float, dp: float,
-    adapt_p0: bool, explore_code: int, exploit_code: int, no_action: int, hold: int,
-    action_out: NDArray[np.int8], next_phase_out: NDArray[np.int8],
-    pending_out: NDArray[np.int8], target_out: FloatArray,
-) -> None:
-    """``_planner_update`` compiled. q, p0, phase and the outputs must be C-contiguous (they
-    are written in place); the inputs are made so."""
-    _planner_update_c(
-        q, p0, phase, np.ascontiguousarray(pending, dtype=np.int8), _c(phi_t), _c(phi_prev),
-        _c(u), _c(pos), _c(offsets),
-        float(alpha), float(p0_reset), float(t1), float(t2), float(dp), bool(adapt_p0),
-        int(explore_code), int(exploit_code), int(no_action), int(hold), action_out,
-        next_phase_out, pending_out, target_out)
+#: ``_planner_update`` compiled. One signature (the one ``warm_up`` compiles): C-contiguous
+#: arrays, Python floats, a bool and ints, as ``companion.core.planner`` passes them.
+planner_update = numba.njit(cache=True, nogil=True)(_planner_update)
 
 
 def _nearest_distances(

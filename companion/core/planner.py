@@ -173,8 +173,11 @@ def _step(
     pending = np.empty(b, np.int8)
     target = np.empty((b, 2))
     kernels.planner_update(
-        q, p0, phase, state.pending, phi_t, phi_prev, u, pos, offsets, params.alpha, params.p0,
-        params.t1_value, params.t2_value, params.dp, params.adapt_p0, EXPLORE, EXPLOIT,
+        q, p0, phase, np.ascontiguousarray(state.pending, dtype=np.int8),
+        np.ascontiguousarray(phi_t), np.ascontiguousarray(phi_prev),
+        np.ascontiguousarray(u, dtype=np.float64), np.ascontiguousarray(pos, dtype=np.float64),
+        offsets, float(params.alpha), float(params.p0), float(params.t1_value),
+        float(params.t2_value), float(params.dp), bool(params.adapt_p0), EXPLORE, EXPLOIT,
         NO_ACTION, int(Action.HOLD), action, next_phase, pending, target)
     new_state = PlannerState(
         q=q,
