@@ -10,10 +10,12 @@ companion applies it too and may not import the simulator.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.core import in_zone
+from companion.core import in_zone, kernels
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -66,8 +68,18 @@ def min_distances(
 
     positions (E, N, 2); obstacles (E, M, 2). ``flying``: as in ``distances``.
     """
-    d_obs, d_dr = distances(positions, obstacles, flying)
-    return nearest(d_obs), nearest(d_dr)
+    if flying is not None:
+        d_obs, d_dr = distances(positions, obstacles, flying)
+        return nearest(d_obs), nearest(d_dr)
+    # The values of ``distances`` (sqrt(dx * dx + dy * dy) is what np.linalg.norm computes
+    # of two coordinates) without its (E, N, M) arrays: a compiled loop takes the minimum of
+    # the squares and one root of it (sqrt is monotonic and exactly rounded, so that is the
+    # minimum of the roots).
+    near_obs = np.empty(positions.shape[:2])
+    near_dr = np.empty(positions.shape[:2])
+    kernels.nearest_distances(np.asarray(positions, dtype=np.float64),
+                              np.asarray(obstacles, dtype=np.float64), near_obs, near_dr)
+    return near_obs, near_dr
 
 
 def _closest_approach(rel0: FloatArray, drel: FloatArray) -> FloatArray:
@@ -129,6 +141,20 @@ def front_coverage(
     positions: FloatArray, front: FloatArray, radius_m: float, samples_per_m: float = 2.0
 ) -> FloatArray:
     """Share of the front's length within radius_m of some drone, per episode (E,)."""
+    front = np.ascontiguousarray(front, dtype=np.float64)
+    p, w = _front_samples(front.tobytes(), front.shape, samples_per_m)
+    d = np.linalg.norm(positions[:, :, None, :] - p[None, None, :, :], axis=-1).min(axis=1)
+    out: FloatArray = ((d <= radius_m) * w).sum(axis=-1) / w.sum()
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def _front_samples(
+    front_bytes: bytes, shape: tuple[int, ...], samples_per_m: float
+) -> tuple[FloatArray, FloatArray]:
+    """Sample points (Q, 2) along a front's segments and the length each stands for (Q,).
+    Cached by value: the engine asks for the same front at every episode's end."""
+    front = np.frombuffer(front_bytes, dtype=np.float64).reshape(shape)
     seg_len = np.linalg.norm(front[:, 1] - front[:, 0], axis=1)
     pts, weights = [], []
     for s, length in enumerate(seg_len):
@@ -136,8 +162,7 @@ def front_coverage(
         t = (np.arange(k) + 0.5) / k
         pts.append(front[s, 0] + t[:, None] * (front[s, 1] - front[s, 0]))
         weights.append(np.full(k, length / k))
-    p = np.concatenate(pts)  # (Q, 2)
-    w = np.concatenate(weights)
-    d = np.linalg.norm(positions[:, :, None, :] - p[None, None, :, :], axis=-1).min(axis=1)
-    out: FloatArray = ((d <= radius_m) * w).sum(axis=-1) / w.sum()
-    return out
+    p, w = np.concatenate(pts), np.concatenate(weights)
+    p.setflags(write=False)
+    w.setflags(write=False)
+    return p, w

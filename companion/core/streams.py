@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_M1 = np.uint64(0xBF58476D1CE4E5B9)
-_M2 = np.uint64(0x94D049BB133111EB)
+from companion.core import kernels
+
+_GOLDEN, _M1, _M2 = kernels.GOLDEN, kernels.M1, kernels.M2
 _S30 = np.uint64(30)
 _S27 = np.uint64(27)
 _S31 = np.uint64(31)
@@ -40,9 +40,12 @@ def derive_keys(seed: int, *indices: ArrayLike) -> NDArray[np.uint64]:
     return key
 
 
-def uniform(keys: NDArray[np.uint64], counter: ArrayLike, slot: int = 0) -> NDArray[np.float64]:
-    """Uniforms in [0, 1) of stream ``keys`` at ``counter`` (broadcast), sub-draw ``slot`` < 8."""
-    ctr = np.asarray(counter).astype(np.uint64) * np.uint64(8) + np.uint64(slot)
+def uniform(
+    keys: NDArray[np.uint64], counter: ArrayLike, slot: ArrayLike = 0
+) -> NDArray[np.float64]:
+    """Uniforms in [0, 1) of stream ``keys`` at ``counter`` (broadcast), sub-draw ``slot`` < 8
+    (keys, counter and slot broadcast together)."""
+    ctr = np.asarray(counter).astype(np.uint64) * np.uint64(8) + np.asarray(slot).astype(np.uint64)
     bits = mix64(keys ^ mix64(ctr))
     out: NDArray[np.float64] = (bits >> _S11).astype(np.float64) * (1.0 / 9007199254740992.0)
     return out
@@ -56,6 +59,8 @@ def normal(keys: NDArray[np.uint64], counter: ArrayLike, slot: int = 0) -> NDArr
     out: NDArray[np.float64] = r * np.cos(2.0 * np.pi * u2)
     return out
 
+
+_DECISION_SLOTS = np.arange(2, dtype=np.uint64)
 
 #: Stream purpose of the planners' draws (the first of sim_vehicle.world's purposes).
 PLANNER_PURPOSE = 0
@@ -77,4 +82,9 @@ def decision_uniforms(keys: NDArray[np.uint64], k: int) -> NDArray[np.float64]:
     Counter k + 1, sub-draws 0 and 1 (counter 0 is the initial phase's): the one definition
     the engine, the live drone and the replay draw from, so their decisions stay identical.
     """
-    return np.stack([uniform(keys, k + 1, 0), uniform(keys, k + 1, 1)], -1)
+    # uniform(keys, k + 1, 0) and uniform(keys, k + 1, 1), both in one compiled pass.
+    keys = np.asarray(keys, dtype=np.uint64)
+    ctr = np.uint64(k + 1) * np.uint64(8) + _DECISION_SLOTS
+    out = np.empty((keys.size, 2))
+    kernels.uniform_pairs(keys.reshape(-1), mix64(ctr), out)
+    return out.reshape(*keys.shape, 2)
