@@ -1,7 +1,8 @@
 """``sim-vehicle``: one mock vehicle per drone of a mission, and the world around them.
 
     sim-vehicle MISSION [--autopilot px4|ardupilot] [--speed K] [--startup-s S] [--loss P]
-                [--delay-ms D] [--corrupt P] [--seed S] [--log DIR] [--ready-file F]
+                [--delay-ms D] [--corrupt P] [--silent S:D] [--gps-loss S:D]
+                [--perception-stall S:D] [--seed S] [--log DIR] [--ready-file F]
     sim-vehicle MISSION --world-only --vehicle ID=URL [--vehicle ID=URL ...]
 
 PX4 vehicles send to 127.0.0.1:14540+i as PX4 SITL does (``udpin:0.0.0.0:14540+i`` finds
@@ -39,6 +40,7 @@ import numpy as np
 
 from companion.frames import GeoPoint
 from companion.mission import Mission, MissionError, load
+from sim_vehicle.faults import Window, stalled
 from sim_vehicle.live_world import LiveWorld, origin_as_sent
 from sim_vehicle.server import Faults, MockVehicleServer, read_signing_key
 from sim_vehicle.vehicle import DEFAULT_ORIGIN, Personality, Vehicle, VehicleLimits
@@ -117,9 +119,11 @@ class WorldRunner:
 
     def __init__(self, world: LiveWorld, ports: list[int], log: WorldLog,
                  positions: Callable[[], np.ndarray], origins: OriginSource | None = None,
-                 ) -> None:
+                 stalls: tuple[Window, ...] = ()) -> None:
         self.world, self.ports, self.log, self.positions = world, ports, log, positions
         self.origins = origins
+        self.stalls = stalls  # perception stalls: the datagrams due then are never sent
+        self.stalled = 0
         self._origins: list[GeoPoint | None] = [None] * world.n
         self._told_held = [False] * world.n
         self._told_local = False
@@ -169,6 +173,9 @@ class WorldRunner:
                 print(f"world: {self.world.mission.drones[i].id}: vehicle origin not known yet "
                       "(GPS_GLOBAL_ORIGIN or HOME_POSITION): its perception is held",
                       flush=True)
+        if out and stalled(self.stalls, now_s):
+            self.stalled += len(out)
+            out = []
         for i, data in out:
             try:
                 self.sock.sendto(data, ("127.0.0.1", self.ports[i]))
@@ -190,6 +197,8 @@ class WorldRunner:
                                "min_drone_distance_m": _finite(self.world.min_drone_m)}
         if any(self.world.held):
             end["perception_held"] = list(self.world.held)
+        if self.stalled:
+            end["perception_stalled"] = self.stalled
         self.log.write(end)
         self.sock.close()
 
@@ -239,6 +248,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help="execute MAV_CMD CMD but never send its COMMAND_ACK (repeatable)")
     ap.add_argument("--gps-loss", type=_window, action="append", default=[],
                     metavar="START_S:DURATION_S", help="GPS outage on every vehicle")
+    ap.add_argument("--perception-stall", type=_window, action="append", default=[],
+                    metavar="START_S:DURATION_S",
+                    help="no perception datagram to any drone in this sim window (repeatable)")
     ap.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                     help="set an autopilot parameter on every vehicle (e.g. COM_OF_LOSS_T=2)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the link faults")
@@ -284,7 +296,8 @@ async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event
         world = LiveWorld(mission, args.episode,
                           vehicle_origins=[origin_as_sent(v.origin) for v in vehicles])
         runner = WorldRunner(world, [pbase + i for i in range(n)], log,
-                             lambda: np.array([server.true_position(i) for i in range(n)]))
+                             lambda: np.array([server.true_position(i) for i in range(n)]),
+                             stalls=tuple(Window(*w) for w in args.perception_stall))
         server.add_step_hook(runner.on_step)
         ready = {
             "vehicles": [{"id": d.id, "system_id": d.system_id, "url": server.client_url(i),
@@ -308,10 +321,14 @@ async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event
                 if args.duration is not None and server.now_s() >= args.duration:
                     break
         finally:
+            # What each autopilot did (failsafes, GPS lost, disarms), for tools.faults.
+            for d, v in zip(mission.drones, vehicles, strict=True):
+                log.write({"event": "vehicle_events", "drone": d.id,
+                           "events": [[round(t, 3), name] for t, name in v.events]})
             runner.close()
             log.close()
-            print(f"world: {len(world.collisions)} collision(s), {runner.sent} datagrams sent",
-                  flush=True)
+            print(f"world: {len(world.collisions)} collision(s), {runner.sent} datagrams sent"
+                  + (f", {runner.stalled} stalled" if runner.stalled else ""), flush=True)
     return 0
 
 

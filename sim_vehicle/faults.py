@@ -13,6 +13,8 @@ the same seed and the same sequence of questions give the same faults:
 
 A probability of 0 draws nothing, so turning one fault off leaves the others' draws as they
 were. GPS outages are not link faults: they belong to the vehicle (``Vehicle(gps_outages=)``).
+A perception stall is the world's: ``Window``s in which no perception datagram goes out
+(``stalled``), as when the perception process hangs; the world keeps moving meanwhile.
 """
 
 from __future__ import annotations
@@ -40,6 +42,22 @@ class Faults:
 
 
 NO_FAULTS = Faults()
+
+
+@dataclass(frozen=True, slots=True)
+class Window:
+    """A sim-time window ``[start_s, start_s + duration_s)``."""
+
+    start_s: float
+    duration_s: float
+
+    def contains(self, now_s: float) -> bool:
+        return self.start_s <= now_s < self.start_s + self.duration_s
+
+
+def stalled(windows: tuple[Window, ...], now_s: float) -> bool:
+    """Perception stall: no datagram goes out at ``now_s`` (inside any of ``windows``)."""
+    return any(w.contains(now_s) for w in windows)
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,4 +117,4 @@ class FaultModel:
         return command in self.faults.unacked_commands
 
 
-__all__ = ["NO_FAULTS", "Delivery", "FaultModel", "Faults"]
+__all__ = ["NO_FAULTS", "Delivery", "FaultModel", "Faults", "Window", "stalled"]

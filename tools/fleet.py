@@ -22,6 +22,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,9 +56,9 @@ def _die_with_parent() -> None:
         libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
 
 
-def _spawn(name: str, argv: list[str], log_path: Path) -> Proc:
+def _spawn(name: str, argv: list[str], log_path: Path, append: bool = False) -> Proc:
     log_path.parent.mkdir(parents=True, exist_ok=True)
-    f = log_path.open("wb")
+    f = log_path.open("ab" if append else "wb")
     # A new session per child: the whole group is signalled on the way out.
     p = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                          start_new_session=True, preexec_fn=_die_with_parent)
@@ -116,8 +117,15 @@ def _table(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+#: Called on every turn of the fleet's wait (tools.faults: a SIGKILL and restart mid-flight)
+#: with the companions by drone id and ``respawn(drone_id)``, which starts that drone's
+#: companion again with the same command line (its stdout appended) and returns it.
+Hook = Callable[[dict[str, Proc], Callable[[str], Proc]], None]
+
+
 def _wait(companions: dict[str, Proc], sim: Proc, out: Path, t_end: float, name: str,
-          quiet: bool) -> bool:
+          quiet: bool, hook: Hook | None = None,
+          respawn: Callable[[str], Proc] | None = None) -> bool:
     """Until every companion has exited (True) or the time is up (False); progress on stderr.
 
     A terminal gets a live bar; a log (CI, a pipe) gets one plain line every 5 s.
@@ -130,6 +138,8 @@ def _wait(companions: dict[str, Proc], sim: Proc, out: Path, t_end: float, name:
     t0 = time.monotonic()
     try:
         while time.monotonic() < t_end:
+            if hook is not None and respawn is not None:
+                hook(companions, respawn)
             done = [k for k, p in companions.items() if p.popen.poll() is not None]
             decided = sum(_count_lines(out / k / "decisions.jsonl") for k in companions)
             bar.n = len(done)
@@ -148,7 +158,7 @@ def _wait(companions: dict[str, Proc], sim: Proc, out: Path, t_end: float, name:
         bar.close()
 
 
-def run_fleet(args: argparse.Namespace) -> int:
+def run_fleet(args: argparse.Namespace, hook: Hook | None = None) -> int:
     mission = load(args.mission)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -163,6 +173,7 @@ def run_fleet(args: argparse.Namespace) -> int:
                 "--delay-ms", str(args.delay_ms), "--px4-port-base", str(px4_base),
                 "--tcp-port-base", str(tcp_base), "--perception-port-base", str(perception_base),
                 "--ready-file", str(ready), "--log", str(out)]
+    sim_argv += getattr(args, "sim_extra", [])  # more sim-vehicle options (tools.faults)
     for param in args.param:
         sim_argv += ["--param", param]
     if args.startup_s is not None:
@@ -192,8 +203,16 @@ def run_fleet(args: argparse.Namespace) -> int:
                 # On one machine, N companions importing at once starve the mock vehicles:
                 # a real fleet has a computer per drone, so start them one after another.
                 time.sleep(args.stagger_s)
+        def respawn(drone_id: str) -> Proc:
+            old = companions[drone_id]
+            new = _spawn(drone_id, [str(a) for a in old.popen.args], old.log_path, append=True)
+            companions[drone_id] = new
+            procs.append(new)
+            return new
+
         t_end = time.monotonic() + args.timeout
-        finished = _wait(companions, sim, out, t_end, mission.name, quiet=args.quiet)
+        finished = _wait(companions, sim, out, t_end, mission.name, quiet=args.quiet,
+                         hook=hook, respawn=respawn)
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -227,7 +246,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m tools.fleet", description=__doc__.split("\n")[0])
     ap.add_argument("mission")
     ap.add_argument("--out", type=Path, required=True)
@@ -245,7 +264,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stagger-s", type=float, default=0.0,
                     help="wall seconds between companion starts (large fleets on one machine)")
     ap.add_argument("--quiet", action="store_true")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
     # Clean up the children on SIGTERM and SIGHUP (a closed terminal) as on Ctrl-C.
     signal.signal(signal.SIGTERM, _raise_interrupt)
     signal.signal(signal.SIGHUP, _raise_interrupt)
