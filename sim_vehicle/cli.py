@@ -33,6 +33,7 @@ import socket
 import sys
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import IO, Any
 
@@ -51,18 +52,22 @@ TRUTH_PERIOD_S = 0.5  # sim seconds between truth snapshots in world.jsonl
 def build_vehicles(mission: Mission, autopilot: str,
                    params: dict[str, float] | None = None,
                    gps_outages: Sequence[tuple[float, float]] = (),
-                   startup_s: float | None = None) -> list[Vehicle]:
+                   startup_s: float | None = None,
+                   battery_drain_pct_s: float | None = None) -> list[Vehicle]:
     """One mock vehicle per drone, at its start, sharing the mission's local frame.
 
     ``params`` overrides autopilot parameters by name; an unknown name is an error.
     ``gps_outages``: (start_s, duration_s) windows without GPS, the same for every vehicle.
     ``startup_s``: boot to armable (None: the autopilot's real start-up).
+    ``battery_drain_pct_s``: while armed (None: the mock's default; 0: never drains).
     """
     limits = VehicleLimits(
         max_speed_h_m_s=mission.vehicle.max_speed_m_s,
         max_accel_h_m_s2=mission.vehicle.max_accel_m_s2,
         max_climb_m_s=mission.vehicle.max_climb_m_s,
     )
+    if battery_drain_pct_s is not None:
+        limits = replace(limits, battery_drain_pct_s=battery_drain_pct_s)
     origin = mission.origin or DEFAULT_ORIGIN
     vehicles = [
         Vehicle(Personality(autopilot), system_id=d.system_id, origin=origin,
@@ -253,6 +258,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help="no perception datagram to any drone in this sim window (repeatable)")
     ap.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                     help="set an autopilot parameter on every vehicle (e.g. COM_OF_LOSS_T=2)")
+    ap.add_argument("--battery-drain-pct-s", type=_non_negative, default=None, metavar="PCT",
+                    help="battery drain while armed, %% per sim second (0: never empties, as "
+                         "battery swaps between repeated missions; tools.soak)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the link faults")
     ap.add_argument("--episode", type=int, default=0, help="which episode's world to run")
     ap.add_argument("--signing-key", help="MAVLink 2 signing key file")
@@ -272,7 +280,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event) -> int:
     vehicles = build_vehicles(mission, args.autopilot, dict(args.param), tuple(args.gps_loss),
-                              args.startup_s)
+                              args.startup_s, args.battery_drain_pct_s)
     n = len(vehicles)
     if args.autopilot == "px4":
         ports: list[int] = [0] * n

@@ -158,6 +158,14 @@ def _wait(companions: dict[str, Proc], sim: Proc, out: Path, t_end: float, name:
         bar.close()
 
 
+def companion_argv(mission: str, vehicle: dict[str, Any], backend: str, perception_port: int,
+                   out: Path) -> list[str]:
+    """``companion run`` for one vehicle of sim-vehicle's ready file, logging in out/<id>."""
+    return [str(BIN / "companion"), "run", mission, "--drone", vehicle["id"],
+            "--connect", vehicle["url"], "--backend", backend,
+            "--perception", f"udpin:127.0.0.1:{perception_port}", "--log", str(out / vehicle["id"])]
+
+
 def run_fleet(args: argparse.Namespace, hook: Hook | None = None) -> int:
     mission = load(args.mission)
     out: Path = args.out
@@ -193,10 +201,7 @@ def run_fleet(args: argparse.Namespace, hook: Hook | None = None) -> int:
         info = json.loads(ready.read_text())
         companions: dict[str, Proc] = {}
         for i, v in enumerate(info["vehicles"]):
-            argv = [str(BIN / "companion"), "run", args.mission, "--drone", v["id"],
-                    "--connect", v["url"], "--backend", args.backend,
-                    "--perception", f"udpin:127.0.0.1:{perception_base + i}",
-                    "--log", str(out / v["id"])]
+            argv = companion_argv(args.mission, v, args.backend, perception_base + i, out)
             companions[v["id"]] = _spawn(v["id"], argv, out / v["id"] / "stdout.log")
             procs.append(companions[v["id"]])
             if args.stagger_s > 0:

@@ -40,6 +40,7 @@ import struct
 import sys
 import time
 import traceback
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -198,7 +199,8 @@ def _setpoint_ok(mission: Mission, target: Any) -> bool:
 
 
 def fuzz(mission: Mission, autopilot: L.Autopilot, frames: int, datagrams: int, seed: int,
-         flight_limit_s: float = 900.0, dt_s: float = 0.02) -> Report:
+         flight_limit_s: float = 900.0, dt_s: float = 0.02,
+         kinds: tuple[str, ...] = FRAME_KINDS) -> Report:
     """Fly ``mission``'s first drone against the mock, ``frames`` bad frames and ``datagrams``
     bad datagrams spread over the flights (see the module docstring)."""
     from tests.wire.flight_sim import FlightSim  # the in-memory harness of the wire tests
@@ -213,11 +215,15 @@ def fuzz(mission: Mission, autopilot: L.Autopilot, frames: int, datagrams: int, 
     frames_per_step = max(1, math.ceil(frames / steps_guess))
     datagrams_per_step = max(1, math.ceil(datagrams / steps_guess))
     ffz = FrameFuzzer(rng, drone.system_id)
+    weights = np.array([w if k in kinds else 0.0 for k, w in zip(FRAME_KINDS, FRAME_WEIGHTS,
+                                                                   strict=True)])
+    weights /= weights.sum()
     dfz = DatagramFuzzer(rng, drone.id)
     clean = _plan(mission, autopilot, dt_s, flight_limit_s)
     frames_left, datagrams_left = frames, datagrams
     totals = {"codec": {}, "link": {}, "rejected": {}}
     last_input = ""
+    recent: deque[str] = deque(maxlen=40)  # the last inputs, for the report of a failure
     while frames_left > 0 or datagrams_left > 0 or report.flights == 0:
         sim = FlightSim(mission, autopilot)
         report.flights += 1
@@ -234,12 +240,13 @@ def fuzz(mission: Mission, autopilot: L.Autopilot, frames: int, datagrams: int, 
                 del good_frames[:-8]
             chunks = [data]
             for _ in range(min(frames_per_step, frames_left)):
-                kind = FRAME_KINDS[int(rng.choice(len(FRAME_KINDS), p=FRAME_WEIGHTS))]
+                kind = FRAME_KINDS[int(rng.choice(len(FRAME_KINDS), p=weights))]
                 bad = ffz.make(kind, good_frames)
                 report.frames[kind] += 1
                 frames_left -= 1
                 chunks.insert(int(rng.integers(len(chunks) + 1)), bad)
                 last_input = f"frame {kind} {bad.hex()}"
+                recent.append(f"t={now_s:.2f} {last_input}")
             return b"".join(chunks)
 
         sim.ap.step = fuzzed_step  # type: ignore[method-assign]
@@ -263,6 +270,7 @@ def fuzz(mission: Mission, autopilot: L.Autopilot, frames: int, datagrams: int, 
                         report.datagrams[kind] += 1
                         datagrams_left -= 1
                         last_input = f"datagram {kind} {bad!r}"
+                        recent.append(f"t={sim.now_s:.2f} {last_input}")
                         item = on_datagram(bad, sim.now_s)
                         if not isinstance(item, Rejection):
                             report.bad_accepted += 1
@@ -272,7 +280,8 @@ def fuzz(mission: Mission, autopilot: L.Autopilot, frames: int, datagrams: int, 
                     if not _setpoint_ok(mission, target):
                         report.setpoints_bad += 1
                         report.first_bad = report.first_bad or (
-                            f"setpoint {target} after {last_input}")
+                            f"setpoint {target} at t={sim.now_s:.2f} of flight "
+                            f"{report.flights}; the inputs before it:\n" + "\n".join(recent))
                 report.decisions += len(sim.decisions)
                 plan += [_decision_key(d) for d in sim.decisions]
                 # The harness's own records are checked and dropped (flat memory is the
@@ -334,8 +343,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--autopilot", default="px4,ardupilot")
     ap.add_argument("--mission", default="missions/default.toml")
+    ap.add_argument("--kinds", default=",".join(FRAME_KINDS),
+                    help=f"frame kinds to inject (default: all of {', '.join(FRAME_KINDS)})")
     ap.add_argument("--json", type=Path, help="write the reports here")
     args = ap.parse_args(argv)
+    kinds = tuple(k.strip() for k in args.kinds.split(",") if k.strip())
+    if not kinds or set(kinds) - set(FRAME_KINDS):
+        ap.error(f"--kinds: choose among {', '.join(FRAME_KINDS)}")
     logging.disable(logging.WARNING)  # 100,000 rejections are each logged as a warning
     mission = load(args.mission)
     autopilots = [L.Autopilot[a.strip().upper()] for a in args.autopilot.split(",")]
@@ -346,7 +360,7 @@ def main(argv: list[str] | None = None) -> int:
         frames = args.frames // len(autopilots) + (k < args.frames % len(autopilots))
         datagrams = args.datagrams // len(autopilots) + (k < args.datagrams % len(autopilots))
         t0 = time.monotonic()
-        r = fuzz(mission, autopilot, frames, datagrams, args.seed + k)
+        r = fuzz(mission, autopilot, frames, datagrams, args.seed + k, kinds=kinds)
         wall = time.monotonic() - t0
         ok = ok and r.ok
         reports.append({**r.__dict__, "ok": r.ok, "wall_s": round(wall, 1)})
