@@ -11,7 +11,9 @@ ones of four kinds; into the perception input go ``--datagrams`` bad datagrams b
 world's good ones:
 
 - frames: ``garbage`` (random bytes, some with a MAVLink 2 start byte), ``mutated`` (a frame
-  the vehicle really sent, with bytes flipped, cut short or its length byte changed),
+  the vehicle really sent, with 1-4 bits flipped, cut short or its length byte changed),
+  ``stale`` (a frame the vehicle really sent, delivered again later, as a reordering or
+  duplicating link does),
   ``foreign`` (well-formed frames of random message ids and random payloads from other
   systems), ``component`` (well-formed frames from the vehicle's system but another
   component: HEARTBEATs with random modes and arming among them) and ``impossible``
@@ -53,8 +55,8 @@ from companion.mission import Mission, load
 from companion.perception import Rejection
 from companion.wire import link as L
 
-FRAME_KINDS = ("garbage", "mutated", "foreign", "component", "impossible")
-FRAME_WEIGHTS = (0.25, 0.35, 0.2, 0.1, 0.1)
+FRAME_KINDS = ("garbage", "mutated", "foreign", "component", "impossible", "stale")
+FRAME_WEIGHTS = (0.25, 0.3, 0.2, 0.1, 0.1, 0.05)
 DATAGRAM_KINDS = ("bytes", "cut", "json", "values")
 _MSG_IDS = sorted(mavlink.mavlink_map)
 _LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
@@ -68,6 +70,16 @@ def frame_v2(msgid: int, payload: bytes, sysid: int, compid: int, seq: int) -> b
     crc = mavlink.x25crc(header[1:] + payload)
     crc.accumulate(bytes([mavlink.mavlink_map[msgid].crc_extra]))
     return header + payload + struct.pack("<H", crc.crc)
+
+
+def split_frames(data: bytes) -> list[bytes]:
+    """The unsigned MAVLink 2 frames of a stream the vehicle sent (each ``0xFD``, length, ...)."""
+    out, pos = [], 0
+    while pos + 12 <= len(data) and data[pos] == 0xFD:
+        end = pos + 12 + data[pos + 1] + (13 if data[pos + 2] & 0x01 else 0)
+        out.append(data[pos:end])
+        pos = end
+    return out
 
 
 class FrameFuzzer:
@@ -93,16 +105,19 @@ class FrameFuzzer:
             if rng.random() < 0.5:  # a start byte, so the decoder tries a frame there
                 data[int(rng.integers(len(data)))] = 0xFD
             return bytes(data)
+        if kind == "stale" and good:  # an earlier frame of the vehicle, delivered again late
+            return good[int(rng.integers(len(good)))]
         if kind == "mutated" and good:
             data = bytearray(good[int(rng.integers(len(good)))])
             how = int(rng.integers(3))
-            if how == 0:
-                for _ in range(int(rng.integers(1, 5))):
-                    data[int(rng.integers(len(data)))] ^= 1 << int(rng.integers(8))
+            if how == 0:  # 1-4 distinct bits flipped: never the frame as it was
+                bits = rng.choice(len(data) * 8, size=int(rng.integers(1, 5)), replace=False)
+                for b in bits:
+                    data[int(b) // 8] ^= 1 << (int(b) % 8)
             elif how == 1:
                 data = data[: int(rng.integers(1, len(data)))]
             else:
-                data[1] = int(rng.integers(256))
+                data[1] = (data[1] + int(rng.integers(1, 256))) % 256
             return bytes(data)
         if kind == "component":
             msgid = _HEARTBEAT if rng.random() < 0.5 else int(rng.choice(_MSG_IDS))
@@ -235,9 +250,8 @@ def fuzz(mission: Mission, autopilot: L.Autopilot, frames: int, datagrams: int, 
                         good_frames: list[bytes] = good_frames) -> bytes:
             nonlocal frames_left, last_input
             data = step_ap(now_s)
-            if data:
-                good_frames.append(data)
-                del good_frames[:-8]
+            good_frames += split_frames(data)
+            del good_frames[:-32]
             chunks = [data]
             for _ in range(min(frames_per_step, frames_left)):
                 kind = FRAME_KINDS[int(rng.choice(len(FRAME_KINDS), p=weights))]
