@@ -9,13 +9,14 @@ processes over loopback, as ``tools.fleet``), on each autopilot personality:
 - the link matrix: loss 0 / 10 / 30 % of the frames, one-way delay 0 / 100 / 300 ms
   (``sim-vehicle --loss --delay-ms``), all through the run;
 - each on its own, mid-flight (``--mid-s`` sim seconds after the vehicles become armable):
-  ``drop3s`` the link carries nothing for 3 s (``--silent``); ``restart`` uav2's companion
-  SIGKILLed once it has made ``--kill-after-decisions`` decisions and started again
-  ``--restart-after-s`` wall seconds later with the same command line, as a supervisor
-  would; ``stall5s`` no perception datagram for 5 s (``--perception-stall``); ``gps10s`` a
-  10 s GPS outage on every vehicle (``--gps-loss``: the autopilot loses its position and
-  lands, as PX4 and ArduPilot do when the estimate goes invalid); ``corrupt1`` 1 % of the
-  frames to the companion with one byte corrupted (``--corrupt``), all through the run.
+  ``drop3s`` the link carries nothing for 3 s (``--silent``); ``restart`` one companion
+  (``--kill-drone``, default the mission's second drone) SIGKILLed once it has made
+  ``--kill-after-decisions`` decisions and started again ``--restart-after-s`` wall seconds
+  later with the same command line, as a supervisor would; ``stall5s`` no perception
+  datagram for 5 s (``--perception-stall``); ``gps10s`` a 10 s GPS outage on every vehicle
+  (``--gps-loss``: the autopilot loses its position and lands, as PX4 and ArduPilot do when
+  the estimate goes invalid); ``corrupt1`` 1 % of the frames to the companion with one
+  byte corrupted (``--corrupt``), all through the run.
 
 A cell's figures come from what the run left, never from what the companion says of itself:
 ``reached`` (drones whose true position entered the zone, world.jsonl), ``collisions`` (the
@@ -60,7 +61,6 @@ AUTOPILOTS = ("px4", "ardupilot")
 LOSSES_PCT = (0, 10, 30)
 DELAYS_MS = (0, 100, 300)
 RESULT_NAME = "result.json"
-KILLED_DRONE = "uav2"
 # position bits of SET_POSITION_TARGET_LOCAL_NED.type_mask (POSITION_TARGET_TYPEMASK_X/Y/Z_IGNORE)
 _POSITION_IGNORED = 0x7
 _MAV_FRAME_LOCAL_NED = 1
@@ -85,7 +85,7 @@ def all_cells() -> list[Cell]:
              for lp in LOSSES_PCT for d in DELAYS_MS]
     cells += [
         Cell("drop3s", "3 s total link drop", silent_s=3.0),
-        Cell("restart", f"{KILLED_DRONE} companion SIGKILL + restart", restart=True),
+        Cell("restart", "companion SIGKILL + restart", restart=True),
         Cell("stall5s", "5 s perception stall", stall_s=5.0),
         Cell("gps10s", "10 s GPS outage", gps_s=10.0),
         Cell("corrupt1", "1 % corrupted frames", corrupt=0.01),
@@ -261,7 +261,9 @@ def run_cell(args: argparse.Namespace, autopilot: str, cell: Cell) -> dict[str, 
         fargv += ["--param", param]
     fleet_args = fleet.parser().parse_args(fargv)
     fleet_args.sim_extra = sim_options(cell, mid_s)
-    hook = (Restart(KILLED_DRONE, run_dir, args.kill_after_decisions, args.restart_after_s)
+    victim = args.kill_drone or mission.drones[min(1, len(mission.drones) - 1)].id
+    mission.drone(victim)  # an unknown id is a MissionError
+    hook = (Restart(victim, run_dir, args.kill_after_decisions, args.restart_after_s)
             if cell.restart else None)
     t0 = time.monotonic()
     code = fleet.run_fleet(fleet_args, hook=hook)
@@ -328,8 +330,7 @@ def draw(out: Path, rows: list[dict[str, Any]]) -> None:
     singles = [c for c in all_cells() if not c.name.startswith("loss")]
     fig, axes = plt.subplots(len(AUTOPILOTS), 2, figsize=(11, 6.5),
                              gridspec_kw={"width_ratios": [3, 5]}, squeeze=False)
-    cmap = matplotlib.colormaps["RdYlGn"].copy()
-    cmap.set_bad("#dddddd")
+    cmap = matplotlib.colormaps["RdYlGn"].with_extremes(bad="#dddddd")  # grey: not run
 
     def share(r: dict[str, Any] | None) -> float:
         return float("nan") if r is None else r["reached"] / max(r["drones"], 1)
@@ -376,6 +377,8 @@ def _cell_argv(args: argparse.Namespace, autopilot: str, cell: Cell) -> list[str
             "--mid-s", str(args.mid_s), "--timeout", str(args.timeout),
             "--kill-after-decisions", str(args.kill_after_decisions),
             "--restart-after-s", str(args.restart_after_s)]
+    if args.kill_drone:
+        argv += ["--kill-drone", args.kill_drone]
     if args.startup_s is not None:
         argv += ["--startup-s", str(args.startup_s)]
     for param in args.param:
@@ -453,8 +456,10 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--mid-s", type=float, default=30.0,
                     help="sim seconds after the vehicles are armable when a mid-flight fault "
                          "starts")
+    ap.add_argument("--kill-drone", default=None,
+                    help="restart cell: whose companion is killed (default: the second drone)")
     ap.add_argument("--kill-after-decisions", type=int, default=10,
-                    help="restart cell: SIGKILL uav2's companion after this many decisions")
+                    help="restart cell: SIGKILL the companion after this many decisions")
     ap.add_argument("--restart-after-s", type=float, default=2.0,
                     help="restart cell: wall seconds between the SIGKILL and the new start")
     ap.add_argument("--timeout", type=float, default=None,
