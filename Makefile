@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv check test lint demo bench clean
+.PHONY: venv check test lint demo bench soak faults fuzz clean
 
 venv: $(STAMP)
 
@@ -39,6 +39,23 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python -m tools.bench
+
+# Not in make test: an hour of wall time (SOAK_S) of the default fleet at 4x against one
+# sim-vehicle, the mission repeated; RSS, open files, log growth and replays (tools.soak).
+# For an idle machine. COM_OF_LOSS_T=2 as in make demo.
+SOAK_S ?= 3600
+soak: $(STAMP)
+	$(BIN)/python -m tools.soak missions/default.toml --out out/soak --duration-s $(SOAK_S) \
+		--speed 4 --param COM_OF_LOSS_T=2
+
+# Not in make test: the whole fault matrix at sim speed 1 (about 50 min on 2 idle cores),
+# and the 1,000,000-frame / 100,000-datagram fuzz of the companion (a few CPU minutes).
+faults: $(STAMP)
+	$(BIN)/python -m tools.faults missions/default.toml --out out/faults
+
+fuzz: $(STAMP)
+	mkdir -p out
+	$(BIN)/python -m tools.fuzz_companion --kinds garbage,mutated,foreign --json out/fuzz.json
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

@@ -166,6 +166,20 @@ def companion_argv(mission: str, vehicle: dict[str, Any], backend: str, percepti
             "--perception", f"udpin:127.0.0.1:{perception_port}", "--log", str(out / vehicle["id"])]
 
 
+def start_sim(sim_argv: list[str], out: Path, ready: Path, procs: list[Proc]
+              ) -> tuple[Proc, dict[str, Any]]:
+    """Start sim-vehicle (added to ``procs`` at once, so that it is stopped whatever happens)
+    and wait for its ready file; returns it and the file's contents."""
+    sim = _spawn("sim-vehicle", sim_argv, out / "sim-vehicle.log")
+    procs.append(sim)
+    deadline = time.monotonic() + 30.0
+    while not ready.exists():
+        if sim.popen.poll() is not None or time.monotonic() > deadline:
+            raise RuntimeError(f"sim-vehicle did not start; see {sim.log_path}")
+        time.sleep(0.05)
+    return sim, json.loads(ready.read_text())
+
+
 def run_fleet(args: argparse.Namespace, hook: Hook | None = None) -> int:
     mission = load(args.mission)
     out: Path = args.out
@@ -191,14 +205,7 @@ def run_fleet(args: argparse.Namespace, hook: Hook | None = None) -> int:
     interrupted = False
     finished = False
     try:
-        sim = _spawn("sim-vehicle", sim_argv, out / "sim-vehicle.log")
-        procs.append(sim)
-        deadline = time.monotonic() + 30.0
-        while not ready.exists():
-            if sim.popen.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"sim-vehicle did not start; see {sim.log_path}")
-            time.sleep(0.05)
-        info = json.loads(ready.read_text())
+        sim, info = start_sim(sim_argv, out, ready, procs)
         companions: dict[str, Proc] = {}
         for i, v in enumerate(info["vehicles"]):
             argv = companion_argv(args.mission, v, args.backend, perception_base + i, out)

@@ -111,17 +111,10 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
     t0 = time.monotonic()
     repetition = 0
     try:
-        sim = fleet._spawn("sim-vehicle", sim_argv, out / "sim-vehicle.log")
-        procs.append(sim)
-        deadline = time.monotonic() + 30.0
-        while not ready.exists():
-            if sim.popen.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"sim-vehicle did not start; see {sim.log_path}")
-            time.sleep(0.05)
-        info = json.loads(ready.read_text())
+        sim, info = fleet.start_sim(sim_argv, out, ready, procs)
         sim_ps = psutil.Process(sim.popen.pid)
         next_sample = 0.0
-        while time.monotonic() - t0 < args.duration_s:
+        while repetition == 0 or time.monotonic() - t0 < args.duration_s:  # at least one
             repetition += 1
             started = time.monotonic() - t0
             companions: dict[str, fleet.Proc] = {}
