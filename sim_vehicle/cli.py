@@ -1,7 +1,8 @@
 """``sim-vehicle``: one mock vehicle per drone of a mission, and the world around them.
 
     sim-vehicle MISSION [--autopilot px4|ardupilot] [--speed K] [--startup-s S] [--loss P]
-                [--delay-ms D] [--corrupt P] [--seed S] [--log DIR] [--ready-file F]
+                [--delay-ms D] [--corrupt P] [--silent S:D] [--gps-loss S:D]
+                [--perception-stall S:D] [--seed S] [--log DIR] [--ready-file F]
                 [--processes K]
     sim-vehicle MISSION --world-only --vehicle ID=URL [--vehicle ID=URL ...]
     sim-vehicle MISSION --sensors [--team-port-base B] [--fire-file F] [--no-datagrams]
@@ -47,7 +48,7 @@ import socket
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import IO, Any
 
@@ -55,6 +56,7 @@ import numpy as np
 
 from companion.frames import GeoPoint
 from companion.mission import Mission, MissionError, load
+from sim_vehicle.faults import Window, stalled
 from sim_vehicle.live_world import LiveWorld, origin_as_sent
 from sim_vehicle.server import Faults, MockVehicleServer, read_signing_key
 from sim_vehicle.shards import (
@@ -73,18 +75,22 @@ TRUTH_PERIOD_S = 0.5  # sim seconds between truth snapshots in world.jsonl
 def build_vehicles(mission: Mission, autopilot: str,
                    params: dict[str, float] | None = None,
                    gps_outages: Sequence[tuple[float, float]] = (),
-                   startup_s: float | None = None) -> list[Vehicle]:
+                   startup_s: float | None = None,
+                   battery_drain_pct_s: float | None = None) -> list[Vehicle]:
     """One mock vehicle per drone, at its start, sharing the mission's local frame.
 
     ``params`` overrides autopilot parameters by name; an unknown name is an error.
     ``gps_outages``: (start_s, duration_s) windows without GPS, the same for every vehicle.
     ``startup_s``: boot to armable (None: the autopilot's real start-up).
+    ``battery_drain_pct_s``: while armed (None: the mock's default; 0: never drains).
     """
     limits = VehicleLimits(
         max_speed_h_m_s=mission.vehicle.max_speed_m_s,
         max_accel_h_m_s2=mission.vehicle.max_accel_m_s2,
         max_climb_m_s=mission.vehicle.max_climb_m_s,
     )
+    if battery_drain_pct_s is not None:
+        limits = replace(limits, battery_drain_pct_s=battery_drain_pct_s)
     origin = mission.origin or DEFAULT_ORIGIN
     vehicles = [
         Vehicle(Personality(autopilot), system_id=d.system_id, origin=origin,
@@ -141,9 +147,11 @@ class WorldRunner:
 
     def __init__(self, world: LiveWorld, ports: list[int], log: WorldLog,
                  positions: Callable[[], np.ndarray], origins: OriginSource | None = None,
-                 ) -> None:
+                 stalls: tuple[Window, ...] = ()) -> None:
         self.world, self.ports, self.log, self.positions = world, ports, log, positions
         self.origins = origins
+        self.stalls = stalls  # perception stalls: the datagrams due then are never sent
+        self.stalled = 0
         self._origins: list[GeoPoint | None] = [None] * world.n
         self._told_held = [False] * world.n
         self._told_local = False
@@ -194,6 +202,9 @@ class WorldRunner:
                 print(f"world: {self.world.mission.drones[i].id}: vehicle origin not known yet "
                       "(GPS_GLOBAL_ORIGIN or HOME_POSITION): its perception is held",
                       flush=True)
+        if out and stalled(self.stalls, now_s):
+            self.stalled += len(out)
+            out = []
         for i, data in out if self.send_datagrams else ():
             try:
                 self.sock.sendto(data, ("127.0.0.1", self.ports[i]))
@@ -215,6 +226,8 @@ class WorldRunner:
                                "min_drone_distance_m": _finite(self.world.min_drone_m)}
         if any(self.world.held):
             end["perception_held"] = list(self.world.held)
+        if self.stalled:
+            end["perception_stalled"] = self.stalled
         self.log.write(end)
         self.sock.close()
 
@@ -264,8 +277,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help="execute MAV_CMD CMD but never send its COMMAND_ACK (repeatable)")
     ap.add_argument("--gps-loss", type=_window, action="append", default=[],
                     metavar="START_S:DURATION_S", help="GPS outage on every vehicle")
+    ap.add_argument("--perception-stall", type=_window, action="append", default=[],
+                    metavar="START_S:DURATION_S",
+                    help="no perception datagram to any drone in this sim window (repeatable)")
     ap.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                     help="set an autopilot parameter on every vehicle (e.g. COM_OF_LOSS_T=2)")
+    ap.add_argument("--battery-drain-pct-s", type=_non_negative, default=None, metavar="PCT",
+                    help="battery drain while armed, %% per sim second (0: never empties, as "
+                         "battery swaps between repeated missions; tools.soak)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the link faults")
     ap.add_argument("--episode", type=int, default=0, help="which episode's world to run")
     ap.add_argument("--signing-key", help="MAVLink 2 signing key file")
@@ -367,7 +386,8 @@ def _shard_process(conn: Any, parent_pid: int, args: argparse.Namespace, mission
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
         vehicles = build_vehicles(mission, args.autopilot, dict(args.param),
-                                  tuple(args.gps_loss), args.startup_s)
+                                  tuple(args.gps_loss), args.startup_s,
+                                  args.battery_drain_pct_s)
         try:
             server = _shard_server(args, vehicles, indices, shard, start_wall_s)
             await server.start()
@@ -410,7 +430,7 @@ async def _shard_addresses(shards: _Shards) -> dict[int, dict[str, Any]]:
 async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event,
                  shards: _Shards | None = None) -> int:
     vehicles = build_vehicles(mission, args.autopilot, dict(args.param), tuple(args.gps_loss),
-                              args.startup_s)
+                              args.startup_s, args.battery_drain_pct_s)
     n = len(vehicles)
     local = shards.plan[0] if shards is not None else list(range(n))
     pbase = args.perception_port_base or mission.companion.perception_port_base
@@ -434,7 +454,8 @@ async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event
         # mission's origin: an exact identity, the perception in the mission frame as is).
         world = LiveWorld(mission, args.episode,
                           vehicle_origins=[origin_as_sent(v.origin) for v in vehicles])
-        runner = WorldRunner(world, [pbase + i for i in range(n)], log, positions)
+        runner = WorldRunner(world, [pbase + i for i in range(n)], log, positions,
+                             stalls=tuple(Window(*w) for w in args.perception_stall))
         server.add_step_hook(runner.on_step)
         runner.send_datagrams = not args.no_datagrams
         key = read_signing_key(args.signing_key) if args.signing_key else None
@@ -471,10 +492,15 @@ async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event
             if feed is not None:
                 feed.close()
                 log.write({"event": "sensors", **feed.summary()})
+            # What each autopilot did (failsafes, GPS lost, disarms), for tools.faults (this
+            # process's vehicles: a split fleet's others are in their own processes).
+            for i in local:
+                log.write({"event": "vehicle_events", "drone": mission.drones[i].id,
+                           "events": [[round(t, 3), name] for t, name in vehicles[i].events]})
             runner.close()
             log.close()
-            print(f"world: {len(world.collisions)} collision(s), {runner.sent} datagrams sent",
-                  flush=True)
+            print(f"world: {len(world.collisions)} collision(s), {runner.sent} datagrams sent"
+                  + (f", {runner.stalled} stalled" if runner.stalled else ""), flush=True)
     return 0
 
 

@@ -28,6 +28,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -61,9 +62,9 @@ def _die_with_parent() -> None:
         libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
 
 
-def _spawn(name: str, argv: list[str], log_path: Path) -> Proc:
+def _spawn(name: str, argv: list[str], log_path: Path, append: bool = False) -> Proc:
     log_path.parent.mkdir(parents=True, exist_ok=True)
-    f = log_path.open("wb")
+    f = log_path.open("ab" if append else "wb")
     # A new session per child: the whole group is signalled on the way out.
     p = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                          start_new_session=True, preexec_fn=_die_with_parent)
@@ -122,8 +123,15 @@ def _table(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+#: Called on every turn of the fleet's wait (tools.faults: a SIGKILL and restart mid-flight)
+#: with the companions by drone id and ``respawn(drone_id)``, which starts that drone's
+#: companion again with the same command line (its stdout appended) and returns it.
+Hook = Callable[[dict[str, Proc], Callable[[str], Proc]], None]
+
+
 def _wait(companions: dict[str, Proc], sim: Proc, out: Path, t_end: float, name: str,
-          quiet: bool) -> bool:
+          quiet: bool, hook: Hook | None = None,
+          respawn: Callable[[str], Proc] | None = None) -> bool:
     """Until every companion has exited (True) or the time is up (False); progress on stderr.
 
     A terminal gets a live bar; a log (CI, a pipe) gets one plain line every 5 s.
@@ -136,6 +144,8 @@ def _wait(companions: dict[str, Proc], sim: Proc, out: Path, t_end: float, name:
     t0 = time.monotonic()
     try:
         while time.monotonic() < t_end:
+            if hook is not None and respawn is not None:
+                hook(companions, respawn)
             done = [k for k, p in companions.items() if p.popen.poll() is not None]
             decided = sum(_count_lines(out / k / "decisions.jsonl") for k in companions)
             bar.n = len(done)
@@ -194,7 +204,30 @@ def perception_wiring(mode: str, n: int, out: Path) -> PerceptionWiring:
         datagram_base, team_base, fire)
 
 
-def run_fleet(args: argparse.Namespace) -> int:
+def companion_argv(mission: str, vehicle: dict[str, Any], backend: str, perception: list[str],
+                   out: Path) -> list[str]:
+    """``companion run`` for one vehicle of sim-vehicle's ready file with its perception
+    arguments (``PerceptionWiring.companion``), logging in out/<id>."""
+    return [str(BIN / "companion"), "run", mission, "--drone", vehicle["id"],
+            "--connect", vehicle["url"], "--backend", backend, *perception,
+            "--log", str(out / vehicle["id"])]
+
+
+def start_sim(sim_argv: list[str], out: Path, ready: Path, procs: list[Proc]
+              ) -> tuple[Proc, dict[str, Any]]:
+    """Start sim-vehicle (added to ``procs`` at once, so that it is stopped whatever happens)
+    and wait for its ready file; returns it and the file's contents."""
+    sim = _spawn("sim-vehicle", sim_argv, out / "sim-vehicle.log")
+    procs.append(sim)
+    deadline = time.monotonic() + 30.0
+    while not ready.exists():
+        if sim.popen.poll() is not None or time.monotonic() > deadline:
+            raise RuntimeError(f"sim-vehicle did not start; see {sim.log_path}")
+        time.sleep(0.05)
+    return sim, json.loads(ready.read_text())
+
+
+def run_fleet(args: argparse.Namespace, hook: Hook | None = None) -> int:
     mission = load(args.mission)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -209,6 +242,7 @@ def run_fleet(args: argparse.Namespace) -> int:
                 "--delay-ms", str(args.delay_ms), "--px4-port-base", str(px4_base),
                 "--tcp-port-base", str(tcp_base), *wiring.sim_argv,
                 "--ready-file", str(ready), "--log", str(out)]
+    sim_argv += getattr(args, "sim_extra", [])  # more sim-vehicle options (tools.faults)
     for param in args.param:
         sim_argv += ["--param", param]
     if args.startup_s is not None:
@@ -220,28 +254,26 @@ def run_fleet(args: argparse.Namespace) -> int:
     interrupted = False
     finished = False
     try:
-        sim = _spawn("sim-vehicle", sim_argv, out / "sim-vehicle.log")
-        procs.append(sim)
-        deadline = time.monotonic() + 30.0
-        while not ready.exists():
-            if sim.popen.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"sim-vehicle did not start; see {sim.log_path}")
-            time.sleep(0.05)
-        info = json.loads(ready.read_text())
+        sim, info = start_sim(sim_argv, out, ready, procs)
         companions: dict[str, Proc] = {}
         for i, v in enumerate(info["vehicles"]):
-            argv = [str(BIN / "companion"), "run", args.mission, "--drone", v["id"],
-                    "--connect", v["url"], "--backend", args.backend,
-                    *wiring.companion(i),
-                    "--log", str(out / v["id"])]
+            argv = companion_argv(args.mission, v, args.backend, wiring.companion(i), out)
             companions[v["id"]] = _spawn(v["id"], argv, out / v["id"] / "stdout.log")
             procs.append(companions[v["id"]])
             if args.stagger_s > 0:
                 # On one machine, N companions importing at once starve the mock vehicles:
                 # a real fleet has a computer per drone, so start them one after another.
                 time.sleep(args.stagger_s)
+        def respawn(drone_id: str) -> Proc:
+            old = companions[drone_id]
+            new = _spawn(drone_id, [str(a) for a in old.popen.args], old.log_path, append=True)
+            companions[drone_id] = new
+            procs.append(new)
+            return new
+
         t_end = time.monotonic() + args.timeout
-        finished = _wait(companions, sim, out, t_end, mission.name, quiet=args.quiet)
+        finished = _wait(companions, sim, out, t_end, mission.name, quiet=args.quiet,
+                         hook=hook, respawn=respawn)
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -275,7 +307,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m tools.fleet", description=__doc__.split("\n")[0])
     ap.add_argument("mission")
     ap.add_argument("--out", type=Path, required=True)
@@ -299,7 +331,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--perception", choices=["datagram", "sensors"], default="datagram",
                     help="the world's perception datagram (default), or the simulated "
                          "sensors: OBSTACLE_DISTANCE, a team link, a GeoJSON perimeter")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
     # Clean up the children on SIGTERM and SIGHUP (a closed terminal) as on Ctrl-C.
     signal.signal(signal.SIGTERM, _raise_interrupt)
     signal.signal(signal.SIGHUP, _raise_interrupt)
