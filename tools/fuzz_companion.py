@@ -51,7 +51,7 @@ import numpy as np
 import psutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.mission import Mission, load
+from companion.mission import Mission, load, with_variant
 from companion.perception import Rejection
 from companion.wire import link as L
 
@@ -220,6 +220,11 @@ def fuzz(mission: Mission, autopilot: L.Autopilot, frames: int, datagrams: int, 
     bad datagrams spread over the flights (see the module docstring)."""
     from tests.wire.flight_sim import FlightSim  # the in-memory harness of the wire tests
 
+    # Flown by the paper's planner: its moves are a function of the percepts and the decision
+    # index alone, so "the same decisions as unfuzzed" is a sharp test. The safe variant's
+    # also depend on how far the vehicle trails its cell at the decision (its lag margin),
+    # i.e. on timing, which the holds on rejected datagrams shift by design.
+    mission = with_variant(mission, "paper")
     rng = np.random.default_rng(seed)
     drone = mission.drones[0]
     report = Report(autopilot.value)

@@ -35,6 +35,7 @@ MAV_TYPE_GCS: int = dialect.MAV_TYPE_GCS
 MAV_TYPE_ONBOARD_CONTROLLER: int = dialect.MAV_TYPE_ONBOARD_CONTROLLER
 MAV_AUTOPILOT_ARDUPILOTMEGA: int = dialect.MAV_AUTOPILOT_ARDUPILOTMEGA
 MAV_AUTOPILOT_INVALID: int = dialect.MAV_AUTOPILOT_INVALID
+MAV_COMP_ID_AUTOPILOT1: int = dialect.MAV_COMP_ID_AUTOPILOT1
 MAV_AUTOPILOT_PX4: int = dialect.MAV_AUTOPILOT_PX4
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: int = dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 MAV_MODE_FLAG_SAFETY_ARMED: int = dialect.MAV_MODE_FLAG_SAFETY_ARMED
@@ -445,6 +446,7 @@ class LinkStats:
     heartbeats_sent: int = 0
     commands_sent: int = 0
     command_retries: int = 0
+    impossible_positions: int = 0  # LOCAL_POSITION_NED with a non-finite x, y or z: dropped
 
 
 @dataclass(slots=True)
@@ -620,10 +622,17 @@ class Link:
         want = self.config.vehicle_system_id
         if want is not None and src_system != want:
             return False
-        return int(msg.autopilot) != MAV_AUTOPILOT_INVALID and int(msg.type) not in (
+        if int(msg.autopilot) == MAV_AUTOPILOT_INVALID or int(msg.type) in (
             MAV_TYPE_GCS,
             MAV_TYPE_ONBOARD_CONTROLLER,
-        )
+        ):
+            return False
+        # Another component of the system that claims some other autopilot (found by the
+        # fuzz: adopted, it failed bring-up with "neither PX4 nor ArduPilot") is not taken for
+        # the vehicle; the autopilot's own component (1) is, whatever it says, so that a
+        # stack we do not fly is still named as such.
+        return (Autopilot.from_heartbeat(int(msg.autopilot)) is not Autopilot.UNKNOWN
+                or int(msg.get_srcComponent()) == MAV_COMP_ID_AUTOPILOT1)
 
     def _on_heartbeat(self, msg: Message, now_s: float, src_component: int) -> None:
         v = self.vehicle
@@ -668,6 +677,11 @@ class Link:
             self._emit(LandedStateChanged(now_s, previous, state))
 
     def _on_local_position(self, msg: Message, now_s: float, _c: int) -> None:
+        if not all(math.isfinite(float(x)) for x in (msg.x, msg.y, msg.z)):
+            # Never a position to hold at or to decide from (a corrupt or buggy sender):
+            # the last good one stays, and staleness takes over if no good one follows.
+            self.stats.impossible_positions += 1
+            return
         self.vehicle.local_position = LocalPosition(
             int(msg.time_boot_ms), float(msg.x), float(msg.y), float(msg.z),
             float(msg.vx), float(msg.vy), float(msg.vz),

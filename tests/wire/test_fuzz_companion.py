@@ -95,10 +95,6 @@ def _good() -> bytes:
     return datagram("uav1", 1, 0.0, [[1.0, 2.0]], [], [[[30, -20], [30, 20], [55, 0]]])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "issue 12 fuzz finding: a LOCAL_POSITION_NED with non-finite x/y/z from the vehicle "
-    "before bring-up has its position is taken as the hold target and streamed as setpoints "
-    "(companion/wire/bringup.py WAIT_POSITION; the link stores it unchecked)"))
 def test_an_impossible_position_from_the_vehicle_never_becomes_a_setpoint():
     sim = FlightSim(MISSION, L.Autopilot.ARDUPILOT)
     step = sim.ap.step
@@ -121,3 +117,4 @@ def test_an_impossible_position_from_the_vehicle_never_becomes_a_setpoint():
         bad += [t for _, t in sim.setpoints if not fence.contains(t.north_m, t.east_m)]
         sim.setpoints.clear()
     assert bad == []
+    assert sim.link.stats.impossible_positions == 1  # seen, counted and dropped

@@ -362,3 +362,21 @@ def test_undecoded_frames_of_the_vehicle_reach_the_link() -> None:
     assert pair.codec.stats.frames_skipped == len(raw)
     assert pair.link.stats.messages_accepted == len(seen)
     assert pair.link.vehicle.local_position is not None  # what it reads is still decoded
+
+
+def test_another_components_heartbeat_is_not_taken_for_the_vehicle() -> None:
+    """A HEARTBEAT from another component of the vehicle's system that claims some other
+    autopilot, before the autopilot's own (found by the fuzz): not the vehicle; the PX4 that
+    follows is."""
+    pair = Pair(MockAutopilot.of(L.Autopilot.PX4))
+    other = Codec(1, 100)
+    camera = mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC, 0, 0, 0, 3)
+    for msg in other.feed(other.encode(camera)):
+        pair.link.receive(msg, 0.0)
+    assert not pair.of_type(L.VehicleDetected)
+    assert pair.link.vehicle.system_id is None
+    pair.run(1.0)
+    [found] = pair.of_type(L.VehicleDetected)
+    assert found.component_id == 1
+    assert found.autopilot is L.Autopilot.PX4
