@@ -545,7 +545,8 @@ def default_workers() -> int:
 
 @contextlib.contextmanager
 def dask_client(scheduler: str | None = None, workers: int | None = None,
-                processes: bool = True) -> Iterator[Client | None]:
+                processes: bool = True, connect_timeout_s: float = 30.0
+                ) -> Iterator[Client | None]:
     """A client of the scheduler at ``scheduler``, else of a local cluster of ``workers``
     single-threaded workers (default one per core; processes unless ``processes`` is
     False), else (``workers`` 0) None: run in this process. Closed, and a local cluster
@@ -556,7 +557,7 @@ def dask_client(scheduler: str | None = None, workers: int | None = None,
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
-        with Client(scheduler, timeout="30s") as client:
+        with Client(scheduler, timeout=f"{connect_timeout_s:g}s") as client:
             yield client
         return
     # Loopback only; no dashboard (the scheduler's HTTP routes on a free port, not 8787,
@@ -681,6 +682,8 @@ def summary_lines(result: StudyResult) -> list[str]:
 def add_cluster_arguments(p: argparse.ArgumentParser, default_workers_text: str) -> None:
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="a dask.distributed scheduler to run on (e.g. tcp://HOST:8786)")
+    p.add_argument("--connect-timeout-s", type=float, default=30.0, metavar="S",
+                   help="how long to try reaching --scheduler (default 30 s)")
     p.add_argument("--workers", type=int, default=None,
                    help=f"worker processes of the local cluster ({default_workers_text}); "
                         "0: run in this process")
@@ -716,7 +719,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"study: {exc}", file=sys.stderr)
         return 2
     try:
-        with dask_client(args.scheduler, args.workers) as client:
+        with dask_client(args.scheduler, args.workers,
+                         connect_timeout_s=args.connect_timeout_s) as client:
             where = "this process" if client is None else (
                 args.scheduler or f"a local cluster of {len(client.scheduler_info()['workers'])}"
                                   " workers")

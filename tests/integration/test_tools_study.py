@@ -85,7 +85,7 @@ def test_an_unreachable_scheduler_is_one_line(small_study: Path, tmp_path: Path)
     port = free_block(1, socket.SOCK_STREAM)  # free: nothing listens there
     proc = subprocess.run(
         [sys.executable, "-m", "tools.study", str(small_study), "--out", str(tmp_path / "o"),
-         "--scheduler", f"tcp://127.0.0.1:{port}", "--quiet"],
+         "--scheduler", f"tcp://127.0.0.1:{port}", "--connect-timeout-s", "2", "--quiet"],
         cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
