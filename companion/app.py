@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import itertools
 import logging
 import signal
@@ -162,6 +163,11 @@ class Companion:
             own_system_id=drone.system_id, own_component_id=co.component_id,
             vehicle_system_id=drone.system_id, link_timeout_s=co.link_timeout_s,
         ))
+        if cfg.sensors is not None and m.noise.model != "per_step":
+            # A range sensor's errors (sector quantisation, range noise, the viewpoint) are
+            # drawn anew at every scan: the planner tracks them as per-step noise, whatever
+            # the mission's world draws (docs/perception.md "Sensor sources").
+            m = dataclasses.replace(m, noise=dataclasses.replace(m.noise, model="per_step"))
         self.flight = Flight(m, cfg.drone_id, self.link,
                              FlightConfig(end_timeout_s=cfg.end_timeout_s), self.log)
         wire = Wire(link=self.link, now_s=self.clock, send=self._send, send_frame=self._send_frame,

@@ -367,6 +367,9 @@ class Pilot:
             "frame_identity": self.frame_map.identity,
             # A log without it is a paper log (the only variant before the safe one).
             "variant": self.variant,
+            # The noise model the planner took (a sensor's errors are drawn anew each scan,
+            # whatever the mission's world says; companion.sources.compose).
+            "noise_model": self.mission.noise.model,
         }
 
     def on_perception(self, item: Percept | Rejection, now_s: float) -> None:

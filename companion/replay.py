@@ -18,6 +18,7 @@ the command line around these.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -179,6 +180,10 @@ def replay(mission: Mission, drone_id: str, decisions: list[dict[str, Any]],
     """
     start = next((d for d in decisions if d.get("record") == "start"), {})
     variant = start.get("variant", "paper")
+    model = start.get("noise_model")
+    if model in ("static", "per_step") and model != mission.noise.model:
+        mission = dataclasses.replace(  # as flown (the sensors' own errors: per scan)
+            mission, noise=dataclasses.replace(mission.noise, model=model))
     if variant == "safe":
         return _replay_safe(with_variant(mission, "safe"), drone_id, decisions, perception)
     if variant != "paper":

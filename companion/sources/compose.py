@@ -47,7 +47,7 @@ from companion.perception import (
 from companion.sources import SourceEvent
 from companion.sources.adsb import AdsbSource
 from companion.sources.fire import FireSource
-from companion.sources.obstacles import ObstacleSource
+from companion.sources.obstacles import ObstacleSource, disc_centres, nearest_per_cluster
 from companion.sources.peers import PeerSource
 from companion.sources.pose import PoseHistory
 from companion.wire.codec import dialect
@@ -183,6 +183,11 @@ class SensorPerception:
     def compose(self, now_s: float) -> bytes | None:
         """The observation now, encoded (None: no front from any source)."""
         pts, sigma = self.obstacles.current(now_s)
+        here = self.pose.newest(now_s)
+        if here is not None:  # one point per obstacle, at its centre (see the functions)
+            at = (here.north_m, here.east_m)
+            radius = self.mission.obstacles.collision_radius_m
+            pts = disc_centres(nearest_per_cluster(pts, at, radius), at, radius)
         parts = [pts, self.adsb.current(now_s)]
         drones, ids = self.peers.current(now_s)
         drone_ids: tuple[int, ...] | None = ids

@@ -201,6 +201,48 @@ class ObstacleSource(SourceBase):
         return arr, (max(sig) if sig else None)
 
 
+def nearest_per_cluster(points: FloatArray, here_ne: tuple[float, float], link_m: float
+                        ) -> FloatArray:
+    """A range sensor sees one obstacle as many surface points (a point per sector, and the
+    ones remembered from earlier viewpoints), and they slide along its surface as the vehicle
+    moves; the planner's obstacles are points, tracked with a speed bound. So every group of
+    points joined by neighbours closer than ``link_m`` becomes one point: its point nearest
+    the vehicle (``here_ne``), the surface it would meet first. (Left as they were, goodson's
+    tracks took the sliding points for jumps and two drones boxed themselves in.)"""
+    n = len(points)
+    if n < 2 or link_m <= 0.0:
+        return points
+    d = np.hypot(points[:, None, 0] - points[None, :, 0], points[:, None, 1] - points[None, :, 1])
+    label = np.arange(n)
+    near = d <= link_m
+    changed = True
+    while changed:  # single linkage: spread the smallest label over each connected group
+        spread = np.where(near, label[None, :], n).min(axis=1)
+        changed = bool((spread < label).any())
+        label = np.minimum(label, spread)
+    r = np.hypot(points[:, 0] - here_ne[0], points[:, 1] - here_ne[1])
+    keep = [int(np.flatnonzero(label == g)[np.argmin(r[label == g])]) for g in np.unique(label)]
+    out: FloatArray = points[sorted(keep)]
+    return out
+
+
+def disc_centres(points: FloatArray, here_ne: tuple[float, float], radius_m: float
+                 ) -> FloatArray:
+    """Surface points as the centres of the discs the mission models obstacles as: each
+    pushed ``radius_m`` (``[obstacles] collision_radius_m``) further along its ray from the
+    vehicle. The planner keeps the collision radius from an obstacle's centre; kept from its
+    surface instead, the radius counts twice (goodson's drones, 10 m discs, held outside
+    gaps the datagram mode flies through)."""
+    if not len(points) or radius_m <= 0.0:
+        return points
+    dn = points[:, 0] - here_ne[0]
+    de = points[:, 1] - here_ne[1]
+    r = np.hypot(dn, de)
+    scale = np.where(r > 0.0, (r + radius_m) / np.where(r > 0.0, r, 1.0), 1.0)
+    out: FloatArray = np.stack([here_ne[0] + dn * scale, here_ne[1] + de * scale], axis=1)
+    return out
+
+
 def _boot_s(time_usec: int) -> float | None:
     """A reading's stamp on the autopilot's boot clock, seconds; None when it is not (0:
     unset, or UNIX time)."""
@@ -209,4 +251,4 @@ def _boot_s(time_usec: int) -> float | None:
     return time_usec / 1e6
 
 
-__all__ = ["ObstacleSource"]
+__all__ = ["ObstacleSource", "disc_centres", "nearest_per_cluster"]

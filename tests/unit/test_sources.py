@@ -424,7 +424,9 @@ def test_composed_observation_is_a_valid_datagram(tmp_path: Path) -> None:
     feed = PerceptionFeed("uav1")
     got = feed.receive(data, 1.0)
     assert isinstance(got, Percept), got
-    np.testing.assert_allclose(got.obstacles, [[4.0, -10.0]], atol=1e-9)
+    # 4 m ahead of the vehicle is the surface; the obstacle is the disc behind it
+    radius_m = load(MISSIONS / "default.toml").obstacles.collision_radius_m
+    np.testing.assert_allclose(got.obstacles, [[4.0 + radius_m, -10.0]], atol=1e-9)
     np.testing.assert_allclose(got.drones, [[0.0, 0.0]], atol=0.02)
     assert got.drone_ids == (2,)
     assert len(got.rings) == 1
@@ -539,3 +541,31 @@ def test_the_yaw_falls_back_to_hdg_once_attitude_stops() -> None:
     assert got is not None
     assert got.yaw_rad is not None
     assert math.cos(got.yaw_rad) == pytest.approx(1.0)
+
+
+def test_a_range_sensors_surface_points_become_one_point_per_obstacle() -> None:
+    from companion.sources.obstacles import nearest_per_cluster
+
+    # Two obstacles seen as arcs of surface points (0.9 m apart), 30 m apart from each other.
+    arc_a = np.array([[10.0 + 0.2 * k * k, -2.0 + 0.9 * k] for k in range(5)])
+    arc_b = arc_a + np.array([0.0, 30.0])
+    pts = np.concatenate([arc_b, arc_a])
+    out = nearest_per_cluster(pts, (0.0, 0.0), link_m=2.0)
+    assert out.shape == (2, 2)
+    # each group's point nearest the vehicle at the origin: the surface it meets first
+    assert sorted(map(tuple, out)) == sorted(
+        [tuple(min(arc, key=lambda p: float(np.hypot(*p)))) for arc in (arc_a, arc_b)])
+    assert nearest_per_cluster(pts, (0.0, 0.0), link_m=0.5).shape == pts.shape  # none joined
+
+
+def test_a_surface_point_stands_for_the_disc_behind_it() -> None:
+    from companion.sources.obstacles import disc_centres
+
+    pts = np.array([[10.0, 0.0], [0.0, -3.0]])
+    out = disc_centres(pts, (1.0, 1.0), radius_m=2.0)
+    for p, c in zip(pts, out, strict=True):
+        ray = p - np.array([1.0, 1.0])
+        assert np.hypot(*(c - p)) == pytest.approx(2.0)  # radius_m further ...
+        d = c - p
+        assert ray[0] * d[1] - ray[1] * d[0] == pytest.approx(0.0, abs=1e-12)  # along the ray
+        assert np.dot(ray, c - p) > 0.0
