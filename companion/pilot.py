@@ -66,6 +66,7 @@ from companion.core import (
     step,
 )
 from companion.core.actions import UNIT_MOVES
+from companion.core.planner import Decision
 from companion.core.safe import (
     SafeDecision,
     SafeInputs,
@@ -562,6 +563,14 @@ class Pilot:
         keys = np.asarray([self.key])
         u = decision_uniforms(keys, self.k)
         self.state, dec = step(self.params, self.state, obs, u)
+        return self._flown(now_s, p, cell, in_zone, due_s, trigger, u[0], dec)
+
+    def _flown(self, now_s: float, p: Percept, cell: FloatArray, in_zone: bool, due_s: float,
+               trigger: str, u: FloatArray, dec: Decision | SafeDecision,
+               safe: dict[str, Any] | None = None) -> PilotDecision:
+        """The decision as flown, either variant's: its target clamped into the geofence
+        (the safe variant's only when no move was inside it: the widest was flown), the
+        record, and the pilot moved on to it."""
         raw = dec.target[0].copy()
         target, clamped = self._clamp(raw)
         if clamped:
@@ -569,15 +578,15 @@ class Pilot:
             self._emit(now_s, "clamp", f"target {raw.tolist()} clamped to {target.tolist()}")
         decision = PilotDecision(
             index=self.k, time_s=now_s, trigger=trigger, due_s=due_s, percept=p,
-            position=cell.copy(), measured=self._measured, u=u[0], phase=int(dec.phase[0]),
+            position=cell.copy(), measured=self._measured, u=u, phase=int(dec.phase[0]),
             action=int(dec.action[0]), q=dec.q[0], p0=float(dec.p0[0]), target_raw=raw,
             target=target, clamped=clamped, down_m=self.down_m, in_zone=in_zone,
-            settled_count=self.settled_count,
+            settled_count=self.settled_count, safe=safe,
         )
         self.k += 1
         self.counters.decisions += 1
         self.cell = target
-        self._last_action = decision.action
+        self._last_action = decision.action  # a hold costs a period; a move ends on arrival
         return decision
 
     def _decide_safe(self, now_s: float, p: Percept, cell: FloatArray, in_zone: bool,
@@ -617,26 +626,8 @@ class Pilot:
         if not dec.front_ok[0]:
             self.counters.front_collapsed += 1
             self._emit(now_s, "front_collapsed", "no stretch of front to take: holding")
-        raw = dec.target[0].copy()
-        # Clamps only when no move was inside the geofence (the widest was flown).
-        target, clamped = self._clamp(raw)
-        if clamped:
-            self.counters.clamps += 1
-            self._emit(now_s, "clamp", f"target {raw.tolist()} clamped to {target.tolist()}")
-        sigma = float(inputs.sigma_m[0])
-        decision = PilotDecision(
-            index=self.k, time_s=now_s, trigger=trigger, due_s=due_s, percept=p,
-            position=cell.copy(), measured=self._measured, u=u[0], phase=int(dec.phase[0]),
-            action=int(dec.action[0]), q=dec.q[0], p0=float(dec.p0[0]), target_raw=raw,
-            target=target, clamped=clamped, down_m=self.down_m, in_zone=in_zone,
-            settled_count=self.settled_count,
-            safe=safe_record(self.safe_state, dec, sigma, dt, allowed, lag),
-        )
-        self.k += 1
-        self.counters.decisions += 1
-        self.cell = target
-        self._last_action = decision.action  # a hold costs a period; a move ends on arrival
-        return decision
+        record = safe_record(self.safe_state, dec, float(inputs.sigma_m[0]), dt, allowed, lag)
+        return self._flown(now_s, p, cell, in_zone, due_s, trigger, u[0], dec, record)
 
     def allowed_moves(self, cell: FloatArray) -> NDArray[np.bool_]:
         """(5,) each action's target from ``cell`` inside the geofence (in the mission frame,
