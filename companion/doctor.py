@@ -554,8 +554,8 @@ async def run_doctor(connect: str, cfg: DoctorConfig, signing_key: bytes | None 
                 if t.done() and t.exception() is not None:
                     raise t.exception()  # type: ignore[misc]
     finally:
-        for t in (transport, *extra):
-            t.close()
+        for closing in (transport, *extra):
+            closing.close()
         for task in tasks:
             task.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)

@@ -108,8 +108,8 @@ def _f2(px: FloatArray, py: FloatArray, obs: Observation, p: RewardParams) -> Fl
     terms *= vis  # a product beats np.where here
     total = terms.sum(axis=0)
     count = vis.sum(axis=0)
-    out = total / np.maximum(count, 1)
-    return out
+    mean: FloatArray = total / np.maximum(count, 1)
+    return mean
 
 
 def _f3(px: FloatArray, py: FloatArray, obs: Observation, p: RewardParams) -> FloatArray:
