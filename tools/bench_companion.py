@@ -2,19 +2,31 @@
 
 One companion (pymavlink back end) flies a long approach against a mock PX4 that runs in a
 child process (so the mock's work is neither in the measured CPU nor in the event loop whose
-timing is measured). Perception datagrams (the mission's obstacles and fire front) are sent at
-20 Hz from that child process too, so that the measured CPU is the companion's alone.
+timing is measured). Perception datagrams (the mission's obstacles and fire front) are sent
+from that child process too, so that the measured CPU is the companion's alone.
+
+What issue 13's targets are about is a real drone: the main run is at real speed (1x: the
+vehicle's streams at PX4's real rates, perception datagrams at the world's real
+`perception_rate_hz`, 10 Hz), 20 Hz setpoints, CPU over `FLY_S` (60 s) of flying. The 3x run
+(streams three times as fast, datagrams at 20 Hz: the figures this bench gave before) is a
+second row. Beside each CPU figure, the I/O floor of exactly that run's traffic.
 
 * latency: receipt of the perception datagram that a decision was taken on -> the first
   setpoint sent with that decision's target (sent from the pump that decided); beside it the
   process CPU time of that path, for the decisions taken on the datagram's own receipt (what
   the code costs, whatever the host's load: the wall-clock figure includes the time the host
-  did not run the process);
+  did not run the process), split into the planner's step (`companion.core.step` or
+  `safe_step`, timed by a wrapper) and the rest (ours); for both variants;
 * jitter: |interval - period| between consecutive periodic sends while flying (intervals that
   end in a send woken by a new decision are excluded: those are deliberately early);
 * CPU: user + system time of this process (the companion alone) over the flying window, as
   a share of one core; beside it the vehicle frames it received per second and the mission
   log's flushes per second.
+
+    python -m tools.bench_companion [--quick] [--profile FILE]
+
+``--profile FILE``: cProfile (on process CPU time) over the 1x run's flying window, saved
+to FILE (pstats) and its top functions printed. ``--quick``: short windows (a smoke run).
 """
 
 from __future__ import annotations
@@ -24,6 +36,7 @@ import contextlib
 import json
 import math
 import multiprocessing as mp
+import os
 import resource
 import socket
 import tempfile
@@ -44,8 +57,12 @@ def percentile(values: list[float], q: float) -> float:
     return float(np.quantile(values, q)) if values else math.nan
 
 
-SPEED = 3.0
-FLY_S = 8.0
+FLY_S = 60.0  # the 1x run's window: long enough for a stable CPU figure on a loaded host
+JITTER_50_S = 30.0  # the 50 Hz run (1500 intervals)
+SAFE_S = 30.0  # the safe variant's latency run
+FAST_S = 20.0  # the 3x run
+REAL_DATAGRAM_HZ = 10.0  # the world's perception_rate_hz (companion.mission's default)
+FAST_SPEED, FAST_DATAGRAM_HZ = 3.0, 20.0  # what this bench measured before, for comparison
 
 BENCH_TOML = """
 [mission]
@@ -55,9 +72,11 @@ decision_period_s = 0.3
 altitude_m = 4.0
 [grid]
 step_m = 2.0
+[planner]
+variant = "{variant}"
 [fire]
 safety_margin_m = 3.0
-polygon = [[400.0, -10.0], [400.0, 10.0], [420.0, 10.0], [420.0, -10.0]]
+polygon = [[1000.0, -10.0], [1000.0, 10.0], [1020.0, 10.0], [1020.0, -10.0]]
 [obstacles]
 clearance_m = 2.0
 points = [[4.3, 5.1], [9.7, -3.2]]
@@ -72,21 +91,23 @@ system_id = 1
 """
 
 
-def _mock_process(conn: Any, speed: float, perception: bytes) -> None:
-    """The mock vehicle, and the perception sender once the parent names the companion's
-    perception address; until the parent says stop."""
+def _mock_process(conn: Any, speed: float, perception: bytes, datagram_hz: float) -> None:
+    """The mock vehicle, and the perception sender (at `datagram_hz`, wall time) once the
+    parent names the companion's perception address; until the parent says stop."""
     from sim_vehicle.server import MockVehicleServer
     from sim_vehicle.vehicle import Personality, Vehicle
 
     async def send(addr: tuple[str, int]) -> None:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         doc = json.loads(perception)
+        period, next_t = 1.0 / datagram_hz, time.monotonic()
         try:
             while True:
                 doc["seq"] += 1
                 doc["stamp_s"] = time.monotonic()
                 sock.sendto(json.dumps(doc, separators=(",", ":")).encode(), addr)
-                await asyncio.sleep(0.05)
+                next_t = max(next_t + period, time.monotonic())  # after a stall: no burst
+                await asyncio.sleep(next_t - time.monotonic())
         finally:
             sock.close()
 
@@ -108,12 +129,52 @@ def _frames_received(comp: Companion) -> int:
     return int(comp.codec.stats.frames_ok)
 
 
-async def _fly(mission: Mission, url: str, conn: Any) -> dict[str, float]:
+class _PlannerClock:
+    """Times the planner's step (the paper's `step` or the safe `safe_step`, as
+    `companion.pilot` calls it) in process CPU time, and pairs each on-datagram latency's
+    CPU time with the step of that decision: the split between the planner and the rest."""
+
+    def __init__(self) -> None:
+        self.last_s = math.nan
+        self.planner_s: list[float] = []
+        import companion.pilot as pilot
+
+        self._pilot = pilot
+        self._saved = (pilot.step, pilot.safe_step)
+        pilot.step = self._timed(pilot.step)
+        pilot.safe_step = self._timed(pilot.safe_step)
+
+    def _timed(self, fn: Any) -> Any:
+        def timed(*args: Any) -> Any:
+            t0 = time.process_time()
+            try:
+                return fn(*args)
+            finally:
+                self.last_s = time.process_time() - t0
+        return timed
+
+    def paired(self) -> list[float]:
+        clock = self
+
+        class Paired(list[float]):
+            def append(self, x: float) -> None:
+                super().append(x)
+                clock.planner_s.append(clock.last_s)
+        return Paired()
+
+    def close(self) -> None:
+        self._pilot.step, self._pilot.safe_step = self._saved
+
+
+async def _fly(mission: Mission, url: str, conn: Any, fly_s: float,
+               profile: str | None) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         cfg = RunConfig(mission=mission, drone_id="uav1", connect=url,
                         perception_url="udpin:127.0.0.1:0", log_dir=Path(tmp),
                         install_signal_handlers=False, vehicle_wait_s=10.0)
         comp = Companion(cfg)
+        clock = _PlannerClock()
+        comp.stats.latencies_cpu_s = clock.paired()
         out: dict[str, float] = {}
 
         async def sender() -> None:
@@ -124,15 +185,28 @@ async def _fly(mission: Mission, url: str, conn: Any) -> dict[str, float]:
         async def measure() -> None:
             while comp.pilot is None:  # noqa: ASYNC110 - bring-up has no event to offer
                 await asyncio.sleep(0.05)
+            await asyncio.sleep(1.0)  # the first decisions and the datagrams settle in
             n0, lat0 = len(comp.stats.sends), len(comp.stats.latencies_s)
             cpu_lat0 = len(comp.stats.latencies_cpu_s)
             f0 = _frames_received(comp)
+            d0 = comp.feed.accepted + sum(comp.feed.rejected.values())
             l0 = getattr(comp.mlog, "flushes", 0)
+            prof = None
+            if profile is not None:
+                import cProfile
+
+                prof = cProfile.Profile(time.process_time)
+                prof.enable()
             r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
-            await asyncio.sleep(FLY_S)
+            await asyncio.sleep(fly_s)
             r1, t1 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
+            if prof is not None:
+                prof.disable()
+                prof.dump_stats(profile)
             out["cpu_share"] = _cpu_share(r0, t0, r1, t1)
             out["frames_per_s"] = (_frames_received(comp) - f0) / (t1 - t0)
+            out["datagrams_per_s"] = (comp.feed.accepted + sum(comp.feed.rejected.values())
+                                      - d0) / (t1 - t0)
             out["log_flushes_per_s"] = (getattr(comp.mlog, "flushes", 0) - l0) / (t1 - t0)
             jit = comp.stats.jitter_s(1.0 / mission.companion.setpoint_rate_hz, n0)
             out["jitter_p99_s"] = percentile(jit, 0.99)
@@ -143,39 +217,50 @@ async def _fly(mission: Mission, url: str, conn: Any) -> dict[str, float]:
             out["latency_p99_s"] = percentile(lat, 0.99)
             out["decisions"] = float(len(lat))
             cpu_lat = comp.stats.latencies_cpu_s[cpu_lat0:]
+            planner = clock.planner_s[cpu_lat0:]
+            ours = [c - p for c, p in zip(cpu_lat, planner, strict=True)]
             out["latency_cpu_p50_s"] = percentile(cpu_lat, 0.50)
             out["latency_cpu_p99_s"] = percentile(cpu_lat, 0.99)
+            out["latency_planner_p50_s"] = percentile(planner, 0.50)
+            out["latency_ours_p50_s"] = percentile(ours, 0.50)
+            out["latency_ours_p99_s"] = percentile(ours, 0.99)
             comp.on_signal("SIGTERM")  # benchmark over: hold, then land
 
-        async with asyncio.TaskGroup() as tg:
-            s = tg.create_task(sender())
-            m = tg.create_task(measure())
-            async with asyncio.timeout(FLY_S + 60.0):
-                await comp.run()
-            s.cancel()
-            m.cancel()
+        try:
+            async with asyncio.TaskGroup() as tg:
+                s = tg.create_task(sender())
+                m = tg.create_task(measure())
+                async with asyncio.timeout(fly_s + 60.0):
+                    await comp.run()
+                s.cancel()
+                m.cancel()
+        finally:
+            clock.close()
         if "cpu_share" not in out:  # the flight ended before the measurement did: say why
             ends = [r for r in read_jsonl(Path(tmp) / DECISIONS_NAME, skip_bad=True,
                                           missing_ok=True) if r.get("record") == "end"]
             reason = ends[-1].get("reason") if ends else "no end record"
-            raise RuntimeError(f"the flight ended before {FLY_S:g} s of flying were measured "
+            raise RuntimeError(f"the flight ended before {fly_s:g} s of flying were measured "
                                f"(exit code {comp.exit_code}): {reason}")
         return out
 
 
-def _one(rate_hz: float) -> dict[str, float]:
+def _one(rate_hz: float, speed: float = 1.0, datagram_hz: float = REAL_DATAGRAM_HZ,
+         fly_s: float = FLY_S, variant: str = "paper",
+         profile: str | None = None) -> dict[str, float]:
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe()
-    mission = loads(BENCH_TOML.format(rate=rate_hz), "bench.toml")
+    mission = loads(BENCH_TOML.format(rate=rate_hz, variant=variant), "bench.toml")
     perception = datagram("uav1", 0, 0.0, np.asarray(mission.obstacles.points), [],
                           [np.asarray(r) for r in mission.fire.rings])
-    proc = ctx.Process(target=_mock_process, args=(child, SPEED, perception), daemon=True)
+    proc = ctx.Process(target=_mock_process, args=(child, speed, perception, datagram_hz),
+                       daemon=True)
     proc.start()
     try:
         if not parent.poll(20.0):
             raise RuntimeError("the mock vehicle did not start")
         url = parent.recv()
-        return asyncio.run(_fly(mission, url, parent))
+        return asyncio.run(_fly(mission, url, parent, fly_s, profile))
     finally:
         _stop(parent, proc)
 
@@ -290,40 +375,85 @@ def io_floor(frames_per_s: float, datagrams_per_s: float = 20.0, setpoint_hz: fl
         _stop(parent, proc)
 
 
-def run() -> list[tuple[str, float, str]]:
+def run(quick: bool = False, profile: str | None = None) -> list[tuple[str, float, str]]:
+    scale = 0.1 if quick else 1.0
     results: list[tuple[str, float, str]] = []
     floor = idle_loop_lateness()
     results.append(("idle asyncio loop: timer lateness p99 (machine floor)",
                     floor["p99_s"] * 1e3, "ms"))
     results.append(("idle asyncio loop: timer lateness max (machine floor)",
                     floor["max_s"] * 1e3, "ms"))
-    r20 = _one(20.0)
-    r50 = _one(50.0)
-    lat = r20
-    results.append(("companion perception->setpoint latency p50", lat["latency_p50_s"] * 1e3, "ms"))
-    results.append(("companion perception->setpoint latency p99 (target <= 1)",
-                    lat["latency_p99_s"] * 1e3, "ms"))
-    results.append(("companion decisions measured (20 Hz run)", lat["decisions"], "count"))
-    results.append(("companion perception->setpoint CPU time p50 (decided on the datagram)",
-                    lat["latency_cpu_p50_s"] * 1e3, "ms"))
-    results.append(("companion perception->setpoint CPU time p99 (decided on the datagram)",
-                    lat["latency_cpu_p99_s"] * 1e3, "ms"))
-    results.append(("companion setpoint jitter p99 at 20 Hz", r20["jitter_p99_s"] * 1e3, "ms"))
-    results.append(("companion setpoint jitter p50 at 20 Hz", r20["jitter_p50_s"] * 1e3, "ms"))
-    results.append(("companion setpoint jitter p99 at 50 Hz (target <= 2)",
-                    r50["jitter_p99_s"] * 1e3, "ms"))
-    results.append(("companion setpoint jitter max at 20 Hz", r20["jitter_max_s"] * 1e3, "ms"))
-    results.append(("companion CPU while flying at 20 Hz (target <= 1)", r20["cpu_share"] * 100.0,
-                    "% of a core"))
-    results.append(("companion CPU while flying at 50 Hz", r50["cpu_share"] * 100.0, "% of a core"))
-    results.append(("I/O floor: an asyncio process that only receives and sends the 20 Hz run's "
-                    "datagrams", io_floor(r20["frames_per_s"]) * 100.0, "% of a core"))
-    results.append(("companion vehicle frames received (20 Hz run)", r20["frames_per_s"], "per s"))
-    results.append(("companion mission-log flushes (20 Hz run)",
-                    r20["log_flushes_per_s"], "per s"))
+    r20 = _one(20.0, fly_s=FLY_S * scale, profile=profile)
+    floor20 = io_floor(r20["frames_per_s"], r20["datagrams_per_s"], 20.0, FLY_S * scale)
+    r50 = _one(50.0, fly_s=JITTER_50_S * scale)
+    safe = _one(20.0, fly_s=SAFE_S * scale, variant="safe")
+    fast = _one(20.0, FAST_SPEED, FAST_DATAGRAM_HZ, FAST_S * scale)
+    floor_fast = io_floor(fast["frames_per_s"], fast["datagrams_per_s"], 20.0, FAST_S * scale)
+    ms, pct = 1e3, 100.0
+    for name, r in (("paper", r20), ("safe", safe)):
+        results += [
+            (f"companion perception->setpoint latency p50 ({name}, 1x)",
+             r["latency_p50_s"] * ms, "ms"),
+            (f"companion perception->setpoint latency p99 ({name}, 1x; target <= 1)",
+             r["latency_p99_s"] * ms, "ms"),
+            (f"companion decisions measured ({name}, 1x)", r["decisions"], "count"),
+            (f"companion perception->setpoint CPU time p50 ({name}, decided on the datagram)",
+             r["latency_cpu_p50_s"] * ms, "ms"),
+            (f"companion perception->setpoint CPU time p99 ({name}, decided on the datagram)",
+             r["latency_cpu_p99_s"] * ms, "ms"),
+            (f"  of it the planner's step p50 ({name})", r["latency_planner_p50_s"] * ms, "ms"),
+            (f"  of it the rest (ours) p50 ({name})", r["latency_ours_p50_s"] * ms, "ms"),
+            (f"  of it the rest (ours) p99 ({name})", r["latency_ours_p99_s"] * ms, "ms"),
+        ]
+    results += [
+        ("companion setpoint jitter p50 at 20 Hz (1x)", r20["jitter_p50_s"] * ms, "ms"),
+        ("companion setpoint jitter p99 at 20 Hz (1x)", r20["jitter_p99_s"] * ms, "ms"),
+        ("companion setpoint jitter max at 20 Hz (1x)", r20["jitter_max_s"] * ms, "ms"),
+        ("companion setpoint jitter p99 at 50 Hz (1x; target <= 2)", r50["jitter_p99_s"] * ms,
+         "ms"),
+        ("companion CPU while flying at 20 Hz, real speed (1x; target <= 1)",
+         r20["cpu_share"] * pct, "% of a core"),
+        ("I/O floor: an asyncio process that only receives and sends the 1x run's datagrams",
+         floor20 * pct, "% of a core"),
+        ("companion vehicle frames received (1x)", r20["frames_per_s"], "per s"),
+        ("companion perception datagrams received (1x)", r20["datagrams_per_s"], "per s"),
+        ("companion mission-log flushes (1x)", r20["log_flushes_per_s"], "per s"),
+        ("companion CPU while flying at 50 Hz (1x)", r50["cpu_share"] * pct, "% of a core"),
+        ("companion CPU while flying at 20 Hz, 3x sim speed", fast["cpu_share"] * pct,
+         "% of a core"),
+        ("I/O floor: an asyncio process that only receives and sends the 3x run's datagrams",
+         floor_fast * pct, "% of a core"),
+        ("companion vehicle frames received (3x)", fast["frames_per_s"], "per s"),
+        ("companion perception datagrams received (3x)", fast["datagrams_per_s"], "per s"),
+    ]
     return results
 
 
-if __name__ == "__main__":
-    for name, value, unit in run():
+def _print_profile(path: str, top: int = 30) -> None:
+    import pstats
+
+    st = pstats.Stats(path)
+    total = st.total_tt  # type: ignore[attr-defined]
+    print(f"profile: {total:.3f} s of CPU in the window; top by own time, then cumulative")
+    st.sort_stats("tottime").print_stats(top)
+    st.sort_stats("cumulative").print_stats(top)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m tools.bench_companion")
+    ap.add_argument("--quick", action="store_true", help="short windows (a smoke run)")
+    ap.add_argument("--profile", metavar="FILE", help="cProfile the 1x run's flying window")
+    args = ap.parse_args(argv)
+    print("load average at start: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
+    for name, value, unit in run(args.quick, args.profile):
         print(f"{name}: {value:.3f} {unit}")
+    print("load average at end: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
+    if args.profile:
+        _print_profile(args.profile)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
