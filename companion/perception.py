@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import math
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -30,6 +31,8 @@ from companion.core import ring_segments
 
 SCHEMA_VERSION = 1
 FloatArray = NDArray[np.float64]
+#: Up to this many coordinates a check loops in Python: numpy's per-call cost is larger.
+_LOOP_MAX = 64
 
 
 @dataclass(frozen=True, slots=True)
@@ -43,9 +46,15 @@ class Area:
         """points: (..., 2)."""
         if points.size == 0:
             return True
-        lo = np.asarray(self.min_ne)
-        hi = np.asarray(self.max_ne)
-        return bool(np.all((points >= lo) & (points <= hi)))
+        if points.size > _LOOP_MAX:
+            lo = np.asarray(self.min_ne)
+            hi = np.asarray(self.max_ne)
+            return bool(np.all((points >= lo) & (points <= hi)))
+        # The same comparisons on the same float64 values, without numpy's per-call cost.
+        lo_n, lo_e = self.min_ne
+        hi_n, hi_e = self.max_ne
+        return all(lo_n <= n <= hi_n and lo_e <= e <= hi_e
+                   for n, e in points.reshape(-1, 2).tolist())
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,19 +103,29 @@ def _points(doc: dict[str, Any], key: str) -> FloatArray:
     return _pairs(raw, key)
 
 
-_NUMBER_TYPES = (int, float)  # what json.loads makes of a number (bool is neither)
+_isfinite = math.isfinite
 
 
 def _pairs(raw: list[Any], key: str) -> FloatArray:
     # Fast path, the same rule as _pairs_checked: every entry a list of two JSON numbers
-    # (exact types: json.loads makes nothing else, and bool is not one of them).
-    if all(type(p) is list and len(p) == 2 and type(p[0]) in _NUMBER_TYPES
-           and type(p[1]) in _NUMBER_TYPES for p in raw):
-        out = np.array(raw, dtype=np.float64).reshape(-1, 2)
-        if not np.all(np.isfinite(out)):
-            raise _Invalid("non_finite", f"{key}: non-finite coordinate")
-        return out
-    return _pairs_checked(raw, key)
+    # (exact types: json.loads makes nothing else, and bool is not one of them). A plain loop:
+    # the lists are short (a few obstacles, a ring of tens of points), where numpy's calls
+    # cost more than the work.
+    finite = True
+    for p in raw:
+        if type(p) is not list or len(p) != 2:
+            return _pairs_checked(raw, key)
+        a, b = p
+        ta, tb = type(a), type(b)
+        if (ta is not float and ta is not int) or (tb is not float and tb is not int):
+            return _pairs_checked(raw, key)
+        if (ta is float and not _isfinite(a)) or (tb is float and not _isfinite(b)):
+            finite = False  # a type error further on is still the one reported
+    if not finite:
+        raise _Invalid("non_finite", f"{key}: non-finite coordinate")
+    if not raw:
+        return np.empty((0, 2))
+    return np.array(raw, dtype=np.float64)
 
 
 def _pairs_checked(raw: list[Any], key: str) -> FloatArray:
@@ -125,13 +144,14 @@ def _pairs_checked(raw: list[Any], key: str) -> FloatArray:
 
 
 def _distinct_at_least_3(pts: FloatArray) -> bool:
-    """len(np.unique(pts, axis=0)) >= 3, without sorting: a point unlike the first, then one
-    unlike both."""
-    unlike_first = np.any(pts != pts[0], axis=1)
-    if not unlike_first.any():
-        return False
-    second = pts[int(np.argmax(unlike_first))]
-    return bool(np.any(unlike_first & np.any(pts != second, axis=1)))
+    """len(np.unique(pts, axis=0)) >= 3: the points as floats, -0.0 the same as 0.0 (as
+    numpy's comparison has it), the first three distinct places found."""
+    seen: set[tuple[float, float]] = set()
+    for n, e in pts.tolist():
+        seen.add((n, e))
+        if len(seen) >= 3:
+            return True
+    return False
 
 
 def _parse(data: bytes) -> dict[str, Any]:
@@ -145,9 +165,11 @@ def _parse(data: bytes) -> dict[str, Any]:
     return doc
 
 
-def _validate(doc: dict[str, Any], drone_id: str, area: Area | None, now_s: float) -> Percept:
+def _validate(doc: dict[str, Any], drone_id: str, area: Area | None, now_s: float,
+              segments: Callable[[list[FloatArray]], FloatArray] = ring_segments) -> Percept:
     """Validate one parsed datagram; raise `_Invalid` with a reason code. `seq` order is the
-    feed's."""
+    feed's. `segments`: the front's segments of its rings (`ring_segments`, or the feed's
+    cache of it)."""
     for key in ("schema", "drone_id", "seq", "stamp_s", "obstacles", "drones", "front"):
         if key not in doc:
             raise _Invalid("key", f"missing key {key!r}")
@@ -201,7 +223,7 @@ def _validate(doc: dict[str, Any], drone_id: str, area: Area | None, now_s: floa
                 raise _Invalid("area", f"{name}: a position far outside the mission area")
     return Percept(
         drone_id=drone_id, seq=seq, stamp_s=float(stamp), receive_time_s=now_s,
-        obstacles=obstacles, drones=drones, rings=tuple(rings), front=ring_segments(rings),
+        obstacles=obstacles, drones=drones, rings=tuple(rings), front=segments(rings),
         sigma_m=sigma, drone_ids=ids,
     )
 
@@ -221,13 +243,23 @@ class PerceptionFeed:
     # Kept so that the mission log records it without parsing the datagram a second time.
     last_document: dict[str, Any] | None = None
 
+    # The front of the last datagram whose rings were split into segments: (the rings'
+    # float64 bytes, their segments). A sender's front changes seldom; a front of the same
+    # values (bit for bit) has the same segments.
+    _front_cache: tuple[tuple[bytes, ...], FloatArray] | None = field(
+        default=None, init=False, repr=False, compare=False)
+
     def receive(self, data: bytes, now_s: float) -> Percept | Rejection:
         self.last_document = None
         try:
             self.last_document = _parse(data)
-            percept = _validate(self.last_document, self.drone_id, self.area, now_s)
+            percept = _validate(self.last_document, self.drone_id, self.area, now_s,
+                                self._segments)
         except _Invalid as exc:
             return self._reject(Rejection(now_s, exc.reason, exc.detail))
+        except OverflowError:  # an integer beyond any float (json.loads takes any length)
+            return self._reject(Rejection(now_s, "non_finite",
+                                          "a number too large for a float"))
         last = self.latest
         if last is not None and percept.seq <= last.seq:
             return self._reject(Rejection(
@@ -235,6 +267,16 @@ class PerceptionFeed:
         self.latest = percept
         self.accepted += 1
         return percept
+
+    def _segments(self, rings: list[FloatArray]) -> FloatArray:
+        key = tuple(r.tobytes() for r in rings)
+        cached = self._front_cache
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        front = ring_segments(rings)
+        front.flags.writeable = False  # shared by the percepts of the same front
+        self._front_cache = (key, front)
+        return front
 
     def _reject(self, rejection: Rejection) -> Rejection:
         self.rejected[rejection.reason] += 1

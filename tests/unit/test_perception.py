@@ -65,6 +65,9 @@ def test_empty_lists_are_fine() -> None:
         (_bytes(_doc(stamp_s=float("nan"))), "non_finite"),
         (_bytes(_doc(obstacles=[[float("nan"), 0.0]])), "non_finite"),
         (_bytes(_doc(drones=[[float("inf"), 0.0]])), "non_finite"),
+        # An integer beyond any float (json.loads reads any length): once it crashed.
+        (_bytes(_doc(obstacles=[[10**400, 0.0]])), "non_finite"),
+        (_bytes(_doc(stamp_s=10**400)), "non_finite"),
         (_bytes(_doc(obstacles=[[1.0]])), "type"),
         (_bytes(_doc(obstacles=[["a", 1.0]])), "type"),
         (_bytes(_doc(front=[])), "type"),
@@ -195,3 +198,19 @@ def test_pairs_fast_path_rejects_what_the_checked_path_rejects() -> None:
                        1.0)
     assert isinstance(got, Rejection)
     assert got.reason == "front"
+
+
+def test_a_front_seen_before_keeps_its_segments_and_a_new_one_gets_its_own() -> None:
+    feed = PerceptionFeed("uav1", area=AREA)
+    first = feed.receive(_bytes(_doc(seq=1)), 0.0)
+    again = feed.receive(_bytes(_doc(seq=2)), 0.1)
+    moved = [[x + 1.0, y] for x, y in RING]
+    other = feed.receive(_bytes(_doc(seq=3, front=[moved])), 0.2)
+    back = feed.receive(_bytes(_doc(seq=4, front=[[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]],
+                                                  [[5.0, 5.0], [6.0, 5.0], [5.0, 6.0]]])),
+                        0.3)
+    assert isinstance(first, Percept) and isinstance(again, Percept)
+    assert isinstance(other, Percept) and isinstance(back, Percept)
+    np.testing.assert_array_equal(again.front, first.front)
+    np.testing.assert_array_equal(other.front[0], [[31.0, -20.0], [31.0, 20.0]])
+    assert back.front.shape == (6, 2, 2)
