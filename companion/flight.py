@@ -6,7 +6,8 @@ how the flight ends, and the exit code. It reads no clock and does no I/O. Its o
 asyncio app, a test, a simulation) drives it with the companion's clock:
 
     flight.on_link_event(event, now_s)        every `Link` event (after the back end saw it)
-    flight.on_position(north_m, east_m, down_m, now_s)   LOCAL_POSITION_NED
+    flight.on_position(north_m, east_m, down_m, now_s) -> bool   LOCAL_POSITION_NED (True:
+                                              poll has work on it)
     flight.on_datagram(data, now_s) -> Percept | Rejection   one perception datagram
     flight.bringup_done(hover, now_s); flight.bringup_failed(reason, now_s)
     flight.end_accepted(now_s); flight.end_refused(reason, now_s)
@@ -337,9 +338,15 @@ class Flight:
             self.pilot.on_perception(item, now_s)
         return item
 
-    def on_position(self, north_m: float, east_m: float, down_m: float, now_s: float) -> None:
-        if self.pilot is not None:
-            self.pilot.on_position(north_m, east_m, down_m, now_s)
+    def on_position(self, north_m: float, east_m: float, down_m: float, now_s: float) -> bool:
+        """True when `poll` has work on this position: bring-up (its back end watches the
+        climb), or an arrival the pilot watches for. Otherwise a position waits for the next
+        input or deadline, as every message the link does not act on does."""
+        pilot = self.pilot
+        if pilot is None:
+            return self.phase is Phase.BRINGUP
+        pilot.on_position(north_m, east_m, down_m, now_s)
+        return self.phase is Phase.BRINGUP or pilot.position_matters()
 
     def on_link_event(self, event: Event, now_s: float) -> None:
         if isinstance(event, Heartbeat):

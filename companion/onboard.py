@@ -130,11 +130,13 @@ class Onboard:
             return False  # another system, or before our vehicle was found
         self.backend.on_frame(msg)
         kind = msg.get_type()
-        if kind == "LOCAL_POSITION_NED":
-            self.flight.on_position(float(msg.x), float(msg.y), float(msg.z), now_s)
         # Only a message the link acts on can move the link, bring-up or the flight on; the
         # rest (ATTITUDE, SYS_STATUS, ...) wait for the next deadline, unless the frame
-        # brought the link back (liveness counts every frame of the vehicle's).
+        # brought the link back (liveness counts every frame of the vehicle's). A position,
+        # the most frequent, only when the flight has work on it (bring-up, an arrival).
+        if kind == "LOCAL_POSITION_NED":
+            return (self.flight.on_position(float(msg.x), float(msg.y), float(msg.z), now_s)
+                    or self.link.has_events)
         return kind in HANDLED_MESSAGES or self.link.has_events
 
     def pump(self, now_s: float) -> list[Message]:

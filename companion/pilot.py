@@ -525,11 +525,25 @@ class Pilot:
             return
         if self._last_action == Action.HOLD:
             return  # S1 (or a greedy hold) costs one period of hover
-        m = self._measured
-        if m is not None and math.hypot(m[0] - self.cell[0], m[1] - self.cell[1]) <= (
-            self.companion.arrival_tolerance_m
-        ):
+        if self._at_cell():
             self._due_s, self._due_trigger = now_s, "arrived"
+
+    def _at_cell(self) -> bool:
+        """The measured position is within `arrival_tolerance_m` of the cell (horizontal)."""
+        m, cell = self._measured, self.cell
+        return m is not None and cell is not None and math.hypot(
+            m[0] - cell[0], m[1] - cell[1]) <= self.companion.arrival_tolerance_m
+
+    def position_matters(self) -> bool:
+        """Whether `poll` now could act on the measured position: an arrival is watched for
+        (a move, no decision due yet) and the vehicle is there. Nothing else in `poll` waits
+        on a position (a hold takes the position when it begins, on a deadline or an input),
+        so the owner need not poll on every position (docs: companion.onboard)."""
+        if self.state is None or (self.settled and not self.guarding) or self.frozen:
+            return False
+        if self.holding or self._due_s is not None or self._last_action == Action.HOLD:
+            return False
+        return self._at_cell()
 
     def _in_zone(self, p: Percept, cell: FloatArray) -> bool:
         pts = np.concatenate([cell[None, :], p.drones.reshape(-1, 2)], axis=0)[None]

@@ -217,8 +217,13 @@ class Codec:
     # ------------------------------------------------------------------ encode
     def encode(self, msg: Message) -> bytes:
         """Pack one message as a MAVLink 2 frame (signed when signing is on)."""
-        frame: bytes = msg.pack(self._mav)
-        self._mav.seq = (self._mav.seq + 1) % 256
+        mav = self._mav
+        cls = type(msg)
+        if cls.id in _PACKED_HERE and self.signing is None and _mcrf4xx is not None:
+            frame = _pack_v2(cls, msg, mav.seq, mav.srcSystem, mav.srcComponent)
+        else:
+            frame = msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
         self.stats.frames_sent += 1
         return frame
 
@@ -328,6 +333,34 @@ class Codec:
         # The bad frame's bytes are rescanned, one byte on, so that a genuine frame that
         # began inside it is not lost. They are already counted as one bad frame.
         return 1
+
+
+#: The messages the companion sends on every period (its setpoint stream, its HEARTBEAT),
+#: packed here rather than by pymavlink's `MAVLink_message._pack` (several header and CRC
+#: objects a frame): the same bytes (tests/wire/test_codec.py holds them to it), in a third
+#: of the time. Only messages of scalar fields, unsigned.
+_PACKED_HERE = frozenset({mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
+                          mavlink.MAVLINK_MSG_ID_HEARTBEAT})
+_mcrf4xx: Any = mavlink.mcrf4xx  # fastcrc's CRC-16/MCRF4XX (MAVLink's X.25); None without it
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+
+
+def _pack_v2(cls: Any, msg: Message, seq: int, system_id: int, component_id: int) -> bytes:
+    """pymavlink's MAVLink 2 packing of an unsigned frame, byte for byte: the payload's
+    trailing zero bytes cut (one kept), the CRC over header and payload and CRC_EXTRA."""
+    payload = cls.unpacker.pack(*[getattr(msg, name) for name in cls.ordered_fieldnames])
+    plen = len(payload)
+    while plen > 1 and payload[plen - 1] == 0:
+        plen -= 1
+    msgid = cls.id
+    body = _HEADER_V2.pack(MAGIC_V2, plen, 0, 0, seq, system_id, component_id,
+                           msgid & 0xFFFF, msgid >> 16) + payload[:plen]
+    crc = _mcrf4xx(body[1:] + bytes((cls.crc_extra,)), 0xFFFF)
+    frame = body + _CRC.pack(crc)
+    msg._msgbuf = bytearray(frame)  # as pymavlink's pack leaves it (get_msgbuf)
+    msg._crc = crc
+    return frame
 
 
 def _accept_any_unsigned(_mav: Any, _msgid: int) -> bool:

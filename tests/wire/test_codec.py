@@ -268,3 +268,25 @@ def test_message_ids_refuses_unknown_names() -> None:
     assert message_ids({"HEARTBEAT"}) == {0}
     with pytest.raises(ValueError, match="NOT_A_MESSAGE"):
         message_ids({"HEARTBEAT", "NOT_A_MESSAGE"})
+
+
+@pytest.mark.parametrize("seq", [0, 1, 255])
+def test_the_streamed_messages_are_packed_as_pymavlink_packs_them(seq: int) -> None:
+    from companion.wire import codec
+    from companion.wire.link import position_target_local_ned
+
+    assert codec._mcrf4xx is not None  # else pymavlink packs them all, and this tests nothing
+    msgs = [
+        position_target_local_ned(123456, 1, 1, 10.5, -2.25, -4.0),
+        position_target_local_ned(0, 0, 0, 0.0, 0.0, 0.0),  # zeros cut from the payload
+        position_target_local_ned(2**32 - 1, 255, 255, -1e30, 3.0e-7, 1.0, yaw_rad=1.5),
+        dialect.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3),
+        dialect.MAVLink_heartbeat_message(0, 0, 0, 0, 0, 0),
+    ]
+    for msg in msgs:
+        ours = Codec(7, 191)
+        ours.mav.seq = seq
+        mav = dialect.MAVLink(None, srcSystem=7, srcComponent=191)
+        mav.seq = seq
+        assert ours.encode(msg) == msg.pack(mav)
+        assert ours.mav.seq == (seq + 1) % 256
