@@ -257,7 +257,7 @@ def _one(rate_hz: float, speed: float = 1.0, datagram_hz: float = REAL_DATAGRAM_
                        daemon=True)
     proc.start()
     try:
-        if not parent.poll(20.0):
+        if not parent.poll(90.0):  # a loaded host imports slowly
             raise RuntimeError("the mock vehicle did not start")
         url = parent.recv()
         return asyncio.run(_fly(mission, url, parent, fly_s, profile))
