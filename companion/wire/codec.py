@@ -349,7 +349,7 @@ _CRC = struct.Struct("<H")
 def _pack_v2(cls: Any, msg: Message, seq: int, system_id: int, component_id: int) -> bytes:
     """pymavlink's MAVLink 2 packing of an unsigned frame, byte for byte: the payload's
     trailing zero bytes cut (one kept), the CRC over header and payload and CRC_EXTRA."""
-    payload = cls.unpacker.pack(*[getattr(msg, name) for name in cls.ordered_fieldnames])
+    payload: bytes = cls.unpacker.pack(*[getattr(msg, name) for name in cls.ordered_fieldnames])
     plen = len(payload)
     while plen > 1 and payload[plen - 1] == 0:
         plen -= 1

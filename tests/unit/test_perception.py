@@ -209,8 +209,10 @@ def test_a_front_seen_before_keeps_its_segments_and_a_new_one_gets_its_own() -> 
     back = feed.receive(_bytes(_doc(seq=4, front=[[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]],
                                                   [[5.0, 5.0], [6.0, 5.0], [5.0, 6.0]]])),
                         0.3)
-    assert isinstance(first, Percept) and isinstance(again, Percept)
-    assert isinstance(other, Percept) and isinstance(back, Percept)
+    assert isinstance(first, Percept)
+    assert isinstance(again, Percept)
+    assert isinstance(other, Percept)
+    assert isinstance(back, Percept)
     np.testing.assert_array_equal(again.front, first.front)
     np.testing.assert_array_equal(other.front[0], [[31.0, -20.0], [31.0, 20.0]])
     assert back.front.shape == (6, 2, 2)
