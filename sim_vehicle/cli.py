@@ -458,8 +458,8 @@ async def _serve(args: argparse.Namespace, mission: Mission, stop: asyncio.Event
                              stalls=tuple(Window(*w) for w in args.perception_stall))
         server.add_step_hook(runner.on_step)
         runner.send_datagrams = not args.no_datagrams
-        key = read_signing_key(args.signing_key) if args.signing_key else None
-        feed = _sensor_feed(args, world, server, vehicles, server.faults, key)
+        # The key the server already read: the file is read once, so both sign alike.
+        feed = _sensor_feed(args, world, server, vehicles, server.faults, server.signing_key)
         ready = {
             "vehicles": [{"id": d.id, "system_id": d.system_id, **addresses[i]}
                          for i, d in enumerate(mission.drones)],
