@@ -171,7 +171,8 @@ class Companion:
         self.flight = Flight(m, cfg.drone_id, self.link,
                              FlightConfig(end_timeout_s=cfg.end_timeout_s), self.log)
         wire = Wire(link=self.link, now_s=self.clock, send=self._send, send_frame=self._send_frame,
-                    wake=self._rearm, commanding=lambda: self.flight.commanding, log=self.log)
+                    wake=self._rearm, commanding=lambda: self.flight.commanding,
+                    launch_hold=self.flight.launch_blocker, log=self.log)
         self.backend: Backend = make_backend(cfg.backend, wire, m.altitude_m,
                                              m.origin is not None, cfg.vehicle_wait_s,
                                              cfg.ready_wait_s, m.companion.abort_after_s,

@@ -70,7 +70,7 @@ import numpy as np
 from companion.frames import LocalFrame, PositionNed, vehicle_origin
 from companion.mission import Mission
 from companion.perception import Area, Percept, PerceptionFeed, Rejection
-from companion.pilot import FrameMap, Pilot, PilotDecision
+from companion.pilot import FrameMap, Pilot, PilotDecision, launch_blocker
 from companion.wire.link import (
     ArmedChanged,
     CommandFailed,
@@ -256,6 +256,8 @@ class Flight:
         self.earlier_run: str | None = None
         self.resumed = False  # bring-up took over a vehicle already flying
         self._failed_hold: PositionNed | None = None  # bring-up failed armed: hold here
+        #: Why take-off is held (`launch_blocker`), or None.
+        self.launch_hold: str | None = None
 
     # ---------------------------------------------------------------- queries
     @property
@@ -327,6 +329,22 @@ class Flight:
         elif p is not None and ph is Phase.MONITORING and not p.link_up:
             since = self._link_down_since_s
         return None if since is None else since + self.mission.companion.abort_after_s
+
+    def launch_blocker(self) -> str | None:
+        """Why the vehicle must not take off now, from the newest percept and where the
+        vehicle stands (`companion.pilot.launch_blocker`: the safe variant's rule; the
+        paper's takes off as it always did), or None. Bring-up asks before arming."""
+        lp = self.link.vehicle.local_position
+        reason = None
+        if self.phase is Phase.BRINGUP and lp is not None:
+            reason = launch_blocker(self.mission, self.feed.latest, lp.north_m, lp.east_m)
+        if reason != self.launch_hold:
+            if reason is not None and self.launch_hold is None:
+                self.log.warning("take-off held: %s", reason)
+            elif reason is None:
+                self.log.info("take-off clear")
+            self.launch_hold = reason
+        return reason
 
     # ---------------------------------------------------------------- inputs
     def on_datagram(self, data: bytes, now_s: float) -> Percept | Rejection:

@@ -67,6 +67,7 @@ class StatusTexts:
         self._tokens_at_s: float | None = None
         self._phase: Phase | None = None
         self._holds: frozenset[str] = frozenset()
+        self._launch_hold: str | None = None
 
     def note(self, text: str, severity: int = MAV_SEVERITY_INFO) -> None:
         if len(self._queue) >= STATUS_QUEUE:
@@ -80,6 +81,12 @@ class StatusTexts:
             if self._phase is not None:
                 self.note(f"phase {flight.phase.value}", MAV_SEVERITY_INFO)
             self._phase = flight.phase
+        if flight.launch_hold != self._launch_hold:
+            if flight.launch_hold is not None and self._launch_hold is None:
+                self.note("take-off held: obstacle by the launch", MAV_SEVERITY_WARNING)
+            elif flight.launch_hold is None:
+                self.note("take-off clear", MAV_SEVERITY_NOTICE)
+            self._launch_hold = flight.launch_hold
         holds = flight.pilot.hold_reasons if flight.pilot is not None else frozenset()
         if holds != self._holds:
             for reason in sorted(holds - self._holds):

@@ -200,6 +200,39 @@ class PilotCounters:
     front_collapsed: int = 0
 
 
+def perception_sigma_m(mission: Mission, sigma_m: float | None) -> float:
+    """The per-axis sigma that sizes the safe variant's margins: the datagram's ``sigma_m``
+    when it sends one, else the mission's noise."""
+    return math.sqrt(mission.noise.variance_m2) if sigma_m is None else sigma_m
+
+
+def launch_blocker(mission: Mission, percept: Percept | None, north_m: float,
+                   east_m: float) -> str | None:
+    """The safe variant's take-off rule: why the vehicle standing at (north_m, east_m) (the
+    percept's frame: the vehicle's) must not take off yet, or None.
+
+    The climb is flown by the autopilot, straight up, before the planner decides anything:
+    a walker that stands by the launch point, or can reach it during the climb, would be
+    flown into. So every perceived obstacle must keep the safety layer's own clearance
+    (collision radius, fixed margin, k sigma) plus the obstacles' reach over the climb
+    (their speed bound times altitude over climb rate) from the launch point. No percept
+    yet: nothing perceived, no hold (the flight holds on stale perception after the climb).
+    The paper's variant takes off as it always did."""
+    if mission.planner.variant != "safe" or percept is None or len(percept.obstacles) == 0:
+        return None
+    sp = safe_params(mission).safety
+    climb_s = mission.altitude_m / mission.vehicle.max_climb_m_s
+    need_m = (sp.collision_radius_m + sp.margin_m
+              + sp.margin_sigmas * perception_sigma_m(mission, percept.sigma_m)
+              + sp.obstacle_speed_m_s * climb_s)
+    d = np.hypot(percept.obstacles[:, 0] - north_m, percept.obstacles[:, 1] - east_m)
+    nearest = float(d.min())
+    if nearest >= need_m:
+        return None
+    return (f"an obstacle {nearest:.1f} m from the launch point "
+            f"(the climb needs {need_m:.1f} m clear)")
+
+
 def safe_inputs(mission: Mission, drone_index: int, cell: FloatArray, obstacles: FloatArray,
                 drones: FloatArray, drone_ids: tuple[int, ...] | None, sigma_m: float | None,
                 dt_s: float, front: FloatArray, allowed: NDArray[np.bool_], lag_m: float = 0.0
@@ -232,7 +265,7 @@ def safe_inputs(mission: Mission, drone_index: int, cell: FloatArray, obstacles:
                 seen[0, k] = True
         if strangers:
             anonymous = np.asarray(strangers, dtype=np.float64)[None]
-    sigma = math.sqrt(mission.noise.variance_m2) if sigma_m is None else sigma_m
+    sigma = perception_sigma_m(mission, sigma_m)
     obs = Observation(
         position=cell[None, :].copy(),
         obstacles=obstacles.reshape(1, -1, 2),

@@ -45,6 +45,9 @@ class Wire:
     #: False once the flight is released or done: nothing more may go out from us. The
     #: flight (`companion.flight.Flight.commanding`) is its one home.
     commanding: Callable[[], bool] = lambda: True
+    #: Why the vehicle must not take off yet, or None: asked before arming. The flight
+    #: (`companion.flight.Flight.launch_blocker`) is its one home.
+    launch_hold: Callable[[], str | None] = lambda: None
     #: Where the back end says how bring-up goes (the process log, companion.log).
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("companion"))
 

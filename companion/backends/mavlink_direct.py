@@ -67,6 +67,7 @@ class MavlinkDirect(Backend):
         return self.bringup.resumed
 
     def on_event(self, event: Event, now_s: float) -> None:
+        self.bringup.hold_launch(self.wire.launch_hold(), now_s)
         self.bringup.on_event(event, now_s)
         if isinstance(event, CommandAcked | CommandFailed):
             fut = self._waiting.pop(event.token, None)
@@ -78,6 +79,7 @@ class MavlinkDirect(Backend):
         self._check()
 
     def tick(self, now_s: float) -> None:
+        self.bringup.hold_launch(self.wire.launch_hold(), now_s)
         self.bringup.poll(now_s)
         self._check()
 

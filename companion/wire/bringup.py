@@ -3,6 +3,7 @@
     WAIT_VEHICLE -> CONFIGURE -> WAIT_POSITION -> PRIME_SETPOINTS -> SET_MODE -> ARM
                  -> TAKEOFF (ArduPilot only) -> CLIMB -> DONE
     SET_MODE -> CLIMB when the vehicle was found armed and flying (a resume)
+    SET_MODE waits (disarmed, streaming) while the owner holds the take-off (`hold_launch`)
     ARM / TAKEOFF / CLIMB -> PRIME_SETPOINTS when the autopilot's failsafe took the mode
     any state -> FAILED (with `failure_reason`)
 
@@ -281,6 +282,10 @@ class Bringup:
         self._silent_s = 0.0  # how long the vehicle had been silent when the loss was declared
         self._trouble_since_s: float | None = None  # the first of lost/refused commands
         self._resend_s: float | None = None  # when a lost command is sent again
+        #: Why the vehicle must not take off yet (the owner's rule: `hold_launch`), or None.
+        self.launch_hold: str | None = None
+        self._launch_held_since_s: float | None = None
+        self.launch_holds = 0  # how many times take-off was held
         #: The vehicle was found armed and flying: taken over, neither armed nor taken off.
         self.resumed = False
         self.link_losses = 0
@@ -300,6 +305,27 @@ class Bringup:
                 or now_s - last > self.config.prime_max_gap_s):
             self._prime_start_s = now_s
         self._last_setpoint_s = now_s
+
+    def hold_launch(self, reason: str | None, now_s: float) -> None:
+        """The owner's take-off rule (the flight's: `companion.flight.Flight.launch_blocker`),
+        given before every poll. While ``reason`` is set a vehicle on the ground is not armed:
+        it waits disarmed in OFFBOARD/GUIDED, the stream running, its arming budget
+        (`ready_wait_s`) not counting; a refused arming is not tried again until it clears.
+        No time limit: a vehicle on the ground, disarmed, is safe, and the process log (and
+        the ground station) say why it waits. A vehicle already armed is not stopped."""
+        if reason is not None and self._launch_held_since_s is None:
+            self._launch_held_since_s = now_s
+            self.launch_holds += 1
+            self._progress(now_s, f"take-off held: {reason}")
+        elif reason is None and self._launch_held_since_s is not None:
+            held_s = now_s - self._launch_held_since_s
+            self._launch_held_since_s = None
+            if self._ready_since_s is not None:
+                self._ready_since_s += held_s
+            if self.state is BringupState.ARM and self._arm_token is None and (
+                    self._arm_retry_s is None):
+                self._arm_retry_s = now_s  # the retry the hold put off: at the next poll
+        self.launch_hold = reason
 
     def on_event(self, event: Event, now_s: float) -> None:
         if self.finished:
@@ -436,8 +462,10 @@ class Bringup:
             BringupState.CLIMB: cfg.climb_timeout_s,
         }.get(self.state)
         times = [] if limit_s is None else [self._entered_s + limit_s]
+        mode = self.link.vehicle.mode
         if self.state is BringupState.SET_MODE and self._mode_acked_s is not None and (
-                self._mode_token in self._acked):
+                self._mode_token in self._acked) and not (
+                    mode is not None and mode.is_external_control):  # held at the launch
             times.append(self._mode_acked_s + cfg.mode_confirm_s)
         st = self.state
         if st is BringupState.WAIT_POSITION:
@@ -451,10 +479,12 @@ class Bringup:
                 times.append(self._arm_sent_s + cfg.arm_confirm_s)
         if self._resend_s is not None and st in (BringupState.ARM, BringupState.TAKEOFF):
             times.append(self._resend_s)
-        # Progress is reported while waiting for a position, and in ARM only once an arming
-        # was refused (as `poll` does: a deadline it would not act on would be one to spin on).
+        # Progress is reported while waiting for a position, in ARM only once an arming was
+        # refused, and while the take-off is held (as `poll` does: a deadline it would not act
+        # on would be one to spin on).
         if self._next_progress_s is not None and (st is BringupState.WAIT_POSITION or (
-                st is BringupState.ARM and self._arm_refusals)):
+                st is BringupState.ARM and self._arm_refusals) or (
+                st is BringupState.SET_MODE and self.launch_hold is not None)):
             times.append(self._next_progress_s)
         return min(times) if times else None
 
@@ -538,6 +568,8 @@ class Bringup:
             ):
                 if self.resumed or (v.armed and self._airborne()):
                     self._resume_climb(now_s)
+                elif self.launch_hold is not None and not v.armed:
+                    self._progress_due(now_s, f"take-off held: {self.launch_hold}")
                 else:
                     self._enter(BringupState.ARM, now_s)
                     self._send_arm(now_s)
@@ -551,6 +583,10 @@ class Bringup:
             elif self._arm_token in self._acked and self._arm_sent_s is not None and (
                     now_s >= self._arm_sent_s + cfg.arm_confirm_s):
                 self._fail(now_s, "arming acknowledged but the vehicle reports disarmed")
+            elif (self.launch_hold is not None and not v.armed and self._arm_retry_s is not None
+                  and now_s >= self._arm_retry_s):
+                self._arm_retry_s = None  # the hold's end asks for it again (`hold_launch`)
+                self._progress(now_s, f"take-off held: {self.launch_hold}")
             elif any(t is not None and now_s >= t for t in (self._arm_retry_s, self._resend_s)):
                 # Refused by a vehicle not ready yet, or lost: arm again.
                 self._send_arm(now_s)

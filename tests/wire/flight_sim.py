@@ -106,7 +106,8 @@ class FlightSim:
         self.flight = Flight(m, d.id, self.link)
         wire = Wire(link=self.link, now_s=lambda: self.now_s, send=self.send,
                     send_frame=self.send_frame, wake=lambda: None,
-                    commanding=lambda: self.flight.commanding)
+                    commanding=lambda: self.flight.commanding,
+                    launch_hold=self.flight.launch_blocker)
         self.backend = MavlinkDirect(wire, m.altitude_m, m.origin is not None,
                                      abort_after_s=co.abort_after_s)
         self.core = Onboard(self.link, self.flight, _Hooks(self))
