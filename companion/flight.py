@@ -50,6 +50,8 @@ Phases (`Phase`), and `TRANSITIONS`, the only way between them:
   `retake_control` the mode is asked back instead and the phase does not change. A mode the
   autopilot's own failsafe chose (HEARTBEAT system_status CRITICAL: PX4's offboard-loss
   action after our stream lapsed over a link drop) is no pilot's: it is always asked back.
+  A disarm that is not ours (the failsafe landed the vehicle, or somebody disarmed it)
+  releases too, and ends the flight at once (exit 4): a disarmed vehicle is never re-armed.
 * DONE: the exit code is decided.
 
 Exit codes: 0 done, 1 an end command refused (for `abort_after_s`) or no disarm, 3 bring-up
@@ -373,6 +375,11 @@ class Flight:
                 self._finish_end(now_s)
             elif self.phase is Phase.RELEASED:
                 self._released_disarmed(now_s)
+            elif self.phase in _RELEASABLE:
+                # Not by us: the autopilot's failsafe landed it (PX4 after a GPS outage in
+                # OFFBOARD), or a pilot or the ground station disarmed it. A vehicle on the
+                # ground disarmed is not ours to arm and take off again: done (exit 4).
+                self._let_go(now_s, "the vehicle disarmed")
             return
         if self.pilot is None or not self.commanding:
             return  # bring-up handles the link itself; released: not ours any more

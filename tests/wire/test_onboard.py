@@ -265,3 +265,20 @@ def test_the_papers_settled_drone_hovers_and_is_walked_into() -> None:
     sim, nearest, made = walk_onto_the_settled_drone(_walker_mission("paper"))
     assert len(sim.decisions) == made
     assert nearest < 0.1
+
+
+@pytest.mark.parametrize("autopilot", BOTH)
+def test_a_vehicle_disarmed_by_its_autopilot_in_flight_ends_the_flight(
+        autopilot: L.Autopilot) -> None:
+    """Found by tools.faults (PX4, 10 s GPS outage): the autopilot's failsafe landed the
+    vehicle and disarmed it, and the companion went on deciding beside it for 12 minutes. A
+    disarmed vehicle is not ours to arm again: released, done, exit 4, nothing more sent."""
+    sim = FlightSim(mission(south_m=40.0), autopilot)
+    sim.run_until(lambda: len(sim.decisions) >= 2, 60.0, "two decisions")
+    sim.ap.vehicle.disarm_now(sim.now_s, "by the failsafe")
+    sim.run_until(lambda: sim.exit_code is not None, 5.0, "the end")
+    assert sim.exit_code == EXIT_RELEASED
+    assert sim.flight.phase is Phase.DONE
+    sent = len(sim.setpoints)
+    sim.run(2.0)
+    assert len(sim.setpoints) == sent
