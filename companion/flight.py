@@ -51,6 +51,8 @@ Phases (`Phase`), and `TRANSITIONS`, the only way between them:
   `retake_control` the mode is asked back instead and the phase does not change. A mode the
   autopilot's own failsafe chose (HEARTBEAT system_status CRITICAL: PX4's offboard-loss
   action after our stream lapsed over a link drop) is no pilot's: it is always asked back.
+  A disarm that is not ours (the failsafe landed the vehicle, or somebody disarmed it)
+  releases too, and ends the flight at once (exit 4): a disarmed vehicle is never re-armed.
 * DONE: the exit code is decided.
 
 Exit codes: 0 done, 1 an end command refused (for `abort_after_s`) or no disarm, 3 bring-up
@@ -71,7 +73,7 @@ import numpy as np
 from companion.frames import LocalFrame, PositionNed, vehicle_origin
 from companion.mission import Mission
 from companion.perception import Area, Percept, PerceptionFeed, Rejection
-from companion.pilot import FrameMap, Pilot, PilotDecision
+from companion.pilot import FrameMap, Pilot, PilotDecision, launch_blocker
 from companion.wire.link import (
     ArmedChanged,
     CommandFailed,
@@ -257,6 +259,8 @@ class Flight:
         self.earlier_run: str | None = None
         self.resumed = False  # bring-up took over a vehicle already flying
         self._failed_hold: PositionNed | None = None  # bring-up failed armed: hold here
+        #: Why take-off is held (`launch_blocker`), or None.
+        self.launch_hold: str | None = None
 
     # ---------------------------------------------------------------- queries
     @property
@@ -329,6 +333,22 @@ class Flight:
             since = self._link_down_since_s
         return None if since is None else since + self.mission.companion.abort_after_s
 
+    def launch_blocker(self) -> str | None:
+        """Why the vehicle must not take off now, from the newest percept and where the
+        vehicle stands (`companion.pilot.launch_blocker`: the safe variant's rule; the
+        paper's takes off as it always did), or None. Bring-up asks before arming."""
+        lp = self.link.vehicle.local_position
+        reason = None
+        if self.phase is Phase.BRINGUP and lp is not None:
+            reason = launch_blocker(self.mission, self.feed.latest, lp.north_m, lp.east_m)
+        if reason != self.launch_hold:
+            if reason is not None and self.launch_hold is None:
+                self.log.warning("take-off held: %s", reason)
+            elif reason is None:
+                self.log.info("take-off clear")
+            self.launch_hold = reason
+        return reason
+
     # ---------------------------------------------------------------- inputs
     def on_datagram(self, data: bytes, now_s: float) -> Percept | Rejection:
         item = self.feed.receive(data, now_s)
@@ -362,6 +382,11 @@ class Flight:
                 self._finish_end(now_s)
             elif self.phase is Phase.RELEASED:
                 self._released_disarmed(now_s)
+            elif self.phase in _RELEASABLE:
+                # Not by us: the autopilot's failsafe landed it (PX4 after a GPS outage in
+                # OFFBOARD), or a pilot or the ground station disarmed it. A vehicle on the
+                # ground disarmed is not ours to arm and take off again: done (exit 4).
+                self._let_go(now_s, "the vehicle disarmed")
             return
         if self.pilot is None or not self.commanding:
             return  # bring-up handles the link itself; released: not ours any more
