@@ -17,6 +17,24 @@ declares the link lost after `link_timeout_s` without a valid frame from the veh
 system (any message: at 1 Hz, heartbeats alone go missing three in a row every couple of
 minutes on a 30 % lossy link while LOCAL_POSITION_NED arrives at tens of Hz); HEARTBEAT
 alone still decides the mode and the armed state.
+
+Stale frames. Real links deliver a frame twice or late (mavlink-router with two paths to one
+vehicle, a radio that retransmits, a reordering network): an old HEARTBEAT that still says
+STABILIZE or disarmed, an old COMMAND_ACK taken for the answer to a newer command of the same
+id. MAVLink's header sequence number (one counter per sending system and component, mod 256)
+tells them apart. pymavlink (`mavfile.post_message`) and PX4 (`MavlinkReceiver`) use it only
+to count loss and act on every frame as it comes, which a ground station's display survives;
+bring-up and the flight act on every mode change, so here a frame the link acts on (a type
+in `HANDLED_MESSAGES`) that is a duplicate of, or 1-127 behind, the newest such frame from its
+component is dropped: counted (`LinkStats.ignored_stale`), reported (`StaleFrame`, at most
+every `STALE_REPORT_S`), and neither acted on nor passed on (`receive` returns False), nor
+taken as liveness (a fresh frame from the same component came less than `seq_resync_s` ago,
+which is shorter than `link_timeout_s`). Everything it carries is older than what the link
+already has from that source. A count that restarts (a rebooted vehicle) or jumps by more
+than 127 (that many frames lost in a row) is taken as it is once its component has sent no
+fresh frame for `seq_resync_s` (an autopilot takes seconds to reboot); a frame wrongly judged
+stale costs at most `seq_resync_s` of that component's frames. Frames of other types are not
+looked at (they change nothing; most are not even decoded).
 """
 
 from __future__ import annotations
@@ -53,6 +71,10 @@ MAV_CMD_SET_MESSAGE_INTERVAL: int = dialect.MAV_CMD_SET_MESSAGE_INTERVAL
 MAV_CMD_REQUEST_MESSAGE: int = dialect.MAV_CMD_REQUEST_MESSAGE
 
 MAV_SEVERITY_WARNING: int = dialect.MAV_SEVERITY_WARNING
+
+#: Stale frames are reported (`StaleFrame`) at most this often: a link that delivers every
+#: frame twice would otherwise fill the process log.
+STALE_REPORT_S = 10.0
 
 # SET_POSITION_TARGET_*: bits set = fields ignored. Position only: ignore velocity (3-5),
 # acceleration (6-8), yaw (10) and yaw rate (11); bit 9 (force) stays clear.
@@ -282,6 +304,19 @@ class StatusText:
 
 
 @dataclass(frozen=True, slots=True)
+class StaleFrame:
+    """A frame dropped as stale (see the module docstring): the latest one, and how many so
+    far (`LinkStats.ignored_stale`); raised at most every `STALE_REPORT_S`."""
+
+    time_s: float
+    component_id: int
+    msg_type: str
+    seq: int
+    newest_seq: int
+    total: int
+
+
+@dataclass(frozen=True, slots=True)
 class CommandAcked:
     time_s: float
     token: int
@@ -312,6 +347,7 @@ Event = (
     | LandedStateChanged
     | OriginReceived
     | StatusText
+    | StaleFrame
     | CommandAcked
     | CommandFailed
 )
@@ -434,6 +470,9 @@ class LinkConfig:
     command_in_progress_timeout_s: float = 10.0
     #: After a refusal with no STATUSTEXT yet, how long to wait for one.
     statustext_grace_s: float = 0.3
+    #: A component silent this long has its sequence count taken afresh (see "Stale frames");
+    #: at most half of `link_timeout_s` is used.
+    seq_resync_s: float = 1.0
 
 
 @dataclass(slots=True)
@@ -447,6 +486,7 @@ class LinkStats:
     commands_sent: int = 0
     command_retries: int = 0
     impossible_positions: int = 0  # LOCAL_POSITION_NED with a non-finite x, y or z: dropped
+    ignored_stale: int = 0  # duplicated or late frames (MAVLink seq), dropped
 
 
 @dataclass(slots=True)
@@ -526,6 +566,10 @@ class Link:
         self._next_heartbeat_s: float | None = None
         self._boot_s: float | None = None
         self._lost_at_s: float | None = None
+        #: component -> (seq, time) of its newest frame of a handled type ("Stale frames").
+        self._newest: dict[int, tuple[int, float]] = {}
+        self._seq_resync_s = min(config.seq_resync_s, config.link_timeout_s / 2)
+        self._stale_said_s = -math.inf
 
     # ------------------------------------------------------------------ owner feeds
     def planner_alive(self, now_s: float) -> None:
@@ -611,12 +655,29 @@ class Link:
         if src_system != v.system_id:
             self.stats.ignored_other_system += 1
             return False
+        handler = _HANDLERS.get(mtype)
+        if handler is not None and self._stale(int(msg.get_seq()), src_component, mtype, now_s):
+            return False
         self.stats.messages_accepted += 1
         self._alive(now_s)
-        handler = _HANDLERS.get(mtype)
         if handler is not None:
             handler(self, msg, now_s, src_component)
         return True
+
+    def _stale(self, seq: int, component: int, mtype: str, now_s: float) -> bool:
+        """A duplicate of, or 1-127 behind, the newest frame from `component` that came less
+        than `seq_resync_s` ago; else it is the newest (see "Stale frames")."""
+        newest = self._newest.get(component)
+        if newest is not None and (newest[0] - seq) & 0xFF < 128 and (
+                now_s < newest[1] + self._seq_resync_s):
+            self.stats.ignored_stale += 1
+            if now_s >= self._stale_said_s + STALE_REPORT_S:
+                self._stale_said_s = now_s
+                self._emit(StaleFrame(now_s, component, mtype, seq, newest[0],
+                                      self.stats.ignored_stale))
+            return True
+        self._newest[component] = (seq, now_s)
+        return False
 
     def _is_vehicle_heartbeat(self, msg: Message, src_system: int) -> bool:
         want = self.config.vehicle_system_id

@@ -99,14 +99,20 @@ def test_an_impossible_position_from_the_vehicle_never_becomes_a_setpoint():
     sim = FlightSim(MISSION, L.Autopilot.ARDUPILOT)
     step = sim.ap.step
     sent = [False]
+    last_seq = [-1]
 
     def with_one_bad_position(now_s: float) -> bytes:
         data = step(now_s)
-        if not sent[0] and now_s >= 0.14:
+        frames = split_frames(data)
+        if frames:
+            last_seq[0] = frames[-1][4]
+        if not sent[0] and now_s >= 0.14 and last_seq[0] >= 0:
             sent[0] = True
             payload = struct.pack("<I6f", 2_752_137_130, float("-inf"), float("inf"),
                                   float("-inf"), 0.0, 0.0, 0.0)
-            data += frame_v2(_LOCAL_POSITION_NED, payload, MISSION.drones[0].system_id, 1, 7)
+            # The vehicle's next sequence number: a fresh frame, not a stale one.
+            data += frame_v2(_LOCAL_POSITION_NED, payload, MISSION.drones[0].system_id, 1,
+                             last_seq[0] + 1)
         return data
 
     sim.ap.step = with_one_bad_position
