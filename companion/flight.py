@@ -42,8 +42,9 @@ Phases (`Phase`), and `TRANSITIONS`, the only way between them:
 * END_HOLD: hold `HOLD_BEFORE_END_S` so the vehicle stops, then the end command.
 * ENDING: the end command is out, not yet accepted (from here a mode change is ours). A
   refused or unanswered end command is asked again every `END_RETRY_S` (still holding) for
-  up to `abort_after_s`; when the vehicle is meanwhile out of OFFBOARD/GUIDED, the command
-  took effect and only its answer was lost.
+  up to `abort_after_s`, counted from the link loss when the vehicle is silent (the loss that
+  already lasted `abort_after_s` is not granted it again); when the vehicle is meanwhile out
+  of OFFBOARD/GUIDED, the command took effect and only its answer was lost.
 * AWAITING_DISARM: accepted; no more setpoints; wait (bounded) for the disarm.
 * RELEASED: somebody else flies the vehicle (a mode change away from OFFBOARD/GUIDED, or
   the link back in another mode): no setpoint, no command from us, ever again; with
@@ -356,10 +357,13 @@ class Flight:
             elif self.phase is Phase.RELEASED:
                 self._released_disarmed(now_s)
             return
+        if isinstance(event, LinkLost):
+            self._link_down_since_s = now_s  # in every phase: an end command's limit too
+        elif isinstance(event, LinkRestored):
+            self._link_down_since_s = None
         if self.pilot is None or not self.commanding:
             return  # bring-up handles the link itself; released: not ours any more
         if isinstance(event, LinkLost):
-            self._link_down_since_s = now_s
             self.pilot.set_link_up(False, now_s)
             self._record(now_s, "event", kind="link_lost", silent_s=event.silent_s)
         elif isinstance(event, LinkRestored):
@@ -448,7 +452,13 @@ class Flight:
         if self._end_refused_since_s is None:
             self._end_refused_since_s = now_s
         limit_s = self.mission.companion.abort_after_s
-        if now_s + END_RETRY_S < self._end_refused_since_s + limit_s:
+        since_s = self._end_refused_since_s
+        if self._link_down_since_s is not None:
+            # Unanswered with the vehicle silent: the transient is the link loss, whose
+            # abort_after_s (which began this end, in flight or in bring-up) is not granted
+            # twice: one attempt, then give up (it took up to 2x abort_after_s).
+            since_s = min(since_s, self._link_down_since_s)
+        if now_s + END_RETRY_S < since_s + limit_s:
             # Lost on a bad link, or refused for now: hold (the stream goes on) and ask again.
             self.log.warning("%s refused: %s; holding, asking again in %g s", self._end_action,
                              reason, END_RETRY_S)

@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from companion.flight import EXIT_BRINGUP, EXIT_OK, Phase
+from companion.flight import EXIT_ABORTED, EXIT_BRINGUP, EXIT_OK, Phase
 from companion.wire import link as L
 from companion.wire.bringup import BringupState
 from tests.wire.flight_sim import FlightSim
@@ -78,6 +78,32 @@ def test_a_link_drop_in_the_climb_longer_than_abort_after_s_fails_bringup() -> N
     # Only the vehicle's side was silent: it heard the land command and is landing.
     v = sim.ap.vehicle
     assert v.rules.mode_name(v.mode) == "AUTO_LAND"
+
+
+@pytest.mark.parametrize(("autopilot", "where"), [
+    (L.Autopilot.PX4, "flight"), (L.Autopilot.ARDUPILOT, "climb")])
+def test_an_abort_with_the_link_fully_down_ends_at_abort_after_s(
+        autopilot: L.Autopilot, where: str) -> None:
+    """Both directions dead for good: the abort comes `abort_after_s` after the loss (3 s of
+    silence), then the end hold and one unanswered end command, and the companion exits. The
+    end command was asked again for another `abort_after_s` (an exit at about 2x)."""
+    abort_s = 8.0
+    sim = FlightSim(mission(south_m=40.0, extra=f"abort_after_s = {abort_s}"), autopilot)
+    if where == "flight":
+        sim.run_until(lambda: len(sim.decisions) >= 2, 60.0, "two decisions")
+    else:
+        sim.run_until(lambda: sim.backend.bringup.state is BringupState.CLIMB, 60.0, "climb")
+    sim.ap.lose_to_companion = sim.ap.lose_to_vehicle = lambda _msg: True
+    lost_s = sim.now_s + sim.mission.companion.link_timeout_s
+    sim.run(60.0)
+    assert sim.exit_code == (EXIT_ABORTED if where == "flight" else EXIT_BRINGUP)
+    end = sim.records[-1]
+    assert end.kind == "end"
+    assert "no COMMAND_ACK" in end.fields["error"]  # the end command went out, unanswered
+    link = sim.link.config
+    one_command_s = link.command_timeout_s * link.command_attempts
+    assert end.time_s <= lost_s + abort_s + sim.flight.config.hold_before_end_s + (
+        one_command_s) + 0.1
 
 
 def test_lost_takeoff_acks_do_not_end_bringup() -> None:
