@@ -131,5 +131,6 @@ def make_backend(
     if name == "mavsdk":
         from companion.backends.mavsdk_backend import MavsdkBackend
 
-        return MavsdkBackend(wire, altitude_m, origin_required, vehicle_wait_s, ready_wait_s)
+        return MavsdkBackend(wire, altitude_m, origin_required, vehicle_wait_s, ready_wait_s,
+                             abort_after_s=abort_after_s)
     raise ValueError(f"unknown back end {name!r} (pymavlink or mavsdk)")

@@ -24,6 +24,10 @@ NAV_TAKEOFF in the air: "already flying"): the climb is to `altitude_m` over whe
 vehicle is (a vehicle that sank in a pilot mode climbs back), from the current position.
 `resumed` says so. A vehicle that is armed but on the ground is brought up as usual.
 
+The rules both back ends share live here: `resuming` (resume or cold start), `Transient`
+(the `abort_after_s` limit of a transient) and `link_lost_reason`; the MAVSDK back end
+(companion/backends/mavsdk_backend.py) rides through with them.
+
 Per personality: PX4 is sent setpoints, put in OFFBOARD, armed and climbs by setpoint;
 ArduPilot is put in GUIDED, armed, sent NAV_TAKEOFF with the altitude in param7, and the climb
 is watched until the altitude is reached.
@@ -86,6 +90,7 @@ from companion.wire.link import (
     LinkRestored,
     ModeChanged,
     VehicleDetected,
+    VehicleState,
     arm_command,
     external_control_mode_command,
     message_interval_command,
@@ -170,6 +175,56 @@ ABORT_AFTER_S = 30.0
 #: A vehicle armed at least this high above its local origin, or that says it is in the air
 #: (EXTENDED_SYS_STATE), is flying: bring-up resumes it instead of arming and taking off.
 AIRBORNE_MIN_M = 1.0
+
+def airborne(vehicle: VehicleState) -> bool:
+    """In the air: EXTENDED_SYS_STATE says so, or at least `AIRBORNE_MIN_M` above the local
+    origin."""
+    if vehicle.landed_state in (LandedState.TAKEOFF, LandedState.IN_AIR, LandedState.LANDING):
+        return True
+    lp = vehicle.local_position
+    return lp is not None and -lp.down_m >= AIRBORNE_MIN_M
+
+
+def resuming(vehicle: VehicleState) -> bool:
+    """Found armed and flying: bring-up takes the vehicle over where it is (a resume), without
+    arming or taking off; the rule of both back ends."""
+    return vehicle.armed and airborne(vehicle)
+
+
+@dataclass(slots=True)
+class Transient:
+    """One transient being ridden through (a lost link; commands lost or refused): since when,
+    and whether it is still younger than `abort_after_s` (the mission's `[companion]
+    abort_after_s`). Both back ends' bring-ups keep their limits with it."""
+
+    abort_after_s: float = ABORT_AFTER_S
+    since_s: float | None = None
+
+    def ongoing(self, now_s: float) -> bool:
+        """Under way from now if it was not; True while younger than `abort_after_s`."""
+        if self.since_s is None:
+            self.since_s = now_s
+        return now_s < self.since_s + self.abort_after_s
+
+    @property
+    def deadline_s(self) -> float | None:
+        return None if self.since_s is None else self.since_s + self.abort_after_s
+
+    def expired(self, now_s: float) -> bool:
+        deadline = self.deadline_s
+        return deadline is not None and now_s >= deadline
+
+    def shift(self, by_s: float) -> None:
+        if self.since_s is not None:
+            self.since_s += by_s
+
+    def clear(self) -> None:
+        self.since_s = None
+
+
+def link_lost_reason(silent_s: float, abort_after_s: float) -> str:
+    return f"vehicle link lost for {silent_s:.1f} s (abort_after_s {abort_after_s:g} s)"
+
 
 #: How long a cold autopilot may take to be ready (a local position, the origin if needed, and
 #: an accepted arming) from its first HEARTBEAT: ArduCopter SITL takes about 39 s, a real GPS
@@ -277,9 +332,9 @@ class Bringup:
         self._arm_sent_s: float | None = None
         self._arm_retry_s: float | None = None  # when a refused arming is tried again
         self._arm_refusals = 0
-        self._down_since_s: float | None = None  # the link lost: paused since
+        self._down = Transient(config.abort_after_s)  # the link lost: paused since
         self._silent_s = 0.0  # how long the vehicle had been silent when the loss was declared
-        self._trouble_since_s: float | None = None  # the first of lost/refused commands
+        self._trouble = Transient(config.abort_after_s)  # the first lost/refused command
         self._resend_s: float | None = None  # when a lost command is sent again
         #: The vehicle was found armed and flying: taken over, neither armed nor taken off.
         self.resumed = False
@@ -308,15 +363,15 @@ class Bringup:
         if isinstance(event, LinkLost) and st is not BringupState.WAIT_VEHICLE:
             # Paused, not failed: the vehicle flies on what it has (the owner's stream, its
             # takeoff) and bring-up picks up where it was when the link is back.
-            self._down_since_s = now_s  # abort_after_s counts from the loss, as in flight
+            self._down.since_s = now_s  # abort_after_s counts from the loss, as in flight
             self._silent_s = event.silent_s
             self.link_losses += 1
             self.warnings.append(f"vehicle link lost (silent {event.silent_s:.1f} s, during "
                                  f"{st.value}): waiting up to {self.config.abort_after_s:g} s")
-        elif isinstance(event, LinkRestored) and self._down_since_s is not None:
+        elif isinstance(event, LinkRestored) and self._down.since_s is not None:
             # Every limit of the current state resumes where it stood at the loss.
-            self._shift(now_s - self._down_since_s)
-            self._down_since_s = None
+            self._shift(now_s - self._down.since_s)
+            self._down.clear()
             self.warnings.append(f"vehicle link back after {event.down_s:.1f} s")
         elif isinstance(event, VehicleDetected) and st is BringupState.WAIT_VEHICLE:
             if event.autopilot is Autopilot.UNKNOWN:
@@ -341,7 +396,7 @@ class Bringup:
             if event.token == self._mode_token:
                 self._mode_acked_s = now_s
             if event.token in (self._mode_token, self._arm_token, self._takeoff_token):
-                self._trouble_since_s = None
+                self._trouble.clear()
         elif isinstance(event, CommandFailed):
             self._on_command_failed(event, now_s)
         elif (
@@ -409,8 +464,8 @@ class Bringup:
                                   f"ready yet, arming again in {self.config.arm_retry_s:g} s")
         elif event.token in (self._mode_token, self._arm_token, self._takeoff_token):
             why = event.reason
-            if self._trouble_since_s is not None:
-                why += f" (retried for {now_s - self._trouble_since_s:.1f} s)"
+            if self._trouble.since_s is not None:
+                why += f" (retried for {now_s - self._trouble.since_s:.1f} s)"
             if event.token == self._arm_token and self._arm_refusals:
                 why += f" (refused {self._arm_refusals + 1} times in "
                 why += f"{now_s - (self._ready_since_s or now_s):.0f} s)"
@@ -425,8 +480,8 @@ class Bringup:
         if self._entered_s is None:
             return -math.inf  # never polled: at once
         cfg = self.config
-        if self._down_since_s is not None:
-            return self._down_since_s + cfg.abort_after_s  # paused: only the limit
+        if self._down.deadline_s is not None:
+            return self._down.deadline_s  # paused: only the limit
         limit_s = {
             BringupState.WAIT_VEHICLE: cfg.vehicle_wait_s,
             BringupState.CONFIGURE: cfg.configure_wait_s,
@@ -479,11 +534,10 @@ class Bringup:
             return
         if self._entered_s is None:
             self._entered_s = now_s
-        if self._down_since_s is not None:
-            if now_s >= self._down_since_s + self.config.abort_after_s:
-                silent_s = now_s - self._down_since_s + self._silent_s
-                self._fail(now_s, f"vehicle link lost for {silent_s:.1f} s "
-                                  f"(abort_after_s {self.config.abort_after_s:g} s)")
+        if self._down.since_s is not None:
+            if self._down.expired(now_s):
+                silent_s = now_s - self._down.since_s + self._silent_s
+                self._fail(now_s, link_lost_reason(silent_s, self.config.abort_after_s))
             return  # paused until the link is back
         # Limits are compared as `now >= since + limit`, the very sum next_deadline_s
         # names: `now - since >= limit` can differ by one rounding and leave it in the past.
@@ -508,7 +562,7 @@ class Bringup:
             have_origin = v.local_origin is not None
             if v.local_position is not None and (have_origin or not cfg.origin_required):
                 lp = v.local_position
-                self.resumed = v.armed and self._airborne()
+                self.resumed = resuming(v)
                 self.setpoint_target = SetpointTarget(lp.north_m, lp.east_m, lp.down_m)
                 self._prime_start_s = None
                 self._last_setpoint_s = None
@@ -536,7 +590,7 @@ class Bringup:
             if self._mode_token in self._acked and v.mode is not None and (
                 v.mode.is_external_control
             ):
-                if self.resumed or (v.armed and self._airborne()):
+                if self.resumed or resuming(v):
                     self._resume_climb(now_s)
                 else:
                     self._enter(BringupState.ARM, now_s)
@@ -609,27 +663,21 @@ class Bringup:
         self._enter(BringupState.CLIMB, now_s)
 
     def _airborne(self) -> bool:
-        v = self.link.vehicle
-        if v.landed_state in (LandedState.TAKEOFF, LandedState.IN_AIR, LandedState.LANDING):
-            return True
-        lp = v.local_position
-        return lp is not None and -lp.down_m >= AIRBORNE_MIN_M
+        return airborne(self.link.vehicle)
 
     def _transient(self, now_s: float) -> bool:
         """A command lost or refused: True while the trouble (since the first such) is
         younger than `abort_after_s` (then the caller tries again), else False."""
-        if self._trouble_since_s is None:
-            self._trouble_since_s = now_s
-        return now_s < self._trouble_since_s + self.config.abort_after_s
+        return self._trouble.ongoing(now_s)
 
     def _shift(self, down_s: float) -> None:
         """The link was down for `down_s`: every running limit moves on by as much."""
         for name in ("_entered_s", "_ready_since_s", "_arm_sent_s", "_arm_retry_s",
-                     "_origin_requested_s", "_next_progress_s", "_resend_s",
-                     "_trouble_since_s"):
+                     "_origin_requested_s", "_next_progress_s", "_resend_s"):
             t = getattr(self, name)
             if t is not None:
                 setattr(self, name, t + down_s)
+        self._trouble.shift(down_s)
 
     def _send_arm(self, now_s: float) -> None:
         self._resend_s = None
