@@ -1,0 +1,102 @@
+"""The MAVSDK back end's ride-through rules without MAVSDK: an action's lost answer is sent
+again within `abort_after_s` (or taken as done when the vehicle shows it), a refusal is the
+caller's to judge, and a lost link pauses until it is back or `abort_after_s` has passed.
+(Against the real MAVSDK and the mock: tests/integration/test_app_mavsdk_ridethrough.py.)"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import time
+from types import SimpleNamespace
+
+import pytest
+
+from companion.backends import BringupError, Wire
+from companion.backends import mavsdk_backend as M
+from companion.wire.link import Link, LinkConfig, LinkLost, LinkRestored
+
+
+class FakeMavsdkError(Exception):
+    """As MAVSDK's ActionError / OffboardError: a `result` with a name."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(name)
+        self.result = SimpleNamespace(name=name)
+
+
+@pytest.fixture(autouse=True)
+def _quick(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(M, "_LIMITS", dataclasses.replace(M._LIMITS, resend_s=0.01))
+
+
+def _backend(abort_after_s: float) -> M.MavsdkBackend:
+    link = Link(LinkConfig(own_system_id=1, vehicle_system_id=1))
+    wire = Wire(link=link, now_s=time.monotonic, send=lambda _m: None,
+                send_frame=lambda _b: None, wake=lambda: None)
+    return M.MavsdkBackend(wire, 4.0, False, abort_after_s=abort_after_s)
+
+
+def _failing(name: str, times: int) -> tuple[list[int], object]:
+    calls: list[int] = []
+
+    async def call() -> None:
+        calls.append(1)
+        if len(calls) <= times:
+            raise FakeMavsdkError(name)
+
+    return calls, call
+
+
+@pytest.mark.asyncio
+async def test_a_lost_answer_is_sent_again_until_it_comes() -> None:
+    b = _backend(5.0)
+    calls, call = _failing("TIMEOUT", 2)
+    await b._act("arm", call, lambda: False, lambda _e: None)
+    assert len(calls) == 3
+
+
+@pytest.mark.asyncio
+async def test_lost_answers_for_longer_than_abort_after_s_fail_bringup() -> None:
+    b = _backend(0.1)
+    calls, call = _failing("NO_SYSTEM", 10**6)
+    with pytest.raises(BringupError, match=r"arm: NO_SYSTEM \(retried for 0\.\d s\)"):
+        await b._act("arm", call, lambda: False, lambda _e: None)
+    assert len(calls) > 2
+
+
+@pytest.mark.asyncio
+async def test_a_lost_answer_of_an_action_that_took_effect_is_done() -> None:
+    b = _backend(5.0)
+    calls, call = _failing("TIMEOUT", 1)
+    await b._act("arm", call, lambda: True, lambda _e: None)
+    assert len(calls) == 1
+
+
+@pytest.mark.asyncio
+async def test_a_refusal_is_judged_by_the_caller() -> None:
+    b = _backend(5.0)
+    calls, call = _failing("COMMAND_DENIED", 1)
+    await b._act("offboard start", call, lambda: False, lambda _e: 0.01)  # try again
+    assert len(calls) == 2
+    calls, call = _failing("COMMAND_DENIED", 1)
+    with pytest.raises(BringupError, match="offboard start: COMMAND_DENIED"):
+        await b._act("offboard start", call, lambda: False, lambda _e: None)
+    assert len(calls) == 1
+
+
+@pytest.mark.asyncio
+async def test_a_lost_link_pauses_until_it_is_back_or_abort_after_s_passed() -> None:
+    b = _backend(0.3)
+    now = time.monotonic()
+    b.on_event(LinkLost(now, 3.0), now)
+    loop = asyncio.get_running_loop()
+    loop.call_later(0.05, lambda: b.on_event(LinkRestored(now + 0.05, 3.05), now + 0.05))
+    calls, call = _failing("TIMEOUT", 0)
+    await b._act("arm", call, lambda: False, lambda _e: None)
+    assert len(calls) == 1  # only once the link was back
+    now = time.monotonic()
+    b.on_event(LinkLost(now, 3.0), now)
+    with pytest.raises(BringupError, match=r"vehicle link lost for 3\.\d s \(abort_after_s"):
+        await b._act("arm", call, lambda: False, lambda _e: None)
+    assert len(calls) == 1
