@@ -566,8 +566,8 @@ class Link:
         self._next_heartbeat_s: float | None = None
         self._boot_s: float | None = None
         self._lost_at_s: float | None = None
-        #: component -> (seq, time) of its newest frame of a handled type ("Stale frames").
-        self._newest: dict[int, tuple[int, float]] = {}
+        #: component -> [seq, time] of its newest frame of a handled type ("Stale frames").
+        self._newest: dict[int, list[Any]] = {}
         self._seq_resync_s = min(config.seq_resync_s, config.link_timeout_s / 2)
         self._stale_said_s = -math.inf
 
@@ -668,15 +668,18 @@ class Link:
         """A duplicate of, or 1-127 behind, the newest frame from `component` that came less
         than `seq_resync_s` ago; else it is the newest (see "Stale frames")."""
         newest = self._newest.get(component)
-        if newest is not None and (newest[0] - seq) & 0xFF < 128 and (
-                now_s < newest[1] + self._seq_resync_s):
+        if newest is None:
+            self._newest[component] = [seq, now_s]
+            return False
+        if (newest[0] - seq) & 0xFF < 128 and now_s < newest[1] + self._seq_resync_s:
             self.stats.ignored_stale += 1
             if now_s >= self._stale_said_s + STALE_REPORT_S:
                 self._stale_said_s = now_s
                 self._emit(StaleFrame(now_s, component, mtype, seq, newest[0],
                                       self.stats.ignored_stale))
             return True
-        self._newest[component] = (seq, now_s)
+        newest[0] = seq  # in place: no allocation per frame
+        newest[1] = now_s
         return False
 
     def _is_vehicle_heartbeat(self, msg: Message, src_system: int) -> bool:
