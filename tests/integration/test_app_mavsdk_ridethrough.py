@@ -1,7 +1,7 @@
 """The MAVSDK back end (the real MAVSDK library, in process) rides through what the pymavlink
 back end does, against the mock over loopback: a vehicle already flying is taken over (no
 arming, no takeoff), and a total link drop in bring-up pauses it. Each flight is cut short by a
-SIGTERM after its first decisions (it lands): the rest of the mission is the pymavlink back
+SIGTERM after its first decision (it lands): the rest of the mission is the pymavlink back
 end's to show."""
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ async def test_mavsdk_takes_over_a_vehicle_already_flying(tmp_path: Path) -> Non
         companion = Companion(run_config(mission, server, tmp_path / "log", backend="mavsdk"))
 
         async def stop(_sender: PerceptionSender) -> None:
-            await until_decisions(companion, 2)
+            await until_decisions(companion, 1)
             companion.on_signal("SIGTERM")
 
         code = await run_companion_with_sender(companion, server, mission, 30.0, during=stop)
@@ -64,9 +64,10 @@ async def test_mavsdk_takes_over_a_vehicle_already_flying(tmp_path: Path) -> Non
 
 @pytest.mark.asyncio
 async def test_mavsdk_bringup_rides_through_a_total_link_drop(tmp_path: Path) -> None:
-    """Both directions dead for 4 s of wall from the first setpoint (before OFFBOARD): the
-    link is declared lost, bring-up waits, then goes on when the vehicle is heard again."""
-    mission = flight_mission(tmp_path, seed=3, fire_south_m=25.0)
+    """Both directions dead for 2.5 s of wall from the first setpoint (before OFFBOARD): the
+    link is declared lost (after 1.5 s here), bring-up waits, then goes on when the vehicle is
+    heard again."""
+    mission = flight_mission(tmp_path, seed=3, fire_south_m=25.0, extra="link_timeout_s = 1.5")
     vehicle = Vehicle(Personality.PX4, startup_s=0.0, system_id=1, params=PX4_TEST_PARAMS)
     async with MockVehicleServer([vehicle], ports=0, speed=SPEED) as server:
         companion = Companion(run_config(mission, server, tmp_path / "log", backend="mavsdk"))
@@ -74,8 +75,8 @@ async def test_mavsdk_bringup_rides_through_a_total_link_drop(tmp_path: Path) ->
         async def drop_then_stop(_sender: PerceptionSender) -> None:
             await until(lambda: companion.backend.bringup_target() is not None, 20.0,
                         "the first setpoint")
-            server.faults = Faults(silent_start_s=server.now_s(), silent_duration_s=4.0 * SPEED)
-            await until_decisions(companion, 2, timeout_s=25.0)
+            server.faults = Faults(silent_start_s=server.now_s(), silent_duration_s=2.5 * SPEED)
+            await until_decisions(companion, 1, timeout_s=25.0)
             companion.on_signal("SIGTERM")
 
         code = await run_companion_with_sender(companion, server, mission, 40.0,
