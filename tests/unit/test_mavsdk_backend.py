@@ -49,11 +49,14 @@ def _failing(name: str, times: int) -> tuple[list[int], object]:
 
 
 @pytest.mark.asyncio
-async def test_a_lost_answer_is_sent_again_until_it_comes() -> None:
+@pytest.mark.parametrize(("took_effect", "calls_made"), [(False, 3), (True, 1)],
+                         ids=["sent-again-until-answered", "took-effect-answer-lost"])
+async def test_a_lost_answer_is_sent_again_unless_the_action_took_effect(
+        took_effect: bool, calls_made: int) -> None:
     b = _backend(5.0)
     calls, call = _failing("TIMEOUT", 2)
-    await b._act("arm", call, lambda: False, lambda _e: None)
-    assert len(calls) == 3
+    await b._act("arm", call, lambda: took_effect, lambda _e: None)
+    assert len(calls) == calls_made
 
 
 @pytest.mark.asyncio
@@ -63,14 +66,6 @@ async def test_lost_answers_for_longer_than_abort_after_s_fail_bringup() -> None
     with pytest.raises(BringupError, match=r"arm: NO_SYSTEM \(retried for 0\.\d s\)"):
         await b._act("arm", call, lambda: False, lambda _e: None)
     assert len(calls) > 2
-
-
-@pytest.mark.asyncio
-async def test_a_lost_answer_of_an_action_that_took_effect_is_done() -> None:
-    b = _backend(5.0)
-    calls, call = _failing("TIMEOUT", 1)
-    await b._act("arm", call, lambda: True, lambda _e: None)
-    assert len(calls) == 1
 
 
 @pytest.mark.asyncio
