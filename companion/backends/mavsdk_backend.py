@@ -284,6 +284,7 @@ class MavsdkBackend(Backend):
         await asyncio.sleep(_LIMITS.prime_s)  # the stream (ours and MAVSDK's) primes OFFBOARD
         await self._start_offboard()
         if not self._resumed:
+            found_s += await self._launch_clear()
             await self._arm(found_s)
         # To altitude_m over where the vehicle is now (a resume: wherever it drifted).
         lp = link.vehicle.local_position or lp
@@ -320,6 +321,19 @@ class MavsdkBackend(Backend):
             if self._down.since_s is None:
                 got = link.vehicle.mode.name if link.vehicle.mode else "unknown"
                 raise BringupError(f"offboard started but the vehicle reports {got}")
+
+    async def _launch_clear(self) -> float:
+        """While the flight holds the take-off (`Wire.launch_hold`, the safe variant's rule),
+        wait disarmed in OFFBOARD, the stream running, as the pymavlink bring-up does; how
+        long it waited (the arming budget does not count it)."""
+        hold = self.wire.launch_hold
+        if hold() is None:
+            return 0.0
+        t0 = time.monotonic()
+        self.wire.log.info("bring-up: take-off held: %s", hold())
+        await self._until_reporting(lambda: hold() is None,
+                                    lambda: f"take-off held: {hold()}", t0)
+        return time.monotonic() - t0
 
     async def _arm(self, found_s: float) -> None:
         link = self.wire.link

@@ -95,3 +95,24 @@ async def test_a_lost_link_pauses_until_it_is_back_or_abort_after_s_passed() -> 
     with pytest.raises(BringupError, match=r"vehicle link lost for 3\.\d s \(abort_after_s"):
         await b._act("arm", call, lambda: False, lambda _e: None)
     assert len(calls) == 1
+
+
+@pytest.mark.asyncio
+async def test_a_held_take_off_waits_until_the_flight_says_clear() -> None:
+    """As the pymavlink bring-up (`Bringup.hold_launch`): no arming while `Wire.launch_hold`
+    names a reason; re-asked on every frame from the vehicle."""
+    hold: list[str | None] = ["an obstacle 1.1 m from the launch point"]
+    link = Link(LinkConfig(own_system_id=1, vehicle_system_id=1))
+    wire = Wire(link=link, now_s=time.monotonic, send=lambda _m: None,
+                send_frame=lambda _b: None, wake=lambda: None, launch_hold=lambda: hold[0])
+    b = M.MavsdkBackend(wire, 4.0, False, abort_after_s=5.0)
+    waiting = asyncio.ensure_future(b._launch_clear())
+    for _ in range(3):
+        b._heard.set()  # a frame came, still held
+        await asyncio.sleep(0.01)
+    assert not waiting.done()
+    hold[0] = None
+    b._heard.set()
+    waited_s = await asyncio.wait_for(waiting, 1.0)
+    assert waited_s >= 0.03
+    assert await b._launch_clear() == 0.0  # clear: no wait at all
