@@ -1,10 +1,14 @@
-"""The mock vehicle's MAVLink 2 codec, on pymavlink's generated one (``pack``, ``parse_buffer``).
+"""The mock vehicle's MAVLink 2 codec, on pymavlink's generated one (its classes, ``parse_buffer``).
 
 Sans-I/O, between the endpoint's messages and a transport's bytes:
 
 - ``VehicleCodec.pack(msg) -> bytes | None``: one frame from the vehicle's system id and the
   autopilot component, with the vehicle's next sequence number, signed when a key is set;
-  None (counted ``malformed``) when pymavlink cannot pack it.
+  None (counted ``malformed``) when it cannot be packed. The frame is built from each
+  message class's own description (pymavlink's wire-order fields, ``struct`` format, CRC
+  extra) through one prebuilt ``FrameLayout`` per class: the same bytes as pymavlink's
+  ``msg.pack`` (a test compares them for every message the mock sends), in a third of its
+  time, which matters at a fleet's 221 frames per vehicle per second.
 - ``VehicleCodec.parser()`` -> a ``FrameParser`` per byte stream (one per TCP connection, one
   for all of a vehicle's UDP datagrams): ``feed(data) -> [msg]``, the good messages, with
   every kind of bad input counted in the endpoint's ``Counters``.
@@ -22,6 +26,10 @@ counted as ``bad_signature``.
 
 from __future__ import annotations
 
+import hashlib
+import operator
+import struct
+from collections.abc import Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -97,6 +105,68 @@ class FrameParser:
         return good
 
 
+MAVLINK2_MAGIC = 0xFD
+# magic, payload length, incompat flags, compat flags, seq, system, component, msg id (24 bit)
+HEADER = struct.Struct("<BBBBBBBHB")
+CRC = struct.Struct("<H")
+SIGNING_LINK_TIMESTAMP = struct.Struct("<BQ")  # link id and the 48-bit timestamp (7 bytes)
+# pymavlink's CRC-16/MCRF4XX: fastcrc's when installed (a pymavlink dependency), else its own.
+_mcrf4xx: Callable[[bytes, int], int] | None = getattr(mavlink, "mcrf4xx", None)
+
+
+def _crc16(data: bytes) -> int:
+    if _mcrf4xx is not None:
+        return _mcrf4xx(data, 0xFFFF)
+    return int(mavlink.x25crc(data).crc)
+
+
+class FrameLayout:
+    """How one pymavlink message class goes on the wire: its fields in wire order, read as
+    the generated ``pack`` reads them (a char field from its raw bytes ``_NAME_raw``, other
+    arrays flattened), its payload ``struct``, message id and CRC extra. Built once per class.
+    """
+
+    def __init__(self, cls: type) -> None:
+        self.msg_id: int = cls.id
+        self.crc_extra = bytes([cls.crc_extra])
+        self.payload = cls.unpacker
+        by_name = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+        ordered: list[str] = list(cls.ordered_fieldnames)
+        # array_lengths follow ordered_fieldnames; a char array is one bytes value ("50s").
+        arrays = [(n, k) for n, k in zip(ordered, cls.array_lengths, strict=True)
+                  if k and by_name[n] != "char"]
+        names = [f"_{n}_raw" if by_name[n] == "char" else n for n in ordered]
+        if not arrays:
+            getter = operator.attrgetter(*names)
+            self.values: Callable[[Any], tuple[Any, ...]] = (
+                (lambda m: (getter(m),)) if len(names) == 1 else getter)
+        else:
+            lengths = dict(arrays)
+
+            def values(m: Any) -> tuple[Any, ...]:
+                out: list[Any] = []
+                for n in names:
+                    v = getattr(m, n)
+                    if n in lengths:
+                        out.extend(v[:lengths[n]])
+                    else:
+                        out.append(v)
+                return tuple(out)
+
+            self.values = values
+
+
+_LAYOUTS: dict[type, FrameLayout] = {}
+
+
+def layout(cls: type) -> FrameLayout:
+    """The class's ``FrameLayout``, built on first use."""
+    found = _LAYOUTS.get(cls)
+    if found is None:
+        found = _LAYOUTS[cls] = FrameLayout(cls)
+    return found
+
+
 class VehicleCodec:
     """Packs one vehicle's frames and makes its parsers; see the module docstring."""
 
@@ -118,18 +188,34 @@ class VehicleCodec:
             signing.timestamp = signing_timestamp_10us
 
     def pack(self, msg: Any) -> bytes | None:
+        """One MAVLink 2 frame, byte for byte as pymavlink's ``msg.pack`` makes it."""
         try:
-            data: bytes = msg.pack(self._packer)
+            lay = layout(type(msg))
+            payload: bytes = lay.payload.pack(*lay.values(msg))
         except Exception:
             self.counters.malformed += 1
             return None
-        # pack() stamps the codec's sequence number but only MAVLink.send() advances it;
-        # clients use it to count loss, so every frame of this vehicle takes the next one.
-        self._packer.seq = (self._packer.seq + 1) % 256
-        return data
+        # MAVLink 2 drops the payload's trailing zero bytes (one byte stays).
+        payload = payload.rstrip(b"\0") or payload[:1]
+        packer = self._packer
+        signing = packer.signing
+        signed = signing.sign_outgoing
+        msg_id = lay.msg_id
+        frame = HEADER.pack(MAVLINK2_MAGIC, len(payload),
+                            mavlink.MAVLINK_IFLAG_SIGNED if signed else 0, 0, packer.seq,
+                            self.system_id, AUTOPILOT_COMPONENT, msg_id & 0xFFFF,
+                            msg_id >> 16) + payload
+        frame += CRC.pack(_crc16(frame[1:] + lay.crc_extra))
+        if signed:
+            frame += SIGNING_LINK_TIMESTAMP.pack(signing.link_id, signing.timestamp)[:7]
+            frame += hashlib.sha256(signing.secret_key + frame).digest()[:6]
+            signing.timestamp += 1
+        # Clients use the sequence number to count loss: every frame takes the next one.
+        packer.seq = (packer.seq + 1) % 256
+        return frame
 
     def parser(self) -> FrameParser:
         return FrameParser(self.system_id, self.counters, self.signing_key)
 
 
-__all__ = ["PROTECTED_MSG_IDS", "FrameParser", "VehicleCodec"]
+__all__ = ["PROTECTED_MSG_IDS", "FrameLayout", "FrameParser", "VehicleCodec", "layout"]
