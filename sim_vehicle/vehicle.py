@@ -161,6 +161,7 @@ class Vehicle:
         self.mode_after_disarm = self.mode  # PX4: the user intention restored after a disarm
         self._rtl_phase = "climb"
         self._now_s = 0.0
+        self._step = 0  # physics steps run: the vehicle is as of _step * INTEGRATION_STEP_S
         self.landed_since_s: float | None = 0.0
         self._touchdown_s: float | None = None  # on the ground, the land detector not done
         self.setpoint_last_s: float | None = None
@@ -264,6 +265,11 @@ class Vehicle:
         if self.guidance is Guidance.TAKEOFF:
             return (self.hold_ned[0], self.hold_ned[1], -self.takeoff_alt_m)
         return self.hold_ned
+
+    @property
+    def has_news(self) -> bool:
+        """Something to tell the MAVLink side: a STATUSTEXT, a mode change, the origin set."""
+        return bool(self._texts) or self._mode_news or self._origin_news
 
     def take_news(self) -> tuple[bool, bool]:
         """(the mode changed, the origin was just set) since the last call."""
@@ -468,14 +474,28 @@ class Vehicle:
 
     # ----------------------------------------------------------------- time
     def advance(self, now_s: float) -> None:
-        """Integrate up to ``now_s`` (never backwards) and run the state machine."""
-        if now_s <= self._now_s:
-            return
-        while self._now_s < now_s:
-            dt = min(INTEGRATION_STEP_S, now_s - self._now_s)
-            self._now_s += dt
+        """Run the physics and the state machine on their fixed grid up to ``now_s``.
+
+        The grid is every ``INTEGRATION_STEP_S`` of sim time from boot (step k at exactly
+        k * step, no drift), as an autopilot's controllers run at a fixed rate: whoever reads
+        the vehicle, and however often, the same steps run, so the flight does not depend on
+        when its telemetry, setpoints or the world happened to look (before, every distinct
+        read time cut a fractional step: about 190 steps a second per vehicle at PX4's
+        stream rates instead of 100). Between grid points the vehicle is as of the last one,
+        at most one step old; ``now_s`` stays that grid time. Never backwards.
+        """
+        last = int(now_s / INTEGRATION_STEP_S)
+        # The last grid time not after now_s, as the steps compute it (k * step in floats:
+        # the division alone can land one step off either way).
+        if (last + 1) * INTEGRATION_STEP_S <= now_s:
+            last += 1
+        elif last * INTEGRATION_STEP_S > now_s:
+            last -= 1
+        while self._step < last:
+            self._step += 1
+            self._now_s = self._step * INTEGRATION_STEP_S
             self._supervise(self._now_s)
-            self._integrate(dt)
+            self._integrate(INTEGRATION_STEP_S)
 
     def _supervise(self, now_s: float) -> None:
         self._startup_step(now_s)
