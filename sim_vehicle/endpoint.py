@@ -73,6 +73,9 @@ from sim_vehicle.model import FORCE_ARM_MAGIC, Outcome, Result
 from sim_vehicle.vehicle import Vehicle
 
 AUTOPILOT_COMPONENT = 1
+# A deadline rounded up to the tick grid may fall this fraction of a tick short of what is
+# due (floats); a poll at it still counts that as due.
+TICK_SLACK = 1e-6
 
 
 # ArduPilot's legacy REQUEST_DATA_STREAM groups (MAVProxy still uses them).
@@ -164,8 +167,15 @@ class Endpoint:
     """
 
     def __init__(self, vehicle: Vehicle, *, faults: FaultModel | None = None,
-                 epoch_unix_s: float = 0.0, step_s: float | None = None) -> None:
+                 epoch_unix_s: float = 0.0, step_s: float | None = None,
+                 tick_s: float | None = None) -> None:
         self.vehicle = vehicle
+        # tick_s: deadlines rounded up to this grid (the vehicle's physics grid), so that
+        # every stream due within one tick goes out in one poll and the endpoints of a
+        # server come due together (one wake for them all, as PX4's mavlink module sends
+        # what is due at each pass of its loop); each stream keeps its average rate.
+        self.tick_s = tick_s
+        self._due_slack_s = 0.0 if tick_s is None else tick_s * TICK_SLACK
         self.faults = faults if faults is not None else FaultModel()
         self.epoch_unix_s = epoch_unix_s
         self.step_s = step_s
@@ -204,14 +214,23 @@ class Endpoint:
         self._flush_statustext()
         self._flush_news(now_s)
         next_due_s = math.inf
+        horizon_s = now_s + self._due_slack_s
+        tick = self.tick_s
         for msg_id, stream in self.streams.items():
             if stream.interval_s <= 0.0:
                 continue
-            if now_s >= stream.next_due_s:
+            if horizon_s >= stream.next_due_s:
                 self._send_stream(msg_id, now_s)
                 stream.next_due_s += stream.interval_s
                 if stream.next_due_s <= now_s:
-                    stream.next_due_s = now_s + stream.interval_s
+                    if tick is None:
+                        stream.next_due_s = now_s + stream.interval_s
+                    else:
+                        # A late poll: skip the missed sends but keep the stream's phase, so
+                        # that it is due at the next tick again (now + interval, rounded up
+                        # to the tick, would lose up to a tick on every late poll).
+                        missed = (now_s - stream.next_due_s) // stream.interval_s + 1
+                        stream.next_due_s += missed * stream.interval_s
             if stream.next_due_s < next_due_s:
                 next_due_s = stream.next_due_s
         self._streams_due_s = next_due_s
@@ -224,7 +243,12 @@ class Endpoint:
             due_s = min(due_s, self._polled_s + self.step_s)
         if self.vehicle.has_statustext:
             due_s = min(due_s, self.vehicle.now_s)
-        return None if due_s == math.inf else due_s
+        if due_s == math.inf:
+            return None
+        tick = self.tick_s
+        if tick is not None:
+            due_s = math.ceil(due_s / tick - TICK_SLACK) * tick
+        return due_s
 
     def set_message_interval(self, msg_id: int, interval_s: float, now_s: float) -> None:
         """Stream ``msg_id`` every ``interval_s`` (0: off) from ``now_s`` on."""

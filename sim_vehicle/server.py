@@ -54,7 +54,7 @@ from sim_vehicle.codec import FrameParser, VehicleCodec
 from sim_vehicle.endpoint import Counters, Endpoint, Outgoing
 from sim_vehicle.faults import NO_FAULTS, FaultModel, Faults
 from sim_vehicle.rules import Px4Mode, Transport
-from sim_vehicle.vehicle import LandedState, Vehicle
+from sim_vehicle.vehicle import INTEGRATION_STEP_S, LandedState, Vehicle
 
 PX4_REMOTE_PORT_BASE = 14540
 PX4_LOCAL_PORT_BASE = 14580
@@ -193,7 +193,7 @@ class MockVehicleServer:
             # step_s: each endpoint asks to be polled at least every physics step, so its
             # vehicle advances and what it says (a failsafe) goes out within one step.
             endpoint = Endpoint(v, faults=self._fault_model, epoch_unix_s=epoch_unix_s,
-                                step_s=step_s)
+                                step_s=step_s, tick_s=INTEGRATION_STEP_S)
             codec = VehicleCodec(v.system_id, endpoint.counters, signing_key=signing_key,
                                  link_id=links[i], signing_timestamp_10us=signing_timestamp_10us(
                                      epoch_unix_s))
@@ -375,19 +375,27 @@ class MockVehicleServer:
         next_step_s = self.clock.now_s()
         while True:
             now_s = self.clock.now_s()
-            if self._hooks and now_s >= next_step_s:
-                for slot in self._slots:
-                    self._service(slot, now_s)
-                self.step_now_s = now_s
-                for hook in list(self._hooks):
-                    hook(now_s)
-                next_step_s = now_s + self.step_s
             heap = self._timers
             while heap and heap[0][0] <= now_s:
                 due_s, _, slot = heapq.heappop(heap)
                 if due_s == slot.due_s:  # else re-armed since: a stale entry
                     slot.due_s = None
                     self._service(slot, now_s)
+            if self._hooks and now_s >= next_step_s:
+                for slot in self._slots:
+                    # Most were just polled in this wake (their deadlines share the tick
+                    # grid); the rest advance, and are polled only if that gave them
+                    # something to say (a failsafe's text, a mode change).
+                    vehicle = slot.vehicle
+                    vehicle.advance(now_s)
+                    if vehicle.has_news:
+                        self._service(slot, now_s)
+                self.step_now_s = now_s
+                for hook in list(self._hooks):
+                    hook(now_s)
+                # On the grid of step_s (a multiple of the endpoints' tick): the same wake
+                # as the endpoints due then.
+                next_step_s = (math.floor(now_s / self.step_s) + 1) * self.step_s
             while heap and heap[0][0] != heap[0][2].due_s:
                 heapq.heappop(heap)
             wake_s = heap[0][0] if heap else math.inf
