@@ -30,6 +30,7 @@ from companion import perception
 from companion.frames import GeoPoint, LocalFrame
 from companion.mission import Mission
 from sim_vehicle import metrics, world
+from sim_vehicle import world as world_index
 
 FloatArray = NDArray[np.float64]
 
@@ -112,6 +113,8 @@ class LiveWorld:
         self.held = [0] * self.n  # datagrams not sent: the vehicle's origin was not known
         # Case II: send what lies within sensing range of any cell the planner evaluates.
         self.send_range_m = mission.perception_range_m()
+        self._front_cache: dict[int, tuple[bytes, str]] = {}
+        self._system_ids = np.array([d.system_id for d in mission.drones], dtype=np.int64)
 
     def set_vehicle_origin(self, i: int, origin: GeoPoint | None) -> None:
         """Drone i's vehicle local origin (None: unknown, so no perception for it)."""
@@ -167,12 +170,18 @@ class LiveWorld:
         if self.mission.noise.model == "per_step":
             self.noise = world.noise_draws(self.mission, self.ids, self.m, self.sigma, self.tick)
         rings = self.fire_rings(now_s)
+        ne = pos[:, :2]
+        batch = _Perception(self, ne, rings)
         out = []
         for i, drone in enumerate(self.mission.drones):
-            if self.frames[i] is None:
+            frame = self.frames[i]
+            if frame is None:
                 self.held[i] += 1
                 continue
-            out.append((i, self.datagram(i, drone.id, now_s, pos[:, :2], rings)))
+            if frame.identity:
+                out.append((i, batch.datagram(self, i, drone.id, now_s)))
+            else:
+                out.append((i, self.datagram(i, drone.id, now_s, ne, rings)))
         return out
 
     def datagram(
@@ -205,6 +214,17 @@ class LiveWorld:
             **extra,  # type: ignore[arg-type]
         )
 
+    def _front_encoded(self, i: int, shifted: list[FloatArray]) -> str:
+        """Drone i's encoded front, reused while its rings are the same numbers (a static
+        front and static noise: every tick): the encoding is a large part of a datagram."""
+        key = b"".join(r.tobytes() + bytes(str(r.shape), "ascii") for r in shifted)
+        cached = self._front_cache.get(i)
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        text = perception.front_json(shifted)
+        self._front_cache[i] = (key, text)
+        return text
+
     def truth(self, now_s: float, positions_ned: FloatArray) -> dict[str, object]:
         """A truth snapshot for the world log."""
         rec: dict[str, object] = {
@@ -228,3 +248,42 @@ class LiveWorld:
             "collision_radius_m": self.mission.obstacles.collision_radius_m,
             "safety_margin_m": self.mission.fire.safety_margin_m,
         }
+
+
+class _Perception:
+    """One perception tick's arrays for every drone at once, (N, ...): what
+    ``LiveWorld.datagram`` computes drone by drone, with the same arithmetic element by
+    element (so the same numbers), for the drones whose frame is the mission's (identity:
+    no conversion, so rounding the whole array is rounding each drone's part)."""
+
+    def __init__(self, world: LiveWorld, ne: FloatArray, rings: list[FloatArray]) -> None:
+        n = world.n
+        obstacles = world.obstacles[0]  # (M, 2)
+        noise = world.noise
+        reach = world.send_range_m
+        self.obstacles = np.round(obstacles[None, :, :] + noise.obstacles[0], 4)  # (N, M, 2)
+        self.near_obstacles = np.linalg.norm(
+            obstacles[None, :, :] - ne[:, None, :], axis=-1) <= reach  # (N, M)
+        others = world_index.others_index(n)  # (N, N-1)
+        rows = np.arange(n)[:, None]
+        self.others = others
+        self.drones = np.round(ne[others] + noise.drones[0][rows, others], 4)  # (N, N-1, 2)
+        self.near_drones = np.linalg.norm(ne[others] - ne[:, None, :], axis=-1) <= reach
+        # Each ring shifted by each drone's front noise, rounded: (N, K, 2) per ring.
+        self.fronts = [np.round(r[None, :, :] + noise.front[0][:, None, :], 4) for r in rings]
+
+    def datagram(self, world: LiveWorld, i: int, drone_id: str, now_s: float) -> bytes:
+        world.seq[i] += 1
+        near_d = self.near_drones[i]
+        extra: dict[str, object] = {}
+        if world.mission.variant == "safe":
+            extra["sigma_m"] = float(world.sigma[0])
+            extra["drone_ids"] = world._system_ids[self.others[i][near_d]].tolist()
+        front = [f[i] for f in self.fronts]
+        return perception.datagram(
+            drone_id, world.seq[i], round(now_s, 6),
+            obstacles=self.obstacles[i][self.near_obstacles[i]],
+            drones=self.drones[i][near_d],
+            front=front, front_encoded=world._front_encoded(i, front),
+            **extra,  # type: ignore[arg-type]
+        )
