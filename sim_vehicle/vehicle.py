@@ -136,6 +136,9 @@ class Vehicle:
         self.origin = origin
         self.frame = LocalFrame(origin)
         self.state = Kinematics(north_m=start_north_m, east_m=start_east_m)
+        # geodetic() of the state object it was computed for (a pyproj call per message
+        # otherwise; the state object is replaced whenever it changes).
+        self._geodetic: tuple[Kinematics, GeoPoint] | None = None
         self.home_ned = (start_north_m, start_east_m, 0.0)
         base = self.rules.params
         self._param_types: dict[str, ParamType] = {k: t for k, (_, t) in base.items()}
@@ -227,7 +230,12 @@ class Vehicle:
 
     def geodetic(self) -> GeoPoint:
         s = self.state
-        return self.frame.to_geo(PositionNed(s.north_m, s.east_m, s.down_m))
+        cached = self._geodetic
+        if cached is not None and cached[0] is s:
+            return cached[1]  # the same state (one physics step): GPI, GPS_RAW and VFR_HUD
+        geo = self.frame.to_geo(PositionNed(s.north_m, s.east_m, s.down_m))
+        self._geodetic = (s, geo)
+        return geo
 
     def home_geodetic(self) -> GeoPoint:
         n, e, d = self.home_ned
