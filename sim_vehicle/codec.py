@@ -126,7 +126,7 @@ class FrameLayout:
     arrays flattened), its payload ``struct``, message id and CRC extra. Built once per class.
     """
 
-    def __init__(self, cls: type) -> None:
+    def __init__(self, cls: Any) -> None:
         self.msg_id: int = cls.id
         self.crc_extra = bytes([cls.crc_extra])
         self.payload = cls.unpacker

@@ -402,6 +402,11 @@ async def _fly_light(n: int, seconds: float, sim: subprocess.Popen[bytes], px4_b
         verdict["why"] = f"telemetry at {telemetry.min():.0%} of PX4's rates (mock behind)"
     return {**verdict, "mock_cpu_share": sim_cpu / wall_s,
             "mock_cpu_share_by_process": [round(c / wall_s, 3) for c in by_process],
+            # Per telemetry frame the clients received: every cost of the mock included
+            # (the physics, the world, the setpoints read), so it rises when frames are lost.
+            "mock_us_per_frame": 1e6 * sim_cpu / max(1, sum(frames)),
+            "mock_cpu_share_per_vehicle": sim_cpu / wall_s / n,
+            "load_average_1min": os.getloadavg()[0],
             "client_cpu_share": own_cpu / wall_s,
             "min_telemetry_share": float(telemetry.min()),
             "median_telemetry_share": float(np.median(telemetry))}
@@ -480,6 +485,12 @@ def _sweep(sizes: tuple[int, ...], seconds: float, clients: str, processes: int 
             if "mock_cpu_share" in r:
                 rows.append((f"{name}: CPU of the mock vehicles and world (all processes)",
                              f"{r['mock_cpu_share']:.0%}", "of a core"))
+            if "mock_us_per_frame" in r:
+                rows.append((f"{name}: CPU of the mock per vehicle / per telemetry frame received",
+                             f"{r['mock_cpu_share_per_vehicle']:.2%} / {r['mock_us_per_frame']:.0f} us",
+                             "of a core / CPU"))
+                rows.append((f"{name}: load average (1 min) at the end of the window",
+                             f"{r['load_average_1min']:.1f}", "tasks"))
             if "companion_cpu_share" in r:
                 rows.append((f"{name}: CPU per companion, median (all companions)",
                              f"{r['companion_cpu_share']:.1%} ({r['companions_cpu_share']:.0%})",
