@@ -487,7 +487,8 @@ def _sweep(sizes: tuple[int, ...], seconds: float, clients: str, processes: int 
                              f"{r['mock_cpu_share']:.0%}", "of a core"))
             if "mock_us_per_frame" in r:
                 rows.append((f"{name}: CPU of the mock per vehicle / per telemetry frame received",
-                             f"{r['mock_cpu_share_per_vehicle']:.2%} / {r['mock_us_per_frame']:.0f} us",
+                             f"{r['mock_cpu_share_per_vehicle']:.2%} / "
+                             f"{r['mock_us_per_frame']:.0f} us",
                              "of a core / CPU"))
                 rows.append((f"{name}: load average (1 min) at the end of the window",
                              f"{r['load_average_1min']:.1f}", "tasks"))
