@@ -113,7 +113,7 @@ class LiveWorld:
         self.held = [0] * self.n  # datagrams not sent: the vehicle's origin was not known
         # Case II: send what lies within sensing range of any cell the planner evaluates.
         self.send_range_m = mission.perception_range_m()
-        self._front_cache: dict[int, tuple[bytes, str]] = {}
+        self._front_cache: dict[int, tuple[tuple[bytes, ...], str]] = {}
         self._system_ids = np.array([d.system_id for d in mission.drones], dtype=np.int64)
 
     def set_vehicle_origin(self, i: int, origin: GeoPoint | None) -> None:
@@ -217,7 +217,7 @@ class LiveWorld:
     def _front_encoded(self, i: int, shifted: list[FloatArray]) -> str:
         """Drone i's encoded front, reused while its rings are the same numbers (a static
         front and static noise: every tick): the encoding is a large part of a datagram."""
-        key = b"".join(r.tobytes() + bytes(str(r.shape), "ascii") for r in shifted)
+        key = tuple(r.tobytes() for r in shifted)  # every ring is (K, 2): bytes say it all
         cached = self._front_cache.get(i)
         if cached is not None and cached[0] == key:
             return cached[1]
