@@ -199,6 +199,8 @@ class Vehicle:
         return -self.state.down_m
 
     def in_gps_outage(self, now_s: float | None = None) -> bool:
+        if not self.gps_outages:
+            return False  # the common case, asked every physics step and by most messages
         t = self._now_s if now_s is None else now_s
         return any(start <= t < start + dur for start, dur in self.gps_outages)
 
