@@ -53,6 +53,47 @@ HORIZONTAL_ROTATIONS = range(8)  # MAV_SENSOR_ROTATION_NONE .. YAW_315, 45 degre
 FloatArray = NDArray[np.float64]
 
 
+@dataclass(frozen=True, slots=True)
+class Return:
+    """One sector's reading: the hit placed on the sector's centre ray, and what the disc fit
+    needs of it (where it was seen from, the ray, the wedge's half width, the range)."""
+
+    north_m: float
+    east_m: float
+    seen_s: float
+    sigma_m: float  # the reading's own sigma (DISTANCE_SENSOR covariance), nan: unknown
+    from_north_m: float
+    from_east_m: float
+    bearing_rad: float  # the sector's centre, clockwise from north
+    half_width_rad: float  # half the sector's width (0: a single ray)
+    range_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class Returns:
+    """Returns as arrays, (M,) each (``hit_ne`` and ``from_ne`` (M, 2))."""
+
+    hit_ne: FloatArray
+    from_ne: FloatArray
+    bearing_rad: FloatArray
+    half_width_rad: FloatArray
+    range_m: FloatArray
+
+    @staticmethod
+    def of(returns: list[Return]) -> Returns:
+        a = np.asarray([(r.north_m, r.east_m, r.from_north_m, r.from_east_m, r.bearing_rad,
+                         r.half_width_rad, r.range_m) for r in returns],
+                       dtype=np.float64).reshape(-1, 7)
+        return Returns(a[:, 0:2], a[:, 2:4], a[:, 4], a[:, 5], a[:, 6])
+
+    def __len__(self) -> int:
+        return len(self.range_m)
+
+    def take(self, ix: NDArray[np.intp]) -> Returns:
+        return Returns(self.hit_ne[ix], self.from_ne[ix], self.bearing_rad[ix],
+                       self.half_width_rad[ix], self.range_m[ix])
+
+
 @dataclass
 class ObstacleSource(SourceBase):
     own_system_id: int = 1
@@ -60,9 +101,8 @@ class ObstacleSource(SourceBase):
     memory_s: float = 1.0
     stale_s: float = 1.0
     required: bool = True
-    #: (sensor key, sector) -> (north_m, east_m, seen at now_s, sigma_m or nan)
-    points: dict[tuple[object, int], tuple[float, float, float, float]] = field(
-        default_factory=dict)
+    #: (sensor key, sector) -> the return (``Return``: where it hit, when, from where, how)
+    points: dict[tuple[object, int], Return] = field(default_factory=dict)
     last_valid_s: float = -math.inf
     readings_below_min: int = 0
     _was_fresh: bool = True
@@ -121,8 +161,8 @@ class ObstacleSource(SourceBase):
             if d < lo:
                 below += 1
                 continue
-            self._place(key, i, pose.north_m, pose.east_m, base_deg + i * inc, d / 100.0,
-                        math.nan, now_s)
+            self._place(key, i, pose.north_m, pose.east_m, base_deg + i * inc, inc / 2.0,
+                        d / 100.0, math.nan, now_s)
         if below:
             self.readings_below_min += below
             self._reject(now_s, "below_min", f"{below} sector(s) below min_distance {lo} cm")
@@ -150,15 +190,19 @@ class ObstacleSource(SourceBase):
         else:
             cov = int(m.covariance)
             sigma = math.nan if cov == UINT8_MAX else math.sqrt(cov) / 100.0
+            fov = float(getattr(m, "horizontal_fov", 0.0) or 0.0)  # rad; 0: unknown
+            half = math.degrees(fov) / 2.0 if math.isfinite(fov) and fov > 0.0 else 0.0
             self._place(key, 0, pose.north_m, pose.east_m,
-                        math.degrees(pose.yaw_rad) + 45.0 * rot, d / 100.0, sigma, now_s)
+                        math.degrees(pose.yaw_rad) + 45.0 * rot, half, d / 100.0, sigma, now_s)
         self._valid(now_s)
 
     def _place(self, key: object, sector: int, north_m: float, east_m: float,
-               bearing_deg: float, range_m: float, sigma_m: float, now_s: float) -> None:
+               bearing_deg: float, half_width_deg: float, range_m: float, sigma_m: float,
+               now_s: float) -> None:
         b = math.radians(bearing_deg)
-        self.points[(key, sector)] = (north_m + range_m * math.cos(b),
-                                      east_m + range_m * math.sin(b), now_s, sigma_m)
+        self.points[(key, sector)] = Return(
+            north_m + range_m * math.cos(b), east_m + range_m * math.sin(b), now_s, sigma_m,
+            north_m, east_m, b, math.radians(half_width_deg), range_m)
 
     def _valid(self, now_s: float) -> None:
         self.accepted += 1
@@ -170,7 +214,7 @@ class ObstacleSource(SourceBase):
     # ------------------------------------------------------------------ time
     def poll(self, now_s: float) -> None:
         cutoff = now_s - self.memory_s
-        for k in [k for k, p in self.points.items() if p[2] <= cutoff]:
+        for k in [k for k, p in self.points.items() if p.seen_s <= cutoff]:
             del self.points[k]  # faded: memory_s since it was seen
         fresh = self.fresh(now_s)
         if self._was_fresh and not fresh and self.last_valid_s > -math.inf:
@@ -178,7 +222,7 @@ class ObstacleSource(SourceBase):
         self._was_fresh = fresh or self.last_valid_s == -math.inf
 
     def next_deadline_s(self) -> float | None:
-        times = [p[2] + self.memory_s for p in self.points.values()]
+        times = [p.seen_s + self.memory_s for p in self.points.values()]
         if self.required and self._was_fresh and self.last_valid_s > -math.inf:
             # Stale strictly after stale_s (fresh() is <=): the next float up.
             times.append(math.nextafter(self.last_valid_s + self.stale_s, math.inf))
@@ -194,11 +238,37 @@ class ObstacleSource(SourceBase):
     # ------------------------------------------------------------------ output
     def current(self, now_s: float) -> tuple[FloatArray, float | None]:
         """The points not yet faded, (M, 2), and the largest known reading sigma (None)."""
-        cutoff = now_s - self.memory_s
-        pts = [(n, e) for n, e, t, _ in self.points.values() if t > cutoff]
-        sig = [s for _, _, t, s in self.points.values() if t > cutoff and not math.isnan(s)]
+        live = self._live(now_s)
+        pts = [(p.north_m, p.east_m) for p in live]
+        sig = [p.sigma_m for p in live if not math.isnan(p.sigma_m)]
         arr = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
         return arr, (max(sig) if sig else None)
+
+    def returns(self, now_s: float) -> Returns:
+        """The returns not yet faded, as arrays (``Returns``), in the order ``current``
+        gives their points."""
+        return Returns.of(self._live(now_s))
+
+    def _live(self, now_s: float) -> list[Return]:
+        cutoff = now_s - self.memory_s
+        return [p for p in self.points.values() if p.seen_s > cutoff]
+
+
+def cluster_labels(points: FloatArray, link_m: float) -> NDArray[np.intp]:
+    """(M,) a group label per point: single linkage, points joined by neighbours closer than
+    ``link_m``; each group labelled by its first point's index."""
+    n = len(points)
+    label = np.arange(n)
+    if n < 2 or link_m <= 0.0:
+        return label
+    d = np.hypot(points[:, None, 0] - points[None, :, 0], points[:, None, 1] - points[None, :, 1])
+    near = d <= link_m
+    changed = True
+    while changed:  # single linkage: spread the smallest label over each connected group
+        spread = np.where(near, label[None, :], n).min(axis=1)
+        changed = bool((spread < label).any())
+        label = np.minimum(label, spread)
+    return label
 
 
 def nearest_per_cluster(points: FloatArray, here_ne: tuple[float, float], link_m: float
@@ -208,18 +278,12 @@ def nearest_per_cluster(points: FloatArray, here_ne: tuple[float, float], link_m
     moves; the planner's obstacles are points, tracked with a speed bound. So every group of
     points joined by neighbours closer than ``link_m`` becomes one point: its point nearest
     the vehicle (``here_ne``), the surface it would meet first. (Left as they were, goodson's
-    tracks took the sliding points for jumps and two drones boxed themselves in.)"""
+    tracks took the sliding points for jumps and two drones boxed themselves in.) The start
+    of ``fit_discs``, which replaced it in the composed observation."""
     n = len(points)
     if n < 2 or link_m <= 0.0:
         return points
-    d = np.hypot(points[:, None, 0] - points[None, :, 0], points[:, None, 1] - points[None, :, 1])
-    label = np.arange(n)
-    near = d <= link_m
-    changed = True
-    while changed:  # single linkage: spread the smallest label over each connected group
-        spread = np.where(near, label[None, :], n).min(axis=1)
-        changed = bool((spread < label).any())
-        label = np.minimum(label, spread)
+    label = cluster_labels(points, link_m)
     r = np.hypot(points[:, 0] - here_ne[0], points[:, 1] - here_ne[1])
     keep = [int(np.flatnonzero(label == g)[np.argmin(r[label == g])]) for g in np.unique(label)]
     out: FloatArray = points[sorted(keep)]
@@ -243,6 +307,116 @@ def disc_centres(points: FloatArray, here_ne: tuple[float, float], radius_m: flo
     return out
 
 
+#: The range noise assumed of a scanner before its returns show theirs (metres, one sigma): a
+#: prior worth ``PRIOR_WEIGHT`` returns, pooled with the fit's residuals (OBSTACLE_DISTANCE
+#: carries no accuracy). 5 cm is a typical 2D lidar's and the simulated scanner's default.
+PRIOR_RANGE_SIGMA_M = 0.05
+PRIOR_WEIGHT = 2.0
+#: A return farther than this from the fitted circle is not this disc's: it is fitted as
+#: another one (two obstacles closer than the link distance). Well above the range noise
+#: and the pose's error, well below a disc's size.
+OUTLIER_M = 0.3
+FIT_ITERATIONS = 12
+FIT_TOLERANCE_M = 1e-6
+
+
+def fit_discs(returns: Returns, radius_m: float) -> tuple[FloatArray, FloatArray]:
+    """Each obstacle's centre from its returns, and its per-axis sigma: (N, 2), (N,).
+
+    The measurement model of a scanned disc of the mission's radius (``[obstacles]
+    collision_radius_m``, the disc the mission models an obstacle as and the world scans): a
+    sector reports the nearest point of the disc inside its wedge, which lies on the wedge's
+    ray nearest the centre's bearing (the centre ray when that bearing is inside the wedge,
+    else the edge towards it; OBSTACLE_DISTANCE's bins are a minimum over the wedge). So for a
+    candidate centre c each return is a point on a known ray at its measured range, and its
+    residual is that point's distance from the circle of radius R about c. c is the
+    least-squares solution (Gauss-Newton, from the nearest return pushed one radius along its
+    ray), and its covariance ``s^2 (J'J)^-1`` with ``s`` the range noise the residuals show
+    (pooled with ``PRIOR_RANGE_SIGMA_M``) and, for what the returns leave open (a single
+    return says nothing across its ray), the wedge's width as a prior. The sigma is the
+    covariance's larger axis.
+
+    Before this, an obstacle was its nearest return pushed one radius along the sector's
+    centre ray (``nearest_per_cluster`` and ``disc_centres``): that return's sector flips
+    between neighbours with the range noise, and its centre ray is up to half a sector off
+    the disc's bearing, so the centre moved by up to a sector's width at the disc's distance
+    from scan to scan (``python -m tools.scan_fit``: 1 m and more on goodson's 10 m discs).
+
+    Returns are grouped as ``nearest_per_cluster`` groups points, but by neighbours closer
+    than the disc's diameter (one disc's returns are farther apart than its radius at the
+    scanner's far range: a 1 m disc at 12 m, 5 degree sectors); a group's returns farther
+    than ``OUTLIER_M`` from its circle are fitted as another disc (two discs closer than
+    that).
+    """
+    n = len(returns)
+    if n == 0:
+        return np.zeros((0, 2)), np.zeros(0)
+    label = cluster_labels(returns.hit_ne, 2.0 * radius_m)
+    centres: list[FloatArray] = []
+    sigmas: list[float] = []
+    for g in np.unique(label):
+        pending = [np.flatnonzero(label == g)]
+        while pending:
+            ix = pending.pop(0)
+            c, sig, resid = _fit_disc(returns.take(ix), radius_m)
+            out = np.abs(resid) > OUTLIER_M
+            if out.any() and not out.all():
+                c, sig, _ = _fit_disc(returns.take(ix[~out]), radius_m)
+                pending.append(ix[out])
+            centres.append(c)
+            sigmas.append(sig)
+    return np.asarray(centres).reshape(-1, 2), np.asarray(sigmas)
+
+
+def _fit_disc(r: Returns, radius_m: float) -> tuple[FloatArray, float, FloatArray]:
+    """One disc's centre, its per-axis sigma and the returns' residuals (see fit_discs)."""
+    o, theta, half, rho = r.from_ne, r.bearing_rad, r.half_width_rad, r.range_m
+    j0 = int(np.argmin(rho))
+    c = o[j0] + (rho[j0] + radius_m) * np.array([math.cos(theta[j0]), math.sin(theta[j0])])
+    for _ in range(FIT_ITERATIONS):
+        _, resid, jac, _ = _residuals(c, o, theta, half, rho, radius_m)
+        # Gauss-Newton; the minimum-norm step leaves a direction the returns do not
+        # constrain (across a single return's ray) where it was.
+        step = np.linalg.lstsq(jac, -resid, rcond=None)[0]
+        c = c + step
+        if float(np.hypot(step[0], step[1])) < FIT_TOLERANCE_M:
+            break
+    _, resid, jac, inside = _residuals(c, o, theta, half, rho, radius_m)
+    dof = max(len(rho) - 2, 0)
+    s2 = (float(resid @ resid) + PRIOR_WEIGHT * PRIOR_RANGE_SIGMA_M ** 2) / (dof + PRIOR_WEIGHT)
+    # Across the ray of a return whose wedge holds the centre's bearing, the bearing is
+    # anywhere in the wedge (uniform: variance width^2 / 12 at the centre's distance); a
+    # single ray of unknown width (DISTANCE_SENSOR without horizontal_fov) meets the disc
+    # anywhere across it.
+    v = c[None, :] - o
+    d = np.hypot(v[:, 0], v[:, 1])
+    across = np.stack([-v[:, 1], v[:, 0]], axis=1) / np.where(d > 0.0, d, 1.0)[:, None]
+    lateral_var = np.where(half > 0.0, (d * 2.0 * half) ** 2 / 12.0, (2.0 * radius_m) ** 2 / 12.0)
+    w = np.where(inside, 1.0 / np.maximum(lateral_var, 1e-12), 0.0)
+    info = jac.T @ jac / s2 + (across * w[:, None]).T @ across
+    eig = np.linalg.eigvalsh(info)
+    sigma = math.inf if eig[0] <= 0.0 else math.sqrt(1.0 / float(eig[0]))
+    return c, sigma, resid
+
+
+def _residuals(c: FloatArray, o: FloatArray, theta: FloatArray, half: FloatArray,
+               rho: FloatArray, radius_m: float
+               ) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.bool_]]:
+    """Each return's point for the centre c (on its wedge's ray nearest c's bearing), its
+    distance from the circle, that distance's gradient in c, and whether c's bearing is
+    inside the return's wedge: (M, 2), (M,), (M, 2), (M,)."""
+    v = c[None, :] - o
+    phi = np.arctan2(v[:, 1], v[:, 0])
+    off = (phi - theta + math.pi) % (2.0 * math.pi) - math.pi
+    ray = theta + np.clip(off, -half, half)
+    p = o + rho[:, None] * np.stack([np.cos(ray), np.sin(ray)], axis=1)
+    w = c[None, :] - p
+    dist = np.hypot(w[:, 0], w[:, 1])
+    safe = np.where(dist > 0.0, dist, 1.0)
+    jac = np.where(dist[:, None] > 0.0, w / safe[:, None], 0.0)
+    inside = np.abs(off) <= half
+    return p, dist - radius_m, jac, inside
+
 def _boot_s(time_usec: int) -> float | None:
     """A reading's stamp on the autopilot's boot clock, seconds; None when it is not (0:
     unset, or UNIX time)."""
@@ -251,4 +425,5 @@ def _boot_s(time_usec: int) -> float | None:
     return time_usec / 1e6
 
 
-__all__ = ["ObstacleSource", "disc_centres", "nearest_per_cluster"]
+__all__ = ["ObstacleSource", "Return", "Returns", "cluster_labels", "disc_centres", "fit_discs",
+           "nearest_per_cluster"]
