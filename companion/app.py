@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import dataclasses
 import itertools
 import logging
 import signal
@@ -77,6 +76,7 @@ from companion.sources.compose import (
     SENSOR_STREAMS_HZ,
     SensorPerception,
     SensorsConfig,
+    as_flown_on_sensors,
 )
 from companion.sources.team import TeamLink
 from companion.transport import OpenError, UdpTransport, open_transport, parse_url
@@ -163,11 +163,8 @@ class Companion:
             own_system_id=drone.system_id, own_component_id=co.component_id,
             vehicle_system_id=drone.system_id, link_timeout_s=co.link_timeout_s,
         ))
-        if cfg.sensors is not None and m.noise.model != "per_step":
-            # A range sensor's errors (sector quantisation, range noise, the viewpoint) are
-            # drawn anew at every scan: the planner tracks them as per-step noise, whatever
-            # the mission's world draws (docs/perception.md "Sensor sources").
-            m = dataclasses.replace(m, noise=dataclasses.replace(m.noise, model="per_step"))
+        if cfg.sensors is not None:  # the planner's noise model on sensors (one home there)
+            m = as_flown_on_sensors(m)
         self.flight = Flight(m, cfg.drone_id, self.link,
                              FlightConfig(end_timeout_s=cfg.end_timeout_s), self.log)
         wire = Wire(link=self.link, now_s=self.clock, send=self._send, send_frame=self._send_frame,

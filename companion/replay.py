@@ -18,7 +18,6 @@ the command line around these.
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import math
@@ -44,6 +43,7 @@ from companion.log import (
 )
 from companion.mission import Mission, load, safe_params, with_variant
 from companion.pilot import safe_inputs, safe_record
+from companion.sources.compose import with_noise_model
 from companion.wire.codec import Codec, dialect
 
 
@@ -181,9 +181,8 @@ def replay(mission: Mission, drone_id: str, decisions: list[dict[str, Any]],
     start = next((d for d in decisions if d.get("record") == "start"), {})
     variant = start.get("variant", "paper")
     model = start.get("noise_model")
-    if model in ("static", "per_step") and model != mission.noise.model:
-        mission = dataclasses.replace(  # as flown (the sensors' own errors: per scan)
-            mission, noise=dataclasses.replace(mission.noise, model=model))
+    if model in ("static", "per_step"):  # as flown (--perception sensors: per scan)
+        mission = with_noise_model(mission, model)
     if variant == "safe":
         return _replay_safe(with_variant(mission, "safe"), drone_id, decisions, perception)
     if variant != "paper":

@@ -138,8 +138,8 @@ def measure(case: Case, spec: ObstacleSensor, estimator: Estimator, seeds: range
     def q(a: FloatArray, p: float) -> float:
         return float(np.percentile(a, p)) if len(a) else math.nan
 
-    return {"scans": len(e), "split": split, "err_med": q(e, 50), "err_p95": q(e, 95), "shift_med": q(s, 50),
-            "shift_p95": q(s, 95), "z_p95": q(np.asarray(z), 95)}
+    return {"scans": len(e), "split": split, "err_med": q(e, 50), "err_p95": q(e, 95),
+            "shift_med": q(s, 50), "shift_p95": q(s, 95), "z_p95": q(np.asarray(z), 95)}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -26,6 +26,7 @@ largest of the range sensors' known sigmas and the input datagram's, when any is
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -47,7 +48,7 @@ from companion.perception import (
 from companion.sources import SourceEvent
 from companion.sources.adsb import AdsbSource
 from companion.sources.fire import FireSource
-from companion.sources.obstacles import ObstacleSource, disc_centres, nearest_per_cluster
+from companion.sources.obstacles import ObstacleSource, fit_discs
 from companion.sources.peers import PeerSource
 from companion.sources.pose import PoseHistory
 from companion.wire.codec import dialect
@@ -62,6 +63,26 @@ SENSOR_MESSAGES = frozenset({
 #: for the yaw (``hdg``; ATTITUDE is off after bring-up) at the rate ``pose.PoseHistory``
 #: interpolates it over.
 SENSOR_STREAMS_HZ = {dialect.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0}
+
+
+#: How the planner tracks what the sensors report: each scan's errors (range noise, the fit
+#: of a disc to its returns, the viewpoint) are drawn anew, so ``per_step`` (an estimate that
+#: averages them out, a gate of the fit's sigma), whatever the mission's ``[noise] model``
+#: says the simulated world draws. The decisions log's start record names the model flown
+#: (``noise_model``), which ``tools.replay`` honours (``with_noise_model``).
+SENSOR_NOISE_MODEL = "per_step"
+
+
+def with_noise_model(mission: Mission, model: str) -> Mission:
+    """The mission as flown with the planner's noise model ``model``."""
+    if model == mission.noise.model:
+        return mission
+    return dataclasses.replace(mission, noise=dataclasses.replace(mission.noise, model=model))
+
+
+def as_flown_on_sensors(mission: Mission) -> Mission:
+    """The mission the planner flies with ``--perception sensors`` (``SENSOR_NOISE_MODEL``)."""
+    return with_noise_model(mission, SENSOR_NOISE_MODEL)
 
 
 @dataclass(frozen=True, slots=True)
@@ -182,12 +203,13 @@ class SensorPerception:
 
     def compose(self, now_s: float) -> bytes | None:
         """The observation now, encoded (None: no front from any source)."""
-        pts, sigma = self.obstacles.current(now_s)
-        here = self.pose.newest(now_s)
-        if here is not None:  # one point per obstacle, at its centre (see the functions)
-            at = (here.north_m, here.east_m)
-            radius = self.mission.obstacles.collision_radius_m
-            pts = disc_centres(nearest_per_cluster(pts, at, radius), at, radius)
+        # One point per obstacle, at its fitted centre, and the fits' sigma (fit_discs).
+        _, sigma = self.obstacles.current(now_s)
+        pts, fit_sigmas = fit_discs(self.obstacles.returns(now_s),
+                                    self.mission.obstacles.collision_radius_m)
+        if len(fit_sigmas):
+            worst = float(fit_sigmas.max())
+            sigma = worst if sigma is None else max(sigma, worst)
         parts = [pts, self.adsb.current(now_s)]
         drones, ids = self.peers.current(now_s)
         drone_ids: tuple[int, ...] | None = ids
@@ -252,4 +274,5 @@ class SensorPerception:
         return out
 
 
-__all__ = ["SensorPerception", "SensorsConfig"]
+__all__ = ["SENSOR_NOISE_MODEL", "SensorPerception", "SensorsConfig", "as_flown_on_sensors",
+           "with_noise_model"]
