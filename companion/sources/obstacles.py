@@ -330,8 +330,7 @@ def fit_discs(returns: Returns, radius_m: float) -> tuple[FloatArray, FloatArray
     else the edge towards it; OBSTACLE_DISTANCE's bins are a minimum over the wedge). So for a
     candidate centre c each return is a point on a known ray at its measured range, and its
     residual is that point's distance from the circle of radius R about c. c is the
-    least-squares solution (Gauss-Newton, from the nearest return pushed one radius along its
-    ray), and its covariance ``s^2 (J'J)^-1`` with ``s`` the range noise the residuals show
+    least-squares solution (Gauss-Newton), and its covariance ``s^2 (J'J)^-1`` with ``s`` the range noise the residuals show
     (pooled with ``PRIOR_RANGE_SIGMA_M``) and, for what the returns leave open (a single
     return says nothing across its ray), the wedge's width as a prior. The sigma is the
     covariance's larger axis.
@@ -344,9 +343,10 @@ def fit_discs(returns: Returns, radius_m: float) -> tuple[FloatArray, FloatArray
 
     Returns are grouped as ``nearest_per_cluster`` groups points, but by neighbours closer
     than the disc's diameter (one disc's returns are farther apart than its radius at the
-    scanner's far range: a 1 m disc at 12 m, 5 degree sectors); a group's returns farther
-    than ``OUTLIER_M`` from its circle are fitted as another disc (two discs closer than
-    that).
+    scanner's far range: a 1 m disc at 12 m, 5 degree sectors). In a group, a disc is grown
+    from the nearest return (pushed one radius along its ray): refitted to the returns
+    within ``OUTLIER_M`` of its circle until they stay the same; the group's other returns
+    make the next disc (two obstacles closer than a diameter).
     """
     n = len(returns)
     if n == 0:
@@ -355,24 +355,46 @@ def fit_discs(returns: Returns, radius_m: float) -> tuple[FloatArray, FloatArray
     centres: list[FloatArray] = []
     sigmas: list[float] = []
     for g in np.unique(label):
-        pending = [np.flatnonzero(label == g)]
-        while pending:
-            ix = pending.pop(0)
-            c, sig, resid = _fit_disc(returns.take(ix), radius_m)
-            out = np.abs(resid) > OUTLIER_M
-            if out.any() and not out.all():
-                c, sig, _ = _fit_disc(returns.take(ix[~out]), radius_m)
-                pending.append(ix[out])
+        ix = np.flatnonzero(label == g)
+        while len(ix):
+            sub = returns.take(ix)
+            near = int(np.argmin(sub.range_m))
+            c = _seed(sub, near, radius_m)
+            # Grown from the nearest return's disc: the returns within the gate of the disc
+            # fitted so far (at first the sector's width there: the seed is that far off).
+            gate = max(OUTLIER_M, float((sub.range_m[near] + radius_m)
+                                        * 2.0 * sub.half_width_rad[near]))
+            mine = np.zeros(len(ix), dtype=bool)
+            for _ in range(FIT_ITERATIONS):
+                resid = _residuals(c, sub.from_ne, sub.bearing_rad, sub.half_width_rad,
+                                   sub.range_m, radius_m)[1]
+                now = np.abs(resid) <= gate
+                now[near] = True
+                if np.array_equal(now, mine):
+                    break
+                mine = now
+                c, sig, _ = _fit_disc(sub.take(np.flatnonzero(mine)), radius_m, c)
+                gate = OUTLIER_M
+            c, sig, _ = _fit_disc(sub.take(np.flatnonzero(mine)), radius_m, c)
             centres.append(c)
             sigmas.append(sig)
+            ix = ix[~mine]
     return np.asarray(centres).reshape(-1, 2), np.asarray(sigmas)
 
 
-def _fit_disc(r: Returns, radius_m: float) -> tuple[FloatArray, float, FloatArray]:
-    """One disc's centre, its per-axis sigma and the returns' residuals (see fit_discs)."""
+def _seed(r: Returns, j: int, radius_m: float) -> FloatArray:
+    """Return j pushed one radius along its sector's centre ray (``disc_centres``)."""
+    b = r.bearing_rad[j]
+    out: FloatArray = r.from_ne[j] + (r.range_m[j] + radius_m) * np.array(
+        [math.cos(b), math.sin(b)])
+    return out
+
+
+def _fit_disc(r: Returns, radius_m: float, c: FloatArray
+              ) -> tuple[FloatArray, float, FloatArray]:
+    """One disc's centre (from ``c``), its per-axis sigma and the returns' residuals (see
+    fit_discs)."""
     o, theta, half, rho = r.from_ne, r.bearing_rad, r.half_width_rad, r.range_m
-    j0 = int(np.argmin(rho))
-    c = o[j0] + (rho[j0] + radius_m) * np.array([math.cos(theta[j0]), math.sin(theta[j0])])
     for _ in range(FIT_ITERATIONS):
         _, resid, jac, _ = _residuals(c, o, theta, half, rho, radius_m)
         # Gauss-Newton; the minimum-norm step leaves a direction the returns do not

@@ -569,3 +569,85 @@ def test_a_surface_point_stands_for_the_disc_behind_it() -> None:
         d = c - p
         assert ray[0] * d[1] - ray[1] * d[0] == pytest.approx(0.0, abs=1e-12)  # along the ray
         assert np.dot(ray, c - p) > 0.0
+
+
+def _scan_returns(centres: list[tuple[float, float]], radius_m: float,
+                  at: tuple[float, float] = (0.0, 0.0), noise_seed: int | None = None) -> Any:
+    """One scan of the world's scanner (sim_vehicle.sensors) through the obstacle source."""
+    from companion.mission import ObstacleSensor
+    from sim_vehicle import sensors
+
+    spec = ObstacleSensor()
+    pos = np.asarray(at)
+    r = sensors.ranges_m(spec, pos, 0.0, np.asarray(centres), np.full(len(centres), radius_m))
+    noise = None if noise_seed is None else sensors.range_noise_m(spec, noise_seed, 0, 0, 0)
+    scan = sensors.Scan(0, 1.0, sensors.encode_cm(spec, r, noise),
+                        sensors.body_angle_offset_deg(spec))
+    src = obstacles(hovering(at=at))
+    src.receive(wire(scan.message(spec)), 10.0)
+    return src.returns(10.0)
+
+
+@pytest.mark.parametrize(("centre", "radius_m"), [((3.3, 20.7), 10.0), ((-5.1, 4.4), 1.0),
+                                                  ((0.4, -2.2), 1.0)])
+def test_a_scanned_disc_is_fitted_at_its_centre(centre: tuple[float, float],
+                                                radius_m: float) -> None:
+    from companion.sources.obstacles import disc_centres, fit_discs, nearest_per_cluster
+
+    ret = _scan_returns([centre], radius_m)
+    got, sigma = fit_discs(ret, radius_m)
+    assert got.shape == (1, 2)
+    assert np.hypot(*(got[0] - centre)) < 0.02  # only the cm rounding left
+    assert 0.0 < sigma[0] < 0.1
+    # The nearest return pushed along its sector's centre ray is off by a sector's width.
+    old = disc_centres(nearest_per_cluster(ret.hit_ne, (0.0, 0.0), radius_m), (0.0, 0.0),
+                       radius_m)
+    assert np.hypot(*(old[0] - centre)) > 5 * np.hypot(*(got[0] - centre))
+
+
+def test_a_noisy_scans_fit_is_within_its_sigma() -> None:
+    from companion.sources.obstacles import fit_discs
+
+    centre = np.array([2.0, 17.0])
+    z = []
+    for seed in range(20):
+        got, sigma = fit_discs(_scan_returns([tuple(centre)], 10.0, noise_seed=seed), 10.0)
+        assert got.shape == (1, 2)
+        z.append(np.hypot(*(got[0] - centre)) / sigma[0])
+    assert max(z) < 4.0  # a 2-D error within its per-axis sigma: p95 2.45, p99.9 3.7
+
+
+def test_two_discs_closer_than_their_diameter_are_two_obstacles() -> None:
+    from companion.sources.obstacles import fit_discs
+
+    centres = [(6.0, -1.3), (6.5, 1.6)]  # surfaces 0.9 m apart: one group of returns
+    got, _ = fit_discs(_scan_returns(centres, 1.0), 1.0)
+    assert got.shape == (2, 2)
+    for c in centres:
+        assert np.hypot(*(got - c).T).min() < 0.05
+
+
+def test_a_single_return_is_a_disc_on_its_ray_as_wide_as_its_wedge() -> None:
+    from companion.sources.obstacles import fit_discs
+
+    src = obstacles(hovering())
+    dist = [UINT16_MAX] * 72
+    dist[0] = 800  # straight ahead (north), 8 m, 5 degree sector
+    src.receive(obstacle_distance(dist), 10.0)
+    got, sigma = fit_discs(src.returns(10.0), 2.0)
+    np.testing.assert_allclose(got, [[10.0, 0.0]], atol=1e-9)
+    # across the ray: uniform over the wedge at the centre's distance
+    assert sigma[0] == pytest.approx(10.0 * math.radians(5.0) / math.sqrt(12.0), rel=1e-6)
+    assert fit_discs(obstacles(hovering()).returns(10.0), 2.0)[0].shape == (0, 2)
+
+
+def test_scan_to_scan_the_fitted_centre_holds_still() -> None:
+    from companion.mission import ObstacleSensor
+    from tools.scan_fit import CASES, ESTIMATORS, measure
+
+    case = CASES[1]  # goodson's 10 m disc passed 15 m from its centre, 5 cm range noise
+    fit = measure(case, ObstacleSensor(), ESTIMATORS["fit"], range(1))
+    old = measure(case, ObstacleSensor(), ESTIMATORS["old"], range(1))
+    assert fit["split"] == 0
+    assert fit["shift_p95"] < 0.3 < 1.0 < old["shift_p95"]
+    assert fit["z_p95"] < 3.0
