@@ -317,7 +317,7 @@ PRIOR_WEIGHT = 2.0
 #: and the pose's error, well below a disc's size.
 OUTLIER_M = 0.3
 FIT_ITERATIONS = 12
-FIT_TOLERANCE_M = 1e-6
+FIT_TOLERANCE_M = 1e-4  # 0.1 mm: far below the cm the ranges come in
 
 
 def fit_discs(returns: Returns, radius_m: float) -> tuple[FloatArray, FloatArray]:
@@ -360,6 +360,11 @@ def fit_discs(returns: Returns, radius_m: float) -> tuple[FloatArray, FloatArray
             sub = returns.take(ix)
             near = int(np.argmin(sub.range_m))
             c = _seed(sub, near, radius_m)
+            whole, sig, resid = _fit_disc(sub, radius_m, c)
+            if np.all(np.abs(resid) <= OUTLIER_M):  # one disc (the usual case)
+                centres.append(whole)
+                sigmas.append(sig)
+                break
             # Grown from the nearest return's disc: the returns within the gate of the disc
             # fitted so far (at first the sector's width there: the seed is that far off).
             gate = max(OUTLIER_M, float((sub.range_m[near] + radius_m)
@@ -397,9 +402,7 @@ def _fit_disc(r: Returns, radius_m: float, c: FloatArray
     o, theta, half, rho = r.from_ne, r.bearing_rad, r.half_width_rad, r.range_m
     for _ in range(FIT_ITERATIONS):
         _, resid, jac, _ = _residuals(c, o, theta, half, rho, radius_m)
-        # Gauss-Newton; the minimum-norm step leaves a direction the returns do not
-        # constrain (across a single return's ray) where it was.
-        step = np.linalg.lstsq(jac, -resid, rcond=None)[0]
+        step = _gauss_newton_step(jac, resid)
         c = c + step
         if float(np.hypot(step[0], step[1])) < FIT_TOLERANCE_M:
             break
@@ -416,9 +419,27 @@ def _fit_disc(r: Returns, radius_m: float, c: FloatArray
     lateral_var = np.where(half > 0.0, (d * 2.0 * half) ** 2 / 12.0, (2.0 * radius_m) ** 2 / 12.0)
     w = np.where(inside, 1.0 / np.maximum(lateral_var, 1e-12), 0.0)
     info = jac.T @ jac / s2 + (across * w[:, None]).T @ across
-    eig = np.linalg.eigvalsh(info)
-    sigma = math.inf if eig[0] <= 0.0 else math.sqrt(1.0 / float(eig[0]))
+    a, b, d = float(info[0, 0]), float(info[0, 1]), float(info[1, 1])
+    weakest = (a + d) / 2.0 - math.hypot((a - d) / 2.0, b)  # the smaller eigenvalue
+    sigma = math.inf if weakest <= 0.0 else math.sqrt(1.0 / weakest)
     return c, sigma, resid
+
+
+def _gauss_newton_step(jac: FloatArray, resid: FloatArray) -> FloatArray:
+    """The least-squares step of the linearised residuals, by the 2x2 normal equations; the
+    minimum-norm one where they are singular (a single return: nothing across its ray), so
+    that an unconstrained direction stays where it was."""
+    a, b, d = (float(jac[:, 0] @ jac[:, 0]), float(jac[:, 0] @ jac[:, 1]),
+               float(jac[:, 1] @ jac[:, 1]))
+    g0, g1 = float(jac[:, 0] @ resid), float(jac[:, 1] @ resid)
+    trace = a + d
+    if trace <= 0.0:
+        return np.zeros(2)
+    det = a * d - b * b
+    if det > 1e-9 * trace * trace:
+        return np.array([-(d * g0 - b * g1) / det, -(a * g1 - b * g0) / det])
+    # rank one: A = trace * e e', its pseudo-inverse A / trace^2
+    return np.array([-(a * g0 + b * g1), -(b * g0 + d * g1)]) / (trace * trace)
 
 
 def _residuals(c: FloatArray, o: FloatArray, theta: FloatArray, half: FloatArray,
@@ -430,12 +451,13 @@ def _residuals(c: FloatArray, o: FloatArray, theta: FloatArray, half: FloatArray
     v = c[None, :] - o
     phi = np.arctan2(v[:, 1], v[:, 0])
     off = (phi - theta + math.pi) % (2.0 * math.pi) - math.pi
-    ray = theta + np.clip(off, -half, half)
-    p = o + rho[:, None] * np.stack([np.cos(ray), np.sin(ray)], axis=1)
+    ray = theta + np.minimum(np.maximum(off, -half), half)
+    p = np.empty_like(o)
+    p[:, 0] = o[:, 0] + rho * np.cos(ray)
+    p[:, 1] = o[:, 1] + rho * np.sin(ray)
     w = c[None, :] - p
     dist = np.hypot(w[:, 0], w[:, 1])
-    safe = np.where(dist > 0.0, dist, 1.0)
-    jac = np.where(dist[:, None] > 0.0, w / safe[:, None], 0.0)
+    jac = w / np.where(dist > 0.0, dist, np.inf)[:, None]  # 0 where the point is the centre
     inside = np.abs(off) <= half
     return p, dist - radius_m, jac, inside
 
