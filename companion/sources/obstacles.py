@@ -330,9 +330,10 @@ def fit_discs(returns: Returns, radius_m: float) -> tuple[FloatArray, FloatArray
     else the edge towards it; OBSTACLE_DISTANCE's bins are a minimum over the wedge). So for a
     candidate centre c each return is a point on a known ray at its measured range, and its
     residual is that point's distance from the circle of radius R about c. c is the
-    least-squares solution (Gauss-Newton), and its covariance ``s^2 (J'J)^-1`` with ``s`` the range noise the residuals show
-    (pooled with ``PRIOR_RANGE_SIGMA_M``) and, for what the returns leave open (a single
-    return says nothing across its ray), the wedge's width as a prior. The sigma is the
+    least-squares solution (Gauss-Newton), and its covariance ``s^2 (J'J)^-1`` with ``s``
+    the range noise the residuals show (pooled with ``PRIOR_RANGE_SIGMA_M``) and, across
+    the ray of the return whose wedge holds the centre's bearing, the wedge's width as a
+    prior (a single return says nothing else across its ray). The sigma is the
     covariance's larger axis.
 
     Before this, an obstacle was its nearest return pushed one radius along the sector's
@@ -419,8 +420,8 @@ def _fit_disc(r: Returns, radius_m: float, c: FloatArray
     lateral_var = np.where(half > 0.0, (d * 2.0 * half) ** 2 / 12.0, (2.0 * radius_m) ** 2 / 12.0)
     w = np.where(inside, 1.0 / np.maximum(lateral_var, 1e-12), 0.0)
     info = jac.T @ jac / s2 + (across * w[:, None]).T @ across
-    a, b, d = float(info[0, 0]), float(info[0, 1]), float(info[1, 1])
-    weakest = (a + d) / 2.0 - math.hypot((a - d) / 2.0, b)  # the smaller eigenvalue
+    i00, i01, i11 = float(info[0, 0]), float(info[0, 1]), float(info[1, 1])
+    weakest = (i00 + i11) / 2.0 - math.hypot((i00 - i11) / 2.0, i01)  # smaller eigenvalue
     sigma = math.inf if weakest <= 0.0 else math.sqrt(1.0 / weakest)
     return c, sigma, resid
 
@@ -439,7 +440,8 @@ def _gauss_newton_step(jac: FloatArray, resid: FloatArray) -> FloatArray:
     if det > 1e-9 * trace * trace:
         return np.array([-(d * g0 - b * g1) / det, -(a * g1 - b * g0) / det])
     # rank one: A = trace * e e', its pseudo-inverse A / trace^2
-    return np.array([-(a * g0 + b * g1), -(b * g0 + d * g1)]) / (trace * trace)
+    out: FloatArray = np.array([-(a * g0 + b * g1), -(b * g0 + d * g1)]) / (trace * trace)
+    return out
 
 
 def _residuals(c: FloatArray, o: FloatArray, theta: FloatArray, half: FloatArray,

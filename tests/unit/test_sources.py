@@ -427,6 +427,8 @@ def test_composed_observation_is_a_valid_datagram(tmp_path: Path) -> None:
     # 4 m ahead of the vehicle is the surface; the obstacle is the disc behind it
     radius_m = load(MISSIONS / "default.toml").obstacles.collision_radius_m
     np.testing.assert_allclose(got.obstacles, [[4.0 + radius_m, -10.0]], atol=1e-9)
+    # one return: the fit's sigma is the wedge's width across it (5 deg, uniform)
+    assert got.sigma_m == pytest.approx((4.0 + radius_m) * math.radians(5.0) / math.sqrt(12.0))
     np.testing.assert_allclose(got.drones, [[0.0, 0.0]], atol=0.02)
     assert got.drone_ids == (2,)
     assert len(got.rings) == 1
@@ -651,3 +653,15 @@ def test_scan_to_scan_the_fitted_centre_holds_still() -> None:
     assert fit["split"] == 0
     assert fit["shift_p95"] < 0.3 < 1.0 < old["shift_p95"]
     assert fit["z_p95"] < 3.0
+
+
+def test_sensors_mode_tracks_per_step_noise_whatever_the_world_draws() -> None:
+    from companion.sources.compose import SENSOR_NOISE_MODEL, as_flown_on_sensors, with_noise_model
+
+    mission = load(MISSIONS / "goodson.toml")
+    assert mission.noise.model == "static"
+    flown = as_flown_on_sensors(mission)
+    assert flown.noise.model == SENSOR_NOISE_MODEL == "per_step"
+    assert flown.noise.variance_m2 == mission.noise.variance_m2
+    assert with_noise_model(flown, "static") == mission  # what tools.replay undoes and redoes
+    assert as_flown_on_sensors(flown) is flown
