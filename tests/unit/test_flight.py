@@ -567,16 +567,19 @@ def test_no_disarm_within_the_limit_exits_1() -> None:
     assert rig.records("end")[-1].fields["disarmed"] is False
 
 
-def test_an_unarmed_vehicle_at_the_end_needs_no_command() -> None:
+def test_a_vehicle_disarmed_by_someone_while_monitoring_is_released_with_no_command() -> None:
+    """Landed by someone (a pilot, the autopilot's failsafe), still in OFFBOARD: not ours to
+    land or arm again; the flight ends at once, exit 4 (before: it watched on until
+    monitor_s and exited 0, as if the mission had been flown)."""
     rig = Rig(mission(near=True))
     rig.fly()
     rig.run(1.5)
-    rig.armed = False  # landed by someone, still in OFFBOARD
+    rig.armed = False
     rig.heartbeat()
     rig.run(3.0)
-    assert rig.exit_code() == EXIT_OK
+    assert rig.exit_code() == EXIT_RELEASED
     assert not rig.of(CommandEnd)
-    assert rig.records("end")[-1].fields["action"] == "none"
+    assert rig.records("end")[-1].fields["reason"] == "released, vehicle disarmed"
 
 
 def test_the_datagram_that_ends_a_stale_hold_can_also_settle() -> None:
