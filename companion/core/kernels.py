@@ -251,3 +251,326 @@ def warm_up() -> None:
     nearest_distances(np.zeros((1, b, 2)), np.zeros((1, 1, 2)), f2.copy(), f2.copy())
     uniform_pairs(np.zeros(b, np.uint64), np.zeros(2, np.uint64), np.zeros((b, 2)))
 
+
+
+# The safety layer's path slack (companion.core.safety). numpy's np.maximum / np.minimum and
+# their reductions propagate a NaN; these do too, so a NaN reaches the same results.
+
+
+def _nmax(a: float, b: float) -> float:
+    """np.maximum of two values: a NaN in either is the result."""
+    return a if (a >= b or a != a) else b
+
+
+def _nmin(a: float, b: float) -> float:
+    """np.minimum of two values: a NaN in either is the result."""
+    return a if (a <= b or a != a) else b
+
+
+_nmax_c = numba.njit(cache=True, inline="always")(_nmax)
+_nmin_c = numba.njit(cache=True, inline="always")(_nmin)
+
+
+def _still_gaps(dn: float, de: float, radius: float, grow: float, step_m: float
+                ) -> tuple[float, float, float, float, float]:
+    """Of one item (its offset dn, de from the drone, its radius, -inf when not valid, and
+    growth), the five actions' slack: ``safety.still_slack``'s expressions for one element,
+    in its order."""
+    kappa = grow / step_m
+    slow = abs(kappa) < 1.0
+    c = kappa / math.sqrt(1.0 - kappa * kappa) if slow else 0.0
+    h2_ns = de * de
+    h2_ew = dn * dn
+    hold = math.sqrt(h2_ns + h2_ew) - _nmax_c(grow, 0.0) - radius
+    far = math.inf if kappa >= 1.0 else -math.inf
+    star_ns = c * abs(de) if slow else far
+    star_ew = c * abs(dn) if slow else far
+    t0 = de  # east: along east, h the north offset
+    t = _nmin_c(_nmax_c(star_ew, t0), t0 + step_m)
+    east = math.sqrt(t * t + h2_ew) - kappa * (t - t0) - radius
+    t0 = -de  # west
+    t = _nmin_c(_nmax_c(star_ew, t0), t0 + step_m)
+    west = math.sqrt(t * t + h2_ew) - kappa * (t - t0) - radius
+    t0 = dn  # north: along north, h the east offset
+    t = _nmin_c(_nmax_c(star_ns, t0), t0 + step_m)
+    north = math.sqrt(t * t + h2_ns) - kappa * (t - t0) - radius
+    t0 = -dn  # south
+    t = _nmin_c(_nmax_c(star_ns, t0), t0 + step_m)
+    south = math.sqrt(t * t + h2_ns) - kappa * (t - t0) - radius
+    return hold, east, west, north, south
+
+
+_still_gaps_c = numba.njit(cache=True, inline="always")(_still_gaps)
+
+
+def _still_slack(px: FloatArray, py: FloatArray, north_m: FloatArray, east_m: FloatArray,
+                 radius_m: FloatArray, grow_m: FloatArray, valid: NDArray[np.bool_],
+                 step_m: float, out: FloatArray) -> None:
+    """out (5, B): ``safety.still_slack`` of the drones at (px, py) (B,) against the items
+    (J, B): per action the smallest slack over the items (inf with none)."""
+    n_j, n_b = north_m.shape
+    for b in range(n_b):
+        g0 = g1 = g2 = g3 = g4 = math.inf
+        x, y = px[b], py[b]
+        for j in range(n_j):
+            radius = radius_m[j, b] if valid[j, b] else -math.inf
+            s0, s1, s2, s3, s4 = _still_gaps_c(x - north_m[j, b], y - east_m[j, b], radius,
+                                               grow_m[j, b], step_m)
+            g0, g1, g2 = _nmin_c(g0, s0), _nmin_c(g1, s1), _nmin_c(g2, s2)
+            g3, g4 = _nmin_c(g3, s3), _nmin_c(g4, s4)
+        out[0, b], out[1, b], out[2, b], out[3, b], out[4, b] = g0, g1, g2, g3, g4
+
+
+def _escapable(px: FloatArray, py: FloatArray, north_m: FloatArray, east_m: FloatArray,
+               radius_m: FloatArray, grow_m: FloatArray, sel: NDArray[np.bool_],
+               cols: NDArray[np.intp], n_rows: int, step_m: float, moves: FloatArray,
+               out: NDArray[np.bool_]) -> None:
+    """out (C, 5): ``safety.escapable`` of the drones ``cols`` against, per drone, the items
+    ``sel`` marks (J, B) followed by the first unmarked ones, ``n_rows`` in all (unmarked
+    items enter as not valid: the padding of a gather to the batch's largest count). moves
+    (5, 2): the unit moves."""
+    n_j = north_m.shape[0]
+    mins = np.empty((5, 5))
+    for i in range(cols.shape[0]):
+        b = cols[i]
+        for a in range(5):
+            for n in range(5):
+                mins[a, n] = math.inf
+        taken = 0
+        for marked in (True, False):
+            for j in range(n_j):
+                if taken >= n_rows:
+                    break
+                if sel[j, b] != marked:
+                    continue
+                taken += 1
+                grown = radius_m[j, b] + grow_m[j, b] if marked else -math.inf
+                g = grow_m[j, b]
+                for a in range(5):
+                    x = px[b] + step_m * moves[a, 0]
+                    y = py[b] + step_m * moves[a, 1]
+                    s0, s1, s2, s3, s4 = _still_gaps_c(x - north_m[j, b], y - east_m[j, b],
+                                                       grown, g, step_m)
+                    mins[a, 0] = _nmin_c(mins[a, 0], s0)
+                    mins[a, 1] = _nmin_c(mins[a, 1], s1)
+                    mins[a, 2] = _nmin_c(mins[a, 2], s2)
+                    mins[a, 3] = _nmin_c(mins[a, 3], s3)
+                    mins[a, 4] = _nmin_c(mins[a, 4], s4)
+        for a in range(5):
+            best = mins[a, 0]
+            for n in range(1, 5):
+                best = _nmax_c(best, mins[a, n])
+            out[i, a] = best >= 0.0
+
+
+_still_slack_c = numba.njit(cache=True, nogil=True)(_still_slack)
+_escapable_c = numba.njit(cache=True, nogil=True)(_escapable)
+
+
+def still_slack(px: FloatArray, py: FloatArray, north_m: FloatArray, east_m: FloatArray,
+                radius_m: FloatArray, grow_m: FloatArray, valid: NDArray[np.bool_],
+                step_m: float) -> FloatArray:
+    """``_still_slack`` compiled, into a new (5, B) array."""
+    out = np.empty((5, px.shape[0]))
+    _still_slack_c(_c(px), _c(py), _c(north_m), _c(east_m), _c(radius_m), _c(grow_m),
+                   _cb(valid), float(step_m), out)
+    return out
+
+
+def escapable(px: FloatArray, py: FloatArray, north_m: FloatArray, east_m: FloatArray,
+              radius_m: FloatArray, grow_m: FloatArray, sel: NDArray[np.bool_],
+              cols: NDArray[np.intp], n_rows: int, step_m: float, moves: FloatArray
+              ) -> NDArray[np.bool_]:
+    """``_escapable`` compiled, into a new (C, 5) array."""
+    out = np.empty((cols.shape[0], 5), np.bool_)
+    _escapable_c(_c(px), _c(py), _c(north_m), _c(east_m), _c(radius_m), _c(grow_m), _cb(sel),
+                 np.ascontiguousarray(cols, dtype=np.intp), int(n_rows), float(step_m),
+                 _c(moves), out)
+    return out
+
+
+def _cb(a: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """``_c`` for boolean arrays."""
+    return np.ascontiguousarray(a, dtype=np.bool_)
+
+
+def _choose(proposal: int, score: FloatArray, slack: FloatArray, allowed: NDArray[np.bool_],
+            preferred: NDArray[np.bool_], fallback_ok: NDArray[np.bool_], use_fallback: bool,
+            row: int) -> int:
+    """``companion.core.safety.choose`` of one agent (row ``row`` of the (B, 5) arrays): the
+    action to fly."""
+    any_fence = False
+    any_com = False
+    any_adm = False
+    for a in range(5):
+        any_fence |= allowed[row, a]
+        adm = allowed[row, a] and slack[row, a] >= 0.0
+        any_adm |= adm
+        any_com |= adm and preferred[row, a]
+    prop_adm = allowed[row, proposal] and slack[row, proposal] >= 0.0
+    if prop_adm and preferred[row, proposal]:
+        return proposal
+    if any_com or any_adm:  # the best scored comfortable move, else the proposal, else ...
+        if not any_com and prop_adm:
+            return proposal
+        best, idx = -math.inf, 0  # np.argmax over where(mask, score, -inf)
+        for a in range(5):
+            adm = allowed[row, a] and slack[row, a] >= 0.0
+            v = score[row, a] if (adm and (preferred[row, a] or not any_com)) else -math.inf
+            if a == 0:
+                best, idx = v, 0
+                if v != v:
+                    break
+            elif v != v:
+                idx = a
+                break
+            elif v > best:
+                best, idx = v, a
+        return idx
+    # Nothing admissible: the widest open move (among those clear of what does not move out
+    # of the way, when there are any).
+    any_ok = False
+    if use_fallback:
+        for a in range(5):
+            any_ok |= (allowed[row, a] or not any_fence) and fallback_ok[row, a]
+    best, idx = -math.inf, 0
+    for a in range(5):
+        open_a = allowed[row, a] or not any_fence
+        if any_ok:
+            open_a = open_a and fallback_ok[row, a]
+        v = slack[row, a] if open_a else -math.inf
+        if a == 0:
+            best, idx = v, 0
+            if v != v:
+                break
+        elif v != v:
+            idx = a
+            break
+        elif v > best:
+            best, idx = v, a
+    return idx
+
+
+_choose_c = numba.njit(cache=True, inline="always")(_choose)
+
+def _route(proposal: NDArray[np.int8], score: FloatArray, reward_score: FloatArray,
+           slack: FloatArray, allowed: NDArray[np.bool_], preferred: NDArray[np.bool_],
+           fallback_ok: NDArray[np.bool_], use_fallback: bool, to_goal: FloatArray,
+           heading_in: NDArray[np.int8], sense_in: NDArray[np.int8], hit_in: FloatArray,
+           drone_reach_m: float, right_of: NDArray[np.intp], left_of: NDArray[np.intp],
+           back_of: NDArray[np.intp], action_out: NDArray[np.int8], how_out: NDArray[np.int8],
+           heading_out: NDArray[np.int8], sense_out: NDArray[np.int8],
+           hit_out: FloatArray) -> None:
+    """``companion.core.safe._route`` per agent: the move to fly, how it was chosen (0 kept,
+    1 replaced, 2 fallback: ``companion.core.safety``'s codes) and the new Follow.
+    right_of, left_of, back_of (5,): of each action the move to its right, left, back."""
+    order = np.empty((1, 5))
+    for b in range(proposal.shape[0]):
+        prop = int(proposal[b])
+        any_adm = False
+        any_com = False
+        for a in range(5):
+            adm = allowed[b, a] and slack[b, a] >= 0.0
+            any_adm |= adm
+            any_com |= adm and preferred[b, a]
+        prop_adm = allowed[b, prop] and slack[b, prop] >= 0.0
+        prop_ok = (prop_adm and preferred[b, prop]) or (prop_adm and not any_com)
+        following = heading_in[b] != 0
+        open_all = True
+        for a in range(1, 5):
+            open_all &= allowed[b, a] and slack[b, a] >= drone_reach_m
+        leave = following and prop_ok and (to_goal[b] < hit_in[b] or open_all)
+        start = (not following) and prop != 0 and not prop_ok
+        going = (following and not leave) or start
+        if not going:
+            act = _choose_c(prop, score, slack, allowed, preferred, fallback_ok, use_fallback, b)
+            heading_out[b] = 0
+            sense_out[b] = 0
+            hit_out[b] = math.inf
+        else:
+            r_move, l_move = right_of[prop], left_of[prop]
+            r_ok = allowed[b, r_move] and slack[b, r_move] >= 0.0
+            l_ok = allowed[b, l_move] and slack[b, l_move] >= 0.0
+            to_right = r_ok if r_ok != l_ok else reward_score[b, r_move] >= reward_score[b, l_move]
+            sense = (1 if to_right else -1) if start else np.int64(sense_in[b])
+            right = sense > 0
+            heading = (r_move if right else l_move) if start else np.intp(heading_in[b])
+            toward = left_of[heading] if right else right_of[heading]
+            away = right_of[heading] if right else left_of[heading]
+            for a in range(5):
+                order[0, a] = 0.0
+            order[0, 0] = 0.5
+            order[0, back_of[heading]] = 1.0
+            order[0, away] = 2.0
+            order[0, heading] = 3.0
+            order[0, toward] = 4.0
+            act = _choose_c(toward, order, slack[b:b + 1], allowed[b:b + 1],
+                            preferred[b:b + 1], fallback_ok[b:b + 1], use_fallback, 0)
+            heading_out[b] = act if act != 0 else heading
+            sense_out[b] = sense
+            hit_out[b] = to_goal[b] if start else hit_in[b]
+        action_out[b] = act
+        how_out[b] = 2 if not any_adm else (0 if act == prop else 1)
+
+
+_route_c = numba.njit(cache=True, nogil=True)(_route)
+
+
+def route(proposal: NDArray[np.int8], score: FloatArray, reward_score: FloatArray,
+          slack: FloatArray, allowed: NDArray[np.bool_], preferred: NDArray[np.bool_],
+          fallback_ok: NDArray[np.bool_] | None, to_goal: FloatArray,
+          heading: NDArray[np.int8], sense: NDArray[np.int8], hit_m: FloatArray,
+          drone_reach_m: float, right_of: NDArray[np.intp], left_of: NDArray[np.intp],
+          back_of: NDArray[np.intp]) -> tuple[NDArray[np.int8], NDArray[np.int8],
+                                         NDArray[np.int8], NDArray[np.int8], FloatArray]:
+    """``_route`` compiled: (action, how, heading, sense, hit_m), each (B,)."""
+    b = proposal.shape[0]
+    outs = (np.empty(b, np.int8), np.empty(b, np.int8), np.empty(b, np.int8),
+            np.empty(b, np.int8), np.empty(b))
+    use_fallback = fallback_ok is not None
+    fb = _cb(allowed if fallback_ok is None else fallback_ok)
+    _route_c(np.ascontiguousarray(proposal, dtype=np.int8), _c(score), _c(reward_score),
+             _c(slack), _cb(allowed), _cb(preferred), fb, use_fallback, _c(to_goal),
+             np.ascontiguousarray(heading, dtype=np.int8),
+             np.ascontiguousarray(sense, dtype=np.int8), _c(hit_m), float(drone_reach_m),
+             right_of, left_of, back_of, *outs)
+    return outs
+
+
+def _choose_all(proposal: NDArray[np.int8], score: FloatArray, slack: FloatArray,
+                allowed: NDArray[np.bool_], preferred: NDArray[np.bool_],
+                fallback_ok: NDArray[np.bool_], use_fallback: bool,
+                action_out: NDArray[np.int8], how_out: NDArray[np.int8]) -> None:
+    """``_choose`` of every agent, and how (0 kept: the proposal, comfortable or admissible
+    with nothing comfortable; 1 replaced: something admissible; 2 fallback)."""
+    for b in range(proposal.shape[0]):
+        prop = int(proposal[b])
+        action_out[b] = _choose_c(prop, score, slack, allowed, preferred, fallback_ok,
+                                  use_fallback, b)
+        any_adm = False
+        any_com = False
+        for a in range(5):
+            adm = allowed[b, a] and slack[b, a] >= 0.0
+            any_adm |= adm
+            any_com |= adm and preferred[b, a]
+        prop_adm = allowed[b, prop] and slack[b, prop] >= 0.0
+        if (prop_adm and preferred[b, prop]) or (not any_com and prop_adm):
+            how_out[b] = 0
+        else:
+            how_out[b] = 1 if any_adm else 2
+
+
+_choose_all_c = numba.njit(cache=True, nogil=True)(_choose_all)
+
+
+def choose(proposal: NDArray[np.int8], score: FloatArray, slack: FloatArray,
+           allowed: NDArray[np.bool_], preferred: NDArray[np.bool_],
+           fallback_ok: NDArray[np.bool_] | None
+           ) -> tuple[NDArray[np.int8], NDArray[np.int8]]:
+    """``_choose_all`` compiled: (action, how), each (B,)."""
+    b = proposal.shape[0]
+    action, how = np.empty(b, np.int8), np.empty(b, np.int8)
+    fb = _cb(allowed if fallback_ok is None else fallback_ok)
+    _choose_all_c(np.ascontiguousarray(proposal, dtype=np.int8), _c(score), _c(slack),
+                  _cb(allowed), _cb(preferred), fb, fallback_ok is not None, action, how)
+    return action, how

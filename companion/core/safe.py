@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.core import coverage, safety, tracking
+from companion.core import coverage, kernels, safety, tracking
 from companion.core.actions import UNIT_MOVES, Action
 from companion.core.geometry import FloatArray, distance_to_segments_pb
 from companion.core.planner import (
@@ -348,53 +348,22 @@ def _route(safe: SafeParams, state: SafeState, proposal: NDArray[np.int8], score
     refused hold (something closing in) takes the admissible move of best reward. With nothing
     admissible, the move of largest slack (``safety.choose``).
     """
-    b = proposal.shape[0]
-    rows = np.arange(b)
-    admissible = allowed & (slack >= 0.0)
-    comfortable = admissible & preferred
-    prop = proposal.astype(np.intp)
-    prop_ok = comfortable[rows, prop] | (admissible[rows, prop] & ~comfortable.any(axis=1))
-    following = state.follow.heading != 0
-    # Nothing to go around any more (every move has a step of room to spare): the edge was
-    # lost, as when what refused the move was another drone that has moved on.
-    open_all = (allowed[:, 1:] & (slack[:, 1:] >= safe.safety.drone_reach_m)).all(axis=1)
-    leave = following & prop_ok & ((to_goal < state.follow.hit_m) | open_all)
-    start = ~following & (proposal != Action.HOLD) & ~prop_ok
-    going = (following & ~leave) | start
-    if not going.any():  # nobody goes around anything: the proposals, through the safety
-        action, _ = safety.choose(proposal, score, slack, allowed, preferred, fallback_ok)
-        how = np.where(~admissible.any(axis=1), safety.FALLBACK,
-                       np.where(action == proposal, safety.KEPT, safety.REPLACED))
-        zero = np.zeros(b, np.int8)
-        return action, how.astype(np.int8), Follow(zero, zero.copy(), np.full(b, np.inf))
-    # Turn to the side that is open (the better rewarded if both are, or neither).
-    r_ok, l_ok = admissible[rows, RIGHT[prop]], admissible[rows, LEFT[prop]]
-    to_right = np.where(r_ok != l_ok, r_ok,
-                        reward_score[rows, RIGHT[prop]] >= reward_score[rows, LEFT[prop]])
-    sense = np.where(start, np.where(to_right, 1, -1), state.follow.sense).astype(np.int8)
-    right = sense > 0
-    heading = np.where(start, np.where(right, RIGHT[prop], LEFT[prop]),
-                       state.follow.heading).astype(np.intp)
-    toward = np.where(right, LEFT[heading], RIGHT[heading])
-    away = np.where(right, RIGHT[heading], LEFT[heading])
-    order = np.zeros((b, 5))
-    order[rows, 0] = 0.5
-    order[rows, BACK[heading]] = 1.0
-    order[rows, away] = 2.0
-    order[rows, heading] = 3.0
-    order[rows, toward] = 4.0
-    action, _ = safety.choose(np.where(going, toward, proposal).astype(np.int8),
-                              np.where(going[:, None], order, score), slack, allowed,
-                              preferred, fallback_ok)
-    how = np.where(~admissible.any(axis=1), safety.FALLBACK,
-                   np.where(action == proposal, safety.KEPT, safety.REPLACED)).astype(np.int8)
-    new_heading = np.where(going, np.where(action != Action.HOLD, action, heading), 0)
-    follow = Follow(
-        heading=new_heading.astype(np.int8),
-        sense=np.where(going, sense, 0).astype(np.int8),
-        hit_m=np.where(start, to_goal, np.where(going, state.follow.hit_m, np.inf)),
-    )
-    return action, how, follow
+    # Per agent, a compiled loop (``companion.core.kernels._route``) of these steps:
+    # admissible = allowed and slack >= 0, comfortable = admissible and preferred; the
+    # proposal is fine when comfortable, or admissible with nothing comfortable. Following
+    # an edge (heading != 0), the drone leaves it when the proposal is fine and it is closer
+    # to its goal than where it was refused, or when every move has a step of room to spare
+    # (the edge was lost, as when what refused the move was another drone that has moved
+    # on). A refused move (not hold) starts going around: to the side that is open (the
+    # better rewarded if both are, or neither), then trying the moves in the order toward
+    # the obstacle, straight on, away, back (``safety.choose`` of that order as the score).
+    # An agent not going around takes ``safety.choose`` of its proposal. How: FALLBACK with
+    # nothing admissible, else KEPT when the proposal is flown, else REPLACED.
+    action, how, heading, sense, hit_m = kernels.route(
+        proposal, score, reward_score, slack, allowed, preferred, fallback_ok, to_goal,
+        state.follow.heading, state.follow.sense, state.follow.hit_m,
+        safe.safety.drone_reach_m, RIGHT, LEFT, BACK)
+    return action, how, Follow(heading=heading, sense=sense, hit_m=hit_m)
 
 
 def front_distance(cell: FloatArray, obs: Observation) -> FloatArray:
@@ -528,20 +497,12 @@ def safe_step(
         near = (close & moving).any(axis=0) & (close.sum(axis=0) >= 2)
     if near.any():
         # Only the close things can close a way out within two moves (a farther one keeps
-        # >= 0 slack after both): they are gathered first, the rest left out.
+        # >= 0 slack after both): the test counts them alone, as if gathered to the first
+        # rows, the rest left out.
         ix = np.flatnonzero(near)
         sel = close[:, ix]
         j_n = int(sel.sum(axis=0).max())
-        order = np.argsort(~sel, axis=0, kind="stable")[:j_n]
-
-        def pick(a: FloatArray) -> FloatArray:
-            out: FloatArray = np.take_along_axis(a[:, ix], order, axis=0)
-            return out
-
-        sub = safety.Items(pick(items.north_m), pick(items.east_m), pick(items.move_north_m),
-                           pick(items.move_east_m), pick(items.radius_m), pick(items.grow_m),
-                           np.take_along_axis(sel, order, axis=0))
-        preferred[ix] = safety.escapable(cell[ix], r, sub)
+        preferred[ix] = safety.escapable_among(cell, r, items, close, ix, j_n)
     action, how, follow = _route(safe, state, proposal, score, reward_score, slack,
                                  inputs.allowed, preferred, to_goal, fallback_ok)
     act_ix = action.astype(np.intp)

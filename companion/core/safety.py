@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.core import kernels
 from companion.core.actions import UNIT_MOVES
 from companion.core.geometry import FloatArray
 
@@ -161,28 +162,16 @@ def slack(position: FloatArray, step_m: float, items: Items) -> FloatArray:
 def still_slack(position: FloatArray, step_m: float, items: Items) -> FloatArray:
     """(5, B): each action's smallest slack over items whose centres do not move (``w`` = 0,
     every item but the constant-velocity discs): ``slack(...).min(axis=1)``, specialised to
-    the axis-aligned moves of one step, where t0 and h are one offset component each."""
-    dn = position[None, :, 0] - items.north_m  # (J, B)
-    de = position[None, :, 1] - items.east_m
-    radius = np.where(items.valid, items.radius_m, -np.inf)
-    kappa = items.grow_m / step_m
-    slow = np.abs(kappa) < 1.0
-    c = np.where(slow, kappa / np.sqrt(np.where(slow, 1.0 - kappa * kappa, 1.0)), 0.0)
-    out = np.empty((5, dn.shape[1]))
-    h2_ns, h2_ew = de * de, dn * dn  # N and S moves run along north: h is the east offset
-    out[0] = (np.sqrt(h2_ns + h2_ew) - np.maximum(items.grow_m, 0.0) - radius).min(
-        axis=0, initial=np.inf)
-    # Not slow: a disc that grows as fast as the drone moves leaves the minimum at the end
-    # of the move (t* = inf), one that shrinks that fast (``Items.with_lag``) at its start.
-    far = np.where(kappa >= 1.0, np.inf, -np.inf)
-    star_ns = np.where(slow, c * np.abs(de), far)
-    star_ew = np.where(slow, c * np.abs(dn), far)
-    for a, t0, h2, t_star in ((1, de, h2_ew, star_ew), (2, -de, h2_ew, star_ew),
-                              (3, dn, h2_ns, star_ns), (4, -dn, h2_ns, star_ns)):
-        t = np.minimum(np.maximum(t_star, t0), t0 + step_m)
-        gap = np.sqrt(t * t + h2) - kappa * (t - t0) - radius
-        out[a] = gap.min(axis=0, initial=np.inf)
-    return out
+    the axis-aligned moves of one step, where t0 and h are one offset component each.
+
+    A compiled loop (``companion.core.kernels._still_gaps``, the closed form per item): with
+    kappa = g / r, a move along an axis has t0 = the offset along it, h = the offset across,
+    and t* = kappa h / sqrt(1 - kappa^2) when |kappa| < 1; a disc that grows as fast as the
+    drone moves (kappa >= 1) leaves the minimum at the end of the move (t* = inf), one that
+    shrinks that fast (``Items.with_lag``) at its start. Invalid items count as radius -inf.
+    """
+    return kernels.still_slack(position[:, 0], position[:, 1], items.north_m, items.east_m,
+                               items.radius_m, items.grow_m, items.valid, step_m)
 
 
 def inside_box(targets: FloatArray, lo: tuple[float, float],
@@ -201,13 +190,21 @@ def escapable(position: FloatArray, step_m: float, items: Items) -> BoolArray:
     both sides); the moves from which there is one are preferred (``choose``). Against things
     that do not move this is plain admissibility.
     """
-    grown = Items(items.north_m, items.east_m, items.move_north_m, items.move_east_m,
-                  items.radius_m + items.grow_m, items.grow_m, items.valid)
-    out = np.empty((position.shape[0], 5), bool)
-    for a in range(5):
-        after = position + step_m * UNIT_MOVES[a]
-        out[:, a] = still_slack(after, step_m, grown).max(axis=0) >= 0.0
-    return out
+    b = position.shape[0]
+    return escapable_among(position, step_m, items, items.valid,
+                           np.arange(b, dtype=np.intp), items.north_m.shape[0])
+
+
+def escapable_among(position: FloatArray, step_m: float, items: Items, sel: BoolArray,
+                    cols: NDArray[np.intp], n_rows: int) -> BoolArray:
+    """(C, 5): ``escapable`` of the drones ``cols`` (of the B in ``position``) against the
+    items ``sel`` (J, B) marks only, as if they had been gathered to the first rows of a
+    (``n_rows``, C) array (each column's marked items, then its first unmarked ones as not
+    valid): the same values without the gather. ``still_slack`` after each move, per drone
+    (a compiled loop, ``companion.core.kernels._escapable``)."""
+    return kernels.escapable(position[:, 0], position[:, 1], items.north_m, items.east_m,
+                             items.radius_m, items.grow_m, sel, cols, n_rows, step_m,
+                             UNIT_MOVES)
 
 
 def choose(proposal: ActionArray, score: FloatArray, move_slack: FloatArray,
@@ -222,25 +219,10 @@ def choose(proposal: ActionArray, score: FloatArray, move_slack: FloatArray,
     ``fallback_ok`` (B, 5): with nothing admissible, the widest move is taken among these when
     there are any (the moves clear of what does not move out of the way: ``safe_step``).
     """
-    b = proposal.shape[0]
-    rows = np.arange(b)
-    prop = proposal.astype(np.intp)
-    admissible = allowed & (move_slack >= 0.0)
-    comfortable = admissible if preferred is None else admissible & preferred
-    fence_any = allowed.any(axis=1, keepdims=True)
-    open_moves = allowed | ~fence_any
-    if fallback_ok is not None:
-        ok = open_moves & fallback_ok
-        open_moves = np.where(ok.any(axis=1, keepdims=True), ok, open_moves)
-    widest = np.argmax(np.where(open_moves, move_slack, -np.inf), axis=1)
-    best_adm = np.argmax(np.where(admissible, score, -np.inf), axis=1)
-    best_com = np.argmax(np.where(comfortable, score, -np.inf), axis=1)
-    prop_com = comfortable[rows, prop]
-    prop_adm = admissible[rows, prop]
-    any_com = comfortable.any(axis=1)
-    any_adm = admissible.any(axis=1)
-    action = np.where(prop_com, proposal, np.where(
-        any_com, best_com, np.where(prop_adm, proposal, np.where(any_adm, best_adm, widest))))
-    how = np.where(prop_com | (~any_com & prop_adm), KEPT,
-                   np.where(any_adm, REPLACED, FALLBACK))
-    return action.astype(np.int8), how.astype(np.int8)
+    # A compiled loop per agent (``companion.core.kernels._choose``): admissible = allowed
+    # and slack >= 0, comfortable = admissible and preferred; the proposal if comfortable,
+    # else the best scored comfortable move, else the proposal if admissible, else the best
+    # scored admissible move, else the widest of the moves inside the fence (of all moves
+    # when the fence leaves none), among those ``fallback_ok`` marks when it marks any.
+    return kernels.choose(proposal, score, move_slack, allowed,
+                          allowed if preferred is None else preferred, fallback_ok)

@@ -97,3 +97,208 @@ def test_the_loop_s_eq9_is_eq9() -> None:
                            out8[2], np.empty((b, 2)))
     assert _same(p0, expected)
     assert _same(q[np.arange(b), pending], q_new)
+
+
+def _still_slack_reference(position, step_m, items):
+    """``safety.still_slack`` as numpy computed it before the compiled loop."""
+    dn = position[None, :, 0] - items.north_m
+    de = position[None, :, 1] - items.east_m
+    radius = np.where(items.valid, items.radius_m, -np.inf)
+    kappa = items.grow_m / step_m
+    slow = np.abs(kappa) < 1.0
+    c = np.where(slow, kappa / np.sqrt(np.where(slow, 1.0 - kappa * kappa, 1.0)), 0.0)
+    out = np.empty((5, dn.shape[1]))
+    h2_ns, h2_ew = de * de, dn * dn
+    out[0] = (np.sqrt(h2_ns + h2_ew) - np.maximum(items.grow_m, 0.0) - radius).min(
+        axis=0, initial=np.inf)
+    far = np.where(kappa >= 1.0, np.inf, -np.inf)
+    star_ns = np.where(slow, c * np.abs(de), far)
+    star_ew = np.where(slow, c * np.abs(dn), far)
+    for a, t0, h2, t_star in ((1, de, h2_ew, star_ew), (2, -de, h2_ew, star_ew),
+                              (3, dn, h2_ns, star_ns), (4, -dn, h2_ns, star_ns)):
+        t = np.minimum(np.maximum(t_star, t0), t0 + step_m)
+        gap = np.sqrt(t * t + h2) - kappa * (t - t0) - radius
+        out[a] = gap.min(axis=0, initial=np.inf)
+    return out
+
+
+def _escapable_reference(position, step_m, items):
+    from companion.core.actions import UNIT_MOVES
+    from companion.core.safety import Items
+
+    grown = Items(items.north_m, items.east_m, items.move_north_m, items.move_east_m,
+                  items.radius_m + items.grow_m, items.grow_m, items.valid)
+    out = np.empty((position.shape[0], 5), bool)
+    for a in range(5):
+        after = position + step_m * UNIT_MOVES[a]
+        out[:, a] = _still_slack_reference(after, step_m, grown).max(axis=0) >= 0.0
+    return out
+
+
+def _random_items(rng, j, b):
+    from companion.core.safety import Items
+
+    north, east = rng.normal(0, 3, (j, b)), rng.normal(0, 3, (j, b))
+    # Growths on both sides of the step (kappa < 1, = 1, > 1, negative: with_lag's).
+    grow = rng.choice([0.0, 0.5, 1.0, 1.5, -0.3, -1.0, -2.0], (j, b))
+    radius = rng.uniform(0.5, 3.0, (j, b))
+    valid = rng.random((j, b)) < 0.7
+    north[0, 0] = np.nan  # a NaN reaches the results as numpy's min and max take it
+    east[1, 2] = np.inf
+    zeros = np.zeros((j, b))
+    return Items(north, east, zeros, zeros, radius, grow, valid)
+
+
+def test_still_slack_equals_numpy() -> None:
+    from companion.core import safety
+
+    rng = np.random.default_rng(11)
+    for j, b in ((9, 301), (1, 5), (0, 4)):
+        items = _random_items(rng, max(j, 3), b)
+        if j < 3:
+            items = items.rows(0, j)
+        pos = rng.normal(0, 3, (b, 2))
+        pos[3] = items.north_m[:1, 3].tolist() + items.east_m[:1, 3].tolist() if j else pos[3]
+        with np.errstate(invalid="ignore"):
+            ref = _still_slack_reference(pos, 1.0, items)
+            assert _same(safety.still_slack(pos, 1.0, items), ref)
+            ref = _still_slack_reference(pos, 0.7, items.with_lag(np.full(b, 0.4)))
+            assert _same(safety.still_slack(pos, 0.7, items.with_lag(np.full(b, 0.4))), ref)
+
+
+def test_escapable_among_equals_the_gathered_numpy() -> None:
+    """The items marked, gathered to the first rows (then unmarked ones, not valid, up to
+    the largest count), as ``safe_step`` gathered them before the compiled loop."""
+    from companion.core import safety
+
+    rng = np.random.default_rng(12)
+    b, j = 200, 8
+    items = _random_items(rng, j, b)
+    pos = rng.normal(0, 3, (b, 2))
+    with np.errstate(invalid="ignore"):
+        assert _same(safety.escapable(pos, 1.0, items), _escapable_reference(pos, 1.0, items))
+        close = items.valid & (rng.random((j, b)) < 0.5)
+        ix = np.flatnonzero(close.any(axis=0))
+        sel = close[:, ix]
+        j_n = int(sel.sum(axis=0).max())
+        order = np.argsort(~sel, axis=0, kind="stable")[:j_n]
+
+        def pick(a):
+            return np.take_along_axis(a[:, ix], order, axis=0)
+
+        sub = safety.Items(pick(items.north_m), pick(items.east_m), pick(items.move_north_m),
+                           pick(items.move_east_m), pick(items.radius_m), pick(items.grow_m),
+                           np.take_along_axis(sel, order, axis=0))
+        ref = _escapable_reference(pos[ix], 1.0, sub)
+        assert _same(safety.escapable_among(pos, 1.0, items, close, ix, j_n), ref)
+
+
+def _choose_reference(proposal, score, move_slack, allowed, preferred=None, fallback_ok=None):
+    """``safety.choose`` as numpy computed it before the compiled loop."""
+    b = proposal.shape[0]
+    rows = np.arange(b)
+    prop = proposal.astype(np.intp)
+    admissible = allowed & (move_slack >= 0.0)
+    comfortable = admissible if preferred is None else admissible & preferred
+    fence_any = allowed.any(axis=1, keepdims=True)
+    open_moves = allowed | ~fence_any
+    if fallback_ok is not None:
+        ok = open_moves & fallback_ok
+        open_moves = np.where(ok.any(axis=1, keepdims=True), ok, open_moves)
+    widest = np.argmax(np.where(open_moves, move_slack, -np.inf), axis=1)
+    best_adm = np.argmax(np.where(admissible, score, -np.inf), axis=1)
+    best_com = np.argmax(np.where(comfortable, score, -np.inf), axis=1)
+    prop_com = comfortable[rows, prop]
+    prop_adm = admissible[rows, prop]
+    any_com = comfortable.any(axis=1)
+    any_adm = admissible.any(axis=1)
+    action = np.where(prop_com, proposal, np.where(
+        any_com, best_com, np.where(prop_adm, proposal, np.where(any_adm, best_adm, widest))))
+    how = np.where(prop_com | (~any_com & prop_adm), 0, np.where(any_adm, 1, 2))
+    return action.astype(np.int8), how.astype(np.int8)
+
+
+def _route_reference(reach, heading0, sense0, hit0, proposal, score, reward_score, slack,
+                     allowed, preferred, to_goal, fallback_ok=None):
+    """``safe._route`` as numpy computed it before the compiled loop."""
+    from companion.core.safe import BACK, LEFT, RIGHT
+
+    b = proposal.shape[0]
+    rows = np.arange(b)
+    admissible = allowed & (slack >= 0.0)
+    comfortable = admissible & preferred
+    prop = proposal.astype(np.intp)
+    prop_ok = comfortable[rows, prop] | (admissible[rows, prop] & ~comfortable.any(axis=1))
+    following = heading0 != 0
+    open_all = (allowed[:, 1:] & (slack[:, 1:] >= reach)).all(axis=1)
+    leave = following & prop_ok & ((to_goal < hit0) | open_all)
+    start = ~following & (proposal != 0) & ~prop_ok
+    going = (following & ~leave) | start
+    r_ok, l_ok = admissible[rows, RIGHT[prop]], admissible[rows, LEFT[prop]]
+    to_right = np.where(r_ok != l_ok, r_ok,
+                        reward_score[rows, RIGHT[prop]] >= reward_score[rows, LEFT[prop]])
+    sense = np.where(start, np.where(to_right, 1, -1), sense0).astype(np.int8)
+    right = sense > 0
+    heading = np.where(start, np.where(right, RIGHT[prop], LEFT[prop]), heading0).astype(np.intp)
+    toward = np.where(right, LEFT[heading], RIGHT[heading])
+    away = np.where(right, RIGHT[heading], LEFT[heading])
+    order = np.zeros((b, 5))
+    order[rows, 0] = 0.5
+    order[rows, BACK[heading]] = 1.0
+    order[rows, away] = 2.0
+    order[rows, heading] = 3.0
+    order[rows, toward] = 4.0
+    action, _ = _choose_reference(np.where(going, toward, proposal).astype(np.int8),
+                                  np.where(going[:, None], order, score), slack, allowed,
+                                  preferred, fallback_ok)
+    how = np.where(~admissible.any(axis=1), 2,
+                   np.where(action == proposal, 0, 1)).astype(np.int8)
+    new_heading = np.where(going, np.where(action != 0, action, heading), 0).astype(np.int8)
+    return (action, how, new_heading, np.where(going, sense, 0).astype(np.int8),
+            np.where(start, to_goal, np.where(going, hit0, np.inf)))
+
+
+def _routing_case(rng, b):
+    score = rng.normal(0, 1, (b, 5))
+    score[rng.random((b, 5)) < 0.2] = 0.0  # ties: the lower action first
+    score[3, 2] = np.nan
+    slack = rng.choice([-1.0, -0.0, 0.0, 0.5, 1.0, 2.0, np.nan], (b, 5))
+    allowed = rng.random((b, 5)) < 0.85
+    allowed[5] = False  # a fence that leaves no move
+    preferred = rng.random((b, 5)) < 0.7
+    fallback_ok = rng.random((b, 5)) < 0.5
+    proposal = rng.integers(0, 5, b).astype(np.int8)
+    return proposal, score, slack, allowed, preferred, fallback_ok
+
+
+def test_choose_equals_numpy() -> None:
+    from companion.core import safety
+
+    rng = np.random.default_rng(13)
+    proposal, score, slack, allowed, preferred, fallback_ok = _routing_case(rng, 400)
+    assert (safety.KEPT, safety.REPLACED, safety.FALLBACK) == (0, 1, 2)  # the loop's codes
+    for pref in (None, preferred):
+        for fb in (None, fallback_ok):
+            got = safety.choose(proposal, score, slack, allowed, pref, fb)
+            ref = _choose_reference(proposal, score, slack, allowed, pref, fb)
+            assert all(_same(g, r) for g, r in zip(got, ref, strict=True))
+
+
+def test_route_equals_numpy() -> None:
+    from companion.core.safe import BACK, LEFT, RIGHT
+
+    rng = np.random.default_rng(14)
+    b = 400
+    proposal, score, slack, allowed, preferred, fallback_ok = _routing_case(rng, b)
+    reward_score = rng.normal(0, 1, (b, 5))
+    reward_score[rng.random((b, 5)) < 0.2] = 0.0
+    heading = np.where(rng.random(b) < 0.5, 0, rng.integers(1, 5, b)).astype(np.int8)
+    sense = np.where(heading != 0, rng.choice([-1, 1], b), 0).astype(np.int8)
+    hit = np.where(heading != 0, rng.uniform(0, 10, b), np.inf)
+    to_goal = rng.uniform(0, 10, b)
+    for fb in (None, fallback_ok):
+        got = kernels.route(proposal, score, reward_score, slack, allowed, preferred, fb,
+                            to_goal, heading, sense, hit, 1.0, RIGHT, LEFT, BACK)
+        ref = _route_reference(1.0, heading, sense, hit, proposal, score, reward_score, slack,
+                               allowed, preferred, to_goal, fb)
+        assert all(_same(g, r) for g, r in zip(got, ref, strict=True))
