@@ -8,7 +8,7 @@
   ``tools.sweep`` runs it, wall time and CPU time;
 - the same sweep one episode at a time (batch 1): measured on a subset of episodes spread
   over all levels and extrapolated (the row name says so), and the ratio of the two;
-- the full Fig 5 sweep flown by the safe variant, batched;
+- the full Fig 5 sweep flown by the safe variant, batched, wall time and CPU time;
 - the rows of ``tools.bench_mock.run()``, ``tools.bench_companion.run()``,
   ``tools.fleet_bench.run()`` (the largest fleet flown in real time),
   ``tools.bench_sensors.run()`` (observation assembly from the sensor sources),
@@ -83,10 +83,11 @@ def planner_rate(
             return b * calls / elapsed
 
 
-def safe_rate(mission: Mission, b: int, budget_s: float = 1.0) -> float:
+def safe_rate(mission: Mission, b: int, budget_s: float = 1.0,
+              clock: Callable[[], float] = time.perf_counter) -> float:
     """Drone-decisions per second of the safe variant (``companion.core.safe.safe_step``:
     tracking, the paper's step, the safety layer) on the same fixed observations, the team
-    slots filled, the geofence tested."""
+    slots filled, the geofence tested; per second of ``clock`` as ``planner_rate``."""
     params = mission.planner
     sp = safe_params(mission)
     obs = _observation(mission, b)
@@ -106,22 +107,26 @@ def safe_rate(mission: Mission, b: int, budget_s: float = 1.0) -> float:
     for k in range(5):  # warm-up (and the tracks take their first points)
         state, _ = safe_step(params, sp, state, obs, inputs, u_all[k])
     calls = 0
-    t0 = time.perf_counter()
+    t0 = clock()
     while True:
         for _ in range(16):
             state, _ = safe_step(params, sp, state, obs, inputs, u_all[calls % 64])
             calls += 1
-        elapsed = time.perf_counter() - t0
+        elapsed = clock() - t0
         if elapsed >= budget_s:
             return b * calls / elapsed
 
 
-def safe_sweep_row(mission: Mission) -> Row:
-    """The full Fig 5 sweep flown by the safe variant, batched as ``tools.sweep`` runs it."""
+def safe_sweep_rows(mission: Mission) -> list[Row]:
+    """The full Fig 5 sweep flown by the safe variant, batched as ``tools.sweep`` runs it:
+    wall time and this process's CPU time."""
     levels = sweep.parse_levels("0:100:2")
+    cpu0 = time.process_time()
     result = sweep.run_sweep(mission, levels, 10, 100, "I", progress=False, variant="safe")
-    return (f"Fig 5 sweep, safe variant, batched ({levels.size * 1000} episodes)",
-            result.wall_s, "s")
+    cpu = time.process_time() - cpu0
+    return [(f"Fig 5 sweep, safe variant, batched ({levels.size * 1000} episodes)",
+             result.wall_s, "s"),
+            ("Fig 5 sweep, safe variant, batched, CPU time of this process", cpu, "s")]
 
 
 def sweep_rows(mission: Mission, subset: int) -> list[Row]:
@@ -203,10 +208,12 @@ def main(argv: Sequence[str] | None = None) -> int:
          planner_rate(mission, 1000, clock=time.process_time), "decisions/s"),
         ("safe variant drone-decisions, batch 1", safe_rate(mission, 1), "decisions/s"),
         ("safe variant drone-decisions, batch 1000", safe_rate(mission, 1000), "decisions/s"),
+        ("safe variant drone-decisions, batch 1000, per CPU second",
+         safe_rate(mission, 1000, clock=time.process_time), "decisions/s"),
     ]
     if not args.no_sweep:
         rows += sweep_rows(mission, args.subset)
-        rows.append(safe_sweep_row(mission))
+        rows += safe_sweep_rows(mission)
     rows += other_rows()
     print_table(rows)
     return 0

@@ -250,6 +250,14 @@ def warm_up() -> None:
                    i8.copy(), np.zeros((b, 2)))
     nearest_distances(np.zeros((1, b, 2)), np.zeros((1, 1, 2)), f2.copy(), f2.copy())
     uniform_pairs(np.zeros(b, np.uint64), np.zeros(2, np.uint64), np.zeros((b, 2)))
+    z1, t1 = np.zeros(b), np.ones((1, b), np.bool_)
+    still_slack(z1, z1, f2, f2, f2, f2, t1, 1.0)
+    escapable(z1, z1, f2, f2, f2, f2, t1, np.zeros(1, np.intp), 1, 1.0, np.zeros((5, 2)))
+    f5, t5 = np.zeros((b, 5)), np.ones((b, 5), np.bool_)
+    moves = np.zeros(5, np.intp)
+    route(i8.copy(), f5, f5, f5, t5, t5, None, z1, i8.copy(), i8.copy(), z1, 1.0, moves,
+          moves, moves)
+    choose(i8.copy(), f5, f5, t5, t5, None)
 
 
 
