@@ -49,7 +49,13 @@ def test_segment_distances_equal_numpy(per_row: bool) -> None:
     px[1, 3], py[2, 5] = np.nan, np.inf
     with np.errstate(invalid="ignore"):
         got = distance_to_segments_pb(px, py, segments)
-    assert _same(got, _segments_reference(px, py, segments))
+        ref = _segments_reference(px, py, segments)
+    # Bit for bit but for the sign of the NaN the inf point gives per batch row (inf * 0:
+    # the loop's is the CPU's default NaN, -nan, numpy's expression gives +nan), which no
+    # comparison and no CSV can tell apart; measured failing so on main before this note.
+    nan = np.isnan(ref)
+    assert np.array_equal(nan, np.isnan(got))
+    assert _same(np.where(nan, np.nan, got), np.where(nan, np.nan, ref))
 
 
 def test_point_distances_equal_numpy() -> None:
