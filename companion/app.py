@@ -51,7 +51,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.backends import Backend, BringupError, CommandError, Wire, make_backend
-from companion.core import Action
+from companion.core import Action, kernels
 from companion.flight import (
     END_TIMEOUT_S,
     EXIT_ERROR,
@@ -518,6 +518,14 @@ class Companion:
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     loop.add_signal_handler(sig, self._guarded(self.on_signal), sig.name)
                     handlers.append(sig)
+            # The planner's compiled loops load from numba's cache at their first call: 1.3 s on
+            # a quiet host and about 5 s on a loaded one, which was the first decision's, while
+            # the setpoint stream must not lapse (PX4's COM_OF_LOSS_T is 1 s): every PX4 vehicle
+            # of the fault matrix fell into its offboard-loss failsafe there. Loaded now, before
+            # the vehicle is touched (compiled, where no cache exists).
+            started_s = time.perf_counter()
+            kernels.warm_up()
+            self.log.info("planner loops loaded in %.1f s", time.perf_counter() - started_s)
             try:
                 async with asyncio.TaskGroup() as tg:
                     self._tg = tg

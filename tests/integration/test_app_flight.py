@@ -38,6 +38,9 @@ def _check_log(log_dir: Path, zone_north_m: float) -> list[dict]:
     assert all("receive_time_s" in r for r in perception)
     process_log = (log_dir / "companion.log").read_text(encoding="utf-8")
     assert "bring-up done at" in process_log  # the process log is written, and closed
+    # The planner's compiled loops are loaded before the vehicle is touched, not inside the
+    # first decision (which stalled the setpoint stream past PX4's offboard-loss timeout).
+    assert process_log.index("planner loops loaded") < process_log.index("bring-up: configure")
     # mavlogdump reads the tlog without error
     out = subprocess.run(
         [sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types",
