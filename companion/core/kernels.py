@@ -252,7 +252,12 @@ def warm_up() -> None:
     uniform_pairs(np.zeros(b, np.uint64), np.zeros(2, np.uint64), np.zeros((b, 2)))
     z1, t1 = np.zeros(b), np.ones((1, b), np.bool_)
     still_slack(z1, z1, f2, f2, f2, f2, t1, 1.0)
-    escapable(z1, z1, f2, f2, f2, f2, t1, np.zeros(1, np.intp), 1, 1.0, np.zeros((5, 2)))
+    # The moves are read-only where they are used (actions.UNIT_MOVES): numba types a
+    # read-only array apart, and a writable one here left the flight's signature to be
+    # compiled inside the first safe decision (an 11 s stall of a loaded companion).
+    moves_ro = np.zeros((5, 2))
+    moves_ro.flags.writeable = False
+    escapable(z1, z1, f2, f2, f2, f2, t1, np.zeros(1, np.intp), 1, 1.0, moves_ro)
     f5, t5 = np.zeros((b, 5)), np.ones((b, 5), np.bool_)
     moves = np.zeros(5, np.intp)
     route(i8.copy(), f5, f5, f5, t5, t5, None, z1, i8.copy(), i8.copy(), z1, 1.0, moves,
