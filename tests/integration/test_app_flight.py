@@ -39,8 +39,9 @@ def _check_log(log_dir: Path, zone_north_m: float) -> list[dict]:
     process_log = (log_dir / "companion.log").read_text(encoding="utf-8")
     assert "bring-up done at" in process_log  # the process log is written, and closed
     # The planner's compiled loops are loaded before the vehicle is touched, not inside the
-    # first decision (which stalled the setpoint stream past PX4's offboard-loss timeout).
-    assert process_log.index("planner loops loaded") < process_log.index("bring-up: configure")
+    # first decision (which stalled the setpoint stream past PX4's offboard-loss timeout);
+    # both back ends say "connecting" as they open the vehicle link.
+    assert process_log.index("planner loops loaded") < process_log.index(", connecting ")
     # mavlogdump reads the tlog without error
     out = subprocess.run(
         [sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types",
