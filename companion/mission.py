@@ -120,6 +120,9 @@ class Safe:
     #: sensor only if its detection within range is certain): where nothing was in view is
     #: then clear ground (docs/safe-planner.md). Used only with obstacles that do not move.
     complete_view: bool = field(default=False, kw_only=True)
+    #: What the safe variant's planner learns from the obstacles: "paper", eq 4's f2;
+    #: "depth", log(1 + f2) (docs/safe-planner.md, "The obstacle term").
+    obstacle_term: str = field(default="paper", kw_only=True)
 
     @staticmethod
     def default_track_capacity(obstacle_count: int) -> int:
@@ -894,6 +897,7 @@ def loads(text: str, path: str = "<mission>", base_dir: Path | None = None) -> M
         aim_weight=sa.get("aim_weight", _nonneg, safe_d["aim_weight"]),
         horizon_s=sa.opt("horizon_s", _pos),
         complete_view=sa.get("complete_view", _bool, False),
+        obstacle_term=sa.get("obstacle_term", _choice("paper", "depth"), "paper"),
     )
     sa.done()
 
@@ -1047,4 +1051,5 @@ def safe_params(mission: Mission, case: str | None = None,
         view_range_m=mission.perception_range_m(case),
         complete_view=(sa.complete_view and not ob.mobile and ob.max_speed_m_s == 0.0
                        and math.isfinite(mission.perception_range_m(case))),
+        obstacle_term=sa.obstacle_term,
     )

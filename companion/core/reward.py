@@ -53,6 +53,10 @@ class RewardParams:
     sensing_range_m: float = 2.0  # the paper sets it to d_c
     weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
     n_team: int = 2  # N of eq 5
+    #: The potential takes log(1 + f2) for f2: False, the paper's eq 4 (the paper variant
+    #: never sets it); the safe variant's ``[safe] obstacle_term = "depth"``
+    #: (companion.core.safe).
+    obstacle_depth: bool = False
 
 
 def _split(points: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -154,6 +158,8 @@ def potential_pb(px: FloatArray, py: FloatArray, obs: Observation, p: RewardPara
     phi = _f1(px, py, obs, p)
     phi *= a1
     f2 = _f2(px, py, obs, p)
+    if p.obstacle_depth:
+        np.log1p(f2, out=f2)
     f2 *= a2
     phi -= f2
     f3 = _f3(px, py, obs, p)

@@ -21,7 +21,7 @@ per-agent function, so a batch equals its agents run one at a time.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -66,6 +66,9 @@ class SafeParams:
     #: (``safety.cleared_slack``); only with obstacles that do not move.
     complete_view: bool = False
     cleared_capacity: int = 64  # clear views remembered per agent (the oldest go first)
+    #: "paper": the planner learns from eq 4's f2; "depth": from log(1 + f2), the same far
+    #: from the obstacles and the depth inside R_o (metres) near them (docs/safe-planner.md).
+    obstacle_term: str = "paper"
 
 
 @dataclass(frozen=True, slots=True)
@@ -413,6 +416,14 @@ def safe_step(
             front=obs.front, front_offset=obs.front_offset)
     else:
         planner_obs = obs
+    if safe.obstacle_term == "depth":
+        # The paper's Q is one vector for every place, and eq 4's exp(R_o - d) reaches
+        # thousands of steps' progress beside an obstacle: learned once there, it outweighs
+        # the zone's pull for dozens of decisions after the drone has left. log(1 + f2) is
+        # eq 4 where that is small and the depth inside R_o where it is large, so a move
+        # learns at most a step's worth from the obstacles; the safety layer keeps the
+        # clearance.
+        params = replace(params, reward=replace(params.reward, obstacle_depth=True))
     paper_state, paper, phi = step_with_potential(params, state.planner, planner_obs, u)
     d_front = front_distance(cell, obs)
     in_zone = d_front <= params.reward.safety_margin_m

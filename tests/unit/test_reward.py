@@ -254,3 +254,18 @@ def test_batched_terms_keep_agents_apart() -> None:
     phi0 = -(5.0 - 2.0) - math.exp(2 - 3) - 2 / math.pi * acot(4 / 2)
     phi1 = -(6.0 - 2.0) - (math.exp(2 - 1) + math.exp(2 - 1)) / 2 - 2 / math.pi * acot(2 / 2)
     np.testing.assert_allclose(phi[:, 0], [phi0, phi1], rtol=1e-12)
+
+
+def test_the_depth_obstacle_term_is_log1p_of_f2_and_off_is_the_paper_bit_for_bit() -> None:
+    o = obs(obstacles=[(-5.0, 6.0)], drones=[(-9.0, 5.0)])
+    kw = {"safety_margin_m": 2.0, "clearance_m": 2.0, "rate_m": 2.0, "n_team": 2}
+    points = pts((-5.0, 5.0), (-20.0, 5.0))  # 1 m from the obstacle; far from it
+    paper = potential(points, o, RewardParams(**kw))
+    assert potential(points, o, RewardParams(**kw, obstacle_depth=False)).tobytes() \
+        == paper.tobytes()
+    depth = potential(points, o, RewardParams(**kw, obstacle_depth=True))
+    f2 = f2_obstacles(points, o, RewardParams(**kw))
+    assert f2[0, 0] == pytest.approx(math.e, rel=1e-12)  # exp(2 - 1)
+    np.testing.assert_allclose(depth, paper + f2 - np.log1p(f2), rtol=1e-12)
+    # Inside R_o it is about the depth: 1 m inside here (log(1 + e) = 1.31)
+    assert math.log1p(math.e) == pytest.approx(1.0 + math.log1p(math.exp(-1.0)))
