@@ -12,8 +12,10 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
-	# Compile the planner's numba loops into __pycache__ now, not in a flight or a test.
-	$(BIN)/python -c 'from companion.core import kernels; kernels.warm_up()'
+	# Compile the numba loops (the planner's, the disc fit's) into __pycache__ now, not in a
+	# flight or a test.
+	$(BIN)/python -c 'from companion.core import kernels; kernels.warm_up(); \
+		from companion.sources import obstacles; obstacles.warm_up()'
 	touch $(STAMP)
 
 lint: $(STAMP)

@@ -71,6 +71,7 @@ from companion.mission import Mission
 from companion.onboard import MAV_SEVERITY_NOTICE, MAV_SEVERITY_WARNING, Onboard, StatusTexts
 from companion.perception import PerceptionFeed, Rejection
 from companion.pilot import Pilot
+from companion.sources import obstacles
 from companion.sources.compose import (
     SENSOR_MESSAGES,
     SENSOR_STREAMS_HZ,
@@ -525,6 +526,8 @@ class Companion:
             # the vehicle is touched (compiled, where no cache exists).
             started_s = time.perf_counter()
             kernels.warm_up()
+            if self.sensors is not None:
+                obstacles.warm_up()  # the disc fit's, for the same reason (sensors mode)
             self.log.info("planner loops loaded in %.1f s", time.perf_counter() - started_s)
             try:
                 async with asyncio.TaskGroup() as tg:

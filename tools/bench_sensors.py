@@ -32,6 +32,7 @@ import numpy as np
 from companion.frames import LocalFrame, PositionNed
 from companion.mission import load
 from companion.perception import PerceptionFeed
+from companion.sources import obstacles
 from companion.sources.compose import SensorPerception, SensorsConfig
 from companion.sources.obstacles import UINT16_MAX
 from companion.wire.codec import Codec, dialect
@@ -50,6 +51,7 @@ def _percentile_us(ns: list[int], q: float) -> float:
 
 
 def measure(seconds: float = 30.0) -> dict[str, float]:
+    obstacles.warm_up()  # as the companion does before it touches the vehicle
     mission = load(MISSION)
     assert mission.origin is not None
     frame = LocalFrame(mission.origin)

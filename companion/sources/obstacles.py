@@ -35,6 +35,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -353,115 +354,173 @@ def fit_discs(returns: Returns, radius_m: float) -> tuple[FloatArray, FloatArray
     if n == 0:
         return np.zeros((0, 2)), np.zeros(0)
     label = cluster_labels(returns.hit_ne, 2.0 * radius_m)
-    centres: list[FloatArray] = []
-    sigmas: list[float] = []
+    on = np.ascontiguousarray(returns.from_ne[:, 0])
+    oe = np.ascontiguousarray(returns.from_ne[:, 1])
+    theta, half, rho = returns.bearing_rad, returns.half_width_rad, returns.range_m
+    out = np.empty((n, 3))  # a group's discs: (north, east, sigma), at most one per return
+    parts = []
     for g in np.unique(label):
         ix = np.flatnonzero(label == g)
-        while len(ix):
-            sub = returns.take(ix)
-            near = int(np.argmin(sub.range_m))
-            c = _seed(sub, near, radius_m)
-            whole, sig, resid = _fit_disc(sub, radius_m, c)
-            if np.all(np.abs(resid) <= OUTLIER_M):  # one disc (the usual case)
-                centres.append(whole)
-                sigmas.append(sig)
-                break
-            # Grown from the nearest return's disc: the returns within the gate of the disc
-            # fitted so far (at first the sector's width there: the seed is that far off).
-            gate = max(OUTLIER_M, float((sub.range_m[near] + radius_m)
-                                        * 2.0 * sub.half_width_rad[near]))
-            mine = np.zeros(len(ix), dtype=bool)
-            for _ in range(FIT_ITERATIONS):
-                resid = _residuals(c, sub.from_ne, sub.bearing_rad, sub.half_width_rad,
-                                   sub.range_m, radius_m)[1]
-                now = np.abs(resid) <= gate
-                now[near] = True
-                if np.array_equal(now, mine):
-                    break
-                mine = now
-                c, sig, _ = _fit_disc(sub.take(np.flatnonzero(mine)), radius_m, c)
-                gate = OUTLIER_M
-            c, sig, _ = _fit_disc(sub.take(np.flatnonzero(mine)), radius_m, c)
-            centres.append(c)
-            sigmas.append(sig)
-            ix = ix[~mine]
-    return np.asarray(centres).reshape(-1, 2), np.asarray(sigmas)
+        k = _fit_group_c(on[ix], oe[ix], theta[ix], half[ix], rho[ix], float(radius_m),
+                         FIT_ITERATIONS, FIT_TOLERANCE_M, PRIOR_WEIGHT, PRIOR_RANGE_SIGMA_M,
+                         OUTLIER_M, out)
+        parts.append(out[:k].copy())
+    discs = np.concatenate(parts)
+    return np.ascontiguousarray(discs[:, :2]), np.ascontiguousarray(discs[:, 2])
 
 
-def _seed(r: Returns, j: int, radius_m: float) -> FloatArray:
-    """Return j pushed one radius along its sector's centre ray (``disc_centres``)."""
-    b = r.bearing_rad[j]
-    out: FloatArray = r.from_ne[j] + (r.range_m[j] + radius_m) * np.array(
-        [math.cos(b), math.sin(b)])
-    return out
+# The fit's loops, compiled: a composed observation fits a disc per obstacle about every
+# 100 ms, and numpy's per-call cost on a dozen returns made a scanned tree line 4.9 ms a
+# composition (p99, tools.bench_sensors), five times the 1 ms the 20 Hz loop allows. The
+# composed obstacles are logged, so replays do not depend on these bits.
+@numba.njit(cache=True)
+def _residuals_c(cn: float, ce: float, on: FloatArray, oe: FloatArray, theta: FloatArray,
+                 half: FloatArray, rho: FloatArray, radius_m: float, resid: FloatArray,
+                 jn: FloatArray, je: FloatArray, inside: NDArray[np.bool_]) -> None:
+    """For the centre (cn, ce), each return's point lies on its wedge's ray nearest the
+    centre's bearing: its distance from the circle (``resid``), that distance's gradient in
+    the centre (``jn``, ``je``; 0 where the point is the centre) and whether the centre's
+    bearing is inside the wedge (``inside``)."""
+    for i in range(rho.shape[0]):
+        vn = cn - on[i]
+        ve = ce - oe[i]
+        off = (math.atan2(ve, vn) - theta[i] + math.pi) % (2.0 * math.pi) - math.pi
+        ray = theta[i] + min(max(off, -half[i]), half[i])
+        wn = cn - (on[i] + rho[i] * math.cos(ray))
+        we = ce - (oe[i] + rho[i] * math.sin(ray))
+        dist = math.hypot(wn, we)
+        jn[i] = wn / dist if dist > 0.0 else 0.0
+        je[i] = we / dist if dist > 0.0 else 0.0
+        resid[i] = dist - radius_m
+        inside[i] = abs(off) <= half[i]
 
 
-def _fit_disc(r: Returns, radius_m: float, c: FloatArray
-              ) -> tuple[FloatArray, float, FloatArray]:
-    """One disc's centre (from ``c``), its per-axis sigma and the returns' residuals (see
-    fit_discs)."""
-    o, theta, half, rho = r.from_ne, r.bearing_rad, r.half_width_rad, r.range_m
-    for _ in range(FIT_ITERATIONS):
-        _, resid, jac, _ = _residuals(c, o, theta, half, rho, radius_m)
-        step = _gauss_newton_step(jac, resid)
-        c = c + step
-        if float(np.hypot(step[0], step[1])) < FIT_TOLERANCE_M:
+@numba.njit(cache=True)
+def _fit_disc_c(on: FloatArray, oe: FloatArray, theta: FloatArray, half: FloatArray,
+                rho: FloatArray, radius_m: float, cn: float, ce: float, iterations: int,
+                tolerance_m: float, prior_weight: float, prior_sigma_m: float,
+                resid: FloatArray, out: FloatArray) -> None:
+    """Gauss-Newton from (cn, ce); out = (centre north, east, sigma), ``resid`` the final
+    residuals. The step solves the 2x2 normal equations; where they are singular (a single
+    return: nothing across its ray) the minimum-norm step, so that an unconstrained
+    direction stays where it was. The covariance is ``s^2 (J'J)^-1`` with ``s`` the range
+    noise the residuals show, pooled with ``prior_sigma_m``, plus, across the ray of a return
+    whose wedge holds the centre's bearing, the wedge's width as a prior (uniform: variance
+    width^2 / 12 at the centre's distance; a single ray of unknown width meets the disc
+    anywhere across it); the sigma is its larger axis."""
+    m = rho.shape[0]
+    jn = np.empty(m)
+    je = np.empty(m)
+    inside = np.empty(m, np.bool_)
+    for _ in range(iterations):
+        _residuals_c(cn, ce, on, oe, theta, half, rho, radius_m, resid, jn, je, inside)
+        a = b = d = g0 = g1 = 0.0
+        for i in range(m):
+            a += jn[i] * jn[i]
+            b += jn[i] * je[i]
+            d += je[i] * je[i]
+            g0 += jn[i] * resid[i]
+            g1 += je[i] * resid[i]
+        trace = a + d
+        if trace <= 0.0:
             break
-    _, resid, jac, inside = _residuals(c, o, theta, half, rho, radius_m)
-    dof = max(len(rho) - 2, 0)
-    s2 = (float(resid @ resid) + PRIOR_WEIGHT * PRIOR_RANGE_SIGMA_M ** 2) / (dof + PRIOR_WEIGHT)
-    # Across the ray of a return whose wedge holds the centre's bearing, the bearing is
-    # anywhere in the wedge (uniform: variance width^2 / 12 at the centre's distance); a
-    # single ray of unknown width (DISTANCE_SENSOR without horizontal_fov) meets the disc
-    # anywhere across it.
-    v = c[None, :] - o
-    d = np.hypot(v[:, 0], v[:, 1])
-    across = np.stack([-v[:, 1], v[:, 0]], axis=1) / np.where(d > 0.0, d, 1.0)[:, None]
-    lateral_var = np.where(half > 0.0, (d * 2.0 * half) ** 2 / 12.0, (2.0 * radius_m) ** 2 / 12.0)
-    w = np.where(inside, 1.0 / np.maximum(lateral_var, 1e-12), 0.0)
-    info = jac.T @ jac / s2 + (across * w[:, None]).T @ across
-    i00, i01, i11 = float(info[0, 0]), float(info[0, 1]), float(info[1, 1])
+        det = a * d - b * b
+        if det > 1e-9 * trace * trace:
+            sn, se = -(d * g0 - b * g1) / det, -(a * g1 - b * g0) / det
+        else:  # rank one: A = trace * e e', its pseudo-inverse A / trace^2
+            sn, se = -(a * g0 + b * g1) / (trace * trace), -(b * g0 + d * g1) / (trace * trace)
+        cn += sn
+        ce += se
+        if math.hypot(sn, se) < tolerance_m:
+            break
+    _residuals_c(cn, ce, on, oe, theta, half, rho, radius_m, resid, jn, je, inside)
+    rr = 0.0
+    for i in range(m):
+        rr += resid[i] * resid[i]
+    s2 = (rr + prior_weight * prior_sigma_m ** 2) / (max(m - 2, 0) + prior_weight)
+    i00 = i01 = i11 = 0.0
+    for i in range(m):
+        i00 += jn[i] * jn[i] / s2
+        i01 += jn[i] * je[i] / s2
+        i11 += je[i] * je[i] / s2
+        if inside[i]:
+            vn = cn - on[i]
+            ve = ce - oe[i]
+            dist = math.hypot(vn, ve)
+            scale = dist if dist > 0.0 else 1.0
+            an, ae = -ve / scale, vn / scale
+            lateral_var = ((dist * 2.0 * half[i]) ** 2 / 12.0 if half[i] > 0.0
+                           else (2.0 * radius_m) ** 2 / 12.0)
+            w = 1.0 / max(lateral_var, 1e-12)
+            i00 += w * an * an
+            i01 += w * an * ae
+            i11 += w * ae * ae
     weakest = (i00 + i11) / 2.0 - math.hypot((i00 - i11) / 2.0, i01)  # smaller eigenvalue
-    sigma = math.inf if weakest <= 0.0 else math.sqrt(1.0 / weakest)
-    return c, sigma, resid
+    out[0] = cn
+    out[1] = ce
+    out[2] = math.inf if weakest <= 0.0 else math.sqrt(1.0 / weakest)
 
 
-def _gauss_newton_step(jac: FloatArray, resid: FloatArray) -> FloatArray:
-    """The least-squares step of the linearised residuals, by the 2x2 normal equations; the
-    minimum-norm one where they are singular (a single return: nothing across its ray), so
-    that an unconstrained direction stays where it was."""
-    a, b, d = (float(jac[:, 0] @ jac[:, 0]), float(jac[:, 0] @ jac[:, 1]),
-               float(jac[:, 1] @ jac[:, 1]))
-    g0, g1 = float(jac[:, 0] @ resid), float(jac[:, 1] @ resid)
-    trace = a + d
-    if trace <= 0.0:
-        return np.zeros(2)
-    det = a * d - b * b
-    if det > 1e-9 * trace * trace:
-        return np.array([-(d * g0 - b * g1) / det, -(a * g1 - b * g0) / det])
-    # rank one: A = trace * e e', its pseudo-inverse A / trace^2
-    out: FloatArray = np.array([-(a * g0 + b * g1), -(b * g0 + d * g1)]) / (trace * trace)
-    return out
+@numba.njit(cache=True)
+def _fit_group_c(on: FloatArray, oe: FloatArray, theta: FloatArray, half: FloatArray,
+                 rho: FloatArray, radius_m: float, iterations: int, tolerance_m: float,
+                 prior_weight: float, prior_sigma_m: float, outlier_m: float,
+                 out: FloatArray) -> int:
+    """One group's discs (``fit_discs``) into ``out`` rows (north, east, sigma); how many.
+
+    A disc is grown from the group's nearest return, pushed one radius along its sector's
+    centre ray: fitted to all the group's returns, and kept when every residual is within
+    ``outlier_m`` (one disc, the usual case); else refitted to the returns within the gate of
+    the disc fitted so far (at first the sector's width there: the seed is that far off)
+    until they stay the same, and the group's other returns make the next disc."""
+    left = np.arange(rho.shape[0])
+    k = 0
+    fit = np.empty(3)
+    while left.shape[0]:
+        s_on, s_oe, s_th, s_h, s_r = on[left], oe[left], theta[left], half[left], rho[left]
+        m = left.shape[0]
+        near = int(np.argmin(s_r))
+        b = s_th[near]
+        cn = s_on[near] + (s_r[near] + radius_m) * math.cos(b)
+        ce = s_oe[near] + (s_r[near] + radius_m) * math.sin(b)
+        resid = np.empty(m)
+        _fit_disc_c(s_on, s_oe, s_th, s_h, s_r, radius_m, cn, ce, iterations, tolerance_m,
+                    prior_weight, prior_sigma_m, resid, fit)
+        if np.all(np.abs(resid) <= outlier_m):
+            out[k] = fit
+            return k + 1
+        gate = max(outlier_m, (s_r[near] + radius_m) * 2.0 * s_h[near])
+        mine = np.zeros(m, np.bool_)
+        jn, je, ins = np.empty(m), np.empty(m), np.empty(m, np.bool_)
+        for _ in range(iterations):
+            _residuals_c(cn, ce, s_on, s_oe, s_th, s_h, s_r, radius_m, resid, jn, je, ins)
+            now = np.abs(resid) <= gate
+            now[near] = True
+            if np.array_equal(now, mine):
+                break
+            mine = now
+            sel = np.flatnonzero(mine)
+            _fit_disc_c(s_on[sel], s_oe[sel], s_th[sel], s_h[sel], s_r[sel], radius_m, cn, ce,
+                        iterations, tolerance_m, prior_weight, prior_sigma_m,
+                        np.empty(sel.shape[0]), fit)
+            cn, ce = fit[0], fit[1]
+            gate = outlier_m
+        sel = np.flatnonzero(mine)
+        _fit_disc_c(s_on[sel], s_oe[sel], s_th[sel], s_h[sel], s_r[sel], radius_m, cn, ce,
+                    iterations, tolerance_m, prior_weight, prior_sigma_m,
+                    np.empty(sel.shape[0]), fit)
+        out[k] = fit
+        k += 1
+        left = left[~mine]
+    return k
 
 
-def _residuals(c: FloatArray, o: FloatArray, theta: FloatArray, half: FloatArray,
-               rho: FloatArray, radius_m: float
-               ) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.bool_]]:
-    """Each return's point for the centre c (on its wedge's ray nearest c's bearing), its
-    distance from the circle, that distance's gradient in c, and whether c's bearing is
-    inside the return's wedge: (M, 2), (M,), (M, 2), (M,)."""
-    v = c[None, :] - o
-    phi = np.arctan2(v[:, 1], v[:, 0])
-    off = (phi - theta + math.pi) % (2.0 * math.pi) - math.pi
-    ray = theta + np.minimum(np.maximum(off, -half), half)
-    p = np.empty_like(o)
-    p[:, 0] = o[:, 0] + rho * np.cos(ray)
-    p[:, 1] = o[:, 1] + rho * np.sin(ray)
-    w = c[None, :] - p
-    dist = np.hypot(w[:, 0], w[:, 1])
-    jac = w / np.where(dist > 0.0, dist, np.inf)[:, None]  # 0 where the point is the centre
-    inside = np.abs(off) <= half
-    return p, dist - radius_m, jac, inside
+def warm_up() -> None:
+    """Compile (or load from the cache) the fit's loops now, not inside a flight's first
+    composed observation (``companion.app``, ``make venv``)."""
+    one = np.ones(1)
+    _fit_group_c(one, one, one, one, one, 1.0, 1, 1e-4, 2.0, 0.05, 0.3, np.empty((1, 3)))
+
 
 def _boot_s(time_usec: int) -> float | None:
     """A reading's stamp on the autopilot's boot clock, seconds; None when it is not (0:

@@ -27,3 +27,23 @@ def test_a_safe_flight_compiles_nothing_after_warm_up() -> None:
     sim.run(40.0)
     assert len(sim.decisions) >= 10  # the safe planner decided (and guarded)
     assert _signatures() == before
+
+
+def test_the_disc_fit_compiles_nothing_after_warm_up() -> None:
+    """Sensors mode: the fit runs in every composed observation (one group of returns with
+    two discs in it takes the gate loop too)."""
+    from companion.sources import obstacles
+    from tests.unit.test_sources import _scan_returns
+
+    obstacles.warm_up()
+
+    def signatures() -> dict[str, int]:
+        return {name: len(f.signatures) for name in dir(obstacles)
+                if isinstance(f := getattr(obstacles, name), numba.core.registry.CPUDispatcher)}
+
+    before = signatures()
+    assert before  # the fit's loops are compiled ones
+    for centres, radius_m in (([(12.0, 3.0)], 10.0), ([(6.0, -1.3), (6.5, 1.6)], 1.0)):
+        got, _ = obstacles.fit_discs(_scan_returns(centres, radius_m), radius_m)
+        assert got.shape == (len(centres), 2)
+    assert signatures() == before
