@@ -407,6 +407,26 @@ def _cb(a: NDArray[np.bool_]) -> NDArray[np.bool_]:
     return np.ascontiguousarray(a, dtype=np.bool_)
 
 
+def _first_argmax(values: FloatArray) -> int:
+    """np.argmax of a row: the first maximum; a NaN is numpy's maximum, so the first NaN."""
+    best, idx = -math.inf, 0
+    for a in range(values.shape[0]):
+        v = values[a]
+        if a == 0:
+            best = v
+            if v != v:
+                break
+        elif v != v:
+            idx = a
+            break
+        elif v > best:
+            best, idx = v, a
+    return idx
+
+
+_first_argmax_c = numba.njit(cache=True, inline="always")(_first_argmax)
+
+
 def _choose(proposal: int, score: FloatArray, slack: FloatArray, allowed: NDArray[np.bool_],
             preferred: NDArray[np.bool_], fallback_ok: NDArray[np.bool_], use_fallback: bool,
             row: int) -> int:
@@ -426,42 +446,25 @@ def _choose(proposal: int, score: FloatArray, slack: FloatArray, allowed: NDArra
     if any_com or any_adm:  # the best scored comfortable move, else the proposal, else ...
         if not any_com and prop_adm:
             return proposal
-        best, idx = -math.inf, 0  # np.argmax over where(mask, score, -inf)
+        values = np.empty(5)  # np.argmax over where(mask, score, -inf)
         for a in range(5):
             adm = allowed[row, a] and slack[row, a] >= 0.0
-            v = score[row, a] if (adm and (preferred[row, a] or not any_com)) else -math.inf
-            if a == 0:
-                best, idx = v, 0
-                if v != v:
-                    break
-            elif v != v:
-                idx = a
-                break
-            elif v > best:
-                best, idx = v, a
-        return idx
+            values[a] = (score[row, a] if (adm and (preferred[row, a] or not any_com))
+                         else -math.inf)
+        return _first_argmax_c(values)
     # Nothing admissible: the widest open move (among those clear of what does not move out
     # of the way, when there are any).
     any_ok = False
     if use_fallback:
         for a in range(5):
             any_ok |= (allowed[row, a] or not any_fence) and fallback_ok[row, a]
-    best, idx = -math.inf, 0
+    values = np.empty(5)
     for a in range(5):
         open_a = allowed[row, a] or not any_fence
         if any_ok:
             open_a = open_a and fallback_ok[row, a]
-        v = slack[row, a] if open_a else -math.inf
-        if a == 0:
-            best, idx = v, 0
-            if v != v:
-                break
-        elif v != v:
-            idx = a
-            break
-        elif v > best:
-            best, idx = v, a
-    return idx
+        values[a] = slack[row, a] if open_a else -math.inf
+    return _first_argmax_c(values)
 
 
 _choose_c = numba.njit(cache=True, inline="always")(_choose)
