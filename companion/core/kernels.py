@@ -298,21 +298,21 @@ def _still_gaps(dn: float, de: float, radius: float, grow: float, step_m: float
     far = math.inf if kappa >= 1.0 else -math.inf
     star_ns = c * abs(de) if slow else far
     star_ew = c * abs(dn) if slow else far
-    t0 = de  # east: along east, h the north offset
-    t = _nmin_c(_nmax_c(star_ew, t0), t0 + step_m)
-    east = math.sqrt(t * t + h2_ew) - kappa * (t - t0) - radius
-    t0 = -de  # west
-    t = _nmin_c(_nmax_c(star_ew, t0), t0 + step_m)
-    west = math.sqrt(t * t + h2_ew) - kappa * (t - t0) - radius
-    t0 = dn  # north: along north, h the east offset
-    t = _nmin_c(_nmax_c(star_ns, t0), t0 + step_m)
-    north = math.sqrt(t * t + h2_ns) - kappa * (t - t0) - radius
-    t0 = -dn  # south
-    t = _nmin_c(_nmax_c(star_ns, t0), t0 + step_m)
-    south = math.sqrt(t * t + h2_ns) - kappa * (t - t0) - radius
+    east = _along_c(de, star_ew, h2_ew, kappa, step_m, radius)  # h: the north offset
+    west = _along_c(-de, star_ew, h2_ew, kappa, step_m, radius)
+    north = _along_c(dn, star_ns, h2_ns, kappa, step_m, radius)  # h: the east offset
+    south = _along_c(-dn, star_ns, h2_ns, kappa, step_m, radius)
     return hold, east, west, north, south
 
 
+def _along(t0: float, star: float, h2: float, kappa: float, step_m: float,
+           radius: float) -> float:
+    """One move's slack: the item's offset t0 along the move and h2 across it (squared)."""
+    t = _nmin_c(_nmax_c(star, t0), t0 + step_m)
+    return math.sqrt(t * t + h2) - kappa * (t - t0) - radius
+
+
+_along_c = numba.njit(cache=True, inline="always")(_along)
 _still_gaps_c = numba.njit(cache=True, inline="always")(_still_gaps)
 
 
@@ -407,24 +407,20 @@ def _cb(a: NDArray[np.bool_]) -> NDArray[np.bool_]:
     return np.ascontiguousarray(a, dtype=np.bool_)
 
 
-def _first_argmax(values: FloatArray) -> int:
-    """np.argmax of a row: the first maximum; a NaN is numpy's maximum, so the first NaN."""
-    best, idx = -math.inf, 0
-    for a in range(values.shape[0]):
-        v = values[a]
-        if a == 0:
-            best = v
-            if v != v:
-                break
-        elif v != v:
-            idx = a
-            break
-        elif v > best:
-            best, idx = v, a
-    return idx
+def _admissible(allowed: NDArray[np.bool_], slack: FloatArray, preferred: NDArray[np.bool_],
+                row: int, proposal: int) -> tuple[bool, bool, bool, bool]:
+    """Of one agent's five moves: is any inside the fence, any admissible (inside and slack
+    >= 0), any admissible and preferred ("comfortable"); and is the proposal admissible."""
+    any_fence = any_adm = any_com = False
+    for a in range(5):
+        any_fence |= allowed[row, a]
+        adm = allowed[row, a] and slack[row, a] >= 0.0
+        any_adm |= adm
+        any_com |= adm and preferred[row, a]
+    return any_fence, any_adm, any_com, allowed[row, proposal] and slack[row, proposal] >= 0.0
 
 
-_first_argmax_c = numba.njit(cache=True, inline="always")(_first_argmax)
+_admissible_c = numba.njit(cache=True, inline="always")(_admissible)
 
 
 def _choose(proposal: int, score: FloatArray, slack: FloatArray, allowed: NDArray[np.bool_],
@@ -432,15 +428,8 @@ def _choose(proposal: int, score: FloatArray, slack: FloatArray, allowed: NDArra
             row: int) -> int:
     """``companion.core.safety.choose`` of one agent (row ``row`` of the (B, 5) arrays): the
     action to fly."""
-    any_fence = False
-    any_com = False
-    any_adm = False
-    for a in range(5):
-        any_fence |= allowed[row, a]
-        adm = allowed[row, a] and slack[row, a] >= 0.0
-        any_adm |= adm
-        any_com |= adm and preferred[row, a]
-    prop_adm = allowed[row, proposal] and slack[row, proposal] >= 0.0
+    any_fence, any_adm, any_com, prop_adm = _admissible_c(allowed, slack, preferred, row,
+                                                          proposal)
     if prop_adm and preferred[row, proposal]:
         return proposal
     if any_com or any_adm:  # the best scored comfortable move, else the proposal, else ...
@@ -483,13 +472,7 @@ def _route(proposal: NDArray[np.int8], score: FloatArray, reward_score: FloatArr
     order = np.empty((1, 5))
     for b in range(proposal.shape[0]):
         prop = int(proposal[b])
-        any_adm = False
-        any_com = False
-        for a in range(5):
-            adm = allowed[b, a] and slack[b, a] >= 0.0
-            any_adm |= adm
-            any_com |= adm and preferred[b, a]
-        prop_adm = allowed[b, prop] and slack[b, prop] >= 0.0
+        _, any_adm, any_com, prop_adm = _admissible_c(allowed, slack, preferred, b, prop)
         prop_ok = (prop_adm and preferred[b, prop]) or (prop_adm and not any_com)
         following = heading_in[b] != 0
         open_all = True
@@ -563,13 +546,7 @@ def _choose_all(proposal: NDArray[np.int8], score: FloatArray, slack: FloatArray
         prop = int(proposal[b])
         action_out[b] = _choose_c(prop, score, slack, allowed, preferred, fallback_ok,
                                   use_fallback, b)
-        any_adm = False
-        any_com = False
-        for a in range(5):
-            adm = allowed[b, a] and slack[b, a] >= 0.0
-            any_adm |= adm
-            any_com |= adm and preferred[b, a]
-        prop_adm = allowed[b, prop] and slack[b, prop] >= 0.0
+        _, any_adm, any_com, prop_adm = _admissible_c(allowed, slack, preferred, b, prop)
         if (prop_adm and preferred[b, prop]) or (not any_com and prop_adm):
             how_out[b] = 0
         else:
