@@ -106,6 +106,9 @@ class RawFrame:
     def get_srcComponent(self) -> int:
         return self._src_component
 
+    def get_seq(self) -> int:
+        return self._msgbuf[4]  # MAVLink 2: magic, len, incompat, compat, seq, sysid, compid
+
     def get_msgbuf(self) -> bytearray:
         return self._msgbuf
 

@@ -33,8 +33,11 @@ which is shorter than `link_timeout_s`). Everything it carries is older than wha
 already has from that source. A count that restarts (a rebooted vehicle) or jumps by more
 than 127 (that many frames lost in a row) is taken as it is once its component has sent no
 fresh frame for `seq_resync_s` (an autopilot takes seconds to reboot); a frame wrongly judged
-stale costs at most `seq_resync_s` of that component's frames. Frames of other types are not
-looked at (they change nothing; most are not even decoded).
+stale costs at most `seq_resync_s` of that component's frames. Frames of other types are never
+dropped (they change nothing; most are not even decoded), but their sequence numbers count:
+a component's counter runs over every frame it sends, so the newest is the newest frame of
+any type. Judged on the handled frames alone, 129 or more frames of other types between two
+handled ones (PX4's default streams are a few hundred a second) read as 1-127 behind.
 """
 
 from __future__ import annotations
@@ -656,7 +659,7 @@ class Link:
             self.stats.ignored_other_system += 1
             return False
         handler = _HANDLERS.get(mtype)
-        if handler is not None and self._stale(int(msg.get_seq()), src_component, mtype, now_s):
+        if self._stale(int(msg.get_seq()), src_component, mtype, now_s, handler is not None):
             return False
         self.stats.messages_accepted += 1
         self._alive(now_s)
@@ -664,14 +667,18 @@ class Link:
             handler(self, msg, now_s, src_component)
         return True
 
-    def _stale(self, seq: int, component: int, mtype: str, now_s: float) -> bool:
-        """A duplicate of, or 1-127 behind, the newest frame from `component` that came less
-        than `seq_resync_s` ago; else it is the newest (see "Stale frames")."""
+    def _stale(self, seq: int, component: int, mtype: str, now_s: float, acted_on: bool
+               ) -> bool:
+        """A frame the link acts on (``acted_on``) that is a duplicate of, or 1-127 behind,
+        the newest frame from `component` that came less than `seq_resync_s` ago; else the
+        frame is the newest, whatever its type (see "Stale frames")."""
         newest = self._newest.get(component)
         if newest is None:
             self._newest[component] = [seq, now_s]
             return False
         if (newest[0] - seq) & 0xFF < 128 and now_s < newest[1] + self._seq_resync_s:
+            if not acted_on:
+                return False  # nothing to drop; and not the newest
             self.stats.ignored_stale += 1
             if now_s >= self._stale_said_s + STALE_REPORT_S:
                 self._stale_said_s = now_s

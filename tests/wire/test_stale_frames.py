@@ -148,3 +148,21 @@ def test_a_redelivered_command_ack_does_not_answer_a_newer_command() -> None:
     assert link.receive(v.heartbeat(2), 0.3)
     assert not link.receive(ack, 0.4)
     assert not [e for e in link.events() if isinstance(e, L.CommandAcked)]
+
+
+def test_frames_the_link_does_not_act_on_count_towards_the_newest() -> None:
+    """A component's sequence number runs over every frame it sends: 200 frames of types the
+    link does not act on between two heartbeats put the second 200 ahead, which judged on the
+    heartbeats alone reads as 56 behind (PX4's default streams before they are turned off)."""
+    link, v = _link(), Vehicle()
+    assert link.receive(v.heartbeat(10, STABILIZE, DISARMED), 0.0)
+    text = mavlink.MAVLink_vfr_hud_message(3.0, 3.0, 90, 50, 30.0, 0.0)  # not acted on
+    for k in range(1, 201):
+        assert link.receive(v.frame(text, 10 + k), k * 0.002)
+    assert link.receive(v.heartbeat(211), 0.5)  # 10 + 201 ahead of the first
+    assert _mode(link) == ("GUIDED", True)
+    assert link.stats.ignored_stale == 0
+    # an unhandled frame that is behind is not dropped, nor taken for the newest
+    assert link.receive(v.frame(text, 150), 0.6)
+    assert not link.receive(v.heartbeat(200, STABILIZE, DISARMED), 0.7)  # 11 behind 211
+    assert link.stats.ignored_stale == 1
