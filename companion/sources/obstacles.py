@@ -392,7 +392,9 @@ def _residuals_c(cn: float, ce: float, on: FloatArray, oe: FloatArray, theta: Fl
         jn[i] = wn / dist if dist > 0.0 else 0.0
         je[i] = we / dist if dist > 0.0 else 0.0
         resid[i] = dist - radius_m
-        inside[i] = abs(off) <= half[i]
+        # Within a rounding residue: the bearing of a centre seeded on a ray of width 0
+        # (DISTANCE_SENSOR without horizontal_fov) comes back off it by an ulp or two.
+        inside[i] = abs(off) <= half[i] + 1e-9
 
 
 @numba.njit(cache=True)

@@ -665,3 +665,23 @@ def test_sensors_mode_tracks_per_step_noise_whatever_the_world_draws() -> None:
     assert flown.noise.variance_m2 == mission.noise.variance_m2
     assert with_noise_model(flown, "static") == mission  # what tools.replay undoes and redoes
     assert as_flown_on_sensors(flown) is flown
+
+
+@pytest.mark.parametrize(("yaw_rad", "at"), [(0.0733, (270.28, -213.50)),
+                                            (-1.1666, (-46.00, 196.62)),
+                                            (0.3075, (-283.46, 152.11)), (2.9, (0.0, 0.0))])
+def test_a_single_ray_of_unknown_width_is_a_disc_anywhere_across_it(
+        yaw_rad: float, at: tuple[float, float]) -> None:
+    """DISTANCE_SENSOR without horizontal_fov (0, the field's default): the disc meets the
+    ray anywhere across it, a finite sigma of 2R / sqrt(12). The centre's bearing off the ray
+    by a rounding residue once took the ray for outside its wedge of width 0: sigma inf (the
+    composed datagram rejected, the pilot holding) or about 1e6 m (every move inadmissible)."""
+    from companion.sources.obstacles import fit_discs
+
+    src = obstacles(hovering(yaw_rad, at))
+    src.receive(distance_sensor(800, 0), 10.0)
+    got, sigma = fit_discs(src.returns(10.0), 2.0)
+    # (ATTITUDE and LOCAL_POSITION_NED carry float32s: micrometres here)
+    np.testing.assert_allclose(got, [[at[0] + 10.0 * math.cos(yaw_rad),
+                                      at[1] + 10.0 * math.sin(yaw_rad)]], atol=1e-4)
+    assert sigma[0] == pytest.approx(4.0 / math.sqrt(12.0), rel=1e-6)
