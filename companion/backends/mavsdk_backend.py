@@ -139,13 +139,17 @@ class MavsdkBackend(Backend):
 
     async def _act(self, what: str, call: Callable[[], Awaitable[Any]],
                    took_effect: Callable[[], bool],
-                   refused: Callable[[Exception], float | None]) -> None:
+                   refused: Callable[[Exception], float | None],
+                   before: Callable[[], Awaitable[None]] | None = None) -> None:
         """Run the MAVSDK action `call` until it succeeds. A lost answer (or a lost link) is
         ridden through: sent again after `resend_s` unless `took_effect()` shows that only
         the answer was lost, for up to `abort_after_s` from the first; a refusal goes to
-        `refused(exc)`: the pause before trying again, or None to fail."""
+        `refused(exc)`: the pause before trying again, or None to fail. `before` is awaited
+        ahead of every attempt (the take-off hold, for arming)."""
         while True:
             await self._link_back()
+            if before is not None:
+                await before()
             try:
                 async with asyncio.timeout(STEP_TIMEOUT_S):
                     await call()
@@ -183,21 +187,26 @@ class MavsdkBackend(Backend):
             await self._heard.wait()
 
     async def _until_reporting(self, predicate: Callable[[], bool], what: Callable[[], str],
-                               since_s: float) -> None:
-        """`_until`, with a progress line every `progress_s` (bounded by the caller)."""
+                               since_s: float, budgeted: bool = True) -> None:
+        """`_until`, with a progress line every `progress_s` (bounded by the caller; a wait
+        not `budgeted` does not count against `ready_wait_s`, and its line says so)."""
         while True:
             try:
                 async with asyncio.timeout(_LIMITS.progress_s):
                     await self._until(predicate)
                 return
             except TimeoutError:
-                self._progress(what(), since_s)
+                self._progress(what(), since_s, budgeted)
 
-    def _progress(self, detail: str, since_s: float) -> None:
+    def _progress(self, detail: str, since_s: float, budgeted: bool = True) -> None:
         texts = self.wire.link.vehicle.statustexts
         said = f"; the vehicle last said: {texts[-1].text}" if texts else ""
-        self.wire.log.info("bring-up: %s%s (%.0f s of %.0f s)", detail, said,
-                           time.monotonic() - since_s, self.ready_wait_s)
+        waited_s = time.monotonic() - since_s
+        if budgeted:
+            self.wire.log.info("bring-up: %s%s (%.0f s of %.0f s)", detail, said, waited_s,
+                               self.ready_wait_s)
+        else:
+            self.wire.log.info("bring-up: %s%s (%.0f s, no limit)", detail, said, waited_s)
 
     # ---------------------------------------------------------------- byte paths
     def on_frame(self, msg: Any) -> None:
@@ -284,7 +293,6 @@ class MavsdkBackend(Backend):
         await asyncio.sleep(_LIMITS.prime_s)  # the stream (ours and MAVSDK's) primes OFFBOARD
         await self._start_offboard()
         if not self._resumed:
-            found_s += await self._launch_clear()
             await self._arm(found_s)
         # To altitude_m over where the vehicle is now (a resume: wherever it drifted).
         lp = link.vehicle.local_position or lp
@@ -332,18 +340,25 @@ class MavsdkBackend(Backend):
         t0 = time.monotonic()
         self.wire.log.info("bring-up: take-off held: %s", hold())
         await self._until_reporting(lambda: hold() is None,
-                                    lambda: f"take-off held: {hold()}", t0)
+                                    lambda: f"take-off held: {hold()}", t0, budgeted=False)
         return time.monotonic() - t0
 
     async def _arm(self, found_s: float) -> None:
         link = self.wire.link
         refusals = [0]
+        held_s = [0.0]  # the take-off hold's waits: not counted against the arming budget
+
+        async def clear() -> None:
+            # Before every attempt, not only the first: a cold PX4 refuses arming for tens
+            # of seconds, and a walker can reach the launch point meanwhile.
+            if not link.vehicle.armed:  # armed already (an answer lost): not stopped
+                held_s[0] += await self._launch_clear()
 
         def refused(exc: Exception) -> float | None:
             # Refused: a cold PX4 refuses until its pre-flight checks pass. Retried within
             # the limit, as the pymavlink bring-up does.
             refusals[0] += 1
-            waited_s = time.monotonic() - found_s
+            waited_s = time.monotonic() - found_s - held_s[0]
             if waited_s + _LIMITS.arm_retry_s >= self.ready_wait_s:
                 raise BringupError(f"{exc}{self._statustext()} (refused {refusals[0]} times in "
                                    f"{waited_s:.0f} s)")
@@ -356,7 +371,7 @@ class MavsdkBackend(Backend):
             await self._action.arm()
 
         while True:
-            await self._act("arm", arm, lambda: link.vehicle.armed, refused)
+            await self._act("arm", arm, lambda: link.vehicle.armed, refused, before=clear)
             if await self._wait(lambda: link.vehicle.armed or self._down.since_s is not None,
                                 _LIMITS.arm_confirm_s) and link.vehicle.armed:
                 return

@@ -1,4 +1,5 @@
-"""Compiled loops (numba) for the reward's distances, the planner's largest cost.
+"""Compiled loops (numba) of the core: the reward's distances, the planner's update, the
+counter-based uniforms, and the safe variant's path slack, way-out test, choice and routing.
 
 Only exactly rounded operations are compiled here (IEEE +, -, *, /, sqrt and comparisons,
 each done once per element in the order numpy's expression did them, with no fused

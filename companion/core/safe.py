@@ -15,9 +15,9 @@ One decision for B agents (docs/safe-planner.md):
 
 The paper's learning state is kept exactly as the paper updates it, except that the action
 whose reward is realised at the next decision is the one flown and, with ``[safe]
-obstacle_term = "depth"``, that its rewards take log(1 + f2) for eq 4's f2. Like the rest of the core it
-reads no clock, draws nothing itself (the caller passes the paper's two uniforms) and is a
-per-agent function, so a batch equals its agents run one at a time.
+obstacle_term = "depth"``, that its rewards take log(1 + f2) for eq 4's f2. Like the rest of
+the core it reads no clock, draws nothing itself (the caller passes the paper's two
+uniforms) and is a per-agent function, so a batch equals its agents run one at a time.
 """
 
 from __future__ import annotations

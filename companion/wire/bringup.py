@@ -365,13 +365,22 @@ class Bringup:
         """The owner's take-off rule (the flight's: `companion.flight.Flight.launch_blocker`),
         given before every poll. While ``reason`` is set a vehicle on the ground is not armed:
         it waits disarmed in OFFBOARD/GUIDED, the stream running, its arming budget
-        (`ready_wait_s`) not counting; a refused arming is not tried again until it clears.
+        (`ready_wait_s`) not counting; a refused or lost arming is not sent again until it
+        clears.
         No time limit: a vehicle on the ground, disarmed, is safe, and the process log (and
         the ground station) say why it waits. A vehicle already armed is not stopped."""
         if reason is not None and self._launch_held_since_s is None:
             self._launch_held_since_s = now_s
             self.launch_holds += 1
             self._progress(now_s, f"take-off held: {reason}")
+            if (self.state is BringupState.ARM and not self.link.vehicle.armed
+                    and self._arm_token is not None and self._arm_token not in self._acked):
+                # An arming on its way (unanswered: lost, or its answer is) is not
+                # retransmitted into the hold; the hold's end sends it again.
+                self.link.cancel_command(self._arm_token)
+                self._arm_token = None
+                self._resend_s = None
+                self._arm_retry_s = None
         elif reason is None and self._launch_held_since_s is not None:
             held_s = now_s - self._launch_held_since_s
             self._launch_held_since_s = None
@@ -637,9 +646,13 @@ class Bringup:
             elif self._arm_token in self._acked and self._arm_sent_s is not None and (
                     now_s >= self._arm_sent_s + cfg.arm_confirm_s):
                 self._fail(now_s, "arming acknowledged but the vehicle reports disarmed")
-            elif (self.launch_hold is not None and not v.armed and self._arm_retry_s is not None
-                  and now_s >= self._arm_retry_s):
-                self._arm_retry_s = None  # the hold's end asks for it again (`hold_launch`)
+            elif (self.launch_hold is not None and not v.armed and any(
+                    t is not None and now_s >= t for t in (self._arm_retry_s, self._resend_s))):
+                # Neither a refused arming nor a lost one is sent while the take-off is held:
+                # the hold's end asks for it again (`hold_launch`).
+                self._arm_retry_s = None
+                self._resend_s = None
+                self._arm_token = None
                 self._progress(now_s, f"take-off held: {self.launch_hold}")
             elif any(t is not None and now_s >= t for t in (self._arm_retry_s, self._resend_s)):
                 # Refused by a vehicle not ready yet, or lost: arm again.

@@ -607,6 +607,19 @@ class Link:
         self._queue.append(cmd)
         return cmd.token
 
+    def cancel_command(self, token: int) -> bool:
+        """Stop sending the command ``token``, queued or waiting for its COMMAND_ACK: no
+        retransmission and no CommandFailed; an ACK that still comes for it answers nothing.
+        Whether it was pending."""
+        if self._inflight is not None and self._inflight.token == token:
+            self._inflight = None
+            return True
+        for cmd in self._queue:
+            if cmd.token == token:
+                self._queue.remove(cmd)
+                return True
+        return False
+
     def setpoint(
         self,
         now_s: float,

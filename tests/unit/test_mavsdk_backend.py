@@ -116,3 +116,41 @@ async def test_a_held_take_off_waits_until_the_flight_says_clear() -> None:
     waited_s = await asyncio.wait_for(waiting, 1.0)
     assert waited_s >= 0.03
     assert await b._launch_clear() == 0.0  # clear: no wait at all
+
+
+@pytest.mark.asyncio
+async def test_every_arming_attempt_asks_the_take_off_hold_first(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A cold PX4 refuses arming for a while; a walker comes to the launch point after the
+    first refusal: the next attempt waits for the hold's end (found by review: the hold was
+    asked only before the first attempt), and the wait does not count against the budget."""
+    monkeypatch.setattr(M, "_LIMITS", dataclasses.replace(M._LIMITS, arm_retry_s=0.01))
+    hold: list[str | None] = [None]
+    link = Link(LinkConfig(own_system_id=1, vehicle_system_id=1))
+    wire = Wire(link=link, now_s=time.monotonic, send=lambda _m: None,
+                send_frame=lambda _b: None, wake=lambda: None, launch_hold=lambda: hold[0])
+    b = M.MavsdkBackend(wire, 4.0, False, abort_after_s=5.0)
+    attempts: list[str | None] = []
+
+    async def arm() -> None:
+        attempts.append(hold[0])
+        if len(attempts) == 1:
+            hold[0] = "an obstacle 1.1 m from the launch point"  # it walks in meanwhile
+            raise FakeMavsdkError("COMMAND_DENIED")
+        link.vehicle.armed = True
+
+    b._action = SimpleNamespace(arm=arm)  # type: ignore[assignment]
+    loop = asyncio.get_running_loop()
+
+    def walks_off() -> None:
+        hold[0] = None
+        b._heard.set()
+
+    loop.call_later(0.2, walks_off)
+    arming = asyncio.ensure_future(b._arm(time.monotonic()))
+    for _ in range(10):
+        b._heard.set()
+        await asyncio.sleep(0.01)
+    assert len(attempts) == 1  # held: not tried again beside the walker
+    await asyncio.wait_for(arming, 2.0)
+    assert attempts == [None, None]

@@ -99,3 +99,37 @@ def test_the_ground_station_is_told_why_the_drone_waits_and_when_it_goes() -> No
     sim.run(1.0)
     assert texts.index("uav1: take-off held: obstacle by the launch") < texts.index(
         "uav1: take-off clear")
+
+
+@pytest.mark.parametrize("autopilot", BOTH)
+def test_a_lost_arming_is_not_sent_again_while_the_take_off_is_held(
+        autopilot: L.Autopilot) -> None:
+    """The first ARM is lost on the way; a walker comes to the launch point just after. The
+    lost command's resend waits for the hold's end as a refused one does (found by review:
+    it was resent, and the vehicle armed beside the walker)."""
+    lost: dict[str, float] = {}
+    held_s = 20.0
+
+    def walker(now_s: float) -> np.ndarray:
+        if "arm_s" in lost and now_s < lost["arm_s"] + held_s:
+            return np.array([[1.0, 0.5]])  # 1.1 m from the launch point
+        return np.array([[4.3, 5.1]])
+
+    sim = FlightSim(_mission("safe"), autopilot, obstacles_at=walker)
+
+    def lose(msg: object) -> bool:
+        if ("arm_s" not in lost and msg.get_type() == "COMMAND_LONG"  # type: ignore[attr-defined]
+                and msg.command == L.MAV_CMD_COMPONENT_ARM_DISARM  # type: ignore[attr-defined]
+                and msg.param1 == 1.0):  # type: ignore[attr-defined]
+            lost["arm_s"] = sim.now_s
+            return True
+        return False
+
+    sim.ap.lose_to_vehicle = lose
+    armed_s = _armed_at(sim, 90.0)
+    assert "arm_s" in lost  # the premise: the first ARM was sent, and lost
+    assert armed_s is not None
+    assert armed_s >= lost["arm_s"] + held_s
+    assert sim.backend.bringup.launch_holds == 1
+    sim.run_until(lambda: sim.exit_code is not None, 180.0, "the end of the mission")
+    assert sim.exit_code == EXIT_OK

@@ -90,6 +90,23 @@ def test_command_never_acked_fails_after_attempts() -> None:
     assert "no COMMAND_ACK" in failed.reason
 
 
+def test_a_cancelled_command_is_not_sent_again_and_does_not_fail() -> None:
+    ap = MockAutopilot.of(L.Autopilot.PX4)
+    ap.lose_to_vehicle = lose_all("COMMAND_LONG")
+    pair = Pair(ap)
+    pair.run(1.0)
+    token = pair.link.send_command(L.arm_command(True), pair.now_s)
+    queued = pair.link.send_command(L.arm_command(False), pair.now_s)
+    pair.run(0.5)  # the first is out, waiting for its ACK; the second is queued
+    assert pair.link.cancel_command(queued)
+    assert pair.link.cancel_command(token)
+    assert not pair.link.cancel_command(token)
+    pair.run(5.0)
+    assert [m.confirmation for m in ap.commands(L.MAV_CMD_COMPONENT_ARM_DISARM)] == [0]
+    assert not pair.of_type(L.CommandFailed)
+    assert not ap.armed
+
+
 @pytest.mark.parametrize("text_after_ack", [False, True])
 def test_refusal_carries_statustext_reason(text_after_ack: bool) -> None:
     """A vehicle's refusal (Copter arming without GPS) says why after its ACK; the endpoint's
