@@ -52,7 +52,7 @@ soak: $(STAMP)
 	$(BIN)/python -m tools.soak missions/default.toml --out out/soak --duration-s $(SOAK_S) \
 		--speed 4 --param COM_OF_LOSS_T=2
 
-# Not in make test: the whole fault matrix at sim speed 1 (about 50 min on 2 idle cores),
+# Not in make test: the whole fault matrix at sim speed 1 (about 65 min on 2 idle cores),
 # and the 1,000,000-frame / 100,000-datagram fuzz of the companion (a few CPU minutes).
 faults: $(STAMP)
 	$(BIN)/python -m tools.faults missions/default.toml --out out/faults
