@@ -74,12 +74,17 @@ def test_command_retried_then_acked() -> None:
     assert pair.of_type(L.ArmedChanged)[-1].armed
 
 
-def test_command_never_acked_fails_after_attempts() -> None:
+def _arming_that_never_arrives() -> tuple[MockAutopilot, Pair, int]:
+    """A PX4 that loses every COMMAND_LONG, and an arming sent to it: its token."""
     ap = MockAutopilot.of(L.Autopilot.PX4)
     ap.lose_to_vehicle = lose_all("COMMAND_LONG")
     pair = Pair(ap)
     pair.run(1.0)
-    token = pair.link.send_command(L.arm_command(True), pair.now_s)
+    return ap, pair, pair.link.send_command(L.arm_command(True), pair.now_s)
+
+
+def test_command_never_acked_fails_after_attempts() -> None:
+    _, pair, token = _arming_that_never_arrives()
     pair.run(2.9)
     assert not pair.of_type(L.CommandFailed)
     pair.run(0.2)
@@ -91,11 +96,7 @@ def test_command_never_acked_fails_after_attempts() -> None:
 
 
 def test_a_cancelled_command_is_not_sent_again_and_does_not_fail() -> None:
-    ap = MockAutopilot.of(L.Autopilot.PX4)
-    ap.lose_to_vehicle = lose_all("COMMAND_LONG")
-    pair = Pair(ap)
-    pair.run(1.0)
-    token = pair.link.send_command(L.arm_command(True), pair.now_s)
+    ap, pair, token = _arming_that_never_arrives()
     queued = pair.link.send_command(L.arm_command(False), pair.now_s)
     pair.run(0.5)  # the first is out, waiting for its ACK; the second is queued
     assert pair.link.cancel_command(queued)
