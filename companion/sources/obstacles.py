@@ -90,10 +90,6 @@ class Returns:
     def __len__(self) -> int:
         return len(self.range_m)
 
-    def take(self, ix: NDArray[np.intp]) -> Returns:
-        return Returns(self.hit_ne[ix], self.from_ne[ix], self.bearing_rad[ix],
-                       self.half_width_rad[ix], self.range_m[ix])
-
 
 @dataclass
 class ObstacleSource(SourceBase):
