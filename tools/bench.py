@@ -2,7 +2,8 @@
 
 - planner drone-decisions per second (``companion.core.step`` alone, on fixed observations
   of the fig2 scene) at batch 1 and at batch 1000, per second of wall time and per second of
-  this process's CPU time (the figure a shared machine disturbs least), and the same of the
+  this process's CPU time (the figure a shared machine disturbs least); at batch 1000 also
+  with the drones flying their decisions (``planner_rate(follow=True)``), and the same of the
   safe variant (``companion.core.safe.safe_step``);
 - the full Fig 5 sweep (51 levels x 10 reps x 100 episodes, 2 drones, case I) batched as
   ``tools.sweep`` runs it, wall time and CPU time;
@@ -19,6 +20,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import time
 from collections.abc import Callable, Sequence
@@ -60,23 +62,37 @@ def _observation(mission: Mission, b: int) -> Observation:
 
 
 def planner_rate(
-    mission: Mission, b: int, budget_s: float = 1.0, clock: Callable[[], float] = time.perf_counter
+    mission: Mission, b: int, budget_s: float = 1.0, clock: Callable[[], float] = time.perf_counter,
+    follow: bool = False,
 ) -> float:
     """Drone-decisions per second of ``companion.core.step`` at batch ``b``; per second of
     ``clock``: wall time by default, ``time.process_time`` for this process's CPU time (what a
-    shared machine disturbs least)."""
+    shared machine disturbs least).
+
+    ``follow``: each decision's targets become the next observation's positions (the drones
+    fly their decisions, as in the engine and in flight; obstacles and front stay fixed). Else
+    the positions stay those of t = 0 while the state moves on, so every agent whose pending
+    move left its cell also needs phi at a sixth point, its previous cell (about a quarter of
+    them here): the figure this bench gave before."""
     params = mission.planner
     obs = _observation(mission, b)
     rng = np.random.default_rng(0)
     u_all = rng.random((64, b, 2))
     state = initial_state(params, obs.position, rng.random(b))
+
+    def one(k: int) -> None:
+        nonlocal state, obs
+        state, decision = step(params, state, obs, u_all[k % 64])
+        if follow:
+            obs = dataclasses.replace(obs, position=decision.target)
+
     for k in range(5):  # warm-up
-        state, _ = step(params, state, obs, u_all[k])
+        one(k)
     calls = 0
     t0 = clock()
     while True:
         for _ in range(16):
-            state, _ = step(params, state, obs, u_all[calls % 64])
+            one(calls)
             calls += 1
         elapsed = clock() - t0
         if elapsed >= budget_s:
@@ -206,6 +222,10 @@ def main(argv: Sequence[str] | None = None) -> int:
          planner_rate(mission, 1, clock=time.process_time), "decisions/s"),
         ("planner drone-decisions, batch 1000, per CPU second",
          planner_rate(mission, 1000, clock=time.process_time), "decisions/s"),
+        ("planner drone-decisions, batch 1000, drones fly their decisions",
+         planner_rate(mission, 1000, follow=True), "decisions/s"),
+        ("planner drone-decisions, batch 1000, drones fly their decisions, per CPU second",
+         planner_rate(mission, 1000, clock=time.process_time, follow=True), "decisions/s"),
         ("safe variant drone-decisions, batch 1", safe_rate(mission, 1), "decisions/s"),
         ("safe variant drone-decisions, batch 1000", safe_rate(mission, 1000), "decisions/s"),
         ("safe variant drone-decisions, batch 1000, per CPU second",

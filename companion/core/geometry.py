@@ -42,9 +42,12 @@ def distance_to_segments(points: FloatArray, segments: FloatArray) -> FloatArray
     return distance_to_segments_pb(px, py, segments).T
 
 
-def distance_to_segments_pb(px: FloatArray, py: FloatArray, segments: FloatArray) -> FloatArray:
-    """As ``distance_to_segments`` on coordinates laid out (P, B) (the batch axis last, as
-    the reward computes); returns (P, B)."""
+def segment_arrays(
+    segments: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The compiled loops' view of fire-front segments (S, 2, 2) shared or (B, S, 2, 2) per
+    batch row: each segment's start (ax, ay), its vector (abx, aby) and 1 / its squared
+    length (0 for a zero-length segment, which is a point: t = 0), each (S, 1) or (S, B)."""
     if segments.shape[-3] == 0:
         raise ValueError("a fire front needs at least one segment")
     if segments.ndim == 3:  # shared: (S, 1)
@@ -55,11 +58,16 @@ def distance_to_segments_pb(px: FloatArray, py: FloatArray, segments: FloatArray
         bx, by = segments[:, :, 1, 0].T, segments[:, :, 1, 1].T
     abx, aby = bx - ax, by - ay
     len2 = abx * abx + aby * aby
-    # A degenerate (zero-length) segment is a point: t = 0.
     inv_len2 = np.divide(1.0, len2, out=np.zeros_like(len2), where=len2 > 0.0)
+    return ax, ay, abx, aby, inv_len2
+
+
+def distance_to_segments_pb(px: FloatArray, py: FloatArray, segments: FloatArray) -> FloatArray:
+    """As ``distance_to_segments`` on coordinates laid out (P, B) (the batch axis last, as
+    the reward computes); returns (P, B)."""
     # t = clip((ap . ab) / |ab|^2, 0, 1); d = |ap - t ab|, minimised over the segments: a
     # compiled loop of exactly rounded steps (companion.core.kernels), the values numpy gave.
-    d2 = kernels.segments_min_d2(px, py, ax, ay, abx, aby, inv_len2)
+    d2 = kernels.segments_min_d2(px, py, *segment_arrays(segments))
     result: FloatArray = np.sqrt(d2, out=d2)
     return result
 

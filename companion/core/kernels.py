@@ -24,10 +24,12 @@ FloatArray = NDArray[np.float64]
 
 
 def _segments_min_d2(
-    px: FloatArray, py: FloatArray, ax: FloatArray, ay: FloatArray, abx: FloatArray,
-    aby: FloatArray, inv_len2: FloatArray, out: FloatArray,
+    px: FloatArray, py: FloatArray, off_x: FloatArray, off_y: FloatArray, ax: FloatArray,
+    ay: FloatArray, abx: FloatArray, aby: FloatArray, inv_len2: FloatArray, out: FloatArray,
 ) -> None:
-    """out[p, b] = min over segments s of the squared distance from (px, py)[p, b] to s.
+    """out[p, b] = min over segments s of the squared distance from the point (px - off_x,
+    py - off_y)[p, b] to s (``off_*`` (B,): the front's perception offset, zeros for none;
+    x - 0.0 is x bit for bit, a -0.0 included).
 
     Segment arrays are (S, 1) for a front shared by the batch or (S, B) per batch row. The
     steps are numpy's: t = clip((ap . ab) * inv_len2, 0, 1), d = ap - t ab, d.d; a NaN
@@ -41,8 +43,8 @@ def _segments_min_d2(
         for s in range(n_s):
             for b in range(n_b):  # the long axis innermost: the loop vectorises
                 j = b if per_row else 0
-                apx = px[p, b] - ax[s, j]
-                apy = py[p, b] - ay[s, j]
+                apx = (px[p, b] - off_x[b]) - ax[s, j]
+                apy = (py[p, b] - off_y[b]) - ay[s, j]
                 t = (apx * abx[s, j] + apy * aby[s, j]) * inv_len2[s, j]
                 t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
                 dx = apx - t * abx[s, j]
@@ -52,40 +54,99 @@ def _segments_min_d2(
                 out[p, b] = d2 if (d2 < best or d2 != d2) else best  # a NaN stays, as np.min
 
 
+#: What ``_point_distances`` writes of each distance d: d itself, c - d (eq 4's exponent,
+#: c = d_c) or d / c (eq 5's acot argument, c = r_c), each one rounded operation as numpy's.
+DISTANCE, C_MINUS_DISTANCE, DISTANCE_OVER_C = 0, 1, 2
+
+
+def _distance(x: float, y: float, ox: float, oy: float) -> float:
+    dx = x - ox
+    dy = y - oy
+    return math.sqrt(dx * dx + dy * dy)
+
+
+_distance_c = numba.njit(cache=True, inline="always")(_distance)
+
+
 def _point_distances(
-    px: FloatArray, py: FloatArray, ox: FloatArray, oy: FloatArray, out: FloatArray
+    px: FloatArray, py: FloatArray, ox: FloatArray, oy: FloatArray, form: int, c: float,
+    out: FloatArray,
 ) -> None:
-    """out[m, p, b] = |(px, py)[p, b] - (ox, oy)[m, b]| as sqrt(dx * dx + dy * dy)."""
+    """out[m, p, b] = the ``form`` of d = |(px, py)[p, b] - (ox, oy)[m, b]|, d computed as
+    sqrt(dx * dx + dy * dy)."""
     n_m, n_b = ox.shape
     n_p = px.shape[0]
     for m in range(n_m):
         for p in range(n_p):
-            for b in range(n_b):
-                dx = px[p, b] - ox[m, b]
-                dy = py[p, b] - oy[m, b]
-                out[m, p, b] = math.sqrt(dx * dx + dy * dy)
+            # The form chosen outside the long loop, which then vectorises.
+            if form == C_MINUS_DISTANCE:
+                for b in range(n_b):
+                    out[m, p, b] = c - _distance_c(px[p, b], py[p, b], ox[m, b], oy[m, b])
+            elif form == DISTANCE_OVER_C:
+                for b in range(n_b):
+                    out[m, p, b] = _distance_c(px[p, b], py[p, b], ox[m, b], oy[m, b]) / c
+            else:
+                for b in range(n_b):
+                    out[m, p, b] = _distance_c(px[p, b], py[p, b], ox[m, b], oy[m, b])
+
+
+def _front_term(
+    px: FloatArray, py: FloatArray, off_x: FloatArray, off_y: FloatArray, ax: FloatArray,
+    ay: FloatArray, abx: FloatArray, aby: FloatArray, inv_len2: FloatArray, margin: float,
+    weight: float, out: FloatArray,
+) -> None:
+    """Eq 3's term times its weight: out = -max(d - R_s, 0) * weight with d the distance to
+    the front (``_segments_min_d2``), numpy's steps (sqrt, subtract, maximum with a NaN
+    kept, negate, multiply) in one pass. d is never -0.0 (a square root of a sum of
+    squares), so np.maximum's choice between signed zeros never arises."""
+    _segments_min_d2_c(px, py, off_x, off_y, ax, ay, abx, aby, inv_len2, out)
+    n_p, n_b = px.shape
+    for p in range(n_p):
+        for b in range(n_b):
+            d = math.sqrt(out[p, b]) - margin
+            d = d if (d >= 0.0 or d != d) else 0.0
+            out[p, b] = (-d) * weight
 
 
 # cache=True: compiled once per installation into __pycache__, then loaded (a companion
 # process starts without compiling); nogil for callers that run batches on threads.
 _segments_min_d2_c = numba.njit(cache=True, nogil=True)(_segments_min_d2)
 _point_distances_c = numba.njit(cache=True, nogil=True)(_point_distances)
+_front_term_c = numba.njit(cache=True, nogil=True)(_front_term)
 
 
 def segments_min_d2(
     px: FloatArray, py: FloatArray, ax: FloatArray, ay: FloatArray, abx: FloatArray,
     aby: FloatArray, inv_len2: FloatArray,
 ) -> FloatArray:
-    """``_segments_min_d2`` compiled, into a new (P, B) array."""
+    """``_segments_min_d2`` compiled, with no offset, into a new (P, B) array."""
     out = np.empty(px.shape)
-    _segments_min_d2_c(_c(px), _c(py), _c(ax), _c(ay), _c(abx), _c(aby), _c(inv_len2), out)
+    zeros = np.zeros(px.shape[1])
+    _segments_min_d2_c(_c(px), _c(py), zeros, zeros, _c(ax), _c(ay), _c(abx), _c(aby),
+                       _c(inv_len2), out)
     return out
 
 
-def point_distances(px: FloatArray, py: FloatArray, ox: FloatArray, oy: FloatArray) -> FloatArray:
+def front_term(
+    px: FloatArray, py: FloatArray, offset: FloatArray | None, ax: FloatArray, ay: FloatArray,
+    abx: FloatArray, aby: FloatArray, inv_len2: FloatArray, margin: float, weight: float,
+) -> FloatArray:
+    """``_front_term`` compiled, into a new (P, B) array; ``offset`` (B, 2) or None."""
+    out = np.empty(px.shape)
+    if offset is None:
+        off_x = off_y = np.zeros(px.shape[1])
+    else:
+        off_x, off_y = _c(offset[:, 0]), _c(offset[:, 1])
+    _front_term_c(_c(px), _c(py), off_x, off_y, _c(ax), _c(ay), _c(abx), _c(aby),
+                  _c(inv_len2), float(margin), float(weight), out)
+    return out
+
+
+def point_distances(px: FloatArray, py: FloatArray, ox: FloatArray, oy: FloatArray,
+                    form: int = DISTANCE, c: float = 1.0) -> FloatArray:
     """``_point_distances`` compiled, into a new (M, P, B) array."""
     out = np.empty((ox.shape[0], *px.shape))
-    _point_distances_c(_c(px), _c(py), _c(ox), _c(oy), out)
+    _point_distances_c(_c(px), _c(py), _c(ox), _c(oy), int(form), float(c), out)
     return out
 
 
@@ -243,6 +304,8 @@ def warm_up() -> None:
     b = 2
     f2 = np.zeros((1, b))
     segments_min_d2(f2, f2, *([np.ones((1, 1))] * 5))
+    one = np.ones((1, 1))
+    front_term(f2, f2, np.zeros((b, 2)), one, one, one, one, one, 1.0, 1.0)
     point_distances(f2, f2, f2, f2)
     i8 = np.zeros(b, np.int8)
     planner_update(np.zeros((b, 5)), np.zeros(b), i8.copy(), i8 - 1, np.zeros((5, b)),

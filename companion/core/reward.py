@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.core import kernels
-from companion.core.geometry import FloatArray, distance_to_segments_pb
+from companion.core.geometry import FloatArray, segment_arrays
 
 BoolArray = NDArray[np.bool_]
 
@@ -67,20 +67,19 @@ def _split(points: FloatArray) -> tuple[FloatArray, FloatArray]:
     )
 
 
-def _f1(px: FloatArray, py: FloatArray, obs: Observation, p: RewardParams) -> FloatArray:
-    if obs.front_offset is not None:
-        px = px - obs.front_offset[None, :, 0]
-        py = py - obs.front_offset[None, :, 1]
-    d_front = distance_to_segments_pb(px, py, obs.front)
-    d_front -= p.safety_margin_m
-    np.maximum(d_front, 0.0, out=d_front)
-    np.negative(d_front, out=d_front)
-    return d_front
+def _f1(px: FloatArray, py: FloatArray, obs: Observation, p: RewardParams,
+        weight: float = 1.0) -> FloatArray:
+    """Eq 3 times ``weight`` (x * 1.0 is x), one compiled pass (companion.core.kernels):
+    minus the distance, beyond R_s, from the point less the front's perception offset."""
+    return kernels.front_term(px, py, obs.front_offset, *segment_arrays(obs.front),
+                              p.safety_margin_m, weight)
 
 
-def _distances(px: FloatArray, py: FloatArray, others: FloatArray) -> FloatArray:
-    """(P, B) points, others (B, M, 2) -> (M, P, B), a compiled loop (companion.core.kernels)."""
-    return kernels.point_distances(px, py, others[:, :, 0].T, others[:, :, 1].T)
+def _distances(px: FloatArray, py: FloatArray, others: FloatArray,
+               form: int = kernels.DISTANCE, c: float = 1.0) -> FloatArray:
+    """(P, B) points, others (B, M, 2) -> (M, P, B): the distances, or ``form`` of them (a
+    compiled loop, companion.core.kernels)."""
+    return kernels.point_distances(px, py, others[:, :, 0].T, others[:, :, 1].T, form, c)
 
 
 def _visible(d: FloatArray, mask: BoolArray, p: RewardParams) -> BoolArray:
@@ -99,16 +98,19 @@ def _all_visible(mask: BoolArray, p: RewardParams) -> bool:
 def _f2(px: FloatArray, py: FloatArray, obs: Observation, p: RewardParams) -> FloatArray:
     if obs.obstacles.shape[1] == 0:
         return np.zeros(px.shape)
-    d = _distances(px, py, obs.obstacles)
-    n_obstacles = d.shape[0]
-    vis = None if _all_visible(obs.obstacle_mask, p) else _visible(d, obs.obstacle_mask, p)
-    terms = np.subtract(p.clearance_m, d, out=d)  # d is not needed past the mask
-    np.exp(terms, out=terms)
-    if vis is None:
-        # Everything visible: the same sum and divisor as below, without the mask's cost.
+    n_obstacles = obs.obstacles.shape[1]
+    if _all_visible(obs.obstacle_mask, p):
+        # Everything visible: d_c - d straight from the loop, the mask's cost skipped (the
+        # same sum and divisor as below).
+        terms = _distances(px, py, obs.obstacles, kernels.C_MINUS_DISTANCE, p.clearance_m)
+        np.exp(terms, out=terms)
         out: FloatArray = terms.sum(axis=0)
         out /= n_obstacles
         return out
+    d = _distances(px, py, obs.obstacles)
+    vis = _visible(d, obs.obstacle_mask, p)
+    terms = np.subtract(p.clearance_m, d, out=d)  # d is not needed past the mask
+    np.exp(terms, out=terms)
     terms *= vis  # a product beats np.where here
     total = terms.sum(axis=0)
     count = vis.sum(axis=0)
@@ -119,12 +121,15 @@ def _f2(px: FloatArray, py: FloatArray, obs: Observation, p: RewardParams) -> Fl
 def _f3(px: FloatArray, py: FloatArray, obs: Observation, p: RewardParams) -> FloatArray:
     if p.n_team <= 1 or obs.drones.shape[1] == 0:
         return np.zeros(px.shape)
-    d = _distances(px, py, obs.drones)
-    vis = None if _all_visible(obs.drone_mask, p) else _visible(d, obs.drone_mask, p)
     # acot(x) = atan2(1, x) for x >= 0: pi/2 at d = 0, finite everywhere.
-    d /= p.rate_m
-    acot = np.arctan2(1.0, d, out=d)
-    if vis is not None:
+    if _all_visible(obs.drone_mask, p):
+        ratio = _distances(px, py, obs.drones, kernels.DISTANCE_OVER_C, p.rate_m)
+        acot = np.arctan2(1.0, ratio, out=ratio)
+    else:
+        d = _distances(px, py, obs.drones)
+        vis = _visible(d, obs.drone_mask, p)
+        d /= p.rate_m
+        acot = np.arctan2(1.0, d, out=d)
         acot *= vis
     out: FloatArray = acot.sum(axis=0)
     out *= 2.0 / ((p.n_team - 1) * np.pi)
@@ -155,8 +160,7 @@ def potential(points: FloatArray, obs: Observation, p: RewardParams) -> FloatArr
 def potential_pb(px: FloatArray, py: FloatArray, obs: Observation, p: RewardParams) -> FloatArray:
     """``potential`` on coordinates laid out (P, B) (``px``, ``py``); returns (P, B)."""
     a1, a2, a3 = p.weights
-    phi = _f1(px, py, obs, p)
-    phi *= a1
+    phi = _f1(px, py, obs, p, a1)
     f2 = _f2(px, py, obs, p)
     if p.obstacle_depth:
         np.log1p(f2, out=f2)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from companion.core import kernels
-from companion.core.geometry import distance_to_segments_pb, ring_segments
+from companion.core.geometry import distance_to_segments_pb, ring_segments, segment_arrays
 from companion.core.planner import eq9
 
 
@@ -67,7 +67,34 @@ def test_point_distances_equal_numpy() -> None:
     ref_dx = px[None] - others[:, :, 0].T[:, None, :]
     ref_dy = py[None] - others[:, :, 1].T[:, None, :]
     ref = np.sqrt(ref_dx * ref_dx + ref_dy * ref_dy)
-    assert _same(kernels.point_distances(px, py, others[:, :, 0].T, others[:, :, 1].T), ref)
+    ox, oy = others[:, :, 0].T, others[:, :, 1].T
+    assert _same(kernels.point_distances(px, py, ox, oy), ref)
+    # eq 4's exponent and eq 5's ratio, as numpy's expressions on those distances
+    assert _same(kernels.point_distances(px, py, ox, oy, kernels.C_MINUS_DISTANCE, 2.3),
+                 np.subtract(2.3, ref))
+    assert _same(kernels.point_distances(px, py, ox, oy, kernels.DISTANCE_OVER_C, 2.3),
+                 ref / 2.3)
+
+
+@pytest.mark.parametrize("offset", [False, True])
+def test_front_term_is_numpy_s_eq3(offset: bool) -> None:
+    """Eq 3's term times its weight, as reward computed it in numpy before the loop."""
+    rng = np.random.default_rng(10)
+    b, p = 211, 5
+    square = np.array([[30.0, -5.0], [30.0, 5.0], [40.0, 5.0], [40.0, -5.0]])
+    segments = ring_segments([square])
+    px, py = rng.normal(30, 15, (p, b)), rng.normal(0, 15, (p, b))
+    px[0, :4], py[0, :4] = square[:, 0], square[:, 1]  # on the front: 0 before the margin
+    px[1, 3] = np.nan
+    off = rng.normal(0, 3, (b, 2)) if offset else None
+    qx, qy = (px, py) if off is None else (px - off[None, :, 0], py - off[None, :, 1])
+    d = distance_to_segments_pb(qx, qy, segments)
+    d -= 2.5
+    np.maximum(d, 0.0, out=d)
+    np.negative(d, out=d)
+    d *= 0.7
+    got = kernels.front_term(px, py, off, *segment_arrays(segments), 2.5, 0.7)
+    assert _same(got, d)
 
 
 def test_argmax_and_clip_follow_numpy() -> None:
