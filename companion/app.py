@@ -17,12 +17,20 @@ one TaskGroup:
                   ``--perception sensors`` as well: -> the sensor sources instead)
 * ``team``        with ``--team URL`` (another link than ``--connect``): its messages -> the
                   sensor sources (`companion.sources.team`)
-* ``timer``       sleeps until the earliest deadline of Link, heartbeat, bring-up and Flight
-                  (or until an input moves it earlier), then pumps; never on a fixed period
-* ``setpoint``    re-sends the current target at ``setpoint_rate_hz`` whatever the planner
+* ``timer``       pumps first, then waits for a fault or the end; the pump at the earliest
+                  deadline of Link, heartbeat, bring-up and Flight is a one-shot loop timer
+                  (``call_later``), re-armed after every pump and moved earlier when an input
+                  moves the deadline; never on a fixed period
+* setpoint        re-sends the current target at ``setpoint_rate_hz`` whatever the planner
                   does (the autopilot's offboard/guided rule), from bring-up on; a new
-                  decision's target leaves at once, from the pump that made it (when the back
-                  end can send without awaiting), and the period restarts from it
+                  decision's target leaves at once, from the pump that made it, and the period
+                  restarts from it. With a back end that sends without awaiting (pymavlink)
+                  it is a loop timer whose callback sends; with MAVSDK the ``setpoint`` task
+
+Timer callbacks rather than tasks for what wakes periodically: a task sleeping in
+``asyncio.timeout`` takes two loop iterations per wake (the timeout's callback, then the task's
+step), and a loop iteration costs the companion computer more than the work in it (measured in
+tools.bench_companion, docs/benchmarks.md).
 * ``bring-up``, ``end``  the back end's bring-up and end command, reported back to Flight
 
 Our HEARTBEAT goes out only while the pump reports the planner alive
@@ -88,8 +96,10 @@ from companion.wire.link import HANDLED_MESSAGE_IDS, Link, LinkConfig
 
 STATUS_PERIOD_S = 1.0  # the status line in companion.log (written when the pump runs)
 STALL_FLOOR_S = 0.001  # a deadline that is already past after a pump: never spin on it
-#: The mission log is written in batches this far apart at most (companion.log): a write per
-#: frame was a system call per frame; a SIGKILL loses at most this much of the log.
+#: The mission log is written in batches (companion.log): a write per frame was a system call
+#: per frame. While the setpoint stream runs, a batch is flushed within this and one setpoint
+#: period of its first record; with nothing written, within twice this (`_log_pending`). A
+#: SIGKILL loses at most that much of the log.
 LOG_FLUSH_S = 0.2
 
 
@@ -169,7 +179,7 @@ class Companion:
         self.flight = Flight(m, cfg.drone_id, self.link,
                              FlightConfig(end_timeout_s=cfg.end_timeout_s), self.log)
         wire = Wire(link=self.link, now_s=self.clock, send=self._send, send_frame=self._send_frame,
-                    wake=self._rearm, commanding=lambda: self.flight.commanding,
+                    wake=self._arm_timer, commanding=lambda: self.flight.commanding,
                     launch_hold=self.flight.launch_blocker, log=self.log)
         self.backend: Backend = make_backend(cfg.backend, wire, m.altitude_m,
                                              m.origin is not None, cfg.vehicle_wait_s,
@@ -191,15 +201,24 @@ class Companion:
         self._transport: Any = None
         self._perception_transport: Any = None
         self._stop = asyncio.Event()
-        self._timer_wake = asyncio.Event()
-        self._setpoint_wake = asyncio.Event()
-        self._sleep_until_s: float | None = None
+        self._timer_wake = asyncio.Event()  # a fault, or the end: the timer task's business
+        self._setpoint_wake = asyncio.Event()  # the setpoint task's (MAVSDK)
+        self._loop: asyncio.AbstractEventLoop | None = None
+        # The one-shot pump at the earliest deadline, and when it is due.
+        self._timer: asyncio.TimerHandle | None = None
+        self._timer_at_s: float | None = None
+        # The setpoint stream's next send (a back end that sends now), and when it is due.
+        self._setpoint_timer: asyncio.TimerHandle | None = None
+        self._next_setpoint_s = 0.0
+        self._log_timer: asyncio.TimerHandle | None = None  # the log batch's backstop
+        self._decided: list[Decided] = []  # logged at the end of the pump that decided them
+        self._on_timer = self._guarded(self._timer_fired)
+        self._on_setpoint_timer = self._guarded(self._setpoint_fired)
         self._fault: BaseException | None = None
         self._tg: asyncio.TaskGroup | None = None
         self._bringup: asyncio.Task[None] | None = None
         self._actions: set[asyncio.Task[None]] = set()  # bring-up, end: cancelled at exit
         self._pending_latency: float | None = None
-        self._sent_now_s: float | None = None  # when _apply sent a decision's target
         self._datagram_cpu_s: float | None = None  # process time at the datagram's receipt
         self._next_status_s = 0.0
         self._identity = mission_identity(m.path)
@@ -252,7 +271,7 @@ class Companion:
                 self.sensors.receive(msg, now)
         if due:
             self._pump(now)
-            self._rearm()
+            self._arm_timer(STALL_FLOOR_S)
 
     def _on_perception(self, data: bytes) -> None:
         now = self.clock()
@@ -263,7 +282,7 @@ class Companion:
                                     "source": "datagram", "what": "rejected",
                                     "detail": f"{got.reason}: {got.detail}"})
             self._pump(now)
-            self._rearm()
+            self._arm_timer(STALL_FLOOR_S)
             return
         self._datagram_cpu_s = time.process_time()
         item = self.flight.on_datagram(data, now)
@@ -274,14 +293,14 @@ class Companion:
             if self.mlog is not None:
                 self.mlog.datagram(data, self.feed.last_document, now, (item.reason, item.detail)
                                    if isinstance(item, Rejection) else None)
-        self._rearm()
+        self._arm_timer(STALL_FLOOR_S)
 
     def on_signal(self, name: str) -> None:
         """SIGINT/SIGTERM (or a bench or test ending the flight): hold, then on_signal."""
         now = self.clock()
         self.flight.on_signal(name, now)
         self._pump(now)
-        self._rearm()
+        self._arm_timer(STALL_FLOOR_S)
 
     # ------------------------------------------------------------------ the pump
     def _on_team(self, msg: Any) -> None:
@@ -320,15 +339,36 @@ class Companion:
             self._send(msg)
         for effect in self.flight.effects():
             self._apply(effect)
+        decided, self._decided = self._decided, []
+        for effect in decided:  # after the setpoints and every effect's record, as before
+            self._log_decision(effect)
         if now >= self._next_status_s:
             self._next_status_s = now + STATUS_PERIOD_S
             self._status()
 
-    def _rearm(self) -> None:
-        """Wake the timer if an input moved the earliest deadline before its sleep's end."""
+    def _arm_timer(self, floor_s: float = 0.0) -> None:
+        """Pump at the earliest deadline: arm the one-shot timer, or move it earlier when an
+        input moved the deadline before it. ``floor_s``: the least wait for a deadline already
+        past, after a pump (one that a pump did not clear must not spin the loop); 0 from the
+        back end's wake, which queued something for the next pump."""
+        loop = self._loop
         d = self._next_deadline_s()
-        if d is not None and (self._sleep_until_s is None or d < self._sleep_until_s):
-            self._timer_wake.set()
+        if loop is None or d is None or self._stop.is_set():
+            return
+        now = self.clock()
+        wait = max(floor_s if d <= now else 0.0, d - now)
+        at = now + wait
+        if self._timer is not None:
+            if self._timer_at_s is not None and self._timer_at_s <= at:
+                return
+            self._timer.cancel()
+        self._timer_at_s = at
+        self._timer = loop.call_later(wait, self._on_timer)
+
+    def _timer_fired(self) -> None:
+        self._timer = self._timer_at_s = None
+        self._pump(self.clock())
+        self._arm_timer(STALL_FLOOR_S)
 
     def _apply(self, effect: Effect) -> None:
         if isinstance(effect, Record):
@@ -342,18 +382,22 @@ class Companion:
                                     **effect.fields, **extra})
         elif isinstance(effect, Decided):
             self._pending_latency = effect.decision.percept.receive_time_s
-            # The new target goes out now if the back end can send without awaiting (else the
-            # setpoint task, woken first, sends it); the stream's period restarts from it;
-            # then the log is written.
+            # The new target goes out now if the back end can send without awaiting, and the
+            # stream's period restarts from it (else the setpoint task, woken first, sends
+            # it); then, at the end of this pump, the log is written (after the task's send).
             now = self.clock()
-            target = self.flight.setpoint(now, self.backend.bringup_target())
-            if target is not None and self.backend.send_setpoint_now(target, now):
-                if self._datagram_cpu_s is not None:
-                    self.stats.latencies_cpu_s.append(time.process_time() - self._datagram_cpu_s)
-                self._sent_now_s = now
-                self._sent(now, woken=True)
-            self._setpoint_wake.set()
-            asyncio.get_running_loop().call_soon(self._guarded(self._log_decision), effect)
+            if self.backend.sends_now:
+                target = self.flight.setpoint(now, self.backend.bringup_target())
+                if target is not None and self.backend.send_setpoint_now(target, now):
+                    if self._datagram_cpu_s is not None:
+                        self.stats.latencies_cpu_s.append(
+                            time.process_time() - self._datagram_cpu_s)
+                    self._sent(now, woken=True)
+                    self._schedule_setpoint(now + self._setpoint_period_s)
+                self._decided.append(effect)
+            else:
+                self._setpoint_wake.set()
+                asyncio.get_running_loop().call_soon(self._guarded(self._log_decision), effect)
         elif isinstance(effect, CommandEnd):
             self._spawn(self._end_task(effect.action), "end")
         elif isinstance(effect, CancelBringup):
@@ -365,12 +409,18 @@ class Companion:
             self._timer_wake.set()
 
     def _log_pending(self, due_s: float) -> None:
-        """A batch of log records began: flush it when due even if no record follows (a
-        one-shot timer per batch, never a periodic one)."""
+        """A batch of log records began: flush it even if no record follows (a one-shot
+        timer per batch, never a periodic one). While flying, a record follows within a
+        setpoint period and flushes the batch when due (companion.log), and the next batch
+        cancels this backstop: so it is set one flush interval past the due time, where it
+        fires only when nothing is written (before bring-up, after the end)."""
         mlog = self.mlog
-        if mlog is not None:
-            asyncio.get_running_loop().call_later(max(0.0, due_s - self.clock()),
-                                                  self._guarded(mlog.flush))
+        if mlog is None:
+            return
+        if self._log_timer is not None:
+            self._log_timer.cancel()  # the batch it was for has been flushed
+        self._log_timer = asyncio.get_running_loop().call_later(
+            max(0.0, due_s - self.clock()) + mlog.flush_interval_s, self._guarded(mlog.flush_due))
 
     def _log_decision(self, effect: Decided) -> None:
         d = effect.decision
@@ -401,21 +451,18 @@ class Companion:
                         self.mlog.decision({"record": "end", "time_s": self.clock(),
                                             "reason": f"internal error: {self._fault!r}"})
                     raise self._fault
-                now = self.clock()
-                self._pump(now)
+                self._timer_wake.clear()
+                self._pump(self.clock())
                 if self._stop.is_set():
                     return
-                d = self._next_deadline_s()
-                self._sleep_until_s = d
-                self._timer_wake.clear()
-                wait = None if d is None else max(STALL_FLOOR_S if d <= now else 0.0,
-                                                  d - self.clock())
-                with contextlib.suppress(TimeoutError):
-                    async with asyncio.timeout(wait):
-                        await self._timer_wake.wait()
+                self._arm_timer(STALL_FLOOR_S)
+                await self._timer_wake.wait()
         finally:
             self._stop.set()
             self._setpoint_wake.set()
+            for handle in (self._timer, self._setpoint_timer, self._log_timer):
+                if handle is not None:
+                    handle.cancel()
             for task in list(self._actions):
                 task.cancel()
             for t in (self._transport, self._perception_transport, self._team):
@@ -439,7 +486,7 @@ class Companion:
         else:
             self.flight.bringup_done(hover, self.clock(), self.backend.resumed)
         self._pump(self.clock())
-        self._rearm()
+        self._arm_timer(STALL_FLOOR_S)
 
     async def _end_task(self, action: str) -> None:
         try:
@@ -449,7 +496,7 @@ class Companion:
         else:
             self.flight.end_accepted(self.clock())
         self._pump(self.clock())
-        self._rearm()
+        self._arm_timer(STALL_FLOOR_S)
 
     async def _perception_task(self) -> None:
         url = self.cfg.perception_url or (
@@ -473,24 +520,56 @@ class Companion:
             self.stats.latencies_s.append(self.clock() - self._pending_latency)
             self._pending_latency = None
 
+    @property
+    def _setpoint_period_s(self) -> float:
+        return 1.0 / self.mission.companion.setpoint_rate_hz
+
+    def _schedule_setpoint(self, at_s: float) -> None:
+        """The stream's next send at ``at_s`` (a back end that sends now)."""
+        if self._setpoint_timer is not None:
+            self._setpoint_timer.cancel()
+        self._setpoint_timer = None
+        if self._loop is None or self._stop.is_set():
+            return
+        self._next_setpoint_s = at_s
+        self._setpoint_timer = self._loop.call_later(max(0.0, at_s - self.clock()),
+                                                     self._on_setpoint_timer)
+
+    def _setpoint_fired(self) -> None:
+        """The period's send, as the setpoint task's below but in the timer's callback."""
+        self._setpoint_timer = None
+        if self._stop.is_set():
+            return
+        now = self.clock()
+        target = self.flight.setpoint(now, self.backend.bringup_target())
+        if target is not None:
+            self.backend.send_setpoint_now(target, now)
+            self._sent(now, woken=False)
+            if self.flight.phase is Phase.BRINGUP:
+                self._pump(self.clock())  # bring-up counts its stream (PX4's priming)
+                self._arm_timer(STALL_FLOOR_S)
+        if self._setpoint_timer is not None:  # that pump decided: its send restarted the period
+            return
+        next_t = self._next_setpoint_s + self._setpoint_period_s
+        if next_t < now:  # fell behind (a stall): restart the schedule, no burst
+            next_t = now + self._setpoint_period_s
+        self._schedule_setpoint(next_t)
+
     async def _setpoint_task(self) -> None:
-        period = 1.0 / self.mission.companion.setpoint_rate_hz
+        """The setpoint stream of a back end that awaits its sends (MAVSDK)."""
+        period = self._setpoint_period_s
         next_t = self.clock()
         while not self._stop.is_set():
             woken = self._setpoint_wake.is_set()
             self._setpoint_wake.clear()
             now = self.clock()
-            sent_now_s, self._sent_now_s = self._sent_now_s, None
-            if sent_now_s is not None:  # the decision's target already went out (_apply)
-                now = sent_now_s
-            else:
-                target = self.flight.setpoint(now, self.backend.bringup_target())
-                if target is not None:
-                    await self.backend.send_setpoint(target, now)
-                    self._sent(now, woken)
-                    if self.flight.phase is Phase.BRINGUP:
-                        self._pump(self.clock())  # bring-up counts its stream (PX4's priming)
-                        self._rearm()
+            target = self.flight.setpoint(now, self.backend.bringup_target())
+            if target is not None:
+                await self.backend.send_setpoint(target, now)
+                self._sent(now, woken)
+                if self.flight.phase is Phase.BRINGUP:
+                    self._pump(self.clock())  # bring-up counts its stream (PX4's priming)
+                    self._arm_timer(STALL_FLOOR_S)
             next_t = now + period if woken else next_t + period
             if next_t < now:  # fell behind (a stall): restart the schedule, no burst
                 next_t = now + period
@@ -501,7 +580,7 @@ class Companion:
     # ------------------------------------------------------------------ run
     async def run(self) -> int:
         cfg = self.cfg
-        loop = asyncio.get_running_loop()
+        self._loop = loop = asyncio.get_running_loop()
         self._transport = open_transport(cfg.connect, self._guarded(self._on_data))
         parse_url(cfg.perception_url or "udpin:127.0.0.1:0")  # fail early on a bad URL
         handlers = []
@@ -542,7 +621,10 @@ class Companion:
                                               self.mission.companion.component_id,
                                               self._guarded(self._on_team))
                         tg.create_task(self._team.run(), name="team")
-                    tg.create_task(self._setpoint_task(), name="setpoint")
+                    if self.backend.sends_now:
+                        self._schedule_setpoint(self.clock())
+                    else:
+                        tg.create_task(self._setpoint_task(), name="setpoint")
                     self._bringup = self._spawn(self._bringup_task(), "bring-up")
                     tg.create_task(self._timer_task(), name="timer")
             except* OpenError as group:

@@ -54,6 +54,10 @@ class Wire:
 
 class Backend(ABC):
     name: str = "?"
+    #: ``send_setpoint_now`` always sends (True): the setpoint stream is then a timer
+    #: callback that sends in the loop iteration it wakes, rather than a task that needs a
+    #: second iteration to resume (companion.app).
+    sends_now: bool = False
 
     def __init__(
         self, wire: Wire, altitude_m: float, origin_required: bool,

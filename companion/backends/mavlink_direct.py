@@ -38,6 +38,7 @@ COMMAND_WAIT_S = 5.0
 
 class MavlinkDirect(Backend):
     name = "pymavlink"
+    sends_now = True
 
     def __init__(
         self, wire: Wire, altitude_m: float, origin_required: bool,
