@@ -169,6 +169,15 @@ class MissionLog:
                  rejected: tuple[str, str] | None = None) -> None:
         """One perception datagram as received: its parsed document (else its raw text),
         and why it was rejected ((reason, detail)) when it was."""
+        f = self._perception
+        if (f is not None and rejected is None and isinstance(document, dict)
+                and b"\n" not in raw and b"\r" not in raw):
+            # The JSON object as received is the document: its text goes in as it is, one
+            # line (a record reads back as the same document), rather than encoded again.
+            f.write('{"receive_time_s": ' + repr(float(receive_time_s)) + ', "datagram": '
+                    + raw.decode("utf-8") + ', "accepted": true}\n')
+            self._written()
+            return
         rec: dict[str, Any] = ({"datagram": document} if document is not None
                                else {"raw": raw.decode("utf-8", "replace")})
         if rejected is None:

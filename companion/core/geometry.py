@@ -42,12 +42,16 @@ def distance_to_segments(points: FloatArray, segments: FloatArray) -> FloatArray
     return distance_to_segments_pb(px, py, segments).T
 
 
-def segment_arrays(
-    segments: FloatArray,
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+SegmentArrays = tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]
+
+
+def segment_arrays(segments: FloatArray) -> SegmentArrays:
     """The compiled loops' view of fire-front segments (S, 2, 2) shared or (B, S, 2, 2) per
     batch row: each segment's start (ax, ay), its vector (abx, aby) and 1 / its squared
     length (0 for a zero-length segment, which is a point: t = 0), each (S, 1) or (S, B)."""
+    cached = _last_front
+    if cached is not None and cached[0] is segments:
+        return cached[1]
     if segments.shape[-3] == 0:
         raise ValueError("a fire front needs at least one segment")
     if segments.ndim == 3:  # shared: (S, 1)
@@ -59,7 +63,21 @@ def segment_arrays(
     abx, aby = bx - ax, by - ay
     len2 = abx * abx + aby * aby
     inv_len2 = np.divide(1.0, len2, out=np.zeros_like(len2), where=len2 > 0.0)
-    return ax, ay, abx, aby, inv_len2
+    out: SegmentArrays = (ax, ay, abx, aby, inv_len2)
+    if not segments.flags.writeable and segments.flags.owndata:
+        _remember_front(segments, out)
+    return out
+
+
+#: The last read-only front's ``segment_arrays``: a drone's front is one such array from
+#: datagram to datagram while it does not change (companion.perception's cache), and the zone
+#: test, the reward and the safe variant each ask for its arrays at every decision.
+_last_front: tuple[FloatArray, SegmentArrays] | None = None
+
+
+def _remember_front(segments: FloatArray, arrays: SegmentArrays) -> None:
+    global _last_front
+    _last_front = (segments, arrays)
 
 
 def distance_to_segments_pb(px: FloatArray, py: FloatArray, segments: FloatArray) -> FloatArray:

@@ -335,3 +335,21 @@ def test_route_equals_numpy() -> None:
         ref = _route_reference(1.0, heading, sense, hit, proposal, score, reward_score, slack,
                                allowed, preferred, to_goal, fb)
         assert all(_same(g, r) for g, r in zip(got, ref, strict=True))
+
+
+def test_a_front_s_segment_arrays_are_remembered_only_when_it_cannot_change() -> None:
+    """segment_arrays keeps the last read-only front's arrays (the perception feed's fronts);
+    a writable front is computed anew at every call, so a change to it is seen."""
+    square = np.array([[30.0, -5.0], [30.0, 5.0], [40.0, 5.0], [40.0, -5.0]])
+    frozen = ring_segments([square])
+    frozen.flags.writeable = False
+    assert segment_arrays(frozen) is segment_arrays(frozen)
+    writable = ring_segments([square])
+    first = segment_arrays(writable)
+    writable[0, 1] = [30.0, 15.0]  # the first segment is now 20 m long
+    again = segment_arrays(writable)
+    assert again is not first
+    assert again[4][0, 0] == 1.0 / 400.0
+    assert first[4][0, 0] == 1.0 / 100.0
+    view = frozen[:2]  # a view of a frozen front does not own its data: not remembered
+    assert segment_arrays(view) is not segment_arrays(view)

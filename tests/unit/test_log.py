@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import struct
 from enum import IntEnum
@@ -139,6 +140,25 @@ def test_a_datagram_is_logged_as_parsed_or_raw_with_its_rejection(tmp_path: Path
     assert bad["receive_time_s"] == 2.5
     assert bad["raw"] == "\ufffd{garbage"
     assert (bad["accepted"], bad["reason"], bad["detail"]) == (False, "json", "not JSON")
+
+
+def test_a_datagram_s_text_logged_as_it_came_reads_back_as_its_document(tmp_path: Path) -> None:
+    """An accepted datagram's JSON text goes into its record as received (not encoded again):
+    on one line, with what json.loads made of it (NaN, a duplicate key's last value) the
+    record's; a text of several lines is encoded from its document instead."""
+    texts = [b'{"seq":2,"front":[[1.5,-0.0]],"x":NaN,"x":3}',
+             b'{\n  "seq": 3,\r\n  "obstacles": [[1e300, 2]]\n}',
+             b'  {"seq": 4, "s": "caf\xc3\xa9 \\n"}  ']
+    docs = [json.loads(t) for t in texts]
+    with MissionLog(tmp_path) as log:
+        for k, (text, doc) in enumerate(zip(texts, docs, strict=True)):
+            log.datagram(text, doc, 10.0 + k / 3)
+    lines = (tmp_path / "perception.jsonl").read_text(encoding="utf-8").splitlines()
+    assert len(lines) == 3
+    records = read_jsonl(tmp_path / "perception.jsonl")
+    assert [r["datagram"] for r in records] == docs
+    assert [r["receive_time_s"] for r in records] == [10.0 + k / 3 for k in range(3)]
+    assert all(r["accepted"] is True for r in records)
 
 
 def test_restarted_runs_chain_through_their_start_records(tmp_path: Path) -> None:
