@@ -75,8 +75,13 @@ def obstacle_layout(mission: Mission, episode_ids: NDArray[np.int64]) -> FloatAr
 
 
 def fire_segments(mission: Mission, t_s: float) -> FloatArray:
-    """Fire-front segments at sim time t_s, (S, 2, 2); see ``fire_rings``."""
-    return ring_segments(fire_rings(mission, t_s))
+    """Fire-front segments at sim time t_s, (S, 2, 2), read-only; see ``fire_rings``.
+
+    Read-only as the perception feed's fronts are: ``geometry.segment_arrays`` then derives
+    the loops' arrays of the front once, not at every decision of every episode."""
+    segments = ring_segments(fire_rings(mission, t_s))
+    segments.flags.writeable = False
+    return segments
 
 
 def fire_rings(mission: Mission, t_s: float) -> list[FloatArray]:
