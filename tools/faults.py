@@ -56,6 +56,7 @@ from companion.mission import Geofence, Mission, MissionError, load
 from companion.wire.codec import Codec
 from sim_vehicle.startup import ARDUPILOT_STARTUP, PX4_STARTUP
 from sim_vehicle.summary import WORLD_LOG_NAME
+from tools import fleet
 
 AUTOPILOTS = ("px4", "ardupilot")
 LOSSES_PCT = (0, 10, 30)
@@ -245,7 +246,6 @@ class Restart:
 
 def run_cell(args: argparse.Namespace, autopilot: str, cell: Cell) -> dict[str, Any]:
     """Fly one cell (in this process) and write its result.json."""
-    from tools import fleet
 
     mission = load(args.mission)
     run_dir: Path = args.out / autopilot / cell.name
@@ -402,8 +402,11 @@ def run_matrix(args: argparse.Namespace, chosen: list[tuple[str, Cell]]) -> int:
                 ap, c = todo.pop(0)
                 (args.out / ap / c.name).mkdir(parents=True, exist_ok=True)
                 log = (args.out / ap / c.name / "cell.log").open("wb")
+                # The cell ends with the matrix, even one SIGKILLed (then by SIGTERM, which
+                # the cell turns into its fleet's clean-up: main below).
                 p = subprocess.Popen(_cell_argv(args, ap, c), stdout=log,
-                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                     preexec_fn=fleet.die_with_parent)
                 log.close()
                 running.append((f"{ap}/{c.name}", p, time.monotonic()))
             time.sleep(0.5)
@@ -474,6 +477,10 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    # SIGTERM ends the matrix (or a cell) as Ctrl-C does: the running cells are stopped and
+    # waited for, and a cell's fleet stops its vehicles and companions; by default the
+    # signal ended this process alone and left its cells flying.
+    fleet.interrupt_on_termination()
     if args.timeout is None:
         args.timeout = 700.0 / args.speed + 60.0
     autopilots = [a.strip() for a in args.autopilot.split(",") if a.strip()]

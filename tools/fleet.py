@@ -53,7 +53,7 @@ class Proc:
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """In the child before exec: SIGTERM it when the fleet process dies, even by SIGKILL,
     so that no sim-vehicle or companion is left flying with nobody to stop it (Linux only;
     elsewhere the fleet's own signal handling is all there is)."""
@@ -67,7 +67,7 @@ def _spawn(name: str, argv: list[str], log_path: Path, append: bool = False) -> 
     f = log_path.open("ab" if append else "wb")
     # A new session per child: the whole group is signalled on the way out.
     p = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                         start_new_session=True, preexec_fn=_die_with_parent)
+                         start_new_session=True, preexec_fn=die_with_parent)
     return Proc(name, p, log_path, f)
 
 
@@ -95,6 +95,14 @@ def _stop_all(procs: list[Proc], grace_s: float = 30.0) -> dict[str, int]:
 
 def _raise_interrupt(signum: int, _frame: object) -> None:
     raise KeyboardInterrupt(f"signal {signum}")
+
+
+def interrupt_on_termination() -> None:
+    """SIGTERM and SIGHUP (a closed terminal) raise KeyboardInterrupt in the main thread, so
+    that a tool ends its children on its way out as on Ctrl-C (tools.fleet, tools.soak,
+    tools.faults); the default action would end the tool alone."""
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    signal.signal(signal.SIGHUP, _raise_interrupt)
 
 
 def _count_lines(path: Path) -> int:
@@ -336,9 +344,7 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    # Clean up the children on SIGTERM and SIGHUP (a closed terminal) as on Ctrl-C.
-    signal.signal(signal.SIGTERM, _raise_interrupt)
-    signal.signal(signal.SIGHUP, _raise_interrupt)
+    interrupt_on_termination()
     try:
         return run_fleet(args)
     except MissionError as exc:

@@ -239,8 +239,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                     help="autopilot parameter for every mock vehicle (e.g. COM_OF_LOSS_T=2)")
     args = ap.parse_args(argv)
-    signal.signal(signal.SIGTERM, fleet._raise_interrupt)
-    signal.signal(signal.SIGHUP, fleet._raise_interrupt)
+    fleet.interrupt_on_termination()
     try:
         result = soak(args)
     except (MissionError, RuntimeError) as exc:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
 import subprocess
@@ -60,3 +61,46 @@ def test_sigkill_of_the_fleet_takes_its_children_down(tmp_path: Path) -> None:
         for p in _children_of_the_run(out):  # whatever happened above, end what we started
             with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.killpg(p.pid, signal.SIGKILL)
+
+
+@pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL])
+def test_the_fault_matrix_ended_ends_its_cells_and_their_fleets(tmp_path: Path, how: int) -> None:
+    """tools.faults runs each cell in a process of its own, which runs a fleet: SIGTERM of the
+    matrix stops the cells (each stopping its fleet), and SIGKILL, where no handler runs,
+    takes them down as well (each cell is SIGTERMed when the matrix dies). At real speed the
+    cell's flight lasts over 30 s more (measured: 38 s, then a normal end, before the fix): a
+    cell left to fly on fails the test; one stopped says so (its fleet's exit 130)."""
+    out = tmp_path / "faults"
+    matrix = subprocess.Popen(
+        [sys.executable, "-m", "tools.faults", str(MISSIONS / "small.toml"), "--out", str(out),
+         "--cells", "px4/stall5s", "--speed", "1", "--startup-s", "1", "--jobs", "1",
+         "--param", "COM_OF_LOSS_T=5", "--timeout", "400"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 90.0
+        while time.monotonic() < deadline:  # the cell's world and both companions are up
+            names = [" ".join(p.info["cmdline"] or []) for p in _children_of_the_run(out)
+                     if p.pid != matrix.pid]
+            if sum("companion" in n for n in names) == 2 and any("sim-vehicle" in n
+                                                                 for n in names):
+                break
+            time.sleep(0.2)
+        else:
+            pytest.fail("the cell's processes did not all start")
+        os.kill(matrix.pid, how)
+        matrix.wait(60)
+        deadline = time.monotonic() + 20.0
+        while _children_of_the_run(out) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        left = [" ".join(p.info["cmdline"] or []) for p in _children_of_the_run(out)]
+        assert left == []
+        result = out / "px4" / "stall5s" / "result.json"
+        if result.exists():  # the cell wrote what it had: an interrupted fleet
+            assert json.loads(result.read_text())["fleet_exit"] == 130
+    finally:
+        if matrix.poll() is None:
+            matrix.kill()
+            matrix.wait(10)
+        for p in _children_of_the_run(out):  # whatever happened above, end what we started
+            with contextlib.suppress(ProcessLookupError, PermissionError, psutil.Error):
+                p.kill()
