@@ -8,7 +8,8 @@ Sans-I/O, between the endpoint's messages and a transport's bytes:
   message class's own description (pymavlink's wire-order fields, ``struct`` format, CRC
   extra) through one prebuilt ``FrameLayout`` per class: the same bytes as pymavlink's
   ``msg.pack`` (a test compares them for every message the mock sends), in a third of its
-  time, which matters at a fleet's 221 frames per vehicle per second.
+  time, which matters at a fleet's 221 frames per vehicle per second. The framing itself
+  (header, payload cut, CRC) is the companion's (`companion.wire.codec.frame_v2`).
 - ``VehicleCodec.parser()`` -> a ``FrameParser`` per byte stream (one per TCP connection, one
   for all of a vehicle's UDP datagrams): ``feed(data) -> [msg]``, the good messages, with
   every kind of bad input counted in the endpoint's ``Counters``.
@@ -34,6 +35,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.wire.codec import frame_v2
 from sim_vehicle.endpoint import AUTOPILOT_COMPONENT, Counters
 
 # Messages that change the vehicle: with signing on, these must be signed with our key.
@@ -105,19 +107,7 @@ class FrameParser:
         return good
 
 
-MAVLINK2_MAGIC = 0xFD
-# magic, payload length, incompat flags, compat flags, seq, system, component, msg id (24 bit)
-HEADER = struct.Struct("<BBBBBBBHB")
-CRC = struct.Struct("<H")
 SIGNING_LINK_TIMESTAMP = struct.Struct("<BQ")  # link id and the 48-bit timestamp (7 bytes)
-# pymavlink's CRC-16/MCRF4XX: fastcrc's when installed (a pymavlink dependency), else its own.
-_mcrf4xx: Callable[[bytes, int], int] | None = getattr(mavlink, "mcrf4xx", None)
-
-
-def _crc16(data: bytes) -> int:
-    if _mcrf4xx is not None:
-        return _mcrf4xx(data, 0xFFFF)
-    return int(mavlink.x25crc(data).crc)
 
 
 class FrameLayout:
@@ -128,7 +118,7 @@ class FrameLayout:
 
     def __init__(self, cls: Any) -> None:
         self.msg_id: int = cls.id
-        self.crc_extra = bytes([cls.crc_extra])
+        self.crc_extra: int = cls.crc_extra
         self.payload = cls.unpacker
         by_name = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
         ordered: list[str] = list(cls.ordered_fieldnames)
@@ -195,17 +185,11 @@ class VehicleCodec:
         except Exception:
             self.counters.malformed += 1
             return None
-        # MAVLink 2 drops the payload's trailing zero bytes (one byte stays).
-        payload = payload.rstrip(b"\0") or payload[:1]
         packer = self._packer
         signing = packer.signing
         signed = signing.sign_outgoing
-        msg_id = lay.msg_id
-        frame = HEADER.pack(MAVLINK2_MAGIC, len(payload),
-                            mavlink.MAVLINK_IFLAG_SIGNED if signed else 0, 0, packer.seq,
-                            self.system_id, AUTOPILOT_COMPONENT, msg_id & 0xFFFF,
-                            msg_id >> 16) + payload
-        frame += CRC.pack(_crc16(frame[1:] + lay.crc_extra))
+        frame = frame_v2(lay.msg_id, lay.crc_extra, payload, packer.seq, self.system_id,
+                         AUTOPILOT_COMPONENT, mavlink.MAVLINK_IFLAG_SIGNED if signed else 0)
         if signed:
             frame += SIGNING_LINK_TIMESTAMP.pack(signing.link_id, signing.timestamp)[:7]
             frame += hashlib.sha256(signing.secret_key + frame).digest()[:6]

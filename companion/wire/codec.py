@@ -222,7 +222,7 @@ class Codec:
         """Pack one message as a MAVLink 2 frame (signed when signing is on)."""
         mav = self._mav
         cls = type(msg)
-        if cls.id in _PACKED_HERE and self.signing is None and _mcrf4xx is not None:
+        if cls.id in _PACKED_HERE and self.signing is None:
             frame = _pack_v2(cls, msg, mav.seq, mav.srcSystem, mav.srcComponent)
         else:
             frame = msg.pack(mav)
@@ -344,25 +344,38 @@ class Codec:
 #: of the time. Only messages of scalar fields, unsigned.
 _PACKED_HERE = frozenset({mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
                           mavlink.MAVLINK_MSG_ID_HEARTBEAT})
-_mcrf4xx: Any = mavlink.mcrf4xx  # fastcrc's CRC-16/MCRF4XX (MAVLink's X.25); None without it
+_mcrf4xx: Any = getattr(mavlink, "mcrf4xx", None)  # fastcrc's CRC-16/MCRF4XX, when installed
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 
 
+def crc16(data: bytes) -> int:
+    """MAVLink's CRC-16/MCRF4XX (X.25) of ``data``: fastcrc's (a pymavlink dependency) when
+    installed, else pymavlink's own."""
+    if _mcrf4xx is not None:
+        return int(_mcrf4xx(data, 0xFFFF))
+    return int(mavlink.x25crc(data).crc)
+
+
+def frame_v2(msg_id: int, crc_extra: int, payload: bytes, seq: int, system_id: int,
+             component_id: int, incompat_flags: int = 0) -> bytes:
+    """A MAVLink 2 frame of ``payload`` as pymavlink packs it, byte for byte: the payload's
+    trailing zero bytes cut (one kept), the CRC over header, payload and CRC_EXTRA; a signed
+    frame's signature (``incompat_flags`` with MAVLINK_IFLAG_SIGNED) is the caller's to
+    append. The one statement of the framing: the companion's codec and the mock vehicle's
+    (sim_vehicle.codec) both pack with it."""
+    cut = payload.rstrip(b"\0") or payload[:1]
+    body = _HEADER_V2.pack(MAGIC_V2, len(cut), incompat_flags, 0, seq, system_id, component_id,
+                           msg_id & 0xFFFF, msg_id >> 16) + cut
+    return body + _CRC.pack(crc16(body[1:] + bytes((crc_extra,))))
+
+
 def _pack_v2(cls: Any, msg: Message, seq: int, system_id: int, component_id: int) -> bytes:
-    """pymavlink's MAVLink 2 packing of an unsigned frame, byte for byte: the payload's
-    trailing zero bytes cut (one kept), the CRC over header and payload and CRC_EXTRA."""
+    """pymavlink's MAVLink 2 packing of an unsigned frame of scalar fields (``frame_v2``)."""
     payload: bytes = cls.unpacker.pack(*[getattr(msg, name) for name in cls.ordered_fieldnames])
-    plen = len(payload)
-    while plen > 1 and payload[plen - 1] == 0:
-        plen -= 1
-    msgid = cls.id
-    body = _HEADER_V2.pack(MAGIC_V2, plen, 0, 0, seq, system_id, component_id,
-                           msgid & 0xFFFF, msgid >> 16) + payload[:plen]
-    crc = _mcrf4xx(body[1:] + bytes((cls.crc_extra,)), 0xFFFF)
-    frame = body + _CRC.pack(crc)
+    frame = frame_v2(cls.id, cls.crc_extra, payload, seq, system_id, component_id)
     msg._msgbuf = bytearray(frame)  # as pymavlink's pack leaves it (get_msgbuf)
-    msg._crc = crc
+    msg._crc = frame[-2] | (frame[-1] << 8)
     return frame
 
 
