@@ -30,6 +30,27 @@ def _children_of_the_run(out: Path) -> list[psutil.Process]:
     return found
 
 
+def _wait_until_flying(out: Path, tool: subprocess.Popen[bytes], timeout_s: float) -> None:
+    """Until the run's world and both companions are up (the tool itself aside)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        names = [" ".join(p.info["cmdline"] or []) for p in _children_of_the_run(out)
+                 if p.pid != tool.pid]
+        if sum("companion" in n for n in names) == 2 and any("sim-vehicle" in n
+                                                             for n in names):
+            return
+        time.sleep(0.2)
+    pytest.fail("the fleet's processes did not all start")
+
+
+def _gone_within(out: Path, timeout_s: float) -> list[str]:
+    """The run's processes still there after waiting up to ``timeout_s`` for them to end."""
+    deadline = time.monotonic() + timeout_s
+    while _children_of_the_run(out) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    return [" ".join(p.info["cmdline"] or []) for p in _children_of_the_run(out)]
+
+
 def test_sigkill_of_the_fleet_takes_its_children_down(tmp_path: Path) -> None:
     out = tmp_path / "run"
     fleet = subprocess.Popen(
@@ -37,23 +58,10 @@ def test_sigkill_of_the_fleet_takes_its_children_down(tmp_path: Path) -> None:
          "--speed", "4", "--param", "COM_OF_LOSS_T=3", "--timeout", "120", "--quiet"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline:  # the world and both companions are up
-            names = [" ".join(p.info["cmdline"] or []) for p in _children_of_the_run(out)
-                     if p.pid != fleet.pid]
-            if sum("companion" in n for n in names) == 2 and any("sim-vehicle" in n
-                                                                 for n in names):
-                break
-            time.sleep(0.2)
-        else:
-            pytest.fail("the fleet's processes did not all start")
+        _wait_until_flying(out, fleet, 60.0)
         os.kill(fleet.pid, signal.SIGKILL)
         fleet.wait(10)
-        deadline = time.monotonic() + 45.0
-        while _children_of_the_run(out) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        left = [" ".join(p.info["cmdline"] or []) for p in _children_of_the_run(out)]
-        assert left == []
+        assert _gone_within(out, 45.0) == []
     finally:
         if fleet.poll() is None:
             fleet.kill()
@@ -77,23 +85,10 @@ def test_the_fault_matrix_ended_ends_its_cells_and_their_fleets(tmp_path: Path, 
          "--param", "COM_OF_LOSS_T=5", "--timeout", "400"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 90.0
-        while time.monotonic() < deadline:  # the cell's world and both companions are up
-            names = [" ".join(p.info["cmdline"] or []) for p in _children_of_the_run(out)
-                     if p.pid != matrix.pid]
-            if sum("companion" in n for n in names) == 2 and any("sim-vehicle" in n
-                                                                 for n in names):
-                break
-            time.sleep(0.2)
-        else:
-            pytest.fail("the cell's processes did not all start")
+        _wait_until_flying(out, matrix, 90.0)
         os.kill(matrix.pid, how)
         matrix.wait(60)
-        deadline = time.monotonic() + 20.0
-        while _children_of_the_run(out) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        left = [" ".join(p.info["cmdline"] or []) for p in _children_of_the_run(out)]
-        assert left == []
+        assert _gone_within(out, 20.0) == []
         result = out / "px4" / "stall5s" / "result.json"
         if result.exists():  # the cell wrote what it had: an interrupted fleet
             assert json.loads(result.read_text())["fleet_exit"] == 130
