@@ -264,6 +264,10 @@ def warm_up() -> None:
     route(i8.copy(), f5, f5, f5, t5, t5, None, z1, i8.copy(), i8.copy(), z1, 1.0, moves,
           moves, moves)
     choose(i8.copy(), f5, f5, t5, t5, None)
+    kb = np.zeros((2, b))
+    track_update(kb, kb, kb, kb, kb, np.zeros((2, b), np.int32), kb, kb, kb,
+                 np.zeros((b, 1, 2)), np.ones((b, 1), np.bool_), z1, z1 + 1.0, np.zeros((b, 2)),
+                 math.inf, 1.0, True, 3.0, 3.0, 0.0, 0.5, 1e-3)
 
 
 
@@ -568,3 +572,314 @@ def choose(proposal: NDArray[np.int8], score: FloatArray, slack: FloatArray,
     _choose_all_c(np.ascontiguousarray(proposal, dtype=np.int8), _c(score), _c(slack),
                   _cb(allowed), _cb(preferred), fb, fallback_ok is not None, action, how)
     return action, how
+
+
+# The obstacle tracks' update (companion.core.tracking.update), one column at a time.
+
+#: What ``track_update`` returns: north, east, vel_n, vel_e, variance (K, B), count (K, B),
+#: unseen, doubt, bias (K, B), jumps (B,), suspect (K, B), unstored (M, B).
+TrackArrays = tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
+                    NDArray[np.int32], FloatArray, FloatArray, FloatArray, NDArray[np.int32],
+                    NDArray[np.bool_], NDArray[np.bool_]]
+
+
+def _track_update(
+    north: FloatArray, east: FloatArray, vel_n: FloatArray, vel_e: FloatArray,
+    variance: FloatArray, count: NDArray[np.int32], unseen: FloatArray, doubt: FloatArray,
+    bias: FloatArray, points: FloatArray, mask: NDArray[np.bool_], sigma_m: FloatArray,
+    dt_s: FloatArray, position: FloatArray, view_range_m: float, max_speed_m_s: float,
+    independent_noise: bool, gate_sigmas: float, forget_after_s: float, min_window_s: float,
+    velocity_gain: float, gate_slack_m: float,
+    north_o: FloatArray, east_o: FloatArray, vel_n_o: FloatArray, vel_e_o: FloatArray,
+    variance_o: FloatArray, count_o: NDArray[np.int32], unseen_o: FloatArray,
+    doubt_o: FloatArray, bias_o: FloatArray, jumps_o: NDArray[np.int32],
+    suspect_o: NDArray[np.bool_], unstored_o: NDArray[np.bool_],
+) -> None:
+    """``companion.core.tracking.update`` per agent (column b): the tracks (K, B) in, the new
+    tracks (K, B), jumps (B,), suspect (K, B) and unstored (M, B) out; points (B, M, 2),
+    mask (B, M). Its steps and arithmetic, element for element: the gate, the gated pairs,
+    the rounds of mutual nearest neighbours (argmin: the first minimum; only finite and inf
+    distances compete, a NaN never passes the gate), the filter, the velocity, the jumps,
+    the forgetting, the new tracks (the j-th new point to the j-th free slot, then the
+    longest-unseen eviction, sorted as numpy's stable argsort of -unseen, NaN last) and the
+    zeroing of free slots. A new track's place is numpy's sum over the points of
+    one-hot x point: 0.0 plus each product in point order."""
+    n_k, n_b = north.shape
+    n_m = points.shape[1]
+    d2 = np.empty((n_k, n_m))
+    valid = np.zeros((n_k, n_m), np.bool_)
+    avail = np.zeros((n_k, n_m), np.bool_)
+    place = np.zeros((n_k, n_m), np.bool_)
+    gate = np.empty(n_k)
+    row_n = np.zeros(n_k, np.int64)
+    col_n = np.zeros(n_m, np.int64)
+    best_k = np.zeros(n_m, np.int64)
+    best_m = np.zeros(n_k, np.int64)
+    matched = np.zeros(n_k, np.bool_)
+    took = np.zeros(n_k, np.int64)
+    taken = np.zeros(n_m, np.bool_)
+    spawned = np.zeros(n_k, np.bool_)
+    fresh = np.zeros(n_m, np.bool_)
+    unstored = np.zeros(n_m, np.bool_)
+    order = np.zeros(n_k, np.int64)
+    rounds = min(n_k, n_m)
+    for b in range(n_b):
+        var_obs = sigma_m[b] * sigma_m[b]
+        dt = dt_s[b]
+        # 1. The gates and the gated pairs.
+        for k in range(n_k):
+            window = _nmax_c(dt + unseen[k, b], min_window_s)
+            motion = max_speed_m_s * window + gate_slack_m
+            if independent_noise:
+                gate[k] = gate_sigmas * math.sqrt(variance[k, b] + var_obs) + motion
+            else:
+                gate[k] = motion
+        n_valid = 0
+        for m in range(n_m):
+            col_n[m] = 0
+            taken[m] = False
+        for k in range(n_k):
+            act = count[k, b] > 0
+            g2 = gate[k] * gate[k]
+            n_row = 0
+            for m in range(n_m):
+                dn = points[b, m, 0] - north[k, b]
+                de = points[b, m, 1] - east[k, b]
+                d = dn * dn + de * de
+                d2[k, m] = d
+                v = (d <= g2) and act and mask[b, m]
+                valid[k, m] = v
+                if v:
+                    n_row += 1
+                    col_n[m] += 1
+                    best_m[k] = m  # the row's last valid point
+            row_n[k] = n_row
+            n_valid += n_row
+        # The association (``tracking._associate``): a pair alone in its row and its column
+        # at once; then rounds of mutual nearest neighbours among the other pairs (none of
+        # them shares a row or a column with an alone pair).
+        n_alone = 0
+        for k in range(n_k):
+            matched[k] = False
+            took[k] = 0
+            if row_n[k] == 1 and col_n[best_m[k]] == 1:
+                m = best_m[k]
+                matched[k] = True
+                took[k] = m
+                taken[m] = True
+                n_alone += 1
+        if n_valid > n_alone:
+            for k in range(n_k):
+                for m in range(n_m):
+                    avail[k, m] = valid[k, m] and not matched[k] and not taken[m]
+            left = True
+            for _ in range(rounds):
+                if not left:
+                    break
+                for m in range(n_m):
+                    best, ix = math.inf, 0
+                    for k in range(n_k):
+                        v = d2[k, m] if avail[k, m] else math.inf
+                        if v < best:
+                            best, ix = v, k
+                    best_k[m] = ix
+                for k in range(n_k):
+                    best, ix = math.inf, 0
+                    for m in range(n_m):
+                        v = d2[k, m] if avail[k, m] else math.inf
+                        if v < best:
+                            best, ix = v, m
+                    best_m[k] = ix
+                for k in range(n_k):
+                    m = best_m[k]
+                    if avail[k, m] and best_k[m] == k:
+                        matched[k] = True
+                        took[k] = m
+                        taken[m] = True
+                left = False
+                for k in range(n_k):
+                    for m in range(n_m):
+                        a = avail[k, m] and not matched[k] and not taken[m]
+                        avail[k, m] = a
+                        left |= a
+        # 2.-3. The filter and the velocity of the matched tracks; the unmatched ones' grown
+        # uncertainty and time unseen.
+        n_vanished = 0
+        for k in range(n_k):
+            act = count[k, b] > 0
+            n_old, e_old = north[k, b], east[k, b]
+            if matched[k]:
+                z_n = points[b, took[k], 0]
+                z_e = points[b, took[k], 1]
+                if independent_noise:
+                    step = max_speed_m_s * dt
+                    q = step * step
+                    p_pred = variance[k, b] + q
+                    c_pred = doubt[k, b] + q
+                    denom = p_pred + var_obs
+                    gain = p_pred / denom if denom > 0.0 else 1.0
+                    new_n = n_old + gain * (z_n - n_old)
+                    new_e = e_old + gain * (z_e - e_old)
+                    new_var = (1.0 - gain) * p_pred
+                    kept = 1.0 - gain
+                    new_doubt = kept * kept * c_pred + gain * gain * var_obs
+                    clear = row_n[k] == 1 and col_n[took[k]] == 1
+                    if clear:
+                        off = 0.0
+                    else:
+                        neighbour = math.inf
+                        for j in range(n_k):
+                            if j != k and count[j, b] > 0:
+                                sn = n_old - north[j, b]
+                                se = e_old - east[j, b]
+                                neighbour = _nmin_c(neighbour, math.sqrt(sn * sn + se * se))
+                        off = _nmin_c(neighbour, gate[k])
+                    new_bias = kept * bias[k, b] + gain * off
+                else:
+                    new_n, new_e = z_n, z_e
+                    new_var = var_obs
+                    new_doubt = var_obs
+                    new_bias = 0.0
+                if max_speed_m_s > 0.0:
+                    inv_dt = 1.0 / _nmax_c(dt, 1e-9)
+                    raw_vn = (new_n - n_old) * inv_dt
+                    raw_ve = (new_e - e_old) * inv_dt
+                    if count[k, b] == 1:
+                        vn, ve = raw_vn, raw_ve
+                    else:
+                        vn = vel_n[k, b] + velocity_gain * (raw_vn - vel_n[k, b])
+                        ve = vel_e[k, b] + velocity_gain * (raw_ve - vel_e[k, b])
+                else:
+                    vn = ve = 0.0
+                north_o[k, b], east_o[k, b] = new_n, new_e
+                vel_n_o[k, b], vel_e_o[k, b] = vn, ve
+                unseen_o[k, b] = 0.0
+                variance_o[k, b], doubt_o[k, b], bias_o[k, b] = new_var, new_doubt, new_bias
+                count_o[k, b] = count[k, b] + 1
+            else:
+                north_o[k, b], east_o[k, b] = n_old, e_old
+                vel_n_o[k, b], vel_e_o[k, b] = vel_n[k, b], vel_e[k, b]
+                unseen_o[k, b] = unseen[k, b] + dt if act else 0.0
+                var_k, doubt_k = variance[k, b], doubt[k, b]
+                if independent_noise and max_speed_m_s > 0.0 and act:
+                    grow = max_speed_m_s * dt
+                    var_k = var_k + grow * grow
+                    doubt_k = doubt_k + grow * grow
+                variance_o[k, b], doubt_o[k, b], bias_o[k, b] = var_k, doubt_k, bias[k, b]
+                count_o[k, b] = count[k, b]
+            # Jumps: a track that should have been in view went unseen.
+            fn = n_old - position[b, 0]
+            fe = e_old - position[b, 1]
+            in_view = math.sqrt(fn * fn + fe * fe) + gate[k] < view_range_m
+            vanished = act and not matched[k] and in_view
+            suspect_o[k, b] = vanished
+            n_vanished += vanished
+        n_fresh = 0
+        for m in range(n_m):
+            f = mask[b, m] and not taken[m]
+            fresh[m] = f
+            n_fresh += f
+        jumps = min(n_fresh, n_vanished)
+        jumps_o[b] = jumps
+        for k in range(n_k):
+            suspect_o[k, b] = suspect_o[k, b] and jumps > 0
+            # Forget what has been unseen too long.
+            if unseen_o[k, b] > forget_after_s:
+                count_o[k, b] = 0
+        # 4. New tracks for the points nobody took.
+        for m in range(n_m):
+            unstored[m] = False
+        if n_fresh > 0:
+            for k in range(n_k):
+                spawned[k] = False
+                for m in range(n_m):
+                    place[k, m] = False
+            k = 0
+            for m in range(n_m):
+                if not fresh[m]:
+                    continue
+                while k < n_k and count_o[k, b] != 0:
+                    k += 1
+                if k < n_k:
+                    place[k, m] = True
+                    spawned[k] = True
+                    k += 1
+                else:
+                    unstored[m] = True
+            n_spare = 0
+            for k in range(n_k):
+                if not matched[k] and not spawned[k]:
+                    # Insertion by -unseen, stable, NaN last (numpy's argsort).
+                    key = -unseen_o[k, b]
+                    i = n_spare
+                    while i > 0:
+                        prev = -unseen_o[order[i - 1], b]
+                        if (key < prev) or (prev != prev and key == key):
+                            order[i] = order[i - 1]
+                            i -= 1
+                        else:
+                            break
+                    order[i] = k
+                    n_spare += 1
+            i = 0
+            for m in range(n_m):
+                if unstored[m] and i < n_spare:
+                    k = order[i]
+                    place[k, m] = True
+                    spawned[k] = True
+                    unstored[m] = False
+                    i += 1
+            for k in range(n_k):
+                if spawned[k]:
+                    acc_n = 0.0
+                    acc_e = 0.0
+                    for m in range(n_m):
+                        one = 1.0 if place[k, m] else 0.0
+                        acc_n += one * points[b, m, 0]
+                        acc_e += one * points[b, m, 1]
+                    north_o[k, b], east_o[k, b] = acc_n, acc_e
+                    vel_n_o[k, b] = vel_e_o[k, b] = 0.0
+                    variance_o[k, b] = var_obs
+                    doubt_o[k, b] = var_obs
+                    bias_o[k, b] = 0.0
+                    count_o[k, b] = 1
+                    unseen_o[k, b] = 0.0
+        for m in range(n_m):
+            unstored_o[m, b] = unstored[m]
+        # Free slots carry zeros.
+        for k in range(n_k):
+            if count_o[k, b] <= 0:
+                north_o[k, b] = east_o[k, b] = 0.0
+                vel_n_o[k, b] = vel_e_o[k, b] = 0.0
+                variance_o[k, b] = unseen_o[k, b] = doubt_o[k, b] = bias_o[k, b] = 0.0
+                suspect_o[k, b] = False
+
+
+_track_update_c = numba.njit(cache=True, nogil=True)(_track_update)
+
+
+def track_update(
+    north: FloatArray, east: FloatArray, vel_n: FloatArray, vel_e: FloatArray,
+    variance: FloatArray, count: NDArray[np.int32], unseen: FloatArray, doubt: FloatArray,
+    bias: FloatArray, points: FloatArray, mask: NDArray[np.bool_], sigma_m: FloatArray,
+    dt_s: FloatArray, position: FloatArray, view_range_m: float, max_speed_m_s: float,
+    independent_noise: bool, gate_sigmas: float, forget_after_s: float, min_window_s: float,
+    velocity_gain: float, gate_slack_m: float,
+) -> TrackArrays:
+    """``_track_update`` compiled: the nine new track arrays (K, B) in ``Tracks``' field
+    order (count int32), then jumps (B,) int32, suspect (K, B) and unstored (M, B)."""
+    shape = north.shape
+    count_o = np.empty(shape, np.int32)
+    jumps_o = np.empty(shape[1], np.int32)
+    suspect_o = np.empty(shape, np.bool_)
+    unstored_o = np.empty((points.shape[1], shape[1]), np.bool_)
+    n_o, e_o, vn_o, ve_o, var_o, un_o, dq_o, bi_o = (np.empty(shape) for _ in range(8))
+    _track_update_c(_c(north), _c(east), _c(vel_n), _c(vel_e), _c(variance),
+                    np.ascontiguousarray(count, dtype=np.int32), _c(unseen), _c(doubt),
+                    _c(bias), _c(points), _cb(mask), _c(sigma_m), _c(dt_s), _c(position),
+                    float(view_range_m), float(max_speed_m_s), bool(independent_noise),
+                    float(gate_sigmas), float(forget_after_s), float(min_window_s),
+                    float(velocity_gain), float(gate_slack_m), n_o, e_o, vn_o, ve_o, var_o,
+                    count_o, un_o, dq_o, bi_o, jumps_o, suspect_o, unstored_o)
+    return (n_o, e_o, vn_o, ve_o, var_o, count_o, un_o, dq_o, bi_o, jumps_o, suspect_o,
+            unstored_o)
