@@ -1,5 +1,6 @@
 """Compiled loops (numba) of the core: the reward's distances, the planner's update, the
-counter-based uniforms, and the safe variant's path slack, way-out test, choice and routing.
+counter-based uniforms, and the safe variant's path slack, way-out test, choice, routing,
+obstacle tracks and spreading along the front.
 
 Only exactly rounded operations are compiled here (IEEE +, -, *, /, sqrt and comparisons,
 each done once per element in the order numpy's expression did them, with no fused
@@ -268,6 +269,15 @@ def warm_up() -> None:
     track_update(kb, kb, kb, kb, kb, np.zeros((2, b), np.int32), kb, kb, kb,
                  np.zeros((b, 1, 2)), np.ones((b, 1), np.bool_), z1, z1 + 1.0, np.zeros((b, 2)),
                  math.inf, 1.0, True, 3.0, 3.0, 0.0, 0.5, 1e-3)
+    # The spreading's loop through its caller, which lays its arguments out (the front's
+    # rings among them); imported here, as companion.core.coverage imports this module.
+    from companion.core import coverage
+    from companion.core.geometry import ring_segments
+
+    square = ring_segments([np.array([[0.0, 0.0], [0.0, 4.0], [4.0, 4.0], [4.0, 0.0]])])
+    coverage.goal(coverage.CoverageParams(), 1.0, np.zeros((b, 2)), np.ones((b, 1, 2)),
+                  np.ones((b, 1), np.bool_), np.zeros((b, 1), np.bool_), square, None,
+                  np.full((b, 2), np.nan))
 
 
 
@@ -883,3 +893,277 @@ def track_update(
                     count_o, un_o, dq_o, bi_o, jumps_o, suspect_o, unstored_o)
     return (n_o, e_o, vn_o, ve_o, var_o, count_o, un_o, dq_o, bi_o, jumps_o, suspect_o,
             unstored_o)
+
+
+# The spreading along the front (companion.core.coverage.goal), one agent at a time.
+
+
+def _npclip(x: float, lo: float, hi: float) -> float:
+    """np.clip of one value: lo below lo, hi above hi, else x itself (a NaN, or a -0.0
+    clipped at 0, stays: measured on numpy 2.4)."""
+    return lo if x < lo else (hi if x > hi else x)
+
+
+def _npmod(a: float, b: float) -> float:
+    """np.mod of two values (numpy's npy_divmod): fmod, moved to b's sign, a zero with b's
+    sign."""
+    mod: float = np.fmod(a, b)
+    if b == 0.0:
+        return mod
+    if mod != 0.0:
+        if (b < 0.0) != (mod < 0.0):
+            mod += b
+    else:
+        mod = math.copysign(0.0, b)
+    return mod
+
+
+_npclip_c = numba.njit(cache=True, inline="always")(_npclip)
+_npmod_c = numba.njit(cache=True, inline="always")(_npmod)
+
+
+def _ring_project(px: float, py: float, start: FloatArray, delta: FloatArray,
+                  length: FloatArray, arc0: FloatArray, ring: NDArray[np.intp],
+                  only_ring: int) -> tuple[int, float]:
+    """``coverage._project`` of one point: the nearest segment (of ring ``only_ring``; -1:
+    any) and the arc coordinate there. argmin: the first minimum, or the first NaN."""
+    best, seg, best_t, nan = math.inf, 0, 0.0, False
+    for s in range(start.shape[0]):
+        dx, dy = delta[s, 0], delta[s, 1]
+        len2 = length[s] * length[s]
+        inv = 1.0 / len2 if len2 > 0.0 else 0.0
+        rx = px - start[s, 0]
+        ry = py - start[s, 1]
+        t = _npclip_c((rx * dx + ry * dy) * inv, 0.0, 1.0)
+        ex = rx - t * dx
+        ey = ry - t * dy
+        d2 = ex * ex + ey * ey
+        if only_ring >= 0 and ring[s] != only_ring:
+            d2 = math.inf
+        if s == 0:
+            best, seg, best_t = d2, 0, t
+            nan = d2 != d2
+        elif not nan and (d2 < best or d2 != d2):
+            best, seg, best_t = d2, s, t
+            nan = d2 != d2
+    return seg, arc0[seg] + best_t * length[seg]
+
+
+def _ring_point(arc: float, r: int, start: FloatArray, delta: FloatArray, length: FloatArray,
+                arc0: FloatArray, ring: NDArray[np.intp], last: NDArray[np.bool_]
+                ) -> tuple[float, float]:
+    """``coverage._point_at`` of one arc coordinate on ring r."""
+    seg = -1
+    for s in range(start.shape[0]):
+        if ring[s] == r and arc0[s] <= arc and arc < arc0[s] + length[s]:
+            seg = s
+            break
+    if seg < 0:
+        for s in range(start.shape[0]):
+            if last[s] and ring[s] == r:
+                seg = s
+                break
+    if seg < 0:
+        seg = 0
+    n = length[seg]
+    t = _npclip_c((arc - arc0[seg]) / n if n > 0.0 else 0.0, 0.0, 1.0)
+    return start[seg, 0] + t * delta[seg, 0], start[seg, 1] + t * delta[seg, 1]
+
+
+def _front_d(px: float, py: float, ax: FloatArray, ay: FloatArray, abx: FloatArray,
+             aby: FloatArray, inv_len2: FloatArray) -> float:
+    """``geometry.distance_to_segments_pb`` of one point (``_segments_min_d2``'s steps)."""
+    best = math.inf
+    for s in range(ax.shape[0]):
+        apx = px - ax[s]
+        apy = py - ay[s]
+        t = (apx * abx[s] + apy * aby[s]) * inv_len2[s]
+        t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+        dx = apx - t * abx[s]
+        dy = apy - t * aby[s]
+        d2 = dx * dx + dy * dy
+        best = d2 if (d2 < best or d2 != d2) else best
+    return math.sqrt(best)
+
+
+_ring_project_c = numba.njit(cache=True, inline="always")(_ring_project)
+_ring_point_c = numba.njit(cache=True, inline="always")(_ring_point)
+_front_d_c = numba.njit(cache=True, inline="always")(_front_d)
+
+
+def _centre_at(c: int, b: int, s_i: FloatArray, shift_arc: FloatArray, safe_len: FloatArray,
+               my_ring: NDArray[np.intp], aim: FloatArray, shift: FloatArray,
+               along: FloatArray, start: FloatArray, delta: FloatArray, length: FloatArray,
+               arc0: FloatArray, ring: NDArray[np.intp], last: NDArray[np.bool_],
+               centres: FloatArray) -> None:
+    """centres[c] of agent b: the point ``along[c]`` of arc from the middle of its stretch
+    (in the perceived frame), the aim itself where that offset is 0."""
+    a = along[c]
+    if a != 0.0:
+        px, py = _ring_point_c(_npmod_c(s_i[b] + shift_arc[b] + a, safe_len[b]), my_ring[b],
+                               start, delta, length, arc0, ring, last)
+        centres[c, 0], centres[c, 1] = px + shift[b, 0], py + shift[b, 1]
+    else:
+        centres[c, 0], centres[c, 1] = aim[b, 0], aim[b, 1]
+
+
+_centre = numba.njit(cache=True, inline="always")(_centre_at)
+
+
+def _coverage_goal(
+    cell: FloatArray, others: FloatArray, known: NDArray[np.bool_], first: NDArray[np.bool_],
+    shift: FloatArray, previous: FloatArray, start: FloatArray, delta: FloatArray,
+    length: FloatArray, arc0: FloatArray, ring: NDArray[np.intp], ring_length: FloatArray,
+    last: NDArray[np.bool_], ax: FloatArray, ay: FloatArray, abx: FloatArray, aby: FloatArray,
+    inv_len2: FloatArray, offs: FloatArray, along: FloatArray, step_m: float,
+    lookahead_m: float, settle_span_steps: int, aim_weight: float, travel_weight: float,
+    stay_m: float, keep_m: float, min_ring_m: float, moves: FloatArray,
+    proposal_o: NDArray[np.int8], score_o: FloatArray, goal_o: FloatArray,
+    at_goal_o: NDArray[np.bool_], front_ok_o: NDArray[np.bool_], final_o: NDArray[np.bool_],
+) -> None:
+    """``companion.core.coverage.goal`` per agent, its steps and arithmetic element for
+    element (np.mod, np.clip and np.rint of one value; argmin and argmax: the first extreme
+    or the first NaN). cell, shift, previous (B, 2) (shift zeros for no offset, previous NaN
+    for none); others (B, K, 2), known and first (B, K); the rings' arrays as
+    ``coverage.rings_of`` (last: the last segment of its ring) and the segments' as
+    ``geometry.distance_to_segments_pb`` (shared, (S,)); offs (C, 2) the window around a
+    centre, along (A,) the settle span's arc offsets; stay_m the own cell's bonus, keep_m
+    how far from the middle a previous goal is kept. Two passes, as the batch: the first
+    finds where each agent aims and whether any is at its middle (then the candidates of
+    every agent are the centres along the front, of which an agent on its way scores only
+    the window around its aim)."""
+    n_b, n_k = known.shape
+    n_w = offs.shape[0]
+    n_a = along.shape[0]
+    s_i = np.empty(n_b)
+    shift_arc = np.empty(n_b)
+    safe_len = np.empty(n_b)
+    my_ring = np.empty(n_b, np.intp)
+    aim = np.empty((n_b, 2))
+    final = np.empty(n_b, np.bool_)
+    ok = np.empty(n_b, np.bool_)
+    any_final = False
+    for b in range(n_b):
+        sx, sy = shift[b, 0], shift[b, 1]
+        seg, arc = _ring_project_c(cell[b, 0] - sx, cell[b, 1] - sy, start, delta, length,
+                                   arc0, ring, -1)
+        r = ring[seg]
+        total = ring_length[seg]
+        ok[b] = total > min_ring_m
+        n = total if ok[b] else 1.0
+        nxt, prv, nobody = math.inf, math.inf, True
+        for k in range(n_k):
+            if not known[b, k]:
+                continue
+            nobody = False
+            _, arc_k = _ring_project_c(others[b, k, 0] - sx, others[b, k, 1] - sy, start,
+                                       delta, length, arc0, ring, r)
+            ahead = _npmod_c(arc_k - arc, n)
+            if ahead == 0.0 and not first[b, k]:
+                ahead = n
+            nxt = _nmin_c(nxt, ahead)
+            prv = _nmin_c(prv, n - ahead)
+        if nobody:
+            nxt = prv = n
+        sa = (nxt - prv) / 4.0
+        step_arc = _npclip_c(sa, -lookahead_m, lookahead_m)
+        final[b] = abs(sa) <= lookahead_m
+        any_final |= final[b]
+        px, py = _ring_point_c(_npmod_c(arc + step_arc, n), r, start, delta, length, arc0,
+                               ring, last)
+        aim[b, 0], aim[b, 1] = px + sx, py + sy
+        s_i[b], shift_arc[b], safe_len[b], my_ring[b] = arc, sa, n, r
+    spread = settle_span_steps != 0 and any_final
+    n_c = n_a if spread else 1
+    aim_at = settle_span_steps if spread else 0
+    centres = np.empty((n_c, 2))
+    done = np.zeros(n_c, np.bool_)
+    for b in range(n_b):
+        sx, sy = shift[b, 0], shift[b, 1]
+        cx, cy = cell[b, 0], cell[b, 1]
+        for c in range(n_c):
+            done[c] = False
+        centres[aim_at, 0], centres[aim_at, 1] = aim[b, 0], aim[b, 1]
+        done[aim_at] = True
+        best, best_slot = math.inf, 0
+        n_slots = n_c * n_w + 1
+        for slot in range(n_slots):
+            c = slot // n_w
+            if not final[b] and c != aim_at:
+                continue  # scored inf: never below the best, never a NaN
+            if slot == n_slots - 1:
+                qx, qy = cx, cy
+            else:
+                if not done[c]:
+                    _centre(c, b, s_i, shift_arc, safe_len, my_ring, aim, shift, along, start,
+                            delta, length, arc0, ring, last, centres)
+                    done[c] = True
+                o = slot % n_w
+                qx = (cx + step_m * np.rint((centres[c, 0] - cx) / step_m)) + offs[o, 0]
+                qy = (cy + step_m * np.rint((centres[c, 1] - cy) / step_m)) + offs[o, 1]
+            d_front = _front_d_c(qx - sx, qy - sy, ax, ay, abx, aby, inv_len2)
+            ex, ey = qx - aim[b, 0], qy - aim[b, 1]
+            to_aim = math.sqrt(ex * ex + ey * ey)
+            if final[b]:
+                v = d_front + aim_weight * to_aim
+                if slot == n_slots - 1:
+                    v -= stay_m
+            elif qx == cx and qy == cy:
+                v = math.inf
+            else:
+                v = d_front + travel_weight * to_aim
+            if v != v:
+                best_slot = slot
+                break
+            if v < best:
+                best, best_slot = v, slot
+        # The chosen cell (the first slot, unscored, when every score is inf).
+        if best_slot == n_slots - 1:
+            gx, gy = cx, cy
+        else:
+            c = best_slot // n_w
+            if not done[c]:
+                _centre(c, b, s_i, shift_arc, safe_len, my_ring, aim, shift, along, start,
+                        delta, length, arc0, ring, last, centres)
+            o = best_slot % n_w
+            gx = (cx + step_m * np.rint((centres[c, 0] - cx) / step_m)) + offs[o, 0]
+            gy = (cy + step_m * np.rint((centres[c, 1] - cy) / step_m)) + offs[o, 1]
+        fin = final[b]
+        if previous[b, 0] == previous[b, 0] and abs(previous[b, 0]) != math.inf and \
+                previous[b, 1] == previous[b, 1] and abs(previous[b, 1]) != math.inf:
+            _, arc_prev = _ring_project_c(previous[b, 0] - sx, previous[b, 1] - sy, start,
+                                          delta, length, arc0, ring, my_ring[b])
+            n = safe_len[b]
+            middle = _npmod_c(s_i[b] + shift_arc[b], n)
+            off = abs(_npmod_c(arc_prev - middle + n / 2.0, n) - n / 2.0)
+            if off <= keep_m:
+                gx, gy = previous[b, 0], previous[b, 1]
+                fin = True
+        prop, top, nan = 0, -math.inf, False
+        for a in range(5):
+            tx = cx + step_m * moves[a, 0]
+            ty = cy + step_m * moves[a, 1]
+            dx, dy = tx - gx, ty - gy
+            sc = -math.sqrt(dx * dx + dy * dy)
+            score_o[b, a] = sc
+            if not nan and (sc != sc or (a == 0 or sc > top)):
+                prop, top = a, sc
+                nan = sc != sc
+        at_goal_o[b] = fin and prop == 0 and ok[b]
+        front_ok_o[b] = ok[b]
+        final_o[b] = fin and ok[b]
+        if ok[b]:
+            proposal_o[b] = prop
+            goal_o[b, 0], goal_o[b, 1] = gx, gy
+        else:
+            proposal_o[b] = 0
+            score_o[b, 0] = 0.0
+            for a in range(1, 5):
+                score_o[b, a] = -1.0
+            goal_o[b, 0], goal_o[b, 1] = cx, cy
+
+
+#: ``_coverage_goal`` compiled. One signature (the one ``warm_up`` compiles through
+#: ``coverage.goal``): C-contiguous arrays, Python floats and ints, as that passes them.
+coverage_goal = numba.njit(cache=True, nogil=True)(_coverage_goal)
+
