@@ -331,21 +331,57 @@ _along_c = numba.njit(cache=True, inline="always")(_along)
 _still_gaps_c = numba.njit(cache=True, inline="always")(_still_gaps)
 
 
+def _bound_ok(r: float, grow: float, radius: float, step_m: float) -> bool:
+    """Whether an item's five gaps are provably none below ``_lower_bound`` and none a NaN:
+    its distance, growth and radius (-inf for an item not valid) far from overflowing, and
+    a step of sane size (then every intermediate of ``_still_gaps`` is finite, and an item
+    not valid has five gaps of +inf)."""
+    return (1e-6 <= step_m <= 1e6 and r < 1e150 and abs(grow) < 1e150
+            and (radius == -math.inf or abs(radius) < 1e150))
+
+
+def _lower_bound(r: float, grow: float, radius: float, step_m: float) -> float:
+    """Below every one of the item's five gaps, as computed (``_still_gaps``): the distance
+    during any move is at least r - step and the disc grows by at most max(grow, 0), less
+    a tolerance 10^3 times the rounding of the closed forms (a few ulps of the magnitudes,
+    more when the growth is large against the step). -inf where ``_bound_ok`` is not."""
+    if not _bound_ok_c(r, grow, radius, step_m):
+        return -math.inf
+    if radius == -math.inf:
+        return math.inf
+    kappa = abs(grow) / step_m
+    tol = 1e-12 * (r + step_m + abs(grow) + abs(radius)) * (1.0 + kappa)
+    return r - _nmax_c(grow, 0.0) - radius - step_m - tol
+
+
+_bound_ok_c = numba.njit(cache=True, inline="always")(_bound_ok)
+_lower_bound_c = numba.njit(cache=True, inline="always")(_lower_bound)
+
+
 def _still_slack(px: FloatArray, py: FloatArray, north_m: FloatArray, east_m: FloatArray,
                  radius_m: FloatArray, grow_m: FloatArray, valid: NDArray[np.bool_],
                  step_m: float, out: FloatArray) -> None:
     """out (5, B): ``safety.still_slack`` of the drones at (px, py) (B,) against the items
-    (J, B): per action the smallest slack over the items (inf with none)."""
+    (J, B): per action the smallest slack over the items (inf with none).
+
+    An item whose gaps all provably exceed the largest of the five minima so far
+    (``_lower_bound``: never a NaN then) cannot change any of them (a strictly larger value
+    leaves np.minimum's result as it was, bit for bit) and is not evaluated."""
     n_j, n_b = north_m.shape
     for b in range(n_b):
         g0 = g1 = g2 = g3 = g4 = math.inf
+        top = math.inf  # the largest of the five minima
         x, y = px[b], py[b]
         for j in range(n_j):
             radius = radius_m[j, b] if valid[j, b] else -math.inf
-            s0, s1, s2, s3, s4 = _still_gaps_c(x - north_m[j, b], y - east_m[j, b], radius,
-                                               grow_m[j, b], step_m)
+            dn, de = x - north_m[j, b], y - east_m[j, b]
+            grow = grow_m[j, b]
+            if _lower_bound_c(math.sqrt(de * de + dn * dn), grow, radius, step_m) > top:
+                continue
+            s0, s1, s2, s3, s4 = _still_gaps_c(dn, de, radius, grow, step_m)
             g0, g1, g2 = _nmin_c(g0, s0), _nmin_c(g1, s1), _nmin_c(g2, s2)
             g3, g4 = _nmin_c(g3, s3), _nmin_c(g4, s4)
+            top = _nmax_c(_nmax_c(_nmax_c(g0, g1), _nmax_c(g2, g3)), g4)
         out[0, b], out[1, b], out[2, b], out[3, b], out[4, b] = g0, g1, g2, g3, g4
 
 
@@ -356,39 +392,46 @@ def _escapable(px: FloatArray, py: FloatArray, north_m: FloatArray, east_m: Floa
     """out (C, 5): ``safety.escapable`` of the drones ``cols`` against, per drone, the items
     ``sel`` marks (J, B) followed by the first unmarked ones, ``n_rows`` in all (unmarked
     items enter as not valid: the padding of a gather to the batch's largest count). moves
-    (5, 2): the unit moves."""
+    (5, 2): the unit moves.
+
+    Per action, the largest over the next moves of the smallest slack over the items is
+    compared with 0 (a NaN anywhere: False). Only the signs of the minima matter: an item
+    whose gaps are provably all >= 0 (``_lower_bound``, never a NaN then) changes none and
+    is not evaluated, and once all five minima are < 0 the answer is False whatever
+    follows (a minimum only falls, or becomes a NaN: False too)."""
     n_j = north_m.shape[0]
-    mins = np.empty((5, 5))
+    rows = np.empty(n_j, np.intp)
     for i in range(cols.shape[0]):
         b = cols[i]
-        for a in range(5):
-            for n in range(5):
-                mins[a, n] = math.inf
-        taken = 0
+        n_take = 0
         for marked in (True, False):
             for j in range(n_j):
-                if taken >= n_rows:
-                    break
-                if sel[j, b] != marked:
-                    continue
-                taken += 1
-                grown = radius_m[j, b] + grow_m[j, b] if marked else -math.inf
-                g = grow_m[j, b]
-                for a in range(5):
-                    x = px[b] + step_m * moves[a, 0]
-                    y = py[b] + step_m * moves[a, 1]
-                    s0, s1, s2, s3, s4 = _still_gaps_c(x - north_m[j, b], y - east_m[j, b],
-                                                       grown, g, step_m)
-                    mins[a, 0] = _nmin_c(mins[a, 0], s0)
-                    mins[a, 1] = _nmin_c(mins[a, 1], s1)
-                    mins[a, 2] = _nmin_c(mins[a, 2], s2)
-                    mins[a, 3] = _nmin_c(mins[a, 3], s3)
-                    mins[a, 4] = _nmin_c(mins[a, 4], s4)
+                if n_take < n_rows and sel[j, b] == marked:
+                    rows[n_take] = j
+                    n_take += 1
         for a in range(5):
-            best = mins[a, 0]
-            for n in range(1, 5):
-                best = _nmax_c(best, mins[a, n])
-            out[i, a] = best >= 0.0
+            x = px[b] + step_m * moves[a, 0]
+            y = py[b] + step_m * moves[a, 1]
+            m0 = m1 = m2 = m3 = m4 = math.inf
+            lost = False
+            for q in range(n_take):
+                j = rows[q]
+                grown = radius_m[j, b] + grow_m[j, b] if sel[j, b] else -math.inf
+                g = grow_m[j, b]
+                dn, de = x - north_m[j, b], y - east_m[j, b]
+                if _lower_bound_c(math.sqrt(de * de + dn * dn), g, grown, step_m) >= 0.0:
+                    continue
+                s0, s1, s2, s3, s4 = _still_gaps_c(dn, de, grown, g, step_m)
+                m0, m1, m2 = _nmin_c(m0, s0), _nmin_c(m1, s1), _nmin_c(m2, s2)
+                m3, m4 = _nmin_c(m3, s3), _nmin_c(m4, s4)
+                if m0 < 0.0 and m1 < 0.0 and m2 < 0.0 and m3 < 0.0 and m4 < 0.0:
+                    lost = True
+                    break
+            if lost:
+                out[i, a] = False
+            else:
+                best = _nmax_c(_nmax_c(_nmax_c(_nmax_c(m0, m1), m2), m3), m4)
+                out[i, a] = best >= 0.0
 
 
 _still_slack_c = numba.njit(cache=True, nogil=True)(_still_slack)

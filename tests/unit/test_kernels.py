@@ -199,6 +199,39 @@ def test_escapable_among_equals_the_gathered_numpy() -> None:
         assert _same(safety.escapable_among(pos, 1.0, items, close, ix, j_n), ref)
 
 
+def test_the_items_left_unevaluated_change_no_bit() -> None:
+    """still_slack and escapable skip the items that provably cannot change their results:
+    across scales (items far and near, gaps exactly 0, both signed zeros, huge and
+    non-finite values, steps outside the bound's range) they stay numpy's, bit for bit."""
+    from companion.core import safety
+
+    rng = np.random.default_rng(13)
+    for trial in range(40):
+        j, b = int(rng.integers(2, 14)), int(rng.integers(3, 300))
+        scale = float(rng.choice([0.5, 3.0, 20.0]))
+        items = _random_items(rng, j, b)
+        north = rng.normal(0, scale, (j, b))
+        east = np.round(rng.normal(0, scale, (j, b)))
+        radius = rng.uniform(0.2, 2.0 * scale, (j, b))
+        if trial % 4 == 0:  # on the lattice, a radius that makes gaps exactly 0 (and -0)
+            north = np.round(north)
+            radius = np.abs(np.round(radius))
+        special = rng.random((j, b))
+        north[special < 0.01] = np.nan
+        north[(special >= 0.01) & (special < 0.02)] = 1e200
+        radius[(special >= 0.02) & (special < 0.03)] = np.inf
+        grow = np.where(special > 0.98, np.inf, items.grow_m)
+        items = safety.Items(north, east, items.move_north_m, items.move_east_m, radius, grow,
+                             items.valid)
+        pos = np.round(rng.normal(0, scale, (b, 2)))
+        step = float(rng.choice([1.0, 0.3, 1e-7, 1e7]))
+        with np.errstate(invalid="ignore", over="ignore"):
+            assert _same(safety.still_slack(pos, step, items),
+                         _still_slack_reference(pos, step, items))
+            assert _same(safety.escapable(pos, step, items),
+                         _escapable_reference(pos, step, items))
+
+
 def _choose_reference(proposal, score, move_slack, allowed, preferred=None, fallback_ok=None):
     """``safety.choose`` as numpy computed it before the compiled loop."""
     b = proposal.shape[0]
