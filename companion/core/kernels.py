@@ -260,6 +260,7 @@ def warm_up() -> None:
     moves_ro = np.zeros((5, 2))
     moves_ro.flags.writeable = False
     escapable(z1, z1, f2, f2, f2, f2, t1, np.zeros(1, np.intp), 1, 1.0, moves_ro)
+    close_items(z1, z1, f2, f2, f2, f2, t1, 1.0)
     f5, t5 = np.zeros((b, 5)), np.ones((b, 5), np.bool_)
     moves = np.zeros(5, np.intp)
     route(i8.copy(), f5, f5, f5, t5, t5, None, z1, i8.copy(), i8.copy(), z1, 1.0, moves,
@@ -432,6 +433,61 @@ def _escapable(px: FloatArray, py: FloatArray, north_m: FloatArray, east_m: Floa
             else:
                 best = _nmax_c(_nmax_c(_nmax_c(_nmax_c(m0, m1), m2), m3), m4)
                 out[i, a] = best >= 0.0
+
+
+def _close_items(px: FloatArray, py: FloatArray, north_m: FloatArray, east_m: FloatArray,
+                 radius_m: FloatArray, grow_m: FloatArray, valid: NDArray[np.bool_],
+                 step_m: float, close_out: NDArray[np.bool_], near_out: NDArray[np.bool_],
+                 count_out: NDArray[np.int64]) -> None:
+    """``safe_step``'s which things are close enough to pinch, per drone (B,) against the
+    items (J, B): close (J, B) = valid and hypot(offset) - radius < 2 (grow + step); near
+    (B,) = some close item moves (grow > 0) and at least two are close; count (B,) the close
+    items. math.hypot is the C library's hypot, the function np.hypot calls (measured equal
+    bit for bit, NaN and inf included); it is slow, so it is only called where the
+    comparison is within 10^-12 of the magnitudes of a tie with sqrt(dn^2 + de^2) in its
+    place (which is within a few ulps of it wherever that is finite): elsewhere both give
+    the same answer."""
+    n_j, n_b = north_m.shape
+    for b in range(n_b):
+        n_close = 0
+        any_moving = False
+        for j in range(n_j):
+            if not valid[j, b]:
+                close_out[j, b] = False
+                continue
+            dn, de = px[b] - north_m[j, b], py[b] - east_m[j, b]
+            radius = radius_m[j, b]
+            thr = 2.0 * (grow_m[j, b] + step_m)
+            s = math.sqrt(dn * dn + de * de)
+            diff = (s - radius) - thr
+            tol = 1e-12 * (s + abs(radius) + abs(thr)) + 1e-150
+            if s < 1e300 and abs(radius) < 1e300 and abs(thr) < 1e300 and diff > tol:
+                c = False
+            elif s < 1e300 and abs(radius) < 1e300 and abs(thr) < 1e300 and diff < -tol:
+                c = True
+            else:
+                c = math.hypot(dn, de) - radius < thr
+            close_out[j, b] = c
+            if c:
+                n_close += 1
+                any_moving |= grow_m[j, b] > 0.0
+        count_out[b] = n_close
+        near_out[b] = any_moving and n_close >= 2
+
+
+_close_items_c = numba.njit(cache=True, nogil=True)(_close_items)
+
+
+def close_items(px: FloatArray, py: FloatArray, north_m: FloatArray, east_m: FloatArray,
+                radius_m: FloatArray, grow_m: FloatArray, valid: NDArray[np.bool_],
+                step_m: float) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.int64]]:
+    """``_close_items`` compiled: (close (J, B), near (B,), count (B,))."""
+    close = np.empty(north_m.shape, np.bool_)
+    near = np.empty(px.shape[0], np.bool_)
+    count = np.empty(px.shape[0], np.int64)
+    _close_items_c(_c(px), _c(py), _c(north_m), _c(east_m), _c(radius_m), _c(grow_m),
+                   _cb(valid), float(step_m), close, near, count)
+    return close, near, count
 
 
 _still_slack_c = numba.njit(cache=True, nogil=True)(_still_slack)
@@ -680,7 +736,9 @@ def _track_update(
         var_obs = sigma_m[b] * sigma_m[b]
         dt = dt_s[b]
         # 1. The gates and the gated pairs.
-        for k in range(n_k):
+        for k in range(n_k):  # (only an active track's gate is ever used)
+            if count[k, b] <= 0:
+                continue
             window = _nmax_c(dt + unseen[k, b], min_window_s)
             motion = max_speed_m_s * window + gate_slack_m
             if independent_noise:
@@ -692,9 +750,14 @@ def _track_update(
             col_n[m] = 0
             taken[m] = False
         for k in range(n_k):
-            act = count[k, b] > 0
-            g2 = gate[k] * gate[k]
             n_row = 0
+            if count[k, b] <= 0:  # no pair: nothing of the row is read again
+                for m in range(n_m):
+                    valid[k, m] = False
+                row_n[k] = 0
+                continue
+            act = True
+            g2 = gate[k] * gate[k]
             for m in range(n_m):
                 dn = points[b, m, 0] - north[k, b]
                 de = points[b, m, 1] - east[k, b]
@@ -821,10 +884,11 @@ def _track_update(
                 variance_o[k, b], doubt_o[k, b], bias_o[k, b] = var_k, doubt_k, bias[k, b]
                 count_o[k, b] = count[k, b]
             # Jumps: a track that should have been in view went unseen.
-            fn = n_old - position[b, 0]
-            fe = e_old - position[b, 1]
-            in_view = math.sqrt(fn * fn + fe * fe) + gate[k] < view_range_m
-            vanished = act and not matched[k] and in_view
+            vanished = False
+            if act and not matched[k]:
+                fn = n_old - position[b, 0]
+                fe = e_old - position[b, 1]
+                vanished = math.sqrt(fn * fn + fe * fe) + gate[k] < view_range_m
             suspect_o[k, b] = vanished
             n_vanished += vanished
         n_fresh = 0

@@ -499,21 +499,19 @@ def safe_step(
     # is near enough to matter (the test costs five more slack evaluations; against what does
     # not move, a way out is admissibility itself).
     preferred = np.ones((b, 5), bool)
-    moving = items.valid & (items.grow_m > 0.0)
-    near = np.zeros(b, bool)
-    if moving.any():
-        # One thing alone cannot pinch: away from it is always a way out (what the fence or
-        # another thing may block); so only where a moving thing and another are close.
-        gap = np.hypot(cell[None, :, 0] - items.north_m, cell[None, :, 1] - items.east_m)
-        close = items.valid & (gap - items.radius_m < 2.0 * (items.grow_m + r))
-        near = (close & moving).any(axis=0) & (close.sum(axis=0) >= 2)
+    # One thing alone cannot pinch: away from it is always a way out (what the fence or
+    # another thing may block); so only where a moving thing and another are close: close =
+    # valid and hypot(offset) - radius < 2 (grow + step), near = some close thing moves
+    # (grow > 0) and two are close (a compiled loop, ``companion.core.kernels._close_items``).
+    close, near, n_close = kernels.close_items(cell[:, 0], cell[:, 1], items.north_m,
+                                               items.east_m, items.radius_m, items.grow_m,
+                                               items.valid, r)
     if near.any():
         # Only the close things can close a way out within two moves (a farther one keeps
         # >= 0 slack after both): the test counts them alone, as if gathered to the first
         # rows, the rest left out.
         ix = np.flatnonzero(near)
-        sel = close[:, ix]
-        j_n = int(sel.sum(axis=0).max())
+        j_n = int(n_close[ix].max())
         preferred[ix] = safety.escapable_among(cell, r, items, close, ix, j_n)
     action, how, follow = _route(safe, state, proposal, score, reward_score, slack,
                                  inputs.allowed, preferred, to_goal, fallback_ok)

@@ -232,6 +232,32 @@ def test_the_items_left_unevaluated_change_no_bit() -> None:
                          _escapable_reference(pos, step, items))
 
 
+def test_close_items_equal_numpy() -> None:
+    """``safe_step``'s pinch test as numpy computed it before the compiled loop."""
+    rng = np.random.default_rng(14)
+    j, b = 9, 401
+    items = _random_items(rng, j, b)
+    pos = np.round(rng.normal(0, 3, (b, 2)))
+    pos[7] = [np.nan, 0.0]
+    # Ties: radii that put hypot(offset) - radius at the threshold, give or take an ulp.
+    dn, de = pos[None, :200, 0] - items.north_m[:, :200], pos[None, :200, 1] - items.east_m[:, :200]
+    with np.errstate(invalid="ignore"):
+        tie = np.hypot(dn, de) - 2.0 * (items.grow_m[:, :200] + 1.0)
+    items.radius_m[:, :200] = tie * (1.0 + rng.choice([-1, 0, 1], tie.shape) * 2.0 ** -52)
+    close, near, count = kernels.close_items(pos[:, 0], pos[:, 1], items.north_m,
+                                             items.east_m, items.radius_m, items.grow_m,
+                                             items.valid, 1.0)
+    with np.errstate(invalid="ignore"):
+        gap = np.hypot(pos[None, :, 0] - items.north_m, pos[None, :, 1] - items.east_m)
+        ref = items.valid & (gap - items.radius_m < 2.0 * (items.grow_m + 1.0))
+    moving = items.valid & (items.grow_m > 0.0)
+    assert _same(close, ref)
+    assert _same(near, (ref & moving).any(axis=0) & (ref.sum(axis=0) >= 2))
+    assert np.array_equal(count, ref.sum(axis=0))
+    assert near.any()
+    assert not near.all()
+
+
 def _choose_reference(proposal, score, move_slack, allowed, preferred=None, fallback_ok=None):
     """``safety.choose`` as numpy computed it before the compiled loop."""
     b = proposal.shape[0]
