@@ -155,6 +155,7 @@ def run(
         right_of_way = sysid[others] < sysid[:, None]  # (N, N-1): the other goes first
         view_m = sp.view_range_m
         fence = mission.geofence
+        step_moves = r * UNIT_MOVES  # (5, 2): each action's move
         replaced = np.zeros((e_total, n), np.int64)
         fallbacks = np.zeros((e_total, n), np.int64)
         jumps = np.zeros((e_total, n), np.int64)
@@ -208,7 +209,10 @@ def run(
                     drone_mask=(d_dr[:, np.arange(n)[:, None], others] <= view_m
                                 ).reshape(e_now * n, n - 1))
             cells = pos.reshape(-1, 2)
-            targets = cells[:, None, :] + r * UNIT_MOVES[None, :, :]
+            # Each action's target, cell + r move, summed (B, 5) per axis: the same sums,
+            # without numpy's broadcast loops of length 2.
+            targets = np.stack([cells[:, 0:1] + step_moves[None, :, 0],
+                                cells[:, 1:2] + step_moves[None, :, 1]], axis=-1)
             inputs = SafeInputs(
                 sigma_m=np.repeat(sigma[act], n), dt_s=np.full(e_now * n, period),
                 right_of_way=np.broadcast_to(right_of_way, (e_now, n, n - 1)).reshape(
