@@ -756,19 +756,20 @@ def _track_update(
                     valid[k, m] = False
                 row_n[k] = 0
                 continue
-            act = True
             g2 = gate[k] * gate[k]
-            for m in range(n_m):
-                dn = points[b, m, 0] - north[k, b]
-                de = points[b, m, 1] - east[k, b]
+            tn, te = north[k, b], east[k, b]
+            last_m = 0
+            for m in range(n_m):  # branch-free: which point passes is not predictable
+                dn = points[b, m, 0] - tn
+                de = points[b, m, 1] - te
                 d = dn * dn + de * de
                 d2[k, m] = d
-                v = (d <= g2) and act and mask[b, m]
+                v = (d <= g2) & mask[b, m]
                 valid[k, m] = v
-                if v:
-                    n_row += 1
-                    col_n[m] += 1
-                    best_m[k] = m  # the row's last valid point
+                n_row += v
+                col_n[m] += v
+                last_m = m if v else last_m
+            best_m[k] = last_m  # the row's last valid point
             row_n[k] = n_row
             n_valid += n_row
         # The association (``tracking._associate``): a pair alone in its row and its column
