@@ -461,16 +461,12 @@ def _close_items(px: FloatArray, py: FloatArray, north_m: FloatArray, east_m: Fl
             s = math.sqrt(dn * dn + de * de)
             diff = (s - radius) - thr
             tol = 1e-12 * (s + abs(radius) + abs(thr)) + 1e-150
-            if s < 1e300 and abs(radius) < 1e300 and abs(thr) < 1e300 and diff > tol:
-                c = False
-            elif s < 1e300 and abs(radius) < 1e300 and abs(thr) < 1e300 and diff < -tol:
-                c = True
-            else:
-                c = math.hypot(dn, de) - radius < thr
+            sure = (s < 1e300) & (abs(radius) < 1e300) & (abs(thr) < 1e300) & (abs(diff) > tol)
+            # (Branch-free but for the rare tie: which items are close is not predictable.)
+            c = diff < 0.0 if sure else math.hypot(dn, de) - radius < thr
             close_out[j, b] = c
-            if c:
-                n_close += 1
-                any_moving |= grow_m[j, b] > 0.0
+            n_close += c
+            any_moving |= c & (grow_m[j, b] > 0.0)
         count_out[b] = n_close
         near_out[b] = any_moving and n_close >= 2
 
