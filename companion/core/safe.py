@@ -23,6 +23,7 @@ uniforms) and is a per-agent function, so a batch equals its agents run one at a
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -370,6 +371,13 @@ def _route(safe: SafeParams, state: SafeState, proposal: NDArray[np.int8], score
     return action, how, Follow(heading=heading, sense=sense, hit_m=hit_m)
 
 
+@lru_cache(maxsize=16)
+def _with_obstacle_depth(params: PlannerParams) -> PlannerParams:
+    """``params`` with the reward's ``obstacle_depth`` on: derived once per parameter set,
+    not at every decision (two ``dataclasses.replace``, ~10 us)."""
+    return replace(params, reward=replace(params.reward, obstacle_depth=True))
+
+
 def front_distance(cell: FloatArray, obs: Observation) -> FloatArray:
     """(B,) each agent's distance to the front as it perceives it."""
     px = cell[None, :, 0].copy()
@@ -424,7 +432,7 @@ def safe_step(
         # eq 4 where that is small and the depth inside R_o where it is large, so a move
         # learns at most a step's worth from the obstacles; the safety layer keeps the
         # clearance.
-        params = replace(params, reward=replace(params.reward, obstacle_depth=True))
+        params = _with_obstacle_depth(params)
     paper_state, paper, phi = step_with_potential(params, state.planner, planner_obs, u)
     d_front = front_distance(cell, obs)
     in_zone = d_front <= params.reward.safety_margin_m
