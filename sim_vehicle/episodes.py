@@ -221,10 +221,13 @@ def run(
                 anonymous=np.zeros((e_now * n, 0, 2)),
                 anonymous_mask=np.zeros((e_now * n, 0), bool))
             sstate, dec = safe_step(params, sp, sstate, obs, inputs, u.reshape(-1, 2))
-            replaced[act] += (dec.how == REPLACED).reshape(-1, n)
-            fallbacks[act] += (dec.how == FALLBACK).reshape(-1, n)
-            jumps[act] += dec.jumps.reshape(-1, n)
-            at_goal[act] = sstate.at_goal.reshape(-1, n)
+            # While no episode has ended, ``act`` is every row in order: the counts are
+            # updated in place, without a gather and a scatter through it.
+            rows_act = slice(None) if e_now == e_total else act
+            replaced[rows_act] += (dec.how == REPLACED).reshape(-1, n)
+            fallbacks[rows_act] += (dec.how == FALLBACK).reshape(-1, n)
+            jumps[rows_act] += dec.jumps.reshape(-1, n)
+            at_goal[rows_act] = sstate.at_goal.reshape(-1, n)
         else:
             state, dec = step(params, state, obs, u.reshape(-1, 2))
         tally.explored += (dec.phase == EXPLORE).reshape(-1, n)
@@ -261,7 +264,8 @@ def run(
             # As onboard: every drone has held at its goal on the front (its own view) for
             # settle_steps decisions. A goal on a front perceived with an offset may lie outside
             # the true zone, where the paper's rule would keep a settled team flying to the cap.
-            done = (at_goal[act].min(axis=1) >= mission.settle_steps) & (t + 1 >= end_earliest)
+            done = ((at_goal if act.size == e_total else at_goal[act]).min(axis=1)
+                    >= mission.settle_steps) & (t + 1 >= end_earliest)
         if t + 1 == limit:
             coverage[act] = metrics.front_coverage(pos, front, sensor_m)
         elif done.any():
