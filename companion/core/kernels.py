@@ -261,6 +261,9 @@ def warm_up() -> None:
     moves_ro.flags.writeable = False
     escapable(z1, z1, f2, f2, f2, f2, t1, np.zeros(1, np.intp), 1, 1.0, moves_ro)
     close_items(z1, z1, f2, f2, f2, f2, t1, 1.0)
+    i32 = np.ones((1, b), np.int32)
+    discs(f2, f2, f2, i32, t1, f2, f2, t1, np.ones((b, 1), np.bool_), None, 1.0, 3.0, 0.0,
+          0.0, 1.0, math.inf, 1, np.zeros((2, b)), np.zeros((2, b)), np.zeros((2, b), np.bool_))
     f5, t5 = np.zeros((b, 5)), np.ones((b, 5), np.bool_)
     moves = np.zeros(5, np.intp)
     route(i8.copy(), f5, f5, f5, t5, t5, None, z1, i8.copy(), i8.copy(), z1, 1.0, moves,
@@ -484,6 +487,57 @@ def close_items(px: FloatArray, py: FloatArray, north_m: FloatArray, east_m: Flo
     _close_items_c(_c(px), _c(py), _c(north_m), _c(east_m), _c(radius_m), _c(grow_m),
                    _cb(valid), float(step_m), close, near, count)
     return close, near, count
+
+
+def _discs(doubt: FloatArray, bias: FloatArray, unseen: FloatArray, count: NDArray[np.int32],
+           suspect: NDArray[np.bool_], team_var: FloatArray, team_unseen: FloatArray,
+           team_known: NDArray[np.bool_], right_of_way: NDArray[np.bool_], lag: FloatArray,
+           use_lag: bool, base: float, k: float, obstacle_speed: float, reach_obs: float,
+           drone_reach: float, view_range: float, team_row: int, radius_out: FloatArray,
+           grow_out: FloatArray, valid_out: NDArray[np.bool_]) -> None:
+    """``safe._items``'s discs of the tracks (rows 0..K-1) and of the team (rows team_row..),
+    its expressions element for element: a track's radius (base + k sqrt(doubt) + bias)
+    + speed x unseen, growth reach_obs, kept where active and (seen now, or not vouched for
+    by the view: view < radius seen + lag + reach_obs + drone_reach, or suspect); a drone's
+    radius base + k sqrt(variance), growth drone_reach where it goes first (right_of_way
+    (B, T)) else 0, kept where seen now and known."""
+    n_k, n_b = doubt.shape
+    n_t = team_var.shape[0]
+    for j in range(n_k):
+        for b in range(n_b):
+            seen = base + k * math.sqrt(doubt[j, b]) + bias[j, b]
+            radius_out[j, b] = seen + obstacle_speed * unseen[j, b]
+            grow_out[j, b] = reach_obs
+            lag_b = lag[b] if use_lag else 0.0
+            vouched = view_range >= seen + lag_b + reach_obs + drone_reach
+            valid_out[j, b] = count[j, b] > 0 and (
+                unseen[j, b] == 0.0 or not vouched or suspect[j, b])
+    for t in range(n_t):
+        row = team_row + t
+        for b in range(n_b):
+            radius_out[row, b] = base + k * math.sqrt(team_var[t, b])
+            grow_out[row, b] = drone_reach if right_of_way[b, t] else 0.0
+            valid_out[row, b] = team_unseen[t, b] == 0.0 and team_known[t, b]
+
+
+_discs_c = numba.njit(cache=True, nogil=True)(_discs)
+
+
+def discs(doubt: FloatArray, bias: FloatArray, unseen: FloatArray, count: NDArray[np.int32],
+          suspect: NDArray[np.bool_], team_var: FloatArray, team_unseen: FloatArray,
+          team_known: NDArray[np.bool_], right_of_way: NDArray[np.bool_],
+          lag: FloatArray | None, base: float, k: float, obstacle_speed: float,
+          reach_obs: float, drone_reach: float, view_range: float, team_row: int,
+          radius_out: FloatArray, grow_out: FloatArray, valid_out: NDArray[np.bool_]) -> None:
+    """``_discs`` compiled, into the (J, B) outputs' track and team rows (C-contiguous)."""
+    use_lag = lag is not None
+    _discs_c(_c(doubt), _c(bias), _c(unseen), np.ascontiguousarray(count, dtype=np.int32),
+             _cb(suspect), _c(team_var), _c(team_unseen), _cb(team_known),
+             np.array(right_of_way, dtype=np.bool_),  # a writable copy: a broadcast view is
+             # read-only, which numba would compile apart
+             _c(np.zeros(doubt.shape[1]) if lag is None else lag), use_lag, float(base),
+             float(k), float(obstacle_speed), float(reach_obs), float(drone_reach),
+             float(view_range), int(team_row), radius_out, grow_out, valid_out)
 
 
 _still_slack_c = numba.njit(cache=True, nogil=True)(_still_slack)

@@ -237,51 +237,53 @@ def _items(safe: SafeParams, tracks: tracking.Tracks, tu: tracking.TrackUpdate,
     base = sp.collision_radius_m + sp.margin_m
     k = sp.margin_sigmas
     reach_obs = sp.obstacle_speed_m_s * sp.horizon_s
-    seen_radius = base + k * np.sqrt(tracks.doubt_m2) + tracks.bias_m
-    radius = seen_radius + sp.obstacle_speed_m_s * tracks.unseen_s
-    # A track that took no point now stands for an obstacle that is not perceived: beyond the
+    # A track: radius (base + k sqrt(doubt) + bias) + speed x unseen, growth reach_obs. A
+    # track that took no point now stands for an obstacle that is not perceived: beyond the
     # view range (perception sends everything within it). When the view reaches farther than
     # such an obstacle could close in during the move (its clearance, its reach and our step),
     # it cannot be hit, and its stale place must not block moves; otherwise it is kept, its
     # disc grown by how far it may have gone since. (Wherever it went, it is beyond the view
-    # now: how long ago it was seen does not enter the test.)
-    # (The view is the vehicle's, which may trail the cell by its lag.)
-    lag = 0.0 if inputs.lag_m is None else inputs.lag_m[None, :]
-    vouched = safe.view_range_m >= seen_radius + lag + reach_obs + sp.drone_reach_m
-    # Where a point jumped, the view is not trusted: the place it jumped from stays avoided.
-    wanted = tracks.active & ((tracks.unseen_s == 0.0) | ~vouched | tu.suspect)
+    # now: how long ago it was seen does not enter the test.) (The view is the vehicle's,
+    # which may trail the cell by its lag.) Where a point jumped, the view is not trusted:
+    # the place it jumped from stays avoided. Other drones: radius base + k sqrt(variance),
+    # the right-of-way rule of companion.core.safety for the growth, kept where seen now.
+    # A compiled loop (``companion.core.kernels._discs``) fills those rows.
     unstored = tu.unstored
+    extra = unstored.any()  # points no track could hold: avoided as they are
+    n_k = tracks.north_m.shape[0]
+    n_obstacle_rows = n_k + (unstored.shape[0] if extra else 0)
+    n_any = inputs.anonymous.shape[1]
+    n_rows = n_obstacle_rows + team.north_m.shape[0] + n_any
+    b = tracks.north_m.shape[1]
+    radius = np.empty((n_rows, b))
+    grow = np.empty((n_rows, b))
+    valid = np.empty((n_rows, b), bool)
+    kernels.discs(tracks.doubt_m2, tracks.bias_m, tracks.unseen_s, tracks.count, tu.suspect,
+                  team.variance_m2, team.unseen_s, team.known, inputs.right_of_way,
+                  inputs.lag_m, base, k, sp.obstacle_speed_m_s, reach_obs, sp.drone_reach_m,
+                  safe.view_range_m, n_obstacle_rows, radius, grow, valid)
     north = [tracks.north_m]
     east = [tracks.east_m]
-    radii = [radius]
-    grows = [np.full_like(radius, reach_obs)]
-    valid = [wanted]
     sig = inputs.sigma_m[None, :]
-    if unstored.any():  # points no track could hold: avoided as they are
+    if extra:
         pn = np.ascontiguousarray(obs.obstacles[:, :, 0].T)
         north.append(pn)
         east.append(np.ascontiguousarray(obs.obstacles[:, :, 1].T))
-        radii.append(base + k * sig + np.zeros_like(pn))
-        grows.append(np.full_like(pn, reach_obs))
-        valid.append(unstored)
-    # Other drones: the right-of-way rule of companion.core.safety.
-    n_obstacle_rows = sum(len(x) for x in north)
+        radius[n_k:n_obstacle_rows] = base + k * sig + np.zeros_like(pn)
+        grow[n_k:n_obstacle_rows] = reach_obs
+        valid[n_k:n_obstacle_rows] = unstored
     north.append(team.north_m)
     east.append(team.east_m)
-    radii.append(base + k * np.sqrt(team.variance_m2))
-    grows.append(np.where(inputs.right_of_way.T, sp.drone_reach_m, 0.0))
-    valid.append((team.unseen_s == 0.0) & team.known)
-    if inputs.anonymous.shape[1]:
+    if n_any:
         an = np.ascontiguousarray(inputs.anonymous[:, :, 0].T)
         north.append(an)
         east.append(np.ascontiguousarray(inputs.anonymous[:, :, 1].T))
-        radii.append(base + k * sig + np.zeros_like(an))
-        grows.append(np.full_like(an, sp.drone_reach_m))
-        valid.append(np.ascontiguousarray(inputs.anonymous_mask.T))
-    zeros = np.zeros((sum(len(x) for x in north), radius.shape[1]))
-    return safety.Items(np.concatenate(north), np.concatenate(east), zeros, zeros,
-                        np.concatenate(radii), np.concatenate(grows),
-                        np.concatenate(valid)), n_obstacle_rows
+        radius[n_rows - n_any:] = base + k * sig + np.zeros_like(an)
+        grow[n_rows - n_any:] = sp.drone_reach_m
+        valid[n_rows - n_any:] = inputs.anonymous_mask.T
+    zeros = np.zeros((n_rows, b))
+    return safety.Items(np.concatenate(north), np.concatenate(east), zeros, zeros, radius,
+                        grow, valid), n_obstacle_rows
 
 
 def _cleared(safe: SafeParams, state: SafeState, obs: Observation, cell: FloatArray,

@@ -367,3 +367,97 @@ def test_route_equals_numpy() -> None:
         ref = _route_reference(1.0, heading, sense, hit, proposal, score, reward_score, slack,
                                allowed, preferred, to_goal, fb)
         assert all(_same(g, r) for g, r in zip(got, ref, strict=True))
+
+
+def test_items_equal_numpy() -> None:
+    """``safe._items``: the track and team discs of the compiled loop, the unstored points'
+    and anonymous drones' rows around them, as numpy computed them."""
+    from companion.core import safe, safety, tracking
+    from companion.core.reward import Observation
+
+    rng = np.random.default_rng(15)
+    for trial in range(12):
+        b, kk, mm, tt = 37, 6, 4, 2
+        aa = int(trial % 3 == 0) * 2
+        tr = tracking.Tracks(*(rng.uniform(0, 4, (kk, b)) for _ in range(5)),
+                             count=rng.integers(0, 3, (kk, b)).astype(np.int32),
+                             unseen_s=rng.choice([0.0, 1.0, 2.0], (kk, b)),
+                             doubt_m2=rng.uniform(0, 2, (kk, b)), bias_m=rng.uniform(0, 1, (kk, b)))
+        tu = tracking.TrackUpdate(jumps=np.zeros(b, np.int32), suspect=rng.random((kk, b)) < 0.2,
+                                  unstored=(rng.random((mm, b)) < 0.1) & (trial % 2 == 0))
+        team = safe.Team(rng.normal(0, 5, (tt, b)), rng.normal(0, 5, (tt, b)),
+                         rng.uniform(0, 2, (tt, b)), rng.choice([0.0, 1.0], (tt, b)),
+                         rng.random((tt, b)) < 0.8)
+        obs = Observation(position=np.zeros((b, 2)), obstacles=rng.normal(0, 5, (b, mm, 2)),
+                          obstacle_mask=np.ones((b, mm), bool), drones=np.zeros((b, tt, 2)),
+                          drone_mask=np.ones((b, tt), bool), front=np.zeros((1, 2, 2)))
+        inputs = safe.SafeInputs(
+            sigma_m=rng.uniform(0, 2, b), dt_s=np.ones(b), right_of_way=rng.random((b, tt)) < 0.5,
+            allowed=np.ones((b, 5), bool), anonymous=rng.normal(0, 5, (b, aa, 2)),
+            anonymous_mask=rng.random((b, aa)) < 0.7,
+            lag_m=None if trial % 4 else rng.uniform(0, 1, b))
+        sp = safe.SafeParams(safety=safety.SafetyParams(obstacle_speed_m_s=float(trial % 2),
+                                                        margin_m=0.3),
+                             view_range_m=float(rng.choice([np.inf, 6.0, 3.0])))
+        got, n_got = safe._items(sp, tr, tu, obs, team, inputs)
+        ref, n_ref = _items_reference(sp, tr, tu, obs, team, inputs)
+        assert n_got == n_ref
+        for name in ("north_m", "east_m", "move_north_m", "move_east_m", "radius_m", "grow_m",
+                     "valid"):
+            assert _same(getattr(got, name), getattr(ref, name)), (trial, name)
+
+
+def _items_reference(safe, tracks, tu, obs, team, inputs):
+    """``safe._items`` as numpy computed it before the compiled loop."""
+    from companion.core import safety
+    sp = safe.safety
+    base = sp.collision_radius_m + sp.margin_m
+    k = sp.margin_sigmas
+    reach_obs = sp.obstacle_speed_m_s * sp.horizon_s
+    seen_radius = base + k * np.sqrt(tracks.doubt_m2) + tracks.bias_m
+    radius = seen_radius + sp.obstacle_speed_m_s * tracks.unseen_s
+    # A track that took no point now stands for an obstacle that is not perceived: beyond the
+    # view range (perception sends everything within it). When the view reaches farther than
+    # such an obstacle could close in during the move (its clearance, its reach and our step),
+    # it cannot be hit, and its stale place must not block moves; otherwise it is kept, its
+    # disc grown by how far it may have gone since. (Wherever it went, it is beyond the view
+    # now: how long ago it was seen does not enter the test.)
+    # (The view is the vehicle's, which may trail the cell by its lag.)
+    lag = 0.0 if inputs.lag_m is None else inputs.lag_m[None, :]
+    vouched = safe.view_range_m >= seen_radius + lag + reach_obs + sp.drone_reach_m
+    # Where a point jumped, the view is not trusted: the place it jumped from stays avoided.
+    wanted = tracks.active & ((tracks.unseen_s == 0.0) | ~vouched | tu.suspect)
+    unstored = tu.unstored
+    north = [tracks.north_m]
+    east = [tracks.east_m]
+    radii = [radius]
+    grows = [np.full_like(radius, reach_obs)]
+    valid = [wanted]
+    sig = inputs.sigma_m[None, :]
+    if unstored.any():  # points no track could hold: avoided as they are
+        pn = np.ascontiguousarray(obs.obstacles[:, :, 0].T)
+        north.append(pn)
+        east.append(np.ascontiguousarray(obs.obstacles[:, :, 1].T))
+        radii.append(base + k * sig + np.zeros_like(pn))
+        grows.append(np.full_like(pn, reach_obs))
+        valid.append(unstored)
+    # Other drones: the right-of-way rule of companion.core.safety.
+    n_obstacle_rows = sum(len(x) for x in north)
+    north.append(team.north_m)
+    east.append(team.east_m)
+    radii.append(base + k * np.sqrt(team.variance_m2))
+    grows.append(np.where(inputs.right_of_way.T, sp.drone_reach_m, 0.0))
+    valid.append((team.unseen_s == 0.0) & team.known)
+    if inputs.anonymous.shape[1]:
+        an = np.ascontiguousarray(inputs.anonymous[:, :, 0].T)
+        north.append(an)
+        east.append(np.ascontiguousarray(inputs.anonymous[:, :, 1].T))
+        radii.append(base + k * sig + np.zeros_like(an))
+        grows.append(np.full_like(an, sp.drone_reach_m))
+        valid.append(np.ascontiguousarray(inputs.anonymous_mask.T))
+    zeros = np.zeros((sum(len(x) for x in north), radius.shape[1]))
+    return safety.Items(np.concatenate(north), np.concatenate(east), zeros, zeros,
+                        np.concatenate(radii), np.concatenate(grows),
+                        np.concatenate(valid)), n_obstacle_rows
+
+
