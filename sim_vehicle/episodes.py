@@ -155,6 +155,7 @@ def run(
         right_of_way = sysid[others] < sysid[:, None]  # (N, N-1): the other goes first
         view_m = sp.view_range_m
         fence = mission.geofence
+        step_moves = r * UNIT_MOVES  # (5, 2): each action's move
         replaced = np.zeros((e_total, n), np.int64)
         fallbacks = np.zeros((e_total, n), np.int64)
         jumps = np.zeros((e_total, n), np.int64)
@@ -208,7 +209,10 @@ def run(
                     drone_mask=(d_dr[:, np.arange(n)[:, None], others] <= view_m
                                 ).reshape(e_now * n, n - 1))
             cells = pos.reshape(-1, 2)
-            targets = cells[:, None, :] + r * UNIT_MOVES[None, :, :]
+            # Each action's target, cell + r move, summed (B, 5) per axis: the same sums,
+            # without numpy's broadcast loops of length 2.
+            targets = np.stack([cells[:, 0:1] + step_moves[None, :, 0],
+                                cells[:, 1:2] + step_moves[None, :, 1]], axis=-1)
             inputs = SafeInputs(
                 sigma_m=np.repeat(sigma[act], n), dt_s=np.full(e_now * n, period),
                 right_of_way=np.broadcast_to(right_of_way, (e_now, n, n - 1)).reshape(
@@ -217,10 +221,13 @@ def run(
                 anonymous=np.zeros((e_now * n, 0, 2)),
                 anonymous_mask=np.zeros((e_now * n, 0), bool))
             sstate, dec = safe_step(params, sp, sstate, obs, inputs, u.reshape(-1, 2))
-            replaced[act] += (dec.how == REPLACED).reshape(-1, n)
-            fallbacks[act] += (dec.how == FALLBACK).reshape(-1, n)
-            jumps[act] += dec.jumps.reshape(-1, n)
-            at_goal[act] = sstate.at_goal.reshape(-1, n)
+            # While no episode has ended, ``act`` is every row in order: the counts are
+            # updated in place, without a gather and a scatter through it.
+            rows_act = slice(None) if e_now == e_total else act
+            replaced[rows_act] += (dec.how == REPLACED).reshape(-1, n)
+            fallbacks[rows_act] += (dec.how == FALLBACK).reshape(-1, n)
+            jumps[rows_act] += dec.jumps.reshape(-1, n)
+            at_goal[rows_act] = sstate.at_goal.reshape(-1, n)
         else:
             state, dec = step(params, state, obs, u.reshape(-1, 2))
         tally.explored += (dec.phase == EXPLORE).reshape(-1, n)
@@ -257,7 +264,8 @@ def run(
             # As onboard: every drone has held at its goal on the front (its own view) for
             # settle_steps decisions. A goal on a front perceived with an offset may lie outside
             # the true zone, where the paper's rule would keep a settled team flying to the cap.
-            done = (at_goal[act].min(axis=1) >= mission.settle_steps) & (t + 1 >= end_earliest)
+            done = ((at_goal if act.size == e_total else at_goal[act]).min(axis=1)
+                    >= mission.settle_steps) & (t + 1 >= end_earliest)
         if t + 1 == limit:
             coverage[act] = metrics.front_coverage(pos, front, sensor_m)
         elif done.any():
