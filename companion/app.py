@@ -26,12 +26,12 @@ one TaskGroup:
                   decision's target leaves at once, from the pump that made it, and the period
                   restarts from it. With a back end that sends without awaiting (pymavlink)
                   it is a loop timer whose callback sends; with MAVSDK the ``setpoint`` task
+* ``bring-up``, ``end``  the back end's bring-up and end command, reported back to Flight
 
 Timer callbacks rather than tasks for what wakes periodically: a task sleeping in
 ``asyncio.timeout`` takes two loop iterations per wake (the timeout's callback, then the task's
-step), and a loop iteration costs the companion computer more than the work in it (measured in
-tools.bench_companion, docs/benchmarks.md).
-* ``bring-up``, ``end``  the back end's bring-up and end command, reported back to Flight
+step), and a loop iteration costs the companion computer more than the work in it (measured
+with tools.bench_companion; the README's "The companion's idle cost").
 
 Our HEARTBEAT goes out only while the pump reports the planner alive
 (`Link.planner_alive`): when the flight logic stops, the autopilot sees the companion go.

@@ -18,7 +18,9 @@ written (a crash or SIGKILL loses nothing already written). With ``flush_interva
 records are written in batches: the files are flushed when a record finds the oldest unflushed
 one at least that old, and the owner is told (``on_pending(due_s)``, once per batch) when the
 batch falls due, so that it flushes it then even if no record follows (`flush_due`); a SIGKILL
-loses at most the last ``flush_interval_s`` of records, and a write costs no system call.
+loses at most the records since the last flush (``flush_interval_s`` and the time to the
+next record, or to the owner's timer: companion.app sets it one interval past due), and a
+write costs no system call.
 JSON lines are written by Python's `json` with NaN and Infinity allowed (invalid
 observations are logged as received). The records themselves are described in
 docs/mission-log.md.
