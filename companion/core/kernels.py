@@ -805,6 +805,24 @@ TrackArrays = tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
                     NDArray[np.bool_], NDArray[np.bool_]]
 
 
+def _nearest_available(d2: FloatArray, avail: NDArray[np.bool_], i: int, n: int,
+                       down_column: bool) -> int:
+    """The index j of the smallest available d2 in column i (``down_column``: d2[j, i]) or in
+    row i (d2[i, j]), j < n; the first of equals, 0 when none is available (np.argmin of the
+    row with the unavailable ones at inf)."""
+    best, ix = math.inf, 0
+    for j in range(n):
+        r = j if down_column else i
+        c = i if down_column else j
+        v = d2[r, c] if avail[r, c] else math.inf
+        if v < best:
+            best, ix = v, j
+    return ix
+
+
+_nearest_available_c = numba.njit(cache=True, inline="always")(_nearest_available)
+
+
 def _track_update(
     north: FloatArray, east: FloatArray, vel_n: FloatArray, vel_e: FloatArray,
     variance: FloatArray, count: NDArray[np.int32], unseen: FloatArray, doubt: FloatArray,
@@ -907,19 +925,9 @@ def _track_update(
                 if not left:
                     break
                 for m in range(n_m):
-                    best, ix = math.inf, 0
-                    for k in range(n_k):
-                        v = d2[k, m] if avail[k, m] else math.inf
-                        if v < best:
-                            best, ix = v, k
-                    best_k[m] = ix
+                    best_k[m] = _nearest_available_c(d2, avail, m, n_k, True)
                 for k in range(n_k):
-                    best, ix = math.inf, 0
-                    for m in range(n_m):
-                        v = d2[k, m] if avail[k, m] else math.inf
-                        if v < best:
-                            best, ix = v, m
-                    best_m[k] = ix
+                    best_m[k] = _nearest_available_c(d2, avail, k, n_m, False)
                 for k in range(n_k):
                     m = best_m[k]
                     if avail[k, m] and best_k[m] == k:
