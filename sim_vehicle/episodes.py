@@ -264,8 +264,8 @@ def run(
             # As onboard: every drone has held at its goal on the front (its own view) for
             # settle_steps decisions. A goal on a front perceived with an offset may lie outside
             # the true zone, where the paper's rule would keep a settled team flying to the cap.
-            done = ((at_goal if act.size == e_total else at_goal[act]).min(axis=1)
-                    >= mission.settle_steps) & (t + 1 >= end_earliest)
+            done = (at_goal[rows_act].min(axis=1) >= mission.settle_steps) & (
+                t + 1 >= end_earliest)
         if t + 1 == limit:
             coverage[act] = metrics.front_coverage(pos, front, sensor_m)
         elif done.any():

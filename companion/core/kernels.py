@@ -903,9 +903,9 @@ def _track_update(
             best_m[k] = last_m  # the row's last valid point
             row_n[k] = n_row
             n_valid += n_row
-        # The association (``tracking._associate``): a pair alone in its row and its column
-        # at once; then rounds of mutual nearest neighbours among the other pairs (none of
-        # them shares a row or a column with an alone pair).
+        # The association (its numpy reference: test_tracking._associate_reference): a pair
+        # alone in its row and its column at once; then rounds of mutual nearest neighbours
+        # among the other pairs (none of them shares a row or a column with an alone pair).
         n_alone = 0
         for k in range(n_k):
             matched[k] = False
@@ -1154,8 +1154,9 @@ _npmod_c = numba.njit(cache=True, inline="always")(_npmod)
 def _ring_project(px: float, py: float, start: FloatArray, delta: FloatArray,
                   length: FloatArray, arc0: FloatArray, ring: NDArray[np.intp],
                   only_ring: int) -> tuple[int, float]:
-    """``coverage._project`` of one point: the nearest segment (of ring ``only_ring``; -1:
-    any) and the arc coordinate there. argmin: the first minimum, or the first NaN."""
+    """The projection of one point (its numpy reference: test_coverage._project): the
+    nearest segment (of ring ``only_ring``; -1: any) and the arc coordinate there. argmin:
+    the first minimum, or the first NaN."""
     best, seg, best_t, nan = math.inf, 0, 0.0, False
     for s in range(start.shape[0]):
         dx, dy = delta[s, 0], delta[s, 1]
@@ -1181,7 +1182,7 @@ def _ring_project(px: float, py: float, start: FloatArray, delta: FloatArray,
 def _ring_point(arc: float, r: int, start: FloatArray, delta: FloatArray, length: FloatArray,
                 arc0: FloatArray, ring: NDArray[np.intp], last: NDArray[np.bool_]
                 ) -> tuple[float, float]:
-    """``coverage._point_at`` of one arc coordinate on ring r."""
+    """The point at one arc coordinate on ring r (its numpy reference: test_coverage._point_at)."""
     seg = -1
     for s in range(start.shape[0]):
         if ring[s] == r and arc0[s] <= arc and arc < arc0[s] + length[s]:
